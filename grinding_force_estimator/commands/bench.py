@@ -1,0 +1,45 @@
+"""``gfe bench {features,sim,node}``: performance benchmarks (not timed tests).
+
+Each target lives in :mod:`grinding_force_estimator.bench.<target>` with
+``add_arguments(parser)`` and ``run(args) -> dict``; the result is printed as a table and,
+with ``--json PATH``, written as JSON. Numbers are measured side by side in one run and
+reported as ratios, because this machine is shared and noisy.
+"""
+
+import importlib
+import json
+import os
+
+HELP = 'benchmark features+model, the simulator or the ROS node'
+DESCRIPTION = """\
+Benchmarks. Targets:
+  features  per-window features + TDNN latency (p50/p99 us) against librosa + eager PyTorch,
+            and batch per-sample estimation speed as times real time
+  sim       offline simulator speed (times real time) and full-dataset generation time
+  node      1 kHz WrenchStamped through the force_estimator node vs a bare relay node:
+            lost messages, latency p50/p99/max, CPU per message
+Output: a table on stdout; --json PATH writes the numbers."""
+
+TARGETS = ('features', 'sim', 'node')
+
+
+def add_arguments(parser):
+    sub = parser.add_subparsers(dest='target', metavar='TARGET')
+    sub.required = True
+    for name in TARGETS:
+        module = importlib.import_module(f'grinding_force_estimator.bench.{name}')
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        p.add_argument('--json', metavar='PATH', help='write the results as JSON to PATH')
+        module.add_arguments(p)
+        p.set_defaults(_bench=module.run)
+
+
+def run(args):
+    result = args._bench(args)
+    if args.json:
+        tmp = f'{args.json}.tmp'
+        with open(tmp, 'w') as f:
+            json.dump(result, f, indent=2)
+        os.replace(tmp, args.json)
+        print(f'wrote {args.json}')
+    return 0 if result.get('ok', True) else 1

@@ -1,0 +1,13 @@
+"""``gfe demo``: not implemented yet (placeholder until its issue lands)."""
+
+HELP = 'demo (not implemented yet)'
+DESCRIPTION = 'Not implemented yet.'
+
+
+def add_arguments(parser):
+    pass
+
+
+def run(args):
+    from grinding_force_estimator.errors import GfeError
+    raise GfeError('gfe demo is not implemented yet')
