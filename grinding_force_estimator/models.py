@@ -1,0 +1,543 @@
+"""Models: the paper's TDNN and baselines, one estimator interface, and the model file format.
+
+Model kinds (``KINDS``) and the features they see:
+
+=============  =====================================  ==========================================
+kind           input (``FeatureConfig``)              network
+=============  =====================================  ==========================================
+``lpf``        raw force samples                      first-order low-pass, 5 Hz (no weights)
+``fnn``        raw window, 256 samples at 2 ms        FC 50, FC 50, FC 1
+``cnn``        raw window, 256 samples at 2 ms        Conv1d stack on the raw force, FC 30-30-1
+``fnn_ms``     log mel, 17 x 45 flattened (765)       FC 50, FC 50, FC 1
+``cnn_ms``     log mel, 17 x 45                       TDNN (the paper's table), 5,021 parameters
+``cnn_stft``   log linear STFT, 17 x 87               TDNN
+``cnn_mfcc``   MFCC, 17 x 20                          TDNN
+``cnn_ms_all`` log mel, bands 1-50, 17 x 50           TDNN
+=============  =====================================  ==========================================
+
+The TDNN (paper): input 17 time steps x 45 mel channels; Conv1d k=3 -> 20 channels (15 long);
+AvgPool 2/2 -> 7; Conv1d k=2 -> 10 channels (6 long); AvgPool 2/2 -> 3; flatten 30; FC 30;
+FC 30; FC 1; ReLU after every hidden layer.
+
+Training uses the torch modules; serving uses :class:`Estimator`, a numpy re-implementation of
+the same layers (tested equal to torch), so the 1 kHz node needs no torch call per sample.
+
+Model file: ``torch.save`` of a dict holding only tensors, strings and ints
+``{'format': 'grinding_force_estimator.model', 'format_version': 1, 'meta': <JSON str>,
+'state': {name: tensor}}``, loaded with ``torch.load(weights_only=True)`` so a pickle payload
+can never run. ``meta`` carries the kind, the architecture sizes, the full feature config, the
+input and label normalisation and the training metadata.
+"""
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
+from grinding_force_estimator.features import (FeatureConfig, StreamingWindow, _as_windows,
+                                               _features, features_of_signal)
+
+FORMAT = 'grinding_force_estimator.model'
+FORMAT_VERSION = 1
+KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all')
+#: Kinds that are neural networks (have weights).
+NETWORK_KINDS = KINDS[1:]
+
+
+def feature_config_for(kind, **overrides):
+    """The :class:`FeatureConfig` a model kind uses (the paper's settings unless overridden)."""
+    if kind not in KINDS and kind != 'fused':
+        raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
+    base = {'lpf': {'representation': 'raw', 'raw_decimation': 1},
+            'fnn': {'representation': 'raw'}, 'cnn': {'representation': 'raw'},
+            'fnn_ms': {}, 'cnn_ms': {}, 'fused': {},
+            'cnn_stft': {'representation': 'stft'}, 'cnn_mfcc': {'representation': 'mfcc'},
+            'cnn_ms_all': {'drop_low': 0}}[kind]
+    base.update(overrides)
+    return FeatureConfig(**base)
+
+
+# ----- the first-order low-pass baseline --------------------------------------------------
+class LowPassFilter:
+    """First-order low-pass, the conventional F/T filter (and the paper's 5 Hz baseline).
+
+    Discrete form (exact zero-order-hold pole): ``y[n] = a y[n-1] + (1 - a) x[n]`` with
+    ``a = exp(-2 pi fc / fs)``; seeded with the first sample (``y[0] = x[0]``).
+    ``cutoff_hz`` [Hz], ``sample_rate_hz`` [Hz].
+    """
+
+    def __init__(self, cutoff_hz=5.0, sample_rate_hz=1000.0):
+        for name, value in (('cutoff_hz', cutoff_hz), ('sample_rate_hz', sample_rate_hz)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f'LowPassFilter {name}={value!r}: must be a finite number > 0')
+        if cutoff_hz >= sample_rate_hz / 2:
+            raise ConfigError(f'LowPassFilter cutoff_hz={cutoff_hz!r}: must be below Nyquist '
+                              f'({sample_rate_hz / 2} Hz)')
+        self.cutoff_hz = float(cutoff_hz)
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.a = math.exp(-2.0 * math.pi * cutoff_hz / sample_rate_hz)
+        self.b = 1.0 - self.a
+        self.y = None
+
+    def reset(self):
+        """Forget the state; the next sample seeds the filter."""
+        self.y = None
+
+    def update(self, x):
+        """Filter one sample [N]; returns the output [N]. Refuses non-finite samples."""
+        x = float(x)
+        if not math.isfinite(x):
+            raise InputError(f'non-finite sample {x!r} refused by LowPassFilter')
+        self.y = x if self.y is None else self.a * self.y + self.b * x
+        return self.y
+
+    def filter(self, x, axis=-1):
+        """Filter a whole signal ``x`` along ``axis`` (seeded with its first sample)."""
+        from scipy.signal import lfilter, lfiltic
+        x = np.asarray(x, dtype=np.float64)
+        if not np.isfinite(x).all():
+            raise InputError('signal contains non-finite samples (NaN or Inf)')
+        x = np.moveaxis(x, axis, -1)
+        first = x[..., :1]
+        y = lfilter([self.b], [1.0, -self.a], x - first, axis=-1) + first
+        return np.moveaxis(y, -1, axis)
+
+
+# ----- torch modules (training) -----------------------------------------------------------
+def _torch():
+    import torch
+    return torch
+
+
+def default_arch(kind, feature_shape):
+    """Architecture sizes for ``kind`` given the per-window feature shape."""
+    if kind in ('fnn', 'fnn_ms'):
+        return {'type': 'fnn', 'n_in': int(np.prod(feature_shape)), 'hidden': [50, 50]}
+    if kind == 'cnn':
+        return {'type': 'raw_cnn', 'length': int(feature_shape[0]),
+                'conv': [[8, 9, 2], [16, 5, 2]], 'pool': 2, 'hidden': [30, 30]}
+    if kind in ('cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all'):
+        return {'type': 'tdnn', 'steps': int(feature_shape[0]), 'n_in': int(feature_shape[1]),
+                'conv': [[20, 3, 1], [10, 2, 1]], 'pool': 2, 'hidden': [30, 30]}
+    raise ConfigError(f'model kind {kind!r} has no network architecture')
+
+
+def build_network(arch):
+    """A ``torch.nn.Sequential`` for ``arch``; input ``[shape=(B,) + feature_shape]``.
+
+    Layers are limited to Permute/Unsqueeze/Conv1d/AvgPool1d/ReLU/Flatten/Linear so that
+    :class:`Estimator` can evaluate them in numpy.
+    """
+    torch = _torch()
+    nn = torch.nn
+
+    class Permute(nn.Module):
+        """(B, T, C) -> (B, C, T): time-major features to Conv1d layout."""
+
+        def forward(self, x):
+            return x.transpose(1, 2)
+
+    class Unsqueeze(nn.Module):
+        """(B, L) -> (B, 1, L): a raw signal as one Conv1d channel."""
+
+        def forward(self, x):
+            return x.unsqueeze(1)
+
+    layers = []
+    t = arch.get('type')
+    if t == 'fnn':
+        layers.append(nn.Flatten())
+        n = arch['n_in']
+    elif t in ('tdnn', 'raw_cnn'):
+        if t == 'tdnn':
+            layers.append(Permute())
+            channels, length = arch['n_in'], arch['steps']
+        else:
+            layers.append(Unsqueeze())
+            channels, length = 1, arch['length']
+        for out, k, stride in arch['conv']:
+            layers += [nn.Conv1d(channels, out, k, stride), nn.ReLU(),
+                       nn.AvgPool1d(arch['pool'], arch['pool'])]
+            channels = out
+            length = ((length - k) // stride + 1) // arch['pool']
+            if length < 1:
+                raise ConfigError(f'architecture {arch} leaves no time steps')
+        layers.append(nn.Flatten())
+        n = channels * length
+    else:
+        raise ConfigError(f'unknown architecture type {t!r}')
+    for h in arch['hidden']:
+        layers += [nn.Linear(n, h), nn.ReLU()]
+        n = h
+    layers.append(nn.Linear(n, 1))
+    return nn.Sequential(*layers)
+
+
+def count_parameters(network):
+    """Number of trainable parameters of a torch module."""
+    return sum(p.numel() for p in network.parameters() if p.requires_grad)
+
+
+# ----- numpy inference ---------------------------------------------------------------------
+def _numpy_layers(network):
+    """Translate a :func:`build_network` Sequential into a list of numpy ops."""
+    ops = []
+    for layer in network:
+        name = type(layer).__name__
+        if name == 'Permute':
+            ops.append(('permute',))          # numpy path keeps (B, T, C); nothing to do
+        elif name == 'Unsqueeze':
+            ops.append(('unsqueeze',))
+        elif name == 'Conv1d':
+            w = layer.weight.detach().double().numpy()          # (O, C, K)
+            o, c, k = w.shape
+            wmat = np.ascontiguousarray(w.transpose(2, 1, 0).reshape(k * c, o))
+            ops.append(('conv', wmat, layer.bias.detach().double().numpy(), k,
+                        layer.stride[0]))
+        elif name == 'AvgPool1d':
+            ops.append(('pool', layer.kernel_size[0] if isinstance(layer.kernel_size, tuple)
+                        else layer.kernel_size))
+        elif name == 'ReLU':
+            ops.append(('relu',))
+        elif name == 'Flatten':
+            ops.append(('flatten',))
+        elif name == 'Linear':
+            ops.append(('linear', np.ascontiguousarray(layer.weight.detach().double().numpy().T),
+                        layer.bias.detach().double().numpy()))
+        else:
+            raise ModelFileError(f'layer {name} has no numpy implementation')
+    return ops
+
+
+def _run_numpy(ops, x):
+    """Evaluate ``ops`` on ``x`` ``[shape=(B,) + feature_shape]``; time-major (B, T, C)."""
+    time_major = False
+    for op in ops:
+        kind = op[0]
+        if kind == 'permute':
+            time_major = True
+        elif kind == 'unsqueeze':
+            x = x[:, :, None]
+            time_major = True
+        elif kind == 'conv':
+            _, wmat, bias, k, stride = op
+            b, t, c = x.shape
+            t_out = (t - k) // stride + 1
+            idx = np.arange(t_out)[:, None] * stride + np.arange(k)[None, :]
+            cols = x[:, idx, :].reshape(b, t_out, k * c)             # (B, T', K*C)
+            x = cols @ wmat + bias
+        elif kind == 'pool':
+            p = op[1]
+            b, t, c = x.shape
+            t_out = t // p
+            x = x[:, :t_out * p].reshape(b, t_out, p, c).mean(axis=2)
+        elif kind == 'relu':
+            np.maximum(x, 0.0, out=x)
+        elif kind == 'flatten':
+            if time_major:
+                x = x.transpose(0, 2, 1)      # torch flattens (B, C, T) channel-major
+                time_major = False
+            x = x.reshape(x.shape[0], -1)
+        elif kind == 'linear':
+            x = x @ op[1] + op[2]
+    return x[:, 0]
+
+
+# ----- the estimator interface ------------------------------------------------------------
+@dataclasses.dataclass
+class Normalisation:
+    """Input and label normalisation, fitted on training data only.
+
+    ``input_mean``/``input_std``: per feature channel (last axis) or a scalar for raw force;
+    labels: ``y = label_mean + label_std * network_output`` [N].
+    """
+
+    input_mean: list
+    input_std: list
+    label_mean: float = 0.0
+    label_std: float = 1.0
+
+    def __post_init__(self):
+        for name in ('input_mean', 'input_std'):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.size == 0 or not np.isfinite(arr).all():
+                raise ModelFileError(f'normalisation {name} must be finite and non-empty')
+        if not np.all(np.asarray(self.input_std, dtype=np.float64) > 0):
+            raise ModelFileError('normalisation input_std must be > 0')
+        if not (math.isfinite(self.label_mean) and math.isfinite(self.label_std)
+                and self.label_std > 0):
+            raise ModelFileError(f'label normalisation ({self.label_mean}, {self.label_std}) '
+                                 'must be finite with std > 0')
+
+
+class Estimator:
+    """One interface for every model kind, batch and single window.
+
+    * :meth:`estimate_windows` ``[shape=(..., window)]`` -> ``[shape=(...)]`` [N]
+    * :meth:`estimate_window` one window -> float [N]
+    * :meth:`estimate_signal` a 1-D signal -> one estimate per sample from sample
+      ``warmup_samples`` on ``[shape=(n - warmup_samples,)]``
+    * :meth:`stream` a stateful online object fed one sample at a time (the node's path);
+      it gives exactly what :meth:`estimate_signal` gives on the same signal.
+
+    Input is the wrist ``force.z`` [N] at ``feature_config.sample_rate_hz``.
+    """
+
+    def __init__(self, kind, feature_config, network=None, normalisation=None, meta=None,
+                 lpf_cutoff_hz=5.0):
+        if kind not in KINDS:
+            raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
+        self.kind = kind
+        self.feature_config = feature_config
+        self.meta = dict(meta or {})
+        self.name = self.meta.get('name', kind)
+        self.network = network
+        if kind == 'lpf':
+            self.lpf_cutoff_hz = float(lpf_cutoff_hz)
+            LowPassFilter(lpf_cutoff_hz, feature_config.sample_rate_hz)  # validates
+            self._ops = None
+        else:
+            if network is None or normalisation is None:
+                raise ConfigError(f'model kind {kind!r} needs a network and a normalisation')
+            self.normalisation = normalisation
+            self._ops = _numpy_layers(network)
+            self._in_mean = np.asarray(normalisation.input_mean, dtype=np.float64)
+            self._in_scale = 1.0 / np.asarray(normalisation.input_std, dtype=np.float64)
+            width = feature_config.shape[-1]
+            if self._in_mean.size not in (1, width) or self._in_scale.size != self._in_mean.size:
+                raise ModelFileError(f'normalisation has {self._in_mean.size} channels; the '
+                                     f'features have {width}')
+
+    # -- properties
+    @property
+    def window(self):
+        """Samples an estimate needs (1 for the low-pass, ``feature_config.window`` else)."""
+        return 1 if self.kind == 'lpf' else self.feature_config.window
+
+    @property
+    def warmup_samples(self):
+        """Samples before the first estimate of :meth:`estimate_signal`/:meth:`stream`."""
+        return self.window - 1
+
+    # -- batch
+    def predict_features(self, feats):
+        """Network output [N] for precomputed features ``[shape=(B,) + feature shape]``."""
+        if self._ops is None:
+            raise ConfigError('the low-pass baseline takes force samples, not features')
+        x = (np.asarray(feats, dtype=np.float64) - self._in_mean) * self._in_scale
+        y = _run_numpy(self._ops, x)
+        return self.normalisation.label_mean + self.normalisation.label_std * y
+
+    def estimate_windows(self, windows):
+        """Estimates [N] for windows ``[shape=(..., window)]`` of wrist force.z [N].
+
+        The low-pass runs over each window seeded with its first sample and returns the last
+        output (a 512-sample window is 16 time constants at 5 Hz).
+        """
+        if self.kind == 'lpf':
+            w = np.asarray(windows, dtype=np.float64)
+            if w.ndim < 1 or not np.isfinite(w).all():
+                raise InputError('force windows must be finite with at least one axis')
+            return LowPassFilter(self.lpf_cutoff_hz,
+                                 self.feature_config.sample_rate_hz).filter(w)[..., -1]
+        w = _as_windows(windows, self.feature_config)
+        lead = w.shape[:-1]
+        feats = _features(w.reshape((-1, w.shape[-1])), self.feature_config)
+        return self.predict_features(feats).reshape(lead)
+
+    def estimate_window(self, window):
+        """Estimate [N] for one window ``[shape=(window,)]``."""
+        return float(self.estimate_windows(np.asarray(window)[None])[0])
+
+    def estimate_signal(self, signal, chunk=8192):
+        """Per-sample estimates [N] for a 1-D signal, ``[shape=(n - warmup_samples,)]``.
+
+        Element ``i`` is the estimate at sample ``i + warmup_samples``. Raises
+        :class:`InputError` for non-finite samples or a signal shorter than one window.
+        """
+        signal = np.asarray(signal, dtype=np.float64)
+        if signal.ndim != 1:
+            raise InputError(f'signal must be 1-D, got shape {signal.shape}')
+        if self.kind == 'lpf':
+            if signal.size == 0:
+                raise InputError('signal is empty')
+            return LowPassFilter(self.lpf_cutoff_hz,
+                                 self.feature_config.sample_rate_hz).filter(signal)
+        feats = features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk)
+        out = np.empty(feats.shape[0])
+        for start in range(0, feats.shape[0], chunk):
+            out[start:start + chunk] = self.predict_features(feats[start:start + chunk])
+        return out
+
+    def stream(self):
+        """A fresh :class:`EstimatorStream` (online, one sample at a time)."""
+        return EstimatorStream(self)
+
+    # -- file
+    def save(self, path, training=None):
+        """Write the model file (see the module docstring); returns the path."""
+        return save_model(path, self, training=training)
+
+
+class EstimatorStream:
+    """Online estimation: :meth:`push` one sample [N], get the estimate or None in warm-up.
+
+    The low-pass filters per sample; window models keep a :class:`StreamingWindow` and run
+    the very same feature and numpy network code as the batch path.
+    """
+
+    def __init__(self, estimator):
+        self.estimator = estimator
+        if estimator.kind == 'lpf':
+            self._lpf = LowPassFilter(estimator.lpf_cutoff_hz,
+                                      estimator.feature_config.sample_rate_hz)
+            self._ring = None
+        else:
+            self._lpf = None
+            self._ring = StreamingWindow(estimator.feature_config)
+
+    @property
+    def ready(self):
+        """True once an estimate is available (buffer full)."""
+        return self._lpf is not None and self._lpf.y is not None or \
+            self._ring is not None and self._ring.full
+
+    def reset(self):
+        """Forget all samples; warm up again."""
+        if self._lpf is not None:
+            self._lpf.reset()
+        else:
+            self._ring.reset()
+
+    def push(self, sample):
+        """Add one sample [N]; return the estimate [N] or None while warming up.
+
+        Non-finite samples raise :class:`InputError` and are not stored.
+        """
+        if self._lpf is not None:
+            return self._lpf.update(sample)
+        self._ring.push(sample)
+        if not self._ring.full:
+            return None
+        feats = _features(self._ring.window()[None], self.estimator.feature_config)
+        return float(self.estimator.predict_features(feats)[0])
+
+
+# ----- model files ------------------------------------------------------------------------
+def save_model(path, estimator, training=None):
+    """Write ``estimator`` to ``path`` (atomic: temporary name, then rename)."""
+    torch = _torch()
+    meta = {
+        'kind': estimator.kind,
+        'name': estimator.name,
+        'feature_config': estimator.feature_config.to_dict(),
+        'training': dict(training if training is not None else estimator.meta.get('training', {})),
+    }
+    state = {}
+    if estimator.kind == 'lpf':
+        meta['lpf_cutoff_hz'] = estimator.lpf_cutoff_hz
+    else:
+        meta['arch'] = estimator.meta['arch']
+        meta['normalisation'] = dataclasses.asdict(estimator.normalisation)
+        state = {k: v.detach().cpu().clone() for k, v in estimator.network.state_dict().items()}
+    for key, value in estimator.meta.items():
+        meta.setdefault(key, value)
+    payload = {'format': FORMAT, 'format_version': FORMAT_VERSION,
+               'meta': json.dumps(meta, sort_keys=True), 'state': state}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def build_estimator(kind, feature_config=None, arch=None, normalisation=None, meta=None,
+                    seed=0):
+    """A fresh (untrained) estimator of ``kind``; networks are initialised from ``seed``."""
+    torch = _torch()
+    feature_config = feature_config or feature_config_for(kind)
+    meta = dict(meta or {})
+    if kind == 'lpf':
+        return Estimator(kind, feature_config, meta=meta)
+    arch = arch or default_arch(kind, feature_config.shape)
+    torch.manual_seed(seed)
+    network = build_network(arch)
+    if normalisation is None:
+        width = feature_config.shape[-1] if len(feature_config.shape) > 1 else 1
+        normalisation = Normalisation([0.0] * width, [1.0] * width)
+    meta['arch'] = arch
+    return Estimator(kind, feature_config, network, normalisation, meta=meta)
+
+
+def load_model(path):
+    """Load a model file into an :class:`Estimator`, refusing anything that does not fit.
+
+    Raises :class:`ModelFileError` for a missing, truncated or corrupt file, a pickle
+    payload (never executed: ``weights_only=True``), an unknown format, a future format
+    version, an unknown kind, or a feature config / weights that do not fit.
+    """
+    torch = _torch()
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f'model file {str(path)!r} does not exist')
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:  # torch raises many types for bad files
+        raise ModelFileError(f'cannot load model file {str(path)!r} safely: '
+                             f'{type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+    if not isinstance(payload, dict) or payload.get('format') != FORMAT:
+        raise ModelFileError(f'{str(path)!r} is not a grinding_force_estimator model file')
+    version = payload.get('format_version')
+    if not isinstance(version, int) or version > FORMAT_VERSION or version < 1:
+        raise ModelFileError(f'{str(path)!r} has format_version {version!r}; this package '
+                             f'reads versions 1..{FORMAT_VERSION}')
+    try:
+        meta = json.loads(payload['meta'])
+        kind = meta['kind']
+        if kind not in KINDS:
+            raise ModelFileError(f'{str(path)!r} has unknown model kind {kind!r}')
+        feature_config = FeatureConfig.from_dict(meta['feature_config'])
+        expected = feature_config_for(kind).representation
+        if feature_config.representation != expected:
+            raise ModelFileError(f'{str(path)!r}: kind {kind!r} needs representation '
+                                 f'{expected!r}, file has {feature_config.representation!r}')
+        if kind == 'lpf':
+            return Estimator(kind, feature_config, meta=meta,
+                             lpf_cutoff_hz=meta.get('lpf_cutoff_hz', 5.0))
+        arch = meta['arch']
+        if _arch_input(arch) != _arch_input(default_arch(kind, feature_config.shape)):
+            raise ModelFileError(f'{str(path)!r}: architecture input {_arch_input(arch)} does '
+                                 f'not fit the feature shape {feature_config.shape}')
+        network = build_network(arch)
+        state = payload['state']
+        network.load_state_dict(state, strict=True)
+        network.eval()
+        normalisation = Normalisation(**meta['normalisation'])
+        return Estimator(kind, feature_config, network, normalisation, meta=meta)
+    except ModelFileError:
+        raise
+    except (ConfigError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f'{str(path)!r} does not fit: {type(exc).__name__}: '
+                             f'{str(exc).splitlines()[0][:300]}') from None
+
+
+def _arch_input(arch):
+    return {k: arch.get(k) for k in ('type', 'n_in', 'steps', 'length')}
+
+
+def shipped_model_path():
+    """Path of the shipped CNN+MS(LC) model (package share dir, else the source tree)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidate = Path(get_package_share_directory('grinding_force_estimator')) / 'models' / \
+            'cnn_ms.pt'
+        if candidate.is_file():
+            return candidate
+    except Exception:  # ament index absent or package not installed through colcon
+        pass
+    return Path(__file__).resolve().parent.parent / 'models' / 'cnn_ms.pt'
