@@ -379,6 +379,61 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
     return out
 
 
+class FeaturePlan:
+    """Precomputed buffers for the features of one window at a time (the 1 kHz path).
+
+    :meth:`compute` gives the same numbers as :func:`features` for one window
+    ``[shape=(window,)]`` but reuses a padded buffer and a strided frame view, so one call
+    costs a copy, one FFT and two small matrix products. Not thread-safe; one plan per stream.
+    The returned array is reused by the next call unless ``copy=True``.
+    """
+
+    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64):
+        self.config = config
+        self.dtype = np.dtype(dtype)
+        self._pad = config.frame // 2 if config.center else 0
+        self._buf = np.zeros(config.window + 2 * self._pad, dtype=self.dtype)
+        self._frames = np.lib.stride_tricks.sliding_window_view(
+            self._buf, config.frame)[::config.hop]
+        self._windowed = np.empty(self._frames.shape, dtype=self.dtype)
+        self._hann = _hann(config.frame, self.dtype)
+        if config.representation != 'raw':
+            self._proj = _projection(config, self.dtype)
+        self._floor = self.dtype.type(config.log_floor)
+        if config.representation == 'mfcc':
+            self._dct = np.ascontiguousarray(
+                _dct_matrix(config.n_mels, config.n_mfcc).T.astype(self.dtype))
+
+    def compute(self, window, copy=False):
+        """Features of one window [N] ``[shape=(window,)]`` -> ``config.shape``.
+
+        The caller guarantees a finite window of the right length (a
+        :class:`StreamingWindow` does); use :func:`features` for untrusted input.
+        """
+        cfg = self.config
+        if cfg.representation == 'raw':
+            d = cfg.raw_decimation
+            return np.asarray(window, dtype=self.dtype).reshape(-1, d).mean(axis=-1)
+        p, n = self._pad, cfg.window
+        buf = self._buf
+        buf[p:p + n] = window
+        if p and cfg.pad_mode == 'reflect':
+            buf[:p] = buf[2 * p:p:-1]
+            buf[p + n:] = buf[p + n - 2:n - 2:-1]
+        np.multiply(self._frames, self._hann, out=self._windowed)
+        spec = scipy.fft.rfft(self._windowed, axis=-1)
+        power = spec.real ** 2
+        power += spec.imag ** 2
+        if cfg.power != 2.0:
+            power **= cfg.power / 2.0
+        out = power @ self._proj
+        out += self._floor
+        np.log(out, out=out)
+        if cfg.representation == 'mfcc':
+            out = out @ self._dct
+        return out.copy() if copy else out
+
+
 class StreamingWindow:
     """A ring buffer of the last ``config.window`` samples, fed one sample at a time.
 
@@ -394,6 +449,7 @@ class StreamingWindow:
         self._buf = np.zeros(2 * self._n, dtype=dtype)
         self._head = 0      # index where the next sample goes (0..n-1)
         self._count = 0     # samples stored since the last reset (saturates at n)
+        self._plan = FeaturePlan(config, dtype)
 
     @property
     def full(self):
@@ -428,6 +484,9 @@ class StreamingWindow:
             raise InputError(f'window not full yet: {self._count} of {self._n} samples')
         return self._buf[self._head:self._head + self._n]
 
-    def features(self):
-        """:func:`features` of :meth:`window`."""
-        return features(self.window(), self.config)
+    def features(self, copy=True):
+        """:func:`features` of :meth:`window` (through a :class:`FeaturePlan`).
+
+        With ``copy=False`` the returned array is reused by the next call.
+        """
+        return self._plan.compute(self.window(), copy=copy)

@@ -213,37 +213,120 @@ def _numpy_layers(network):
     return ops
 
 
-def _run_numpy(ops, x):
-    """Evaluate ``ops`` on ``x`` ``[shape=(B,) + feature_shape]``; time-major (B, T, C)."""
+def _compile_ops(ops, normalisation, feature_shape):
+    """Fold the input/label normalisation and the average pools into the weighted layers.
+
+    The result computes exactly the same function with fewer numpy calls (the 1 kHz path):
+    normalisation -> first weighted layer, ``pool`` + ``conv`` -> one strided conv,
+    ``pool`` + ``flatten`` + ``linear`` -> a time-major flatten and one linear layer,
+    label scaling -> the last linear layer. Shapes are traced from ``feature_shape``.
+    """
+    channels = feature_shape[-1] if len(feature_shape) > 1 else 1
+    mean = np.broadcast_to(np.asarray(normalisation.input_mean, dtype=np.float64),
+                           (channels,)).copy()
+    scale = np.broadcast_to(1.0 / np.asarray(normalisation.input_std, dtype=np.float64),
+                            (channels,)).copy()
+    out, folded, i = [], False, 0
+    # shape tracking in the numpy layout: (T, C) time-major or (N,) flat
+    shape = tuple(feature_shape) if len(feature_shape) > 1 else (feature_shape[0],)
     time_major = False
-    for op in ops:
+    while i < len(ops):
+        op = ops[i]
         kind = op[0]
+        if kind in ('conv', 'linear') and not folded:
+            rows = np.arange(op[1].shape[0]) % channels
+            w = op[1] * scale[rows][:, None]
+            b = op[2] - (mean[rows] * scale[rows]) @ op[1]
+            op = (kind, w, b) + tuple(op[3:])
+            folded = True
         if kind == 'permute':
             time_major = True
-        elif kind == 'unsqueeze':
-            x = x[:, :, None]
-            time_major = True
-        elif kind == 'conv':
+            i += 1
+            continue
+        if kind == 'unsqueeze':
+            out.append(op)
+            shape, time_major = (shape[0], 1), True
+            i += 1
+            continue
+        if kind == 'pool' and i + 1 < len(ops) and ops[i + 1][0] == 'conv':
+            p = op[1]
+            _, wmat, bias, k, stride = ops[i + 1]
+            c = wmat.shape[0] // k
+            w_new = np.zeros((k * p * c, wmat.shape[1]))
+            for j in range(k):
+                for q in range(p):
+                    w_new[(p * j + q) * c:(p * j + q + 1) * c] = wmat[j * c:(j + 1) * c] / p
+            t_pooled = shape[0] // p
+            shape = ((t_pooled - k) // stride + 1, wmat.shape[1])
+            out.append(('conv', w_new, bias, k * p, stride * p))
+            i += 2
+            continue
+        if kind == 'pool' and i + 2 < len(ops) and ops[i + 1][0] == 'flatten' \
+                and ops[i + 2][0] == 'linear' and time_major:
+            p = op[1]
+            t_out, c = shape[0] // p, shape[1]
+            wt, bias = ops[i + 2][1], ops[i + 2][2]
+            w_new = np.empty((t_out * p * c, wt.shape[1]))
+            for tz in range(t_out * p):
+                for ch in range(c):
+                    w_new[tz * c + ch] = wt[ch * t_out + tz // p] / p
+            out.append(('flatten_tm', t_out * p))
+            out.append(('linear', w_new, bias))
+            shape, time_major = (wt.shape[1],), False
+            i += 3
+            continue
+        if kind == 'conv':
+            _, wmat, bias, k, stride = op
+            shape = ((shape[0] - k) // stride + 1, wmat.shape[1])
+        elif kind == 'pool':
+            shape = (shape[0] // op[1], shape[1])
+        elif kind == 'flatten':
+            shape = (int(np.prod(shape)),)
+            op = ('flatten',) if time_major else ('flatten_tm', None)
+            time_major = False
+        elif kind == 'linear':
+            shape = (op[1].shape[1],)
+        out.append(op)
+        i += 1
+    # label scaling into the last linear layer
+    last = out[-1]
+    out[-1] = ('linear', last[1] * normalisation.label_std,
+               last[2] * normalisation.label_std + normalisation.label_mean)
+    return [(op[0],) + tuple(np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a
+                             for a in op[1:]) for op in out]
+
+
+def _run_numpy(ops, x):
+    """Evaluate compiled ``ops`` on ``x`` ``[shape=(B,) + feature_shape]`` -> ``(B,)``."""
+    for op in ops:
+        kind = op[0]
+        if kind == 'conv':
             _, wmat, bias, k, stride = op
             b, t, c = x.shape
             t_out = (t - k) // stride + 1
-            idx = np.arange(t_out)[:, None] * stride + np.arange(k)[None, :]
-            cols = x[:, idx, :].reshape(b, t_out, k * c)             # (B, T', K*C)
-            x = cols @ wmat + bias
+            x = np.ascontiguousarray(x)
+            e = x.itemsize        # explicit strides: size-1 axes may carry any stride
+            cols = np.ndarray((b, t_out, k * c), x.dtype, x, 0,
+                              (t * c * e, c * e * stride, e))
+            x = cols @ wmat
+            x += bias
+        elif kind == 'relu':
+            np.maximum(x, 0.0, out=x)
+        elif kind == 'linear':
+            x = x @ op[1]
+            x += op[2]
+        elif kind == 'unsqueeze':
+            x = x[:, :, None]
+        elif kind == 'flatten_tm':
+            if op[1] is not None:
+                x = x[:, :op[1]]
+            x = x.reshape(x.shape[0], -1)
+        elif kind == 'flatten':       # channel-major flatten of a time-major array
+            x = x.transpose(0, 2, 1).reshape(x.shape[0], -1)
         elif kind == 'pool':
             p = op[1]
             b, t, c = x.shape
-            t_out = t // p
-            x = x[:, :t_out * p].reshape(b, t_out, p, c).mean(axis=2)
-        elif kind == 'relu':
-            np.maximum(x, 0.0, out=x)
-        elif kind == 'flatten':
-            if time_major:
-                x = x.transpose(0, 2, 1)      # torch flattens (B, C, T) channel-major
-                time_major = False
-            x = x.reshape(x.shape[0], -1)
-        elif kind == 'linear':
-            x = x @ op[1] + op[2]
+            x = x[:, :(t // p) * p].reshape(b, t // p, p, c).mean(axis=2)
     return x[:, 0]
 
 
@@ -304,13 +387,13 @@ class Estimator:
             if network is None or normalisation is None:
                 raise ConfigError(f'model kind {kind!r} needs a network and a normalisation')
             self.normalisation = normalisation
-            self._ops = _numpy_layers(network)
-            self._in_mean = np.asarray(normalisation.input_mean, dtype=np.float64)
-            self._in_scale = 1.0 / np.asarray(normalisation.input_std, dtype=np.float64)
-            width = feature_config.shape[-1]
-            if self._in_mean.size not in (1, width) or self._in_scale.size != self._in_mean.size:
-                raise ModelFileError(f'normalisation has {self._in_mean.size} channels; the '
-                                     f'features have {width}')
+            width = feature_config.shape[-1] if len(feature_config.shape) > 1 else 1
+            n_mean = np.size(normalisation.input_mean)
+            if n_mean not in (1, width) or np.size(normalisation.input_std) != n_mean:
+                raise ModelFileError(f'normalisation has {n_mean} channels; the features '
+                                     f'have {width}')
+            self._ops = _compile_ops(_numpy_layers(network), normalisation,
+                                     feature_config.shape)
 
     # -- properties
     @property
@@ -328,9 +411,7 @@ class Estimator:
         """Network output [N] for precomputed features ``[shape=(B,) + feature shape]``."""
         if self._ops is None:
             raise ConfigError('the low-pass baseline takes force samples, not features')
-        x = (np.asarray(feats, dtype=np.float64) - self._in_mean) * self._in_scale
-        y = _run_numpy(self._ops, x)
-        return self.normalisation.label_mean + self.normalisation.label_std * y
+        return _run_numpy(self._ops, np.ascontiguousarray(feats, dtype=np.float64))
 
     def estimate_windows(self, windows):
         """Estimates [N] for windows ``[shape=(..., window)]`` of wrist force.z [N].
@@ -423,8 +504,8 @@ class EstimatorStream:
         self._ring.push(sample)
         if not self._ring.full:
             return None
-        feats = _features(self._ring.window()[None], self.estimator.feature_config)
-        return float(self.estimator.predict_features(feats)[0])
+        feats = self._ring.features(copy=False)
+        return float(_run_numpy(self.estimator._ops, feats[None])[0])
 
 
 # ----- model files ------------------------------------------------------------------------
