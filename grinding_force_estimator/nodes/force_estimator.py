@@ -1,0 +1,223 @@
+"""force_estimator node: wrist wrench in, drift-free contact-force estimate out.
+
+``ros2 run grinding_force_estimator force_estimator --ros-args --params-file
+config/force_estimator.yaml``
+
+Topics (relative names, so ``-r`` remapping and namespaces work):
+
+* sub ``ft_sensor/wrench`` geometry_msgs/WrenchStamped, SensorDataQoS (best effort, accepts
+  reliable and best-effort publishers; ``input_reliability:=reliable`` for lossless replay).
+* pub ``ft_sensor/wrench_filtered`` geometry_msgs/WrenchStamped, reliable, depth
+  ``output_depth``: the input header unchanged, ``force.z`` replaced by the estimate [N],
+  the other five axes passed through (``passthrough:=raw``) or low-passed (``lowpass``).
+* pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s.
+
+Per sample the callback runs :meth:`EstimatorPipeline.step` (input guard, ring buffer of
+512 samples via ``EstimatorStream``, warm-up, decimation) and republishes the received message
+object with ``force.z`` overwritten: no allocation besides rclpy's own, no logging.
+"""
+
+import sys
+import time
+
+from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MODES,
+                                                    ComputeTimer, EstimatorPipeline, RateMeter,
+                                                    declare, diagnostics_qos,
+                                                    publish_diagnostics, run_node, status,
+                                                    validate_choice)
+
+NODE_NAME = 'force_estimator'
+TOPIC_IN = 'ft_sensor/wrench'
+TOPIC_OUT = 'ft_sensor/wrench_filtered'
+
+
+def _node_base():
+    from rclpy.node import Node
+    return Node
+
+
+class ForceEstimatorNode(_node_base()):
+    """The estimator as an rclpy node (see the module docstring)."""
+
+    def __init__(self, node_name=NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        from geometry_msgs.msg import WrenchStamped
+        from rcl_interfaces.msg import SetParametersResult
+        from rclpy.qos import (QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from grinding_force_estimator.models import load_model, shipped_model_path
+        self._SetParametersResult = SetParametersResult
+
+        p = {}
+        p['model_path'] = declare(
+            self, 'model_path', '', 'Model file (gfe train output); empty = the shipped '
+            'CNN+MS model (share/grinding_force_estimator/models/cnn_ms.pt)', read_only=True)
+        p['sample_rate_hz'] = declare(
+            self, 'sample_rate_hz', 1000.0, 'Expected input rate [Hz]; must equal the '
+            "model's sample rate", read_only=True, float_range=(1.0, 100000.0))
+        p['warmup'] = declare(
+            self, 'warmup', 'lowpass', 'Output until the 512-sample buffer is full: lowpass '
+            '= the low-passed force.z, none = publish nothing', choices=WARMUP_MODES)
+        p['decimation'] = declare(
+            self, 'decimation', 1, 'Publish every k-th output (every sample is still '
+            'estimated)', int_range=(1, 1000))
+        p['passthrough'] = declare(
+            self, 'passthrough', 'raw', 'The five other axes: raw = copied, lowpass = '
+            'low-passed at lowpass_cutoff_hz', choices=PASSTHROUGH_MODES)
+        p['lowpass_cutoff_hz'] = declare(
+            self, 'lowpass_cutoff_hz', 5.0, 'Cut-off of the warm-up / pass-through low-pass '
+            '[Hz]', read_only=True, float_range=(0.01, 400.0))
+        p['max_gap'] = declare(
+            self, 'max_gap', 0.05, 'A stamp gap (or jump back) above this resets the buffer '
+            'and warms up again [s]', read_only=True, float_range=(0.001, 10.0))
+        p['diagnostics_period'] = declare(
+            self, 'diagnostics_period', 1.0, 'Period of /diagnostics [s]', read_only=True,
+            float_range=(0.05, 60.0))
+        p['input_reliability'] = declare(
+            self, 'input_reliability', 'best_effort', 'Input QoS reliability: best_effort '
+            '(SensorDataQoS, REP 2003) or reliable (lossless replay)', read_only=True,
+            choices=('best_effort', 'reliable'))
+        p['input_depth'] = declare(
+            self, 'input_depth', 50, 'Input queue depth [messages]', read_only=True,
+            int_range=(1, 100000))
+        p['output_depth'] = declare(
+            self, 'output_depth', 100, 'Output queue depth [messages]', read_only=True,
+            int_range=(1, 100000))
+        self.params = p
+
+        path = p['model_path'] or str(shipped_model_path())
+        self.estimator = load_model(path)       # ModelFileError stops the node
+        self.model_path = path
+        self.pipeline = EstimatorPipeline(
+            self.estimator, p['sample_rate_hz'], warmup=p['warmup'],
+            passthrough=p['passthrough'], decimation=p['decimation'],
+            max_gap_s=p['max_gap'], lowpass_cutoff_hz=p['lowpass_cutoff_hz'])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        in_qos = QoSProfile(depth=p['input_depth'])
+        in_qos.reliability = qos_profile_sensor_data.reliability
+        in_qos.durability = qos_profile_sensor_data.durability
+        if p['input_reliability'] == 'reliable':
+            in_qos.reliability = ReliabilityPolicy.RELIABLE
+        self._pub = self.create_publisher(WrenchStamped, TOPIC_OUT,
+                                          QoSProfile(depth=p['output_depth']))
+        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               diagnostics_qos())
+        self._timer = ComputeTimer()
+        self._in_rate = RateMeter()
+        self._out_rate = RateMeter()
+        self._ready_logged = None
+        self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
+        self.get_logger().info(
+            f'model {self.estimator.name!r} ({self.estimator.kind}) from {path}; '
+            f'{TOPIC_IN} -> {TOPIC_OUT}; warming up '
+            f'({self.estimator.warmup_samples} samples, warmup={p["warmup"]})')
+
+    # -- per message: keep short
+    def _on_wrench(self, msg):
+        t0 = time.perf_counter_ns()
+        self._in_rate.count += 1
+        w = msg.wrench
+        f, t = w.force, w.torque
+        s = msg.header.stamp
+        values = (f.x, f.y, f.z, t.x, t.y, t.z)
+        pipe = self.pipeline
+        out = pipe.step(s.sec * 1_000_000_000 + s.nanosec, msg.header.frame_id, values)
+        if out is not None:
+            f.z = out
+            if pipe.passthrough == 'lowpass':
+                o = pipe.others
+                f.x, f.y, t.x, t.y, t.z = o[0], o[1], o[2], o[3], o[4]
+            self._pub.publish(msg)        # the received object, reused as the output
+            self._out_rate.count += 1
+        if pipe.ready is not self._ready_logged:
+            self._log_ready(pipe.ready)
+        self._timer.add(time.perf_counter_ns() - t0)
+
+    def _log_ready(self, ready):
+        # Runs only on a warm-up <-> ready transition, not per message.
+        self._ready_logged = ready
+        if ready:
+            self.get_logger().info('estimator ready: publishing estimates')
+        elif self.pipeline.guard.accepted > 1:
+            g = self.pipeline.guard
+            self.get_logger().warn(
+                f'input reset (gaps {g.gaps}, jumps back {g.jumps_back}, frame changes '
+                f'{g.frame_changes}): warming up again')
+
+    # -- parameters changeable at run time: warmup, decimation, passthrough
+    def _on_set_parameters(self, params):
+        try:
+            for prm in params:
+                if prm.name == 'warmup':
+                    validate_choice('warmup', prm.value, WARMUP_MODES)
+                elif prm.name == 'passthrough':
+                    validate_choice('passthrough', prm.value, PASSTHROUGH_MODES)
+                elif prm.name == 'decimation' and not (isinstance(prm.value, int)
+                                                       and prm.value >= 1):
+                    raise ConfigError(f'decimation={prm.value!r}: must be >= 1')
+        except ConfigError as exc:
+            return self._SetParametersResult(successful=False, reason=str(exc))
+        for prm in params:
+            if prm.name == 'warmup':
+                self.pipeline.warmup = prm.value
+            elif prm.name == 'passthrough':
+                self.pipeline.set_passthrough(prm.value)
+            elif prm.name == 'decimation':
+                self.pipeline.decimation = prm.value
+        return self._SetParametersResult(successful=True)
+
+    # -- diagnostics
+    def diagnostics_values(self):
+        """The /diagnostics key-values and level; also resets the per-period statistics."""
+        g = self.pipeline.guard
+        in_rate = self._in_rate.take()
+        out_rate = self._out_rate.take()
+        n, p50, p99, mx = self._timer.take()
+        period_us = 1e6 / self.pipeline.sample_rate_hz
+        values = {
+            'model': self.estimator.name, 'model kind': self.estimator.kind,
+            'model path': self.model_path, 'warmed up': self.pipeline.ready,
+            'input rate [Hz]': in_rate, 'output rate [Hz]': out_rate,
+            'compute p50 [us]': p50, 'compute p99 [us]': p99, 'compute max [us]': mx,
+            'samples in': self._in_rate.count, 'samples out': self._out_rate.count,
+            'non-finite inputs': g.nonfinite, 'out-of-order inputs (dropped)': g.out_of_order,
+            'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
+            'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
+        }
+        level, message = 'OK', 'estimating'
+        problems = []
+        if n == 0:
+            level, message = 'WARN', f'no input on {self._sub.topic_name}'
+        else:
+            if not self.pipeline.ready:
+                problems.append('warming up')
+            if abs(in_rate - self.pipeline.sample_rate_hz) > 0.2 * self.pipeline.sample_rate_hz:
+                problems.append(f'input rate {in_rate:.0f} Hz, expected '
+                                f'{self.pipeline.sample_rate_hz:.0f} Hz')
+            if g.nonfinite != getattr(self, '_last_nonfinite', 0):
+                problems.append('non-finite input')
+            if problems:
+                level, message = 'WARN', '; '.join(problems)
+            if p99 > period_us:
+                level = 'ERROR'
+                message = f'compute p99 {p99:.0f} us exceeds the sample period {period_us:.0f} us'
+        self._last_nonfinite = g.nonfinite
+        return level, message, values
+
+    def _on_diagnostics(self):
+        level, message, values = self.diagnostics_values()
+        publish_diagnostics(self, self._diag_pub, [status(
+            f'{self.get_name()}: force estimation', self.estimator.name, level, message,
+            values)])
+
+
+def main(args=None):
+    """Console script ``force_estimator``; returns the exit code (1 on a start-up error)."""
+    return run_node(ForceEstimatorNode, args=args, name=NODE_NAME)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
