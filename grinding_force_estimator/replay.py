@@ -196,9 +196,11 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
             qos.reliability = ReliabilityPolicy.BEST_EFFORT
         pubs = {t: node.create_publisher(WrenchStamped, t, qos)
                 for t in sorted({e[1] for e in events})}
+        # Wait for a subscriber on the wrist topic (the estimator's input), else on any.
+        waited = [pubs[bags.TOPIC_WRIST]] if bags.TOPIC_WRIST in pubs else list(pubs.values())
         deadline = time.monotonic() + wait_subscribers
-        while wait_subscribers and time.monotonic() < deadline and \
-                any(p.get_subscription_count() == 0 for p in pubs.values()):
+        while time.monotonic() < deadline and \
+                all(p.get_subscription_count() == 0 for p in waited):
             time.sleep(0.05)
         msg = WrenchStamped()
         t_bag0 = events[0][0]
@@ -214,6 +216,10 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
             w.force.x, w.force.y, w.force.z = float(v[0]), float(v[1]), float(v[2])
             w.torque.x, w.torque.y, w.torque.z = float(v[3]), float(v[4]), float(v[5])
             pubs[topic].publish(msg)
+        if reliable:   # let subscribers acknowledge before the writers go away
+            from rclpy.duration import Duration
+            for p in pubs.values():
+                p.wait_for_all_acked(Duration(seconds=30))
         print(f'published {len(events)} messages on {sorted(pubs)}', file=log)
         return len(events)
     finally:

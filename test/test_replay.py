@@ -1,0 +1,157 @@
+"""Bag replay: offline `gfe replay` == the running force_estimator node over DDS."""
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import bags, models
+from grinding_force_estimator.cli import main as gfe
+from grinding_force_estimator.replay import estimate_series
+
+from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
+
+N = 3000      # 3 s at 1 kHz
+
+
+def _series(seed=0, t0_ns=10_000_000_000):
+    rng = np.random.default_rng(seed)
+    t = np.arange(N)
+    stamps = t0_ns + t.astype(np.int64) * 1_000_000
+    v = rng.normal(0, 0.02, (N, 6))
+    v[:, 2] += 15 + 8 * np.sin(2 * np.pi * 0.4 * t / 1000) \
+        + 1.5 * np.sin(2 * np.pi * 170 * t / 1000)        # contact force + spindle vibration
+    ref = v.copy()
+    ref[:, 2] = 15 + 8 * np.sin(2 * np.pi * 0.4 * t / 1000)
+    return {bags.TOPIC_WRIST: bags.WrenchSeries(stamps, v, 'ft_sensor'),
+            bags.TOPIC_REFERENCE: bags.WrenchSeries(stamps, ref, 'worktable')}
+
+
+@pytest.fixture(scope='module')
+def model_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp('model') / 'm.pt'
+    models.build_estimator('cnn_ms', seed=0).save(path)
+    return path
+
+
+@pytest.fixture(scope='module')
+def estimator(model_file):
+    return models.load_model(model_file)
+
+
+def test_offline_replay_writes_filtered_topic(tmp_path, model_file, estimator):
+    bag = bags.write_bag(tmp_path / 'in', _series(), metadata={'trial': 't1'})
+    out = tmp_path / 'out'
+    assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file),
+                '--storage', 'sqlite3']) == 0
+    data = bags.read_bag(out, require=(bags.TOPIC_WRIST, bags.TOPIC_FILTERED))
+    assert data.storage == 'sqlite3' and data.metadata == {'trial': 't1'}
+    assert set(data.series) == {bags.TOPIC_WRIST, bags.TOPIC_REFERENCE, bags.TOPIC_FILTERED}
+    filt, wrist = data.series[bags.TOPIC_FILTERED], data.series[bags.TOPIC_WRIST]
+    np.testing.assert_array_equal(filt.stamps_ns, wrist.stamps_ns)
+    assert filt.frame_id == 'ft_sensor'
+    fz = wrist.values[:, 2]
+    w = estimator.warmup_samples
+    np.testing.assert_allclose(filt.values[w:, 2], estimator.estimate_signal(fz), atol=1e-9)
+    warm = models.LowPassFilter(5.0, 1000.0).filter(fz[:w])
+    np.testing.assert_allclose(filt.values[:w, 2], warm, atol=1e-9)
+    np.testing.assert_array_equal(filt.values[:, [0, 1, 3, 4, 5]],
+                                  wrist.values[:, [0, 1, 3, 4, 5]])
+
+
+def test_offline_replay_errors_leave_no_output(tmp_path, model_file, capsys):
+    out = tmp_path / 'out'
+    assert gfe(['replay', str(tmp_path / 'missing'), '--out', str(out),
+                '--model', str(model_file)]) == 2
+    assert 'no such bag' in capsys.readouterr().err and not out.exists()
+    bag = bags.write_bag(tmp_path / 'in', _series())
+    bad_model = tmp_path / 'bad.pt'
+    bad_model.write_bytes(b'not a model')
+    assert gfe(['replay', str(bag), '--out', str(out), '--model', str(bad_model)]) == 2
+    assert 'cannot load model file' in capsys.readouterr().err and not out.exists()
+    assert list(tmp_path.iterdir()) != [] and not any(
+        p.name.startswith('.out') for p in tmp_path.iterdir())
+    only_ref = bags.write_bag(tmp_path / 'ref', {bags.TOPIC_REFERENCE:
+                                                  _series()[bags.TOPIC_REFERENCE]})
+    assert gfe(['replay', str(only_ref), '--out', str(out), '--model', str(model_file)]) == 2
+    assert "required topic '/ft_sensor/wrench' is missing" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bare_mcap_from_mcap_ros2_writer_is_replayed(tmp_path, model_file, estimator):
+    """A bare .mcap as the mcap tools write it (mcap-ros2-support's Writer, no metadata.yaml)."""
+    from mcap_ros2.writer import Writer
+    s = _series()[bags.TOPIC_WRIST]
+    path = tmp_path / 'foreign.mcap'
+    with open(path, 'wb') as f:
+        writer = Writer(f)
+        schema = writer.register_msgdef('geometry_msgs/msg/WrenchStamped', bags.msgdef(
+            'geometry_msgs/msg/WrenchStamped')[0])
+        for stamp, v in zip(s.stamps_ns.tolist(), s.values.tolist()):
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            writer.write_message('/ft_sensor/wrench', schema, {
+                'header': {'stamp': {'sec': sec, 'nanosec': nsec}, 'frame_id': 'ft_sensor'},
+                'wrench': {'force': {'x': v[0], 'y': v[1], 'z': v[2]},
+                           'torque': {'x': v[3], 'y': v[4], 'z': v[5]}}},
+                log_time=stamp, publish_time=stamp)
+        writer.finish()
+    out = tmp_path / 'out.mcap'
+    assert gfe(['replay', str(path), '--out', str(out), '--model', str(model_file)]) == 0
+    data = bags.read_bag(out, require=(bags.TOPIC_FILTERED,))
+    assert data.storage == 'mcap-file'
+    got = data.series[bags.TOPIC_FILTERED].values[:, 2]
+    idx, expect = estimate_series(estimator, s.stamps_ns, s.values)
+    assert idx.size == N
+    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+
+
+# ----- over DDS ----------------------------------------------------------------------------
+@pytest.fixture(scope='module')
+def estimator_node(model_file, tmp_path_factory):
+    log = tmp_path_factory.mktemp('node') / 'force_estimator.log'
+    proc = start_node('grinding_force_estimator.nodes.force_estimator', [
+        '-p', f'model_path:={model_file}', '-p', 'input_reliability:=reliable',
+        '-p', 'input_depth:=5000', '-p', 'output_depth:=5000'], log_path=log)
+    yield proc
+    code = stop_process(proc)
+    assert code == 0, f'node exit code {code}; log:\n{node_log(proc)}'
+
+
+@pytest.fixture(scope='module')
+def session():
+    s = RosSession('replay_test')
+    yield s
+    s.close()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('storage,rate', [('mcap', 1.0), ('sqlite3', 3.0)])
+def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file,
+                                             estimator_node, session):
+    """`gfe replay --publish` into the running node: every sample arrives, = offline."""
+    from geometry_msgs.msg import WrenchStamped
+    from grinding_force_estimator.conversions import messages_to_arrays
+    from grinding_force_estimator.replay import publish_bag
+    bag = bags.write_bag(tmp_path / 'in', _series(seed=1), storage=storage)
+    out = tmp_path / 'offline'
+    assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file)]) == 0
+    offline = bags.read_bag(out, require=(bags.TOPIC_FILTERED,)).series[bags.TOPIC_FILTERED]
+
+    if not hasattr(session, 'collector'):
+        session.collector = Collector(session, WrenchStamped, '/ft_sensor/wrench_filtered')
+        session.spin_in_background()
+    col = session.collector
+    col.take()
+    assert session.spin_until(lambda: col.sub.get_publisher_count() > 0, timeout=60), \
+        f'node output never matched; node log:\n{node_log(estimator_node)}'
+    assert estimator_node.poll() is None, node_log(estimator_node)
+    sent = publish_bag(bag, rate=rate, topics=[bags.TOPIC_WRIST], depth=5000,
+                       wait_subscribers=60)
+    assert sent == N
+    session.spin_until(lambda: len(col) >= N, timeout=90)
+    msgs = col.take()
+    assert len(msgs) == N, f'lost {N - len(msgs)} of {N}; node log:\n{node_log(estimator_node)}'
+    stamps, values = messages_to_arrays(msgs)
+    order = np.argsort(stamps, kind='stable')
+    np.testing.assert_array_equal(stamps[order], offline.stamps_ns)
+    assert {m.header.frame_id for m in msgs} == {'ft_sensor'}
+    np.testing.assert_allclose(values[order], offline.values, rtol=0, atol=1e-6)
