@@ -25,6 +25,7 @@ Representations (``FeatureConfig.representation``):
 """
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
@@ -365,7 +366,14 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
 
     Returns ``[shape=(m,) + config.shape]`` in ``dtype``; row ``i`` is the window ending at
     sample ``window - 1 + i * stride``. This is the batch path for training and offline replay;
-    ``workers`` FFT threads. Raises :class:`InputError` on a non-finite sample.
+    chunks of ``chunk`` windows run on ``workers`` threads. Raises :class:`InputError` on a
+    non-finite sample.
+
+    With centred zero-padded framing, a frame that lies wholly inside its window is the same
+    frame for every window that contains it, so it is computed once for the whole signal; only
+    the frames that reach into the padding (8 of 17 by default) are computed per window, with
+    the Hann window masked where the padding is. The result equals :func:`features` of each
+    window to rounding (tested).
     """
     signal = np.asarray(signal, dtype=dtype)
     windows = sliding_windows(signal, config, stride)
@@ -374,8 +382,82 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
         raise InputError(f'signal contains {int(finite.size - finite.sum())} non-finite '
                          'sample(s) (NaN or Inf)')
     out = np.empty((windows.shape[0],) + config.shape, dtype=dtype)
-    for start in range(0, windows.shape[0], chunk):
-        out[start:start + chunk] = _features(windows[start:start + chunk], config, workers)
+    shared = (config.representation != 'raw' and config.center
+              and config.pad_mode == 'constant')
+
+    def job(start):
+        stop = min(start + chunk, windows.shape[0])
+        if shared:
+            out[start:stop] = _features_shared(signal, config, start * stride, stop - start,
+                                               stride)
+        else:
+            out[start:stop] = _features(windows[start:stop], config)
+
+    starts = range(0, windows.shape[0], chunk)
+    if workers > 1 and len(starts) > 1:
+        # numpy and scipy.fft release the GIL: chunks run in parallel threads
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(job, starts))
+    else:
+        for start in starts:
+            job(start)
+    return out
+
+
+def _frame_masks(config):
+    """Per frame ``k``: the valid sample range [lo, hi) inside the frame (rest is padding)."""
+    p, h, n, w = config.frame // 2, config.hop, config.frame, config.window
+    return [(max(0, p - k * h), min(n, w + p - k * h)) for k in range(config.n_frames)]
+
+
+def _features_shared(signal, config, s0, count, stride):
+    """Features of ``count`` windows starting at samples ``s0, s0 + stride, ...``."""
+    dtype = signal.dtype
+    p, h, n = config.frame // 2, config.hop, config.frame
+    hann = _hann(n, dtype)
+    proj = _projection(config, dtype)
+    starts = s0 + stride * np.arange(count)
+    masks = _frame_masks(config)
+    interior = [k for k, (lo, hi) in enumerate(masks) if lo == 0 and hi == n]
+    # frame k of the window starting at s begins at sample s - p + k h of the signal
+    first, last = starts[0] - p, starts[-1] - p + (config.n_frames - 1) * h
+    lo_pad, hi_pad = max(0, -first), max(0, last + n - signal.shape[0])
+    seg = signal[max(first, 0):min(last + n, signal.shape[0])]
+    if lo_pad or hi_pad:
+        seg = np.concatenate([np.zeros(lo_pad, dtype), seg, np.zeros(hi_pad, dtype)])
+    # seg[j] is signal[first + j]
+    all_frames = np.lib.stride_tricks.sliding_window_view(seg, n)
+    out = np.empty((count, config.n_frames, proj.shape[1]), dtype=dtype)
+
+    def project(frames, window):
+        spec = scipy.fft.rfft(frames * window, axis=-1)
+        power = spec.real ** 2
+        power += spec.imag ** 2
+        if config.power != 2.0:
+            power **= config.power / 2.0
+        return power @ proj
+
+    if interior:
+        g = int(np.gcd(stride, h))
+        k0, k1 = interior[0], interior[-1]
+        u0 = starts[0] - p + k0 * h - first
+        u1 = starts[-1] - p + k1 * h - first
+        shared = project(all_frames[u0:u1 + 1:g], hann)
+        ks = np.asarray(interior)
+        idx = ((starts[:, None] - p + ks[None, :] * h - first) - u0) // g
+        out[:, ks] = shared[idx]
+    for k, (lo, hi) in enumerate(masks):
+        if lo == 0 and hi == n:
+            continue
+        window = hann.copy()
+        window[:lo] = 0
+        window[hi:] = 0
+        a = starts[0] - p + k * h - first
+        out[:, k] = project(all_frames[a:a + count * stride:stride], window)
+    out += dtype.type(config.log_floor)
+    np.log(out, out=out)
+    if config.representation == 'mfcc':
+        out = out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(dtype, copy=False)
     return out
 
 

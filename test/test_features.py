@@ -186,3 +186,15 @@ def test_float32_in_float32_out_close_to_float64():
     f32 = F.features(x.astype(np.float32))
     assert f32.dtype == np.float32
     np.testing.assert_allclose(f32, f64, atol=1e-3)
+
+
+@pytest.mark.parametrize('rep', ['ms', 'stft', 'mfcc', 'raw'])
+@pytest.mark.parametrize('stride', [1, 7, 32])
+def test_batch_signal_path_equals_per_window(rep, stride):
+    # features_of_signal shares interior frames between windows; it must not change a number
+    config = F.FeatureConfig(representation=rep)
+    signal = RNG.normal(size=2000) + np.linspace(0.0, 4.0, 2000)
+    fast = F.features_of_signal(signal, config, stride=stride, dtype=np.float64, chunk=100)
+    slow = F.features(F.sliding_windows(signal, config, stride), config)
+    assert fast.shape == slow.shape
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-11)

@@ -1,0 +1,111 @@
+"""``gfe bench features``: per-window latency and batch speed of features + TDNN.
+
+Per window (what the node does for every sample): ``EstimatorStream.push`` = ring buffer +
+log-mel features + TDNN in numpy, on one thread, p50/p99 over ``--calls`` calls; side by side
+in the same run, the reference a straightforward implementation would use:
+``librosa.feature.melspectrogram`` + log + eager PyTorch TDNN on the same window.
+Batch: per-sample estimates (a window ending at every sample) over ``--seconds`` of 1 kHz signal
+with ``Estimator.estimate_signal``, as times real time.
+"""
+
+import os
+import time
+
+import numpy as np
+
+HELP = 'per-window features+TDNN latency vs librosa+PyTorch, and batch x real time'
+
+
+def add_arguments(parser):
+    parser.add_argument('--calls', type=int, default=10000, help='calls per latency run')
+    parser.add_argument('--seconds', type=float, default=60.0,
+                        help='signal length of the batch run [s]')
+    parser.add_argument('--model', help='model file (default: an untrained TDNN; same cost)')
+
+
+def _percentiles(samples_ns):
+    us = np.asarray(samples_ns, dtype=np.float64) / 1e3
+    return {'p50_us': float(np.percentile(us, 50)), 'p99_us': float(np.percentile(us, 99)),
+            'mean_us': float(us.mean())}
+
+
+def run(args):
+    os.environ.setdefault('OMP_NUM_THREADS', '1')
+    import torch
+    torch.set_num_threads(1)
+    from grinding_force_estimator import models
+    from grinding_force_estimator.errors import ConfigError
+
+    if args.calls < 100 or args.seconds < 1:
+        raise ConfigError(f'--calls={args.calls} (>= 100) / --seconds={args.seconds} (>= 1)')
+    est = models.load_model(args.model) if args.model else models.build_estimator('cnn_ms')
+    cfg = est.feature_config
+    rng = np.random.default_rng(0)
+    n = args.calls + cfg.window
+    t = np.arange(n) / cfg.sample_rate_hz
+    signal = 2.0 + 0.8 * np.sin(2 * np.pi * 230 * t) + 0.05 * rng.normal(size=n)
+
+    # ours: the node's per-sample path
+    stream = est.stream()
+    for v in signal[:cfg.window - 1]:
+        stream.push(v)
+    ours = np.empty(args.calls, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for i, v in enumerate(signal[cfg.window - 1:cfg.window - 1 + args.calls]):
+        t0 = clock()
+        stream.push(v)
+        ours[i] = clock() - t0
+
+    # reference: librosa + eager torch on the same windows
+    import librosa
+    net = est.network.eval()
+    norm = getattr(est, 'normalisation', None)
+    mean = torch.tensor(np.asarray(norm.input_mean), dtype=torch.float32) if norm else 0.0
+    std = torch.tensor(np.asarray(norm.input_std), dtype=torch.float32) if norm else 1.0
+    keep = cfg.kept_bands
+    ref = np.empty(args.calls, dtype=np.int64)
+    windows = np.lib.stride_tricks.sliding_window_view(signal, cfg.window)
+    with torch.no_grad():
+        for i in range(args.calls):
+            w = windows[i]
+            t0 = clock()
+            mel = librosa.feature.melspectrogram(
+                y=w, sr=int(cfg.sample_rate_hz), n_fft=cfg.frame, hop_length=cfg.hop,
+                n_mels=cfg.n_mels, htk=True, center=cfg.center, pad_mode=cfg.pad_mode,
+                power=cfg.power, fmin=cfg.fmin_hz, fmax=cfg.fmax_hz, norm=cfg.mel_norm)
+            x = torch.from_numpy(np.log(mel[keep].T + cfg.log_floor).astype(np.float32))
+            float(net(((x - mean) / std)[None])[0, 0])
+            ref[i] = clock() - t0
+
+    # batch: per-sample estimates over a long signal
+    nb = int(args.seconds * cfg.sample_rate_hz)
+    tb = np.arange(nb) / cfg.sample_rate_hz
+    long_signal = 2.0 + np.sin(2 * np.pi * (150 + 50 * np.sin(tb)) * tb) + \
+        0.05 * rng.normal(size=nb)
+    t0 = time.perf_counter()
+    estimates = est.estimate_signal(long_signal)
+    batch_s = time.perf_counter() - t0
+
+    per = {'ours': _percentiles(ours), 'reference_librosa_torch': _percentiles(ref)}
+    result = {
+        'model': est.name, 'calls': args.calls, 'threads': 1,
+        'per_window': per,
+        'speedup_p50': per['reference_librosa_torch']['p50_us'] / per['ours']['p50_us'],
+        'speedup_p99': per['reference_librosa_torch']['p99_us'] / per['ours']['p99_us'],
+        'batch': {'seconds_of_signal': args.seconds, 'estimates': int(estimates.size),
+                  'wall_s': batch_s, 'x_real_time': args.seconds / batch_s},
+    }
+    result['targets'] = {
+        'speedup_p50_at_least_10x': result['speedup_p50'] >= 10,
+        'ours_p99_at_most_100us': per['ours']['p99_us'] <= 100,
+        'batch_at_least_50x_real_time': result['batch']['x_real_time'] >= 50,
+    }
+    print(f'{"per window (one thread)":34s} {"p50 [us]":>10s} {"p99 [us]":>10s}')
+    for name, p in per.items():
+        print(f'{name:34s} {p["p50_us"]:10.1f} {p["p99_us"]:10.1f}')
+    print(f'speed-up p50 {result["speedup_p50"]:.1f}x, p99 {result["speedup_p99"]:.1f}x')
+    print(f'batch: {args.seconds:.0f} s of signal, {estimates.size} estimates in '
+          f'{batch_s:.2f} s = {result["batch"]["x_real_time"]:.1f}x real time')
+    for k, v in result['targets'].items():
+        print(f'  target {k}: {"met" if v else "NOT met"}')
+    return result
