@@ -203,7 +203,7 @@ def test_measure_equals_measure_series_in_any_split():
     ref = whole.measure_series(w, st)
     single = FTSensorModel(p, seed=5)
     single.tare(w[0])
-    one = np.array([single.measure(w[i], int(st[i])) for i in range(n)])
+    one = np.array([single.measure(w[i], st[i]) for i in range(n)])
     assert np.array_equal(ref, one)
     chunked = FTSensorModel(p, seed=5)
     chunked.tare(w[0])
@@ -253,9 +253,13 @@ def test_bad_inputs_raise():
         s.measure_series(np.zeros((2, 6)), np.array([0.0, 1.0]))
     with pytest.raises(InputError, match='not strictly increasing at index 1'):
         s.measure_series(np.zeros((2, 6)), np.array([5, 5]))
+    with pytest.raises(InputError, match=r'stamp_ns=1\.5: expected integer nanoseconds'):
+        s.measure(np.zeros(6), 1.5)
     s.measure(np.zeros(6), 10)
     with pytest.raises(InputError, match=r'stamps_ns\[0\]=10 not after the previous stamp 10'):
-        s.measure(np.zeros(6), 10)
+        with pytest.raises(InputError, match=r'stamp_ns=1\.5: expected integer nanoseconds'):
+        s.measure(np.zeros(6), 1.5)
+    s.measure(np.zeros(6), 10)
     with pytest.raises(ConfigError, match=r'seed=-1'):
         FTSensorModel(SensorParams(), seed=-1)
     with pytest.raises(ConfigError, match='trials=0'):

@@ -277,7 +277,50 @@ class FTSensorModel:
         """One 1 ms sample: true wrench ``[shape=(6,)]`` [N, Nm] at ``stamp_ns`` [int ns] ->
         measured wrench ``[shape=(6,)]``. Stateful; identical to :meth:`measure_series`."""
         w = self._wrench(true_wrench)
-        return self.measure_series(w[None, :], np.array([stamp_ns], dtype=np.int64))[0]
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)):
+            raise InputError(f'stamp_ns={stamp_ns!r}: expected integer nanoseconds')
+        stamp = int(stamp_ns)
+        if self._last_ns is not None and stamp <= self._last_ns:
+            raise InputError(f'stamps_ns[0]={stamp} not after the previous stamp '
+                             f'{self._last_ns}')
+        if not self._initialised:
+            self._init_state(w)
+        if self._t0_ns is None:
+            self._t0_ns = stamp
+        # the scalar twin of measure_series: the same IEEE operations in the same order
+        # (lfilter's direct form II transposed is y = b0 x + a y_prev), so bit-identical
+        p = self.params
+        z = float(w[2])
+        a = self._lp_a
+        lp = (1.0 - a) * z + a * self._lp
+        e_h = 0.0
+        plays = self._plays
+        for i in range(plays.shape[0]):
+            r = float(self._radii[i])
+            y = min(max(float(plays[i]), lp - r), lp + r)
+            plays[i] = y
+            e_h = e_h + float(self._weights[i]) * (y - lp)
+        ac = self._creep_a
+        creep = ((1.0 - ac) * self._creep_k) * z + ac * self._creep
+        aw = self._walk_a
+        walk = self._walk_b * float(self._walk_rng.standard_normal(1)[0]) + aw * self._walk
+        t_s = np.array([(stamp - self._t0_ns) * 1e-9])
+        out = w.copy()
+        out[2] = z + e_h + creep
+        out = out * self.gain
+        out[2] += float(self._drift_at(t_s)[0]) + walk
+        out += self._noise_rng.standard_normal((1, 6))[0] * self._noise_sigma
+        out -= self._bias
+        if p.quantisation_n > 0:
+            out = np.round(out / self._quant) * self._quant
+        out[2] += p.offset_n
+        fs = p.full_scale_n
+        np.clip(out[:3], -fs, fs, out=out[:3])
+        self._lp = lp
+        self._creep = creep
+        self._walk = walk
+        self._last_ns = stamp
+        return out
 
     def measure_series(self, true_wrench, stamps_ns):
         """Vectorised :meth:`measure`: ``true_wrench [shape=(n, 6)]`` [N, Nm] and ``stamps_ns
