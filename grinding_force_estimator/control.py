@@ -1,0 +1,172 @@
+"""Impedance control with a disturbance observer (DOB) for the grinding carrier, 1 ms.
+
+Pure numpy, no rclpy: the simulator's scenarios, the ROS ``impedance_controller`` node and the
+closed-loop demo all use :class:`ImpedanceController`.
+
+Control law per axis i of the x, y, z slides (z up, SI units, ``T = period_s``)::
+
+    v_f   = filtered derivative of p (first order, derivative_cutoff_hz)      [m/s]
+    f_imp = Kp (p_cmd - p) - Kd v_f + Kf (F - F_cmd)                           [N]
+    u     = f_imp - d_hat      (clamped to +-force_limit_n)                    [N]
+
+``F`` is the measured pressing force (positive = the tool presses on the part), ``F_cmd`` the
+force command; Kf is non-zero on z only. The DOB estimates every force the nominal plant
+``M_n dv/dt = u + d`` does not explain (contact force, gravity, friction, unbalance at low
+frequency) with a first-order low-pass of bandwidth ``dob_cutoff_hz``, in the usual
+pseudo-derivative form ``d_hat = M_n g v - LPF_g(u + M_n g v)``, and cancels it. Inside the DOB
+bandwidth the carrier therefore behaves like the target impedance ``M_d a = f_imp`` with
+``M_d = M_n = inertia``. Statically ``Kp (p_cmd - p) + Kf (F - F_cmd) = 0``: on z with
+Kp/Kf = 150/0.1 = 1500 N/m one millimetre of position command is 1.5 N of force,
+``F = F_cmd + 1.5 N/mm * (contact_z - p_cmd_z)``: a command 1 mm *below* the contact point
+gives F_cmd + 1.5 N.
+
+The paper's gains are 6-axis (x, y, z, rx, ry, rz); the carrier here has no rotation, so only
+x, y, z are used. The unused rotational gains of the paper are Kp (1500, 1500, 1500) Nm/rad,
+Kd (80, 80, 80) Nms/rad, Kf 0, inertia (0.18, 0.16, 0.04) kg m^2.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from grinding_force_estimator.errors import ConfigError, InputError
+
+
+def _triple(name, value, minimum=0.0, strict=False):
+    try:
+        t = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be 3 numbers (x, y, z), got {value!r}') from None
+    if len(t) != 3:
+        raise ConfigError(f'{name} must have 3 values (x, y, z), got {len(t)}: {value!r}')
+    for v in t:
+        bad = (not math.isfinite(v)) or (v <= minimum if strict else v < minimum)
+        if bad:
+            rel = '>' if strict else '>='
+            raise ConfigError(f'{name} values must be finite and {rel} {minimum}, '
+                              f'got {value!r}')
+    return t
+
+
+@dataclass(frozen=True)
+class ImpedanceGains:
+    """Impedance/DOB gains for the x, y, z slides (the paper's values).
+
+    kp: stiffness Kp [N/m] (x, y, z); kd: damping Kd [N s/m]; kf: force-feedback gain Kf
+    [N/N, dimensionless], z only in the paper; inertia: target and nominal mass M_d = M_n [kg];
+    derivative_cutoff_hz: cutoff of the first-order filtered position derivative [Hz];
+    dob_cutoff_hz: disturbance-observer bandwidth [Hz] (30 Hz: above the contact loop's
+    ~18 Hz so contact and friction are rejected, well below the 80-320 Hz unbalance vibration,
+    which must stay in the F/T signal); period_s: control period [s];
+    force_limit_n: clamp on |actuator force| per axis [N] (200 N: above the hysteresis test's
+    ~100 N hand pushes plus the tool weight, far above grinding forces of a few N).
+    """
+
+    kp: tuple = (700.0, 700.0, 150.0)
+    kd: tuple = (70.0, 70.0, 120.0)
+    kf: tuple = (0.0, 0.0, 0.1)
+    inertia: tuple = (1.58, 1.40, 0.80)
+    derivative_cutoff_hz: float = 10.0
+    dob_cutoff_hz: float = 30.0
+    period_s: float = 0.001
+    force_limit_n: float = 200.0
+
+    def __post_init__(self):
+        for name in ('kp', 'kd', 'kf'):
+            object.__setattr__(self, name, _triple(name, getattr(self, name)))
+        object.__setattr__(self, 'inertia', _triple('inertia', self.inertia, strict=True))
+        for name in ('period_s', 'derivative_cutoff_hz', 'dob_cutoff_hz', 'force_limit_n'):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f'{name} must be a finite number > 0, got {v!r}')
+        nyquist = 0.5 / self.period_s
+        for name in ('derivative_cutoff_hz', 'dob_cutoff_hz'):
+            if getattr(self, name) >= nyquist:
+                raise ConfigError(f'{name}={getattr(self, name)!r} must be below the Nyquist '
+                                  f'frequency {nyquist:g} Hz of period_s={self.period_s!r}')
+        if self.kf[2] == 0.0:
+            raise ConfigError(f'kf={self.kf!r}: the z force gain kf[2] must be > 0 '
+                              '(the force law divides Kp by Kf)')
+
+    @property
+    def newton_per_metre_z(self):
+        """Static force law slope Kp_z / Kf_z [N/m] (1500 N/m = 1.5 N/mm by default)."""
+        return self.kp[2] / self.kf[2]
+
+
+class ImpedanceController:
+    """Discrete impedance controller + DOB for the x, y, z slides, one call per period."""
+
+    def __init__(self, gains: ImpedanceGains = ImpedanceGains()):
+        if not isinstance(gains, ImpedanceGains):
+            raise ConfigError(f'gains must be an ImpedanceGains, got {type(gains).__name__}')
+        self.gains = gains
+        t = gains.period_s
+        self._kp = np.array(gains.kp)
+        self._kd = np.array(gains.kd)
+        self._kf = np.array(gains.kf)
+        self._m = np.array(gains.inertia)
+        self._a_der = math.exp(-2.0 * math.pi * gains.derivative_cutoff_hz * t)
+        self._g = 2.0 * math.pi * gains.dob_cutoff_hz
+        self._a_dob = 1.0 - math.exp(-self._g * t)
+        self.reset(np.zeros(3))
+
+    def reset(self, position) -> None:
+        """Forget the history and start at ``position`` [m] (3,) at rest."""
+        p = self._vec('position', position)
+        self._p_prev = p.copy()
+        self._v_f = np.zeros(3)
+        self._u_prev = np.zeros(3)
+        self._lpf = np.zeros(3)         # LPF(u + M g v), seeded at rest with zero force
+        self._dob_seeded = False
+        self.d_hat = np.zeros(3)        # last disturbance estimate [N] (3,)
+        self.velocity = np.zeros(3)     # last filtered velocity [m/s] (3,)
+
+    @staticmethod
+    def _vec(name, value):
+        a = np.asarray(value, dtype=float)
+        if a.shape != (3,):
+            raise InputError(f'{name} must have shape (3,), got {a.shape}')
+        if not np.all(np.isfinite(a)):
+            raise InputError(f'{name} must be finite, got {a.tolist()!r}')
+        return a
+
+    def update(self, position, force_z, position_command, force_command_z) -> np.ndarray:
+        """One control period.
+
+        position: carrier position [m] (3,); force_z: measured pressing force [N] (positive =
+        pressing); position_command [m] (3,); force_command_z [N]. Returns the actuator force
+        [N] (3,) for the x, y, z slides, finite and clamped to +-force_limit_n.
+        """
+        p = self._vec('position', position)
+        pc = self._vec('position_command', position_command)
+        f = float(force_z)
+        fc = float(force_command_z)
+        if not math.isfinite(f):
+            raise InputError(f'force_z must be finite, got {force_z!r}')
+        if not math.isfinite(fc):
+            raise InputError(f'force_command_z must be finite, got {force_command_z!r}')
+        t = self.gains.period_s
+        v_raw = (p - self._p_prev) / t
+        self._p_prev = p
+        self._v_f = self._a_der * self._v_f + (1.0 - self._a_der) * v_raw
+        # disturbance observer: d_hat = M g v - LPF(u_prev + M g v)
+        mgv = self._m * self._g * v_raw
+        x = self._u_prev + mgv
+        if not self._dob_seeded:
+            self._lpf = x.copy()
+            self._dob_seeded = True
+        else:
+            self._lpf += self._a_dob * (x - self._lpf)
+        self.d_hat = mgv - self._lpf
+        f_err = np.array([0.0, 0.0, f - fc])
+        f_imp = self._kp * (pc - p) - self._kd * self._v_f + self._kf * f_err
+        u = f_imp - self.d_hat
+        lim = self.gains.force_limit_n
+        u = np.clip(u, -lim, lim)
+        if not np.all(np.isfinite(u)):    # cannot happen with finite inputs; never emit NaN
+            u = np.zeros(3)
+        self._u_prev = u
+        self.velocity = self._v_f.copy()
+        return u.copy()
