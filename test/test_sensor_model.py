@@ -257,9 +257,7 @@ def test_bad_inputs_raise():
         s.measure(np.zeros(6), 1.5)
     s.measure(np.zeros(6), 10)
     with pytest.raises(InputError, match=r'stamps_ns\[0\]=10 not after the previous stamp 10'):
-        with pytest.raises(InputError, match=r'stamp_ns=1\.5: expected integer nanoseconds'):
-        s.measure(np.zeros(6), 1.5)
-    s.measure(np.zeros(6), 10)
+        s.measure(np.zeros(6), 10)
     with pytest.raises(ConfigError, match=r'seed=-1'):
         FTSensorModel(SensorParams(), seed=-1)
     with pytest.raises(ConfigError, match='trials=0'):
