@@ -1,13 +1,41 @@
-"""``gfe evaluate``: not implemented yet (placeholder until its issue lands)."""
+"""``gfe evaluate``: score a model file on the test trials of a dataset."""
 
-HELP = 'evaluate (not implemented yet)'
-DESCRIPTION = 'Not implemented yet.'
+HELP = 'RMSE / MAE / max error of a model on the test trials of a dataset'
+DESCRIPTION = """\
+Evaluate a model file against the reference force.z over the contact phase of the TEST trials
+of a dataset directory: RMSE, MAE and maximum absolute error [N], per trial and overall
+(all samples pooled). Samples: every STRIDE-th window end (default 1: every sample) in the
+contact phase, the same for every model. Prints a summary; --json writes everything.
+"""
 
 
 def add_arguments(parser):
-    pass
+    from grinding_force_estimator import evaluation as E
+    parser.add_argument('--model', required=True, metavar='FILE', help='model file')
+    parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
+    parser.add_argument('--json', metavar='PATH', help='write the metrics as JSON')
+    parser.add_argument('--stride', type=int, default=E.DEFAULT_EVAL_STRIDE,
+                        help='evaluation stride [samples] (default %(default)s)')
+    parser.add_argument('--split', choices=('test', 'train'), default='test')
 
 
 def run(args):
-    from grinding_force_estimator.errors import GfeError
-    raise GfeError('gfe evaluate is not implemented yet')
+    from pathlib import Path
+    from grinding_force_estimator import evaluation as E, training as T
+    from grinding_force_estimator.models import load_model
+    est = load_model(args.model)
+    trials = T.load_trials(args.data, split=args.split)
+    result = E.evaluate_trials({'model': est}, trials, stride=args.stride)['model']
+    for name, m in result['trials'].items():
+        print(f'{name:40s} RMSE {m["rmse"]:.4f} N  MAE {m["mae"]:.4f} N  '
+              f'max {m["max_error"]:.4f} N  ({m["n"]} samples)')
+    o = result['overall']
+    print(f'{"overall":40s} RMSE {o["rmse"]:.4f} N  MAE {o["mae"]:.4f} N  '
+          f'max {o["max_error"]:.4f} N  ({o["n"]} samples)')
+    if args.json:
+        E.write_json(args.json, {
+            'model': str(Path(args.model).resolve()), 'kind': est.kind,
+            'data_dir': str(Path(args.data).resolve()),
+            'manifest_sha256': T.manifest_hash(args.data), 'split': args.split,
+            'stride': args.stride, **result})
+    return 0

@@ -1,0 +1,562 @@
+"""Training: contact-phase windows from dataset bags, cached features, the training loop.
+
+Data (one trial = one rosbag2 directory of a dataset, see ``docs/DEVELOPING.md``):
+
+* input: the wrist ``/ft_sensor/wrench`` ``force.z`` [N], one sample per millisecond;
+* label: the reference ``/worktable/wrench`` ``force.z`` [N] at the **last sample of the
+  window** (linearly interpolated onto the wrist stamps), the online-honest alignment: an
+  estimate made at sample ``i`` from samples ``i - 511 .. i`` is scored against the true force
+  at ``i``, so the estimator's lag is part of its error;
+* windows: the ``window`` (512) samples ending at sample ``i`` for every ``i`` on the grid
+  ``window - 1 + stride * j`` whose stamp lies in the trial's contact phase
+  (``contact_phase_ns: [start, end]`` of the manifest); see :func:`contact_end_indices`.
+
+Training (:func:`train_arrays`): inputs normalised per feature channel (last axis; one scalar
+for raw force) and labels normalised, both from the training windows only; Adam (lr 1e-3), MSE
+loss, mini-batches drawn in a seeded order, the paper's 1000 epochs by default; the final
+weights are kept (no checkpoint selection). A validation split of whole training trials (one
+trial per z command when there are at least five per command) is held out for the reported
+validation metrics only. The same seed gives the same model: the network is initialised from
+``seed``, the data order comes from a generator seeded with ``seed``, and torch runs with a
+fixed thread count (1 by default).
+
+Features are computed once per (dataset, feature config, stride, split) and cached as ``.npz``
+in ``DIR/.gfe_cache/`` (keyed by the manifest hash and the feature config), so repeated
+trainings (the ablations, the reproduction) pay for them once.
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from grinding_force_estimator.errors import ConfigError, GfeError, InputError
+from grinding_force_estimator.features import features_of_signal
+from grinding_force_estimator.models import (KINDS, Estimator, Normalisation, build_estimator,
+                                             count_parameters, feature_config_for)
+
+#: Training stride [samples]: one window every 32 ms (one STFT hop) of contact phase. With
+#: the full Data1 this keeps 1000 epochs well inside 15 minutes on one CPU core.
+DEFAULT_TRAIN_STRIDE = 32
+DEFAULT_EPOCHS = 1000
+DEFAULT_BATCH_SIZE = 512
+DEFAULT_LR = 1e-3
+DEFAULT_THREADS = 1
+#: Centred-framing padding of the spectral models (see :func:`model_feature_config`).
+DEFAULT_PAD_MODE = 'reflect'
+CACHE_DIRNAME = '.gfe_cache'
+#: Bump when the window/label extraction changes, so that stale caches are not reused.
+EXTRACTION_VERSION = 1
+
+TOPIC_WRIST = '/ft_sensor/wrench'
+TOPIC_REFERENCE = '/worktable/wrench'
+
+
+def _progress(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ----- trials and datasets ------------------------------------------------------------------
+@dataclasses.dataclass
+class Trial:
+    """One trial, wrist and reference force on the wrist's sample grid.
+
+    ``wrist`` [N] ``[shape=(n,)]`` wrist force.z; ``reference`` [N] ``[shape=(n,)]`` reference
+    force.z interpolated onto the wrist stamps; ``stamps_ns`` ``[shape=(n,)]`` int64;
+    ``contact_ns`` (start, end) of the contact phase [ns]; ``metadata`` the manifest entry's
+    metadata (z_command_mm, seed, ...).
+    """
+
+    name: str
+    split: str
+    wrist: np.ndarray
+    reference: np.ndarray
+    stamps_ns: np.ndarray
+    contact_ns: tuple
+    metadata: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def z_command_mm(self):
+        """The trial's z position command relative to the contact point [mm] (or None)."""
+        return self.metadata.get('z_command_mm')
+
+
+def contact_end_indices(trial, window=512, stride=1):
+    """Window end indices of ``trial``'s contact phase ``[shape=(m,)]`` int64.
+
+    Indices ``i = window - 1 + stride * j`` with ``contact_ns[0] <= stamps_ns[i] <=
+    contact_ns[1]``. The grid does not depend on the model, so every model is scored on the
+    same samples.
+    """
+    if stride < 1:
+        raise InputError(f'stride must be >= 1, got {stride}')
+    n = trial.stamps_ns.shape[0]
+    idx = np.arange(window - 1, n, stride, dtype=np.int64)
+    if idx.size == 0:
+        return idx
+    t = trial.stamps_ns[idx]
+    start, end = trial.contact_ns
+    return idx[(t >= start) & (t <= end)]
+
+
+def features_at(signal, end_indices, config, dtype=np.float32):
+    """Features of the windows of ``signal`` ending at ``end_indices`` (an evenly spaced grid).
+
+    ``end_indices`` must be increasing with a constant step (as from
+    :func:`contact_end_indices`). Returns ``[shape=(m,) + config.shape]``.
+    """
+    end_indices = np.asarray(end_indices, dtype=np.int64)
+    if end_indices.size == 0:
+        return np.empty((0,) + config.shape, dtype=dtype)
+    step = int(end_indices[1] - end_indices[0]) if end_indices.size > 1 else 1
+    if end_indices.size > 1 and not np.all(np.diff(end_indices) == step):
+        raise InputError('window end indices must be evenly spaced')
+    first, last = int(end_indices[0]), int(end_indices[-1])
+    if first < config.window - 1:
+        raise InputError(f'window end index {first} is before the first full window '
+                         f'({config.window - 1})')
+    segment = signal[first - config.window + 1:last + 1]
+    out = features_of_signal(segment, config, stride=step, dtype=dtype, workers=1)
+    if out.shape[0] != end_indices.size:  # defensive: the grid and the view must agree
+        raise InputError(f'expected {end_indices.size} windows, got {out.shape[0]}')
+    return out
+
+
+def manifest_path(data_dir):
+    """``DIR/manifest.json``; raises :class:`InputError` naming a bad dataset directory."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise InputError(f'data dir {str(data_dir)!r} does not exist or is not a directory')
+    path = data_dir / 'manifest.json'
+    if not path.is_file():
+        raise InputError(f'data dir {str(data_dir)!r} has no manifest.json (not a dataset)')
+    return path
+
+
+def manifest_hash(data_dir):
+    """SHA-256 (hex) of ``DIR/manifest.json``: identifies a dataset's content."""
+    return hashlib.sha256(manifest_path(data_dir).read_bytes()).hexdigest()
+
+
+def read_manifest(data_dir):
+    """The parsed manifest: ``{'settings': ..., 'trials': [entry, ...]}``.
+
+    Raises :class:`InputError` for a missing or unparsable manifest or one without trials.
+    """
+    path = manifest_path(data_dir)
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f'manifest {str(path)!r} is not valid JSON: {exc}') from None
+    trials = manifest.get('trials') if isinstance(manifest, dict) else None
+    if not isinstance(trials, list) or not trials:
+        raise InputError(f'manifest {str(path)!r} lists no trials (empty manifest)')
+    return manifest
+
+
+def _entry_fields(entry, path):
+    if not isinstance(entry, dict):
+        raise InputError(f'manifest {str(path)!r}: trial entry {entry!r} is not an object')
+    meta = dict(entry.get('metadata') or {})
+    for key, value in entry.items():
+        if key != 'metadata':
+            meta.setdefault(key, value)
+    rel = entry.get('path')
+    split = entry.get('split')
+    contact = meta.get('contact_phase_ns')
+    if not isinstance(rel, str) or split not in ('train', 'test'):
+        raise InputError(f'manifest {str(path)!r}: trial entry needs "path" and "split" '
+                         f'train/test, got path={rel!r} split={split!r}')
+    if not (isinstance(contact, (list, tuple)) and len(contact) == 2):
+        raise InputError(f'manifest {str(path)!r}: trial {rel!r} has no contact_phase_ns '
+                         f'[start, end] (got {contact!r})')
+    name = entry.get('name') or meta.get('name') or Path(rel).name
+    return name, rel, split, (int(contact[0]), int(contact[1])), meta
+
+
+def load_trial(bag_dir, name, split, contact_ns, metadata):
+    """Read one trial bag into a :class:`Trial` (reference interpolated onto wrist stamps)."""
+    from grinding_force_estimator import bags
+    data = bags.read_bag(bag_dir, topics=(TOPIC_WRIST, TOPIC_REFERENCE),
+                         require=(TOPIC_WRIST, TOPIC_REFERENCE))
+    wrist = data.series[TOPIC_WRIST]
+    ref = data.series[TOPIC_REFERENCE]
+    stamps = np.asarray(wrist.stamps_ns, dtype=np.int64)
+    if stamps.size == 0 or np.asarray(ref.stamps_ns).size == 0:
+        raise InputError(f'trial bag {str(bag_dir)!r} has no wrench samples')
+    wz = np.asarray(wrist.values, dtype=np.float64)[:, 2]
+    rs = np.asarray(ref.stamps_ns, dtype=np.int64)
+    rz = np.asarray(ref.values, dtype=np.float64)[:, 2]
+    t0 = stamps[0]
+    rz_on_wrist = np.interp((stamps - t0).astype(np.float64), (rs - t0).astype(np.float64), rz)
+    return Trial(name=name, split=split, wrist=wz, reference=rz_on_wrist, stamps_ns=stamps,
+                 contact_ns=contact_ns, metadata=metadata)
+
+
+def load_trials(data_dir, split=None, limit=None):
+    """The trials of dataset ``data_dir`` (of ``split`` 'train'/'test' if given), in manifest
+    order; ``limit`` keeps at most that many. Raises :class:`InputError` for a bad data dir,
+    an empty manifest or no trial of ``split``."""
+    data_dir = Path(data_dir)
+    manifest = read_manifest(data_dir)
+    path = data_dir / 'manifest.json'
+    trials = []
+    for entry in manifest['trials']:
+        name, rel, sp, contact, meta = _entry_fields(entry, path)
+        if split is not None and sp != split:
+            continue
+        trials.append(load_trial(data_dir / rel, name, sp, contact, meta))
+        if limit is not None and len(trials) >= limit:
+            break
+    if not trials:
+        raise InputError(f'data dir {str(data_dir)!r} has no {split or "any"} trials')
+    return trials
+
+
+def split_validation(trials, per_group=1, min_group=5):
+    """Split training trials into (train, val): the last ``per_group`` trials (in order) of
+    every z-command group with at least ``min_group`` trials go to validation."""
+    groups = {}
+    for i, trial in enumerate(trials):
+        groups.setdefault(trial.z_command_mm, []).append(i)
+    val = set()
+    for members in groups.values():
+        if len(members) >= min_group:
+            val.update(members[-per_group:])
+    return ([t for i, t in enumerate(trials) if i not in val],
+            [t for i, t in enumerate(trials) if i in val])
+
+
+# ----- window sets ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class WindowSet:
+    """Features, labels and provenance of contact-phase windows.
+
+    ``x`` ``[shape=(m,) + feature shape]`` float32; ``y`` [N] ``[shape=(m,)]`` float32 labels;
+    ``trial`` ``[shape=(m,)]`` int index into ``names``; ``end`` window end sample indices.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    trial: np.ndarray
+    end: np.ndarray
+    names: list
+
+    def __len__(self):
+        return int(self.y.shape[0])
+
+
+def window_set(trials, config, stride):
+    """:class:`WindowSet` of every contact-phase window of ``trials`` at ``stride``."""
+    xs, ys, ts, es = [], [], [], []
+    for i, trial in enumerate(trials):
+        end = contact_end_indices(trial, config.window, stride)
+        if end.size == 0:
+            continue
+        xs.append(features_at(trial.wrist, end, config))
+        ys.append(trial.reference[end].astype(np.float32))
+        ts.append(np.full(end.size, i, dtype=np.int32))
+        es.append(end)
+    if not xs:
+        return WindowSet(np.empty((0,) + config.shape, np.float32), np.empty(0, np.float32),
+                         np.empty(0, np.int32), np.empty(0, np.int64), [t.name for t in trials])
+    return WindowSet(np.concatenate(xs), np.concatenate(ys), np.concatenate(ts),
+                     np.concatenate(es), [t.name for t in trials])
+
+
+def _cache_key(mhash, config, stride, names):
+    blob = json.dumps({'manifest': mhash, 'config': config.to_dict(), 'stride': stride,
+                       'trials': names, 'version': EXTRACTION_VERSION}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def cached_window_set(data_dir, trials, config, stride, cache=True):
+    """:func:`window_set`, cached as ``DIR/.gfe_cache/windows-<key>.npz`` (key: manifest hash,
+    feature config, stride, trial names). An unwritable dataset dir just skips the cache."""
+    if not cache or data_dir is None:
+        return window_set(trials, config, stride)
+    names = [t.name for t in trials]
+    key = _cache_key(manifest_hash(data_dir), config, stride, names)
+    path = Path(data_dir) / CACHE_DIRNAME / f'windows-{key}.npz'
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                return WindowSet(z['x'], z['y'], z['trial'], z['end'], names)
+        except (OSError, ValueError, KeyError):
+            pass  # corrupt cache: recompute
+    ws = window_set(trials, config, stride)
+    try:
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}.npz')
+        np.savez(tmp, x=ws.x, y=ws.y, trial=ws.trial, end=ws.end)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return ws
+
+
+# ----- the training loop ---------------------------------------------------------------------
+def fit_normalisation(x, y, raw):
+    """:class:`Normalisation` from training windows ``x`` and labels ``y`` [N] only.
+
+    Raw force: one scalar mean/std; features: mean/std per last-axis channel.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if raw:
+        mean, std = [float(x.mean())], [float(x.std())]
+    else:
+        axes = tuple(range(x.ndim - 1))
+        mean, std = x.mean(axis=axes).tolist(), x.std(axis=axes).tolist()
+    std = [s if s > 1e-12 else 1.0 for s in std]
+    ls = float(np.std(y))
+    return Normalisation(mean, std, float(np.mean(y)), ls if ls > 1e-12 else 1.0)
+
+
+def _rmse(pred, y):
+    return float(np.sqrt(np.mean((np.asarray(pred, np.float64) - np.asarray(y, np.float64)) ** 2)))
+
+
+def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOCHS, seed=0,
+                 batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, threads=DEFAULT_THREADS,
+                 progress=_progress, name=None, report_every=None):
+    """Train a model of ``kind`` on features ``x`` ``[shape=(m,) + config.shape]`` and labels
+    ``y`` [N] ``[shape=(m,)]``; returns ``(estimator, info)``.
+
+    ``estimator`` is a fresh :class:`Estimator` holding the trained weights (numpy inference
+    ready); ``info`` has train/val RMSE [N], the loss curve, the parameter count and the wall
+    time [s]. ``lpf`` needs no training and is returned as is.
+    """
+    t_start = time.perf_counter()
+    if kind not in KINDS:
+        raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
+    meta = {'name': name or kind}
+    if kind == 'lpf':
+        est = build_estimator('lpf', config, meta=meta)
+        info = {'wall_time_s': time.perf_counter() - t_start, 'parameters': 0}
+        if len(y):
+            info['train_rmse'] = None
+        return est, info
+    for label, value, low in (('epochs', epochs, 1), ('batch_size', batch_size, 1),
+                              ('threads', threads, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(f'{label}={value!r}: must be an integer >= {low}')
+    if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        raise ConfigError(f'lr={lr!r}: must be a finite number > 0')
+    x = np.asarray(x, dtype=np.float32)
+    y = np.asarray(y, dtype=np.float32)
+    if x.shape[0] == 0:
+        raise InputError(f'no training windows for model {kind!r} (no contact-phase windows)')
+    if x.shape[1:] != tuple(config.shape) or y.shape != (x.shape[0],):
+        raise InputError(f'training arrays have shapes {x.shape}, {y.shape}; expected '
+                         f'(m,) + {config.shape} and (m,)')
+    import torch
+    torch.set_num_threads(threads)
+    norm = fit_normalisation(x, y, raw=config.representation == 'raw')
+    est0 = build_estimator(kind, config, normalisation=norm, meta=meta, seed=seed)
+    net = est0.network
+    mean = torch.tensor(np.asarray(norm.input_mean, np.float32))
+    scale = torch.tensor(1.0 / np.asarray(norm.input_std, np.float32))
+    xt = (torch.from_numpy(x) - mean) * scale
+    yt = (torch.from_numpy(y) - norm.label_mean) / norm.label_std
+    has_val = x_val is not None and len(y_val) > 0
+    if has_val:
+        xv = (torch.from_numpy(np.asarray(x_val, np.float32)) - mean) * scale
+        yv = np.asarray(y_val, np.float64)
+
+    def predict(xs):
+        net.eval()
+        with torch.no_grad():
+            out = torch.cat([net(xs[i:i + 8192])[:, 0] for i in range(0, xs.shape[0], 8192)])
+        net.train()
+        return out.double().numpy() * norm.label_std + norm.label_mean
+
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    m = xt.shape[0]
+    report_every = report_every or max(1, epochs // 20)
+    curve = []
+    net.train()
+    label = name or kind
+    for epoch in range(1, epochs + 1):
+        perm = torch.randperm(m, generator=gen)
+        total = 0.0
+        for i in range(0, m, batch_size):
+            idx = perm[i:i + batch_size]
+            opt.zero_grad(set_to_none=True)
+            loss = torch.nn.functional.mse_loss(net(xt[idx])[:, 0], yt[idx])
+            loss.backward()
+            opt.step()
+            total += loss.item() * idx.numel()
+        if epoch % report_every == 0 or epoch == epochs:
+            train_rmse_n = math.sqrt(total / m) * norm.label_std
+            point = {'epoch': epoch, 'train_rmse_batch': train_rmse_n}
+            if has_val:
+                point['val_rmse'] = _rmse(predict(xv), yv)
+            curve.append(point)
+            elapsed = time.perf_counter() - t_start
+            eta = elapsed / epoch * (epochs - epoch)
+            val_txt = f' val RMSE {point["val_rmse"]:.3f} N' if has_val else ''
+            progress(f'[train {label}] epoch {epoch}/{epochs} train RMSE {train_rmse_n:.3f} N'
+                     f'{val_txt} ({elapsed:.0f} s, ETA {eta:.0f} s)')
+    net.eval()
+    est = Estimator(kind, config, net, norm, meta=dict(est0.meta))
+    info = {'train_rmse': _rmse(est.predict_features(x), y),
+            'val_rmse': _rmse(est.predict_features(x_val), y_val) if has_val else None,
+            'curve': curve, 'parameters': count_parameters(net),
+            'wall_time_s': time.perf_counter() - t_start}
+    return est, info
+
+
+def model_feature_config(kind, drop_low=None, pad_mode=DEFAULT_PAD_MODE):
+    """Feature config of ``kind``: the paper's settings, ``drop_low`` lowest mel bands removed
+    if given, and centred-framing padding ``pad_mode`` for the spectral kinds.
+
+    ``pad_mode`` defaults to ``'reflect'`` (not the package default ``'constant'``): zero
+    padding puts a step of the window's mean force at both edges of the outer frames, and
+    that step's leakage makes 8 of the 17 frames depend on the absolute force level in every
+    kept band (up to about 3 in log units between 1 N and 3 N of offset), which would undo the
+    offset invariance the low-band cut is meant to give. Reflection padding of a constant is
+    constant, so a constant offset changes only the lowest band.
+    """
+    if kind not in KINDS:
+        raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
+    overrides = {}
+    if feature_config_for(kind).representation != 'raw':
+        overrides['pad_mode'] = pad_mode
+    if drop_low is not None:
+        if isinstance(drop_low, bool) or not isinstance(drop_low, int) or drop_low < 0:
+            raise ConfigError(f'drop_low={drop_low!r}: must be an integer >= 0')
+        if feature_config_for(kind).representation not in ('ms', 'stft'):
+            raise ConfigError(f'drop_low applies to mel/STFT models, not {kind!r}')
+        overrides['drop_low'] = drop_low
+    return feature_config_for(kind, **overrides)
+
+
+def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=0,
+                     batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, stride=DEFAULT_TRAIN_STRIDE,
+                     threads=DEFAULT_THREADS, validation=True, cache=True, trials=None,
+                     progress=_progress, name=None, pad_mode=DEFAULT_PAD_MODE):
+    """Train ``kind`` on the training trials of dataset ``data_dir``; returns
+    ``(estimator, training_metadata)``, the metadata being what the model file records.
+
+    ``trials``: preloaded training trials (else read from the bags). Raises
+    :class:`InputError` when the data dir is bad or there are no contact-phase windows.
+    """
+    t_start = time.perf_counter()
+    config = model_feature_config(kind, drop_low, pad_mode)
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ConfigError(f'stride={stride!r}: must be an integer >= 1')
+    mhash = manifest_hash(data_dir)
+    if trials is None:
+        trials = load_trials(data_dir, split='train')
+    train_trials, val_trials = split_validation(trials) if validation else (trials, [])
+    if kind == 'lpf':  # nothing to fit: only check that there is something to filter
+        n = sum(contact_end_indices(t, config.window, stride).size for t in train_trials)
+        ws = WindowSet(np.empty((n, 0), np.float32), np.zeros(n, np.float32),
+                       np.zeros(n, np.int32), np.zeros(n, np.int64), [])
+    else:
+        ws = cached_window_set(data_dir, train_trials, config, stride, cache)
+    if len(ws) == 0:
+        raise InputError(f'data dir {str(data_dir)!r}: no contact-phase windows in the '
+                         f'{len(train_trials)} training trials (window {config.window}, '
+                         f'stride {stride})')
+    wv = cached_window_set(data_dir, val_trials, config, stride, cache) \
+        if val_trials and kind != 'lpf' else None
+    progress(f'[train {name or kind}] {len(ws)} training windows from {len(train_trials)} '
+             f'trials, {len(wv) if wv else 0} validation windows from {len(val_trials)} trials '
+             f'(stride {stride}), features {config.shape}')
+    est, info = train_arrays(kind, config, ws.x, ws.y, wv.x if wv else None,
+                             wv.y if wv else None, epochs=epochs, seed=seed,
+                             batch_size=batch_size, lr=lr, threads=threads, progress=progress,
+                             name=name)
+    import torch
+    training = {
+        'data_dir': str(Path(data_dir).resolve()), 'manifest_sha256': mhash,
+        'kind': kind, 'drop_low': config.drop_low, 'pad_mode': config.pad_mode, 'epochs': epochs if kind != 'lpf' else 0,
+        'seed': seed, 'batch_size': batch_size, 'lr': lr, 'optimizer': 'Adam', 'loss': 'MSE',
+        'stride': stride, 'threads': threads, 'torch_version': torch.__version__,
+        'label': 'reference force.z at the window\'s last sample',
+        'train_trials': [t.name for t in train_trials],
+        'val_trials': [t.name for t in val_trials],
+        'train_windows': len(ws), 'val_windows': len(wv) if wv else 0,
+        'train_rmse': info.get('train_rmse'), 'val_rmse': info.get('val_rmse'),
+        'parameters': info.get('parameters', 0), 'curve': info.get('curve', []),
+        'train_wall_time_s': info['wall_time_s'],
+        'wall_time_s': time.perf_counter() - t_start,
+    }
+    est.meta['training'] = training
+    return est, training
+
+
+def save_trained(est, training, out):
+    """Write the model file (atomic); returns its path."""
+    try:
+        return est.save(out, training=training)
+    except OSError as exc:
+        raise GfeError(f'cannot write model file {str(out)!r}: {exc}') from None
+
+
+def synthetic_trial(name='synthetic', seconds=6.0, force_n=2.0, offset_n=0.0, seed=0,
+                    split='train', sample_rate_hz=1000.0):
+    """A synthetic trial for tests and sanity checks (no simulator needed).
+
+    The reference force [N] steps from 0 to about ``force_n`` at 1 s with slow wander; the wrist
+    signal is the force plus ``offset_n`` and a slow drift, plus a 0.3 N vibration whose
+    frequency falls 40 Hz/N from 315 Hz with the force (lagged by a 0.18 s time constant), plus
+    0.05 N noise. Contact phase: 1.0 s to the end.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(seconds * sample_rate_hz)
+    t = np.arange(n) / sample_rate_hz
+    wander = np.cumsum(rng.normal(0.0, 0.02, n))
+    wander -= np.linspace(0.0, wander[-1], n)
+    force = np.where(t >= 1.0, force_n + 0.6 * np.sin(2 * np.pi * 0.4 * t + seed) + wander, 0.0)
+    force = np.clip(force, 0.0, None)
+    a = math.exp(-1.0 / (0.18 * sample_rate_hz))
+    from scipy.signal import lfilter
+    lagged = lfilter([1 - a], [1, -a], force)
+    freq = 315.0 - 40.0 * lagged
+    phase = 2 * np.pi * np.cumsum(freq) / sample_rate_hz
+    drift = 0.3 * (1 - np.exp(-t / 3.0)) * rng.choice([-1.0, 1.0])
+    wrist = force + offset_n + drift + 0.3 * np.sin(phase) + rng.normal(0.0, 0.05, n)
+    stamps = (np.arange(n) * (1e9 / sample_rate_hz)).astype(np.int64)
+    return Trial(name=name, split=split, wrist=wrist, reference=force, stamps_ns=stamps,
+                 contact_ns=(int(1e9), int(stamps[-1])),
+                 metadata={'z_command_mm': float(force_n), 'seed': seed})
+
+
+def write_synthetic_dataset(out_dir, n_train=4, n_test=2, seconds=4.0, offset_n=0.0, seed=0):
+    """Write a small dataset of :func:`synthetic_trial` bags (``DIR/manifest.json`` and
+    ``DIR/{train,test}/<trial>/``), in the simulator's layout; for tests. Returns the Path."""
+    from grinding_force_estimator import bags
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for split, count, base in (('train', n_train, 0), ('test', n_test, 1000)):
+        for i in range(count):
+            name = f'{split}_{i:03d}'
+            trial = synthetic_trial(name, seconds=seconds, force_n=1.0 + i % 4,
+                                    offset_n=offset_n if split == 'test' else 0.0,
+                                    seed=seed + base + i, split=split)
+            zeros = np.zeros((trial.wrist.size, 6))
+            w, r = zeros.copy(), zeros.copy()
+            w[:, 2], r[:, 2] = trial.wrist, trial.reference
+            meta = {'z_command_mm': float(i % 4), 'seed': seed + base + i,
+                    'contact_phase_ns': list(trial.contact_ns)}
+            (out_dir / split).mkdir(exist_ok=True)
+            bags.write_bag(out_dir / split / name, {
+                TOPIC_WRIST: bags.WrenchSeries(trial.stamps_ns, w, 'ft_sensor'),
+                TOPIC_REFERENCE: bags.WrenchSeries(trial.stamps_ns, r, 'worktable')},
+                metadata=meta, overwrite=True)
+            entries.append({'name': name, 'path': f'{split}/{name}', 'split': split,
+                            'metadata': meta})
+    (out_dir / 'manifest.json').write_text(json.dumps(
+        {'settings': {'synthetic': True, 'seed': seed, 'offset_n': offset_n},
+         'trials': entries}, indent=1))
+    return out_dir

@@ -1,0 +1,67 @@
+"""Evaluation: metrics, the same samples for every model, the low-pass over the whole trial."""
+
+import json
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import evaluation as E, training as T
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.models import LowPassFilter, build_estimator
+
+
+def test_metrics_values():
+    m = E.metrics([1.0, 2.0, 4.0], [1.0, 1.0, 1.0])
+    assert m['rmse'] == pytest.approx(np.sqrt((0 + 1 + 9) / 3))
+    assert m['mae'] == pytest.approx(4 / 3)
+    assert m['max_error'] == pytest.approx(3.0)
+    assert m['n'] == 3
+
+
+def test_same_samples_for_every_model_and_lpf_over_whole_trial():
+    trial = T.synthetic_trial(seconds=2.5, offset_n=1.0)
+    ests = {'lpf': build_estimator('lpf'),
+            'cnn_ms': build_estimator('cnn_ms', T.model_feature_config('cnn_ms')),
+            'fnn': build_estimator('fnn')}
+    end, ref, out = E.trial_estimates(ests, trial, stride=7)
+    np.testing.assert_array_equal(end, T.contact_end_indices(trial, 512, 7))
+    np.testing.assert_array_equal(ref, trial.reference[end])
+    assert all(v.shape == end.shape for v in out.values())
+    np.testing.assert_allclose(out['lpf'], LowPassFilter(5.0).filter(trial.wrist)[end])
+    # the window models equal their own single-window estimates
+    i = len(end) // 3
+    w = trial.wrist[end[i] - 511:end[i] + 1]
+    assert out['cnn_ms'][i] == pytest.approx(ests['cnn_ms'].estimate_window(w), abs=1e-6)
+    assert out['fnn'][i] == pytest.approx(ests['fnn'].estimate_window(w), abs=1e-9)
+
+
+def test_evaluate_trials_overall_pools_samples():
+    trials = [T.synthetic_trial(f't{i}', seconds=2.0, seed=i) for i in range(2)]
+    result = E.evaluate_trials({'lpf': build_estimator('lpf')}, trials, stride=3)['lpf']
+    n = [result['trials'][t.name]['n'] for t in trials]
+    assert result['overall']['n'] == sum(n)
+    pooled = np.sqrt(sum(result['trials'][t.name]['rmse'] ** 2 * k for t, k in zip(trials, n))
+                     / sum(n))
+    assert result['overall']['rmse'] == pytest.approx(pooled)
+
+
+def test_no_contact_windows_is_a_clean_error():
+    trial = T.synthetic_trial(seconds=2.0)
+    trial.contact_ns = (0, 10)
+    with pytest.raises(InputError, match='no contact-phase windows'):
+        E.evaluate_trials({'lpf': build_estimator('lpf')}, [trial])
+
+
+def test_cli_evaluate_json(tmp_path):
+    from grinding_force_estimator.cli import main
+    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=1, n_test=2, seconds=2.0,
+                                   offset_n=2.0)
+    model = tmp_path / 'lpf.pt'
+    assert main(['train', '--data', str(ds), '--model', 'lpf', '--out', str(model)]) == 0
+    assert main(['evaluate', '--model', str(model), '--data', str(ds), '--json',
+                 str(tmp_path / 'r.json'), '--stride', '4']) == 0
+    r = json.loads((tmp_path / 'r.json').read_text())
+    assert set(r['trials']) == {'test_000', 'test_001'}
+    # the 2 N offset of the test trials shows up in the low-pass's error
+    assert 1.5 < r['overall']['rmse'] < 2.5 and r['overall']['bias'] > 1.5
+    assert main(['evaluate', '--model', str(tmp_path / 'none.pt'), '--data', str(ds)]) == 2

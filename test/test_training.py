@@ -1,0 +1,130 @@
+"""Training: contact-phase windows, labels at the window's last sample, normalisation from the
+training data, determinism, caching, the model file's metadata and clean errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import training as T
+from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.features import features
+from grinding_force_estimator.models import load_model
+
+
+@pytest.fixture(scope='module')
+def dataset(tmp_path_factory):
+    return T.write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'synthetic', n_train=4,
+                                     n_test=2, seconds=3.0)
+
+
+def test_contact_end_indices_grid_and_phase():
+    trial = T.synthetic_trial(seconds=3.0)
+    end = T.contact_end_indices(trial, 512, 32)
+    assert end.size > 0
+    assert np.all((end - 511) % 32 == 0)
+    assert np.all(trial.stamps_ns[end] >= trial.contact_ns[0])
+    assert np.all(trial.stamps_ns[end] <= trial.contact_ns[1])
+    # every grid point inside the contact phase is present
+    grid = np.arange(511, trial.wrist.size, 32)
+    inside = grid[(trial.stamps_ns[grid] >= trial.contact_ns[0])]
+    np.testing.assert_array_equal(end, inside)
+
+
+def test_window_set_features_and_labels_match_single_windows():
+    trial = T.synthetic_trial(seconds=2.5)
+    config = T.model_feature_config('cnn_ms')
+    ws = T.window_set([trial], config, 50)
+    k = len(ws) // 2
+    i = int(ws.end[k])
+    np.testing.assert_allclose(ws.x[k], features(trial.wrist[i - 511:i + 1], config),
+                               rtol=1e-4, atol=1e-4)
+    assert ws.y[k] == pytest.approx(trial.reference[i], abs=1e-5)   # label at the last sample
+
+
+def test_spectral_models_use_reflect_padding_and_are_offset_invariant():
+    config = T.model_feature_config('cnn_ms')
+    assert config.pad_mode == 'reflect' and config.drop_low == 5
+    x = T.synthetic_trial(seconds=1.0).wrist[-512:]
+    np.testing.assert_allclose(features(x + 2.0, config), features(x, config), atol=1e-6)
+    assert T.model_feature_config('cnn_ms', drop_low=2).drop_low == 2
+    assert T.model_feature_config('cnn').representation == 'raw'
+
+
+def test_fit_normalisation_per_channel_and_scalar():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, (500, 17, 4)) * np.array([1, 2, 3, 4])
+    n = T.fit_normalisation(x, np.full(500, 2.0), raw=False)
+    assert len(n.input_mean) == 4
+    np.testing.assert_allclose(n.input_std, x.reshape(-1, 4).std(axis=0))
+    assert n.label_std == 1.0    # constant labels: no division by zero
+    r = T.fit_normalisation(rng.normal(1.0, 0.5, (100, 256)), rng.normal(0, 1, 100), raw=True)
+    assert len(r.input_mean) == 1 and r.input_mean[0] == pytest.approx(1.0, abs=0.05)
+
+
+def test_training_learns_and_is_deterministic():
+    trials = [T.synthetic_trial(f't{i}', seconds=3.0, force_n=1 + i % 3, seed=i)
+              for i in range(6)]
+    config = T.model_feature_config('cnn_ms')
+    ws = T.window_set(trials, config, 16)
+    kw = dict(epochs=40, seed=3, batch_size=128, progress=lambda m: None)
+    est_a, info_a = T.train_arrays('cnn_ms', config, ws.x, ws.y, **kw)
+    est_b, info_b = T.train_arrays('cnn_ms', config, ws.x, ws.y, **kw)
+    # numpy inference sees the trained weights, and it learned something
+    assert info_a['train_rmse'] < 0.5 * float(np.std(ws.y))
+    np.testing.assert_array_equal(est_a.predict_features(ws.x[:50]),
+                                  est_b.predict_features(ws.x[:50]))
+    est_c, _ = T.train_arrays('cnn_ms', config, ws.x, ws.y, **{**kw, 'seed': 4})
+    assert not np.allclose(est_a.predict_features(ws.x[:50]), est_c.predict_features(ws.x[:50]))
+
+
+def test_train_on_dataset_metadata_cache_and_file(dataset, tmp_path):
+    est, meta = T.train_on_dataset(dataset, 'fnn_ms', epochs=3, progress=lambda m: None)
+    assert meta['manifest_sha256'] == T.manifest_hash(dataset)
+    assert meta['epochs'] == 3 and meta['seed'] == 0 and meta['stride'] == 32
+    assert meta['train_windows'] > 0 and np.isfinite(meta['train_rmse'])
+    assert list((dataset / T.CACHE_DIRNAME).glob('windows-*.npz'))
+    path = T.save_trained(est, meta, tmp_path / 'm.pt')
+    loaded = load_model(path)
+    assert loaded.meta['training']['manifest_sha256'] == meta['manifest_sha256']
+    ws = T.cached_window_set(dataset, T.load_trials(dataset, 'train'), est.feature_config, 32)
+    np.testing.assert_allclose(loaded.predict_features(ws.x[:20]),
+                               est.predict_features(ws.x[:20]), rtol=1e-6, atol=1e-6)
+
+
+def test_errors_name_the_bad_value(tmp_path, dataset):
+    with pytest.raises(InputError, match='does not exist'):
+        T.load_trials(tmp_path / 'nope')
+    (tmp_path / 'empty').mkdir()
+    (tmp_path / 'empty' / 'manifest.json').write_text(json.dumps({'trials': []}))
+    with pytest.raises(InputError, match='empty manifest'):
+        T.load_trials(tmp_path / 'empty')
+    with pytest.raises(ConfigError, match="unknown model kind 'tdnn'"):
+        T.train_on_dataset(dataset, 'tdnn', epochs=1)
+    with pytest.raises(ConfigError, match='drop_low'):
+        T.model_feature_config('cnn', drop_low=2)
+    config = T.model_feature_config('cnn_ms')
+    with pytest.raises(InputError, match='no contact-phase windows'):
+        T.train_arrays('cnn_ms', config, np.empty((0,) + config.shape), np.empty(0))
+    # a contact phase before the first full window leaves no windows
+    late = json.loads((dataset / 'manifest.json').read_text())
+    for e in late['trials']:
+        e['metadata']['contact_phase_ns'] = [0, 100_000_000]
+    bad = tmp_path / 'short'
+    bad.mkdir()
+    for split in ('train', 'test'):
+        (bad / split).symlink_to(dataset / split)
+    (bad / 'manifest.json').write_text(json.dumps(late))
+    with pytest.raises(InputError, match='no contact-phase windows'):
+        T.train_on_dataset(bad, 'cnn_ms', epochs=1, progress=lambda m: None, cache=False)
+
+
+def test_cli_train_writes_model(dataset, tmp_path, capsys):
+    from grinding_force_estimator.cli import main
+    out = tmp_path / 'lpf.pt'
+    assert main(['train', '--data', str(dataset), '--model', 'lpf', '--out', str(out)]) == 0
+    assert load_model(out).kind == 'lpf'
+    assert main(['train', '--data', str(tmp_path / 'x'), '--model', 'cnn', '--out',
+                 str(tmp_path / 'y.pt')]) == 2
+    assert 'does not exist' in capsys.readouterr().err
+    assert not (tmp_path / 'y.pt').exists()
