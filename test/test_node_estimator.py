@@ -1,0 +1,161 @@
+"""force_estimator node: start-up errors, non-finite input, diagnostics, parameters."""
+
+import math
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import models
+
+from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope='module')
+def model_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp('model') / 'm.pt'
+    models.build_estimator('cnn_ms', seed=0).save(path)
+    return path
+
+
+@pytest.mark.parametrize('args,message', [
+    (['-p', 'model_path:={tmp}/missing.pt'], 'missing.pt\' does not exist'),
+    (['-p', 'model_path:={model}', '-p', 'warmup:=sometimes'], "warmup='sometimes'"),
+    (['-p', 'model_path:={model}', '-p', 'decimation:=0'], 'decimation out of range'),
+])
+def test_bad_start_up_exits_non_zero_with_reason(tmp_path, model_file, args, message):
+    args = [a.format(tmp=tmp_path, model=model_file) for a in args]
+    proc = start_node('grinding_force_estimator.nodes.force_estimator', args,
+                      log_path=tmp_path / 'log')
+    try:
+        code = proc.wait(timeout=90)
+    finally:
+        stop_process(proc)
+    log = node_log(proc)
+    assert code == 1, log
+    assert 'cannot start' in log and message in log, log
+
+
+@pytest.fixture()
+def session():
+    s = RosSession('estimator_test')
+    yield s
+    s.close()
+
+
+def _node(session, model_file, **params):
+    from rclpy.parameter import Parameter
+    from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
+    base = {'model_path': str(model_file), 'input_reliability': 'reliable',
+            'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2}
+    base.update(params)
+    node = ForceEstimatorNode(context=session.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in base.items()])
+    session.add_node(node)
+    return node
+
+
+def _publish(session, pub, stamps, values, frame='ft_sensor'):
+    from grinding_force_estimator.conversions import ns_to_stamp
+    from geometry_msgs.msg import WrenchStamped
+    for i, (s, v) in enumerate(zip(stamps.tolist(), values.tolist())):
+        msg = WrenchStamped()
+        ns_to_stamp(s, msg.header.stamp)
+        msg.header.frame_id = frame
+        f, t = msg.wrench.force, msg.wrench.torque
+        f.x, f.y, f.z, t.x, t.y, t.z = v
+        pub.publish(msg)
+        if i % 25 == 24:
+            for _ in range(5):
+                session.executor.spin_once(timeout_sec=0.0)
+
+
+def test_non_finite_dropped_counted_and_reported(session, model_file):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile
+    from grinding_force_estimator.replay import estimate_series
+    node = _node(session, model_file)
+    out = Collector(session, WrenchStamped, 'ft_sensor/wrench_filtered')
+    diag = Collector(session, DiagnosticArray, '/diagnostics')
+    pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
+                                        QoSProfile(depth=5000))
+    assert session.spin_until(lambda: pub.get_subscription_count() > 0
+                              and out.sub.get_publisher_count() > 0, timeout=30)
+    n = 700
+    stamps = 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    values = np.zeros((n, 6))
+    values[:, 2] = 10 + np.sin(np.arange(n) * 0.9)
+    values[100, 2] = math.nan
+    values[150, 3] = math.inf
+    stamps[200] = stamps[199]            # repeated stamp
+    _publish(session, pub, stamps, values)
+    assert session.spin_until(lambda: len(out) >= n - 3, timeout=60)
+    msgs = out.take()
+    assert len(msgs) == n - 3
+    got = np.array([m.wrench.force.z for m in msgs])
+    assert np.isfinite(got).all()
+    assert all(math.isfinite(m.wrench.torque.x) for m in msgs)
+    _, expect = estimate_series(node.estimator, stamps, values)
+    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+    assert node.pipeline.ready and node.pipeline.guard.nonfinite == 2
+
+    def reported():
+        for arr in diag.messages:
+            for st in arr.status:
+                kv = {v.key: v.value for v in st.values}
+                if kv.get('samples in') == str(n):
+                    return kv, st
+        return None
+    assert session.spin_until(lambda: reported() is not None, timeout=30)
+    kv, st = reported()
+    assert kv['non-finite inputs'] == '2' and kv['out-of-order inputs (dropped)'] == '1'
+    assert kv['model'] == 'cnn_ms' and kv['warmed up'] == 'True'
+    assert float(kv['compute p99 [us]']) > 0 and 'compute p50 [us]' in kv
+    assert 'input rate [Hz]' in kv and 'output rate [Hz]' in kv
+
+
+def test_default_model_path_and_run_time_parameters(session, model_file, monkeypatch):
+    from rclpy.parameter import Parameter
+    monkeypatch.setattr(models, 'shipped_model_path', lambda: model_file)
+    node = _node(session, model_file, model_path='', warmup='none')
+    assert node.model_path == str(model_file) and node.pipeline.warmup == 'none'
+    ok = node.set_parameters([Parameter('decimation', value=4),
+                              Parameter('passthrough', value='lowpass')])
+    assert all(r.successful for r in ok)
+    assert node.pipeline.decimation == 4 and node.pipeline.passthrough == 'lowpass'
+    bad = node.set_parameters([Parameter('warmup', value='maybe')])
+    assert not bad[0].successful and 'maybe' in bad[0].reason
+    assert node.pipeline.warmup == 'none'
+    ro = node.set_parameters([Parameter('model_path', value='/x.pt')])
+    assert not ro[0].successful and node.get_parameter('model_path').value == ''
+    desc = node.describe_parameters(['sample_rate_hz', 'decimation'])
+    assert desc[0].read_only and desc[0].floating_point_range[0].from_value == 1.0
+    assert desc[1].integer_range[0].to_value == 1000 and desc[1].description
+
+
+def test_node_log_says_warming_up_and_ready(tmp_path, model_file):
+    """The console script logs warm-up once and ready once, then exits 0 on SIGTERM."""
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile
+    proc = start_node('grinding_force_estimator.nodes.force_estimator',
+                      ['-p', f'model_path:={model_file}', '-p', 'input_reliability:=reliable',
+                       '-p', 'input_depth:=2000'], log_path=tmp_path / 'log')
+    s = RosSession('log_test')
+    try:
+        out = Collector(s, WrenchStamped, 'ft_sensor/wrench_filtered')
+        pub = s.node.create_publisher(WrenchStamped, 'ft_sensor/wrench', QoSProfile(depth=2000))
+        assert s.spin_until(lambda: pub.get_subscription_count() > 0, timeout=90), \
+            node_log(proc)
+        stamps = np.arange(600, dtype=np.int64) * 1_000_000 + 1
+        values = np.zeros((600, 6))
+        values[:, 2] = 5.0
+        _publish(s, pub, stamps, values)
+        assert s.spin_until(lambda: len(out) >= 600, timeout=60)
+    finally:
+        s.close()
+        code = stop_process(proc)
+    log = node_log(proc)
+    assert code == 0, log
+    assert log.count('warming up') == 1 and log.count('estimator ready') == 1, log
