@@ -1,6 +1,7 @@
 """The F/T sensor error model: hysteresis, vibration pass-through, drifts, noise, determinism."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -225,7 +226,8 @@ def test_pressing_is_positive_and_saturates():
     ('hysteresis_residual_n', 30.0, r'hysteresis_residual_n=30\.0: too large'),
     ('hysteresis_spread', 2.0, r'hysteresis_spread=2\.0'),
     ('hysteresis_radii_n', (5.0, 5.0), r'hysteresis_radii_n=\(5\.0, 5\.0\)'),
-    ('hysteresis_radii_n', [5.0], r'hysteresis_radii_n=\[5\.0\]'),
+    ('hysteresis_radii_n', [5.0, -1.0], r'hysteresis_radii_n=\(5\.0, -1\.0\)'),
+    ('hysteresis_radii_n', 5.0, r'hysteresis_radii_n=5\.0'),
     ('hysteresis_lowpass_hz', 600.0, r'hysteresis_lowpass_hz=600\.0'),
     ('creep_fraction', 0.5, r'creep_fraction=0\.5'),
     ('full_scale_n', 0.0, r'full_scale_n=0\.0: must be > 0'),
@@ -264,6 +266,14 @@ def test_bad_inputs_raise():
         hysteresis_push_test(trials=0)
     with pytest.raises(ConfigError, match='exceeds full_scale_n'):
         hysteresis_push_test(peak_n=500.0)
+
+
+def test_params_dict_round_trip():
+    p = SensorParams(offset_n=2.0, hysteresis_radii_n=(10.0, 40.0))
+    d = json.loads(json.dumps(p.to_dict()))
+    assert SensorParams.from_dict(d) == p
+    with pytest.raises(ConfigError, match=r"unknown fields \['bogus'\]"):
+        SensorParams.from_dict({'bogus': 1})
 
 
 def test_params_are_frozen():

@@ -11,7 +11,10 @@ force.z (the pressing axis) only:
   ``hysteresis_residual_n`` times a per-trial scale (lognormal, mean 1, relative spread
   ``hysteresis_spread``). The error term is ``sum_i w_i (play_i(f_lp) - f_lp)``: bounded by the
   residual, exactly the residual after 0 -> 100 N -> 0 (any peak >= 2 max(r_i)), no accumulation
-  under repeated pushes. It acts on ``f_lp``, a first-order low-pass (``hysteresis_lowpass_hz``)
+  under repeated pushes. Inherent to the model: where every play is stuck (first loading from
+  the relaxed state within the smallest radius, or just after a reversal) the slope is
+  ``1 - sum(w) = 0.82`` by default, on the large-signal branches it is 1; e.g. a 3 N press after
+  a tare at rest reads about 2.46 N. It acts on ``f_lp``, a first-order low-pass (``hysteresis_lowpass_hz``)
   of force.z; the vibration ``f - f_lp`` passes through unchanged, so stuck plays do not damp
   the AC gain (a 200 Hz vibration keeps its amplitude to well under 1 %).
 * Creep: first order (``creep_tau_s``); under a constant load F the reading creeps by
@@ -118,6 +121,9 @@ class SensorParams:
             elif not math.isfinite(value):
                 bad(f.name, value, 'must be finite')
         radii = self.hysteresis_radii_n
+        if isinstance(radii, list):     # e.g. from JSON metadata
+            radii = tuple(radii)
+            object.__setattr__(self, 'hysteresis_radii_n', radii)
         if (not isinstance(radii, tuple) or len(radii) == 0
                 or not all(isinstance(r, (int, float)) and not isinstance(r, bool)
                            and math.isfinite(r) and r > 0 for r in radii)
@@ -150,6 +156,23 @@ class SensorParams:
         if self.hysteresis_residual_n * len(radii) / sum(radii) > 0.5:
             bad('hysteresis_residual_n', self.hysteresis_residual_n,
                 f'too large for radii {radii}: sum of play weights would exceed 0.5')
+
+    def to_dict(self):
+        """JSON-ready dict of the fields (radii as a list)."""
+        d = dataclasses.asdict(self)
+        d['hysteresis_radii_n'] = list(d['hysteresis_radii_n'])
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of :meth:`to_dict`; unknown keys raise ConfigError."""
+        if not isinstance(d, dict):
+            raise ConfigError(f'SensorParams.from_dict expects a dict, got {type(d).__name__}')
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f'SensorParams: unknown fields {unknown}')
+        return cls(**d)
 
     def play_weights(self):
         """Nominal play weights ``[shape=(len(radii),)]``, ``sum(w * r) = residual``."""
