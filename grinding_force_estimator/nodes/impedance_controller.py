@@ -1,0 +1,314 @@
+"""impedance_controller node: the simulator's impedance controller + DOB as an rclpy node.
+
+``ros2 run grinding_force_estimator impedance_controller --ros-args --params-file
+config/impedance_controller.yaml``
+
+The control law is :class:`grinding_force_estimator.control.ImpedanceController`, the very code
+the simulator's scenarios use. One control step runs on each robot-state message (the
+simulator publishes ``carrier/state`` at 1 kHz, so the loop is paced by the robot, never by a
+jittery rclpy timer); no state -> no command.
+
+Topics (relative names):
+
+* sub ``ft_sensor/wrench_filtered`` (``force_source:=estimate``, the estimator's output) or
+  ``ft_sensor/wrench`` (``force_source:=raw``, low-passed at ``raw_lowpass_hz`` in the node:
+  conventional control), geometry_msgs/WrenchStamped, SensorDataQoS; ``force.z`` [N].
+* sub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s].
+* sub ``~/force_command`` std_msgs/Float64 [N] (clamped to [0, force_limit_n]).
+* sub ``~/target`` geometry_msgs/PointStamped [m]: position command (x, y, z).
+* sub ``~/path`` nav_msgs/Path: followed point by point at ``feed_rate`` [m/s] from the
+  current position command (a new target or path replaces it).
+* pub ``carrier/force_command`` geometry_msgs/WrenchStamped: force x, y, z = actuator force
+  [N] of the x, y, z slides; header stamp = the state's stamp; reliable.
+* pub ``/diagnostics``.
+
+Safety:
+
+* Force limit: force commands are clamped to ``force_limit_n``; a measured force above it
+  latches a RETRACT until it falls below ``0.8 * force_limit_n``. The actuator force is
+  clamped to ``actuator_limit_n`` by the controller.
+* Watchdog: when no finite force message arrived for ``watchdog_timeout`` [s] (wall clock),
+  the node stops pushing and retracts: the position command becomes ``retract_distance`` [m]
+  above the z at the trip, the force feedback is switched off (force error 0). Force messages
+  coming back end the retract (the position command stays where the retract put it; send a
+  new target to approach again).
+* Non-finite inputs are ignored and counted; a non-finite command is never published.
+"""
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos,
+                                                    publish_diagnostics, run_node, status)
+
+NODE_NAME = 'impedance_controller'
+
+
+class PathFollower:
+    """Moves a point along a polyline at a constant speed (pure Python).
+
+    ``start`` (3,) [m], ``points`` (n, 3) [m], ``speed`` [m/s]; :meth:`advance` by ``dt`` [s]
+    returns the new point; :attr:`done` once the last point is reached.
+    """
+
+    def __init__(self, start, points, speed):
+        self.point = np.asarray(start, dtype=float).copy()
+        self.points = [np.asarray(p, dtype=float) for p in points]
+        self.speed = float(speed)
+        self.done = not self.points
+
+    def advance(self, dt):
+        step = self.speed * dt
+        while self.points and step > 0:
+            d = self.points[0] - self.point
+            dist = float(np.linalg.norm(d))
+            if dist <= step:
+                self.point = self.points.pop(0).copy()
+                step -= dist
+            else:
+                self.point = self.point + d * (step / dist)
+                step = 0.0
+        self.done = not self.points
+        return self.point
+
+
+def _node_base():
+    from rclpy.node import Node
+    return Node
+
+
+class ImpedanceControllerNode(_node_base()):
+    """See the module docstring."""
+
+    def __init__(self, node_name=NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped, WrenchStamped
+        from nav_msgs.msg import Path
+        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+        from grinding_force_estimator.control import ImpedanceController, ImpedanceGains
+        from grinding_force_estimator.models import LowPassFilter
+
+        d = ImpedanceGains()
+        p = {}
+        p['force_source'] = declare(
+            self, 'force_source', 'estimate', 'estimate = ft_sensor/wrench_filtered (the '
+            'estimator), raw = ft_sensor/wrench low-passed in the node', read_only=True,
+            choices=('estimate', 'raw'))
+        p['raw_lowpass_hz'] = declare(self, 'raw_lowpass_hz', 5.0, 'Low-pass of the raw force '
+                                      '(force_source raw) [Hz]', read_only=True,
+                                      float_range=(0.1, 400.0))
+        for name, unit in (('kp', 'N/m'), ('kd', 'N s/m'), ('kf', 'N/N'), ('inertia', 'kg')):
+            p[name] = declare(self, name, list(getattr(d, name)),
+                              f'Impedance gain {name} for x, y, z [{unit}]', read_only=True)
+        p['derivative_cutoff_hz'] = declare(
+            self, 'derivative_cutoff_hz', d.derivative_cutoff_hz, 'Velocity filter [Hz]',
+            read_only=True, float_range=(0.1, 400.0))
+        p['dob_cutoff_hz'] = declare(self, 'dob_cutoff_hz', d.dob_cutoff_hz,
+                                     'Disturbance observer bandwidth [Hz]', read_only=True,
+                                     float_range=(0.1, 400.0))
+        p['period'] = declare(self, 'period', d.period_s, 'Control period = robot state '
+                              'period [s]', read_only=True, float_range=(1e-4, 0.1))
+        p['actuator_limit_n'] = declare(self, 'actuator_limit_n', d.force_limit_n,
+                                        'Clamp on |actuator force| per axis [N]',
+                                        read_only=True, float_range=(0.1, 5000.0))
+        p['force_limit_n'] = declare(self, 'force_limit_n', 30.0, 'Largest pressing force: '
+                                     'commands are clamped to it, a measured force above it '
+                                     'retracts [N]', read_only=True,
+                                     float_range=(0.1, 1000.0))
+        p['watchdog_timeout'] = declare(self, 'watchdog_timeout', 0.02, 'No force message for '
+                                        'this long -> retract [s]', read_only=True,
+                                        float_range=(0.001, 10.0))
+        p['retract_distance'] = declare(self, 'retract_distance', 0.005, 'Retract target above '
+                                        'the z at the trip [m]', read_only=True,
+                                        float_range=(0.0, 0.5))
+        p['feed_rate'] = declare(self, 'feed_rate', 0.005, 'Speed along ~/path [m/s]',
+                                 float_range=(1e-6, 1.0))
+        p['force_command'] = declare(self, 'force_command', 0.0, 'Initial force command [N]',
+                                     read_only=True, float_range=(0.0, 1000.0))
+        p['diagnostics_period'] = declare(self, 'diagnostics_period', 1.0, 'Period of '
+                                          '/diagnostics [s]', read_only=True,
+                                          float_range=(0.05, 60.0))
+        self.params = p
+        self.gains = ImpedanceGains(kp=tuple(p['kp']), kd=tuple(p['kd']), kf=tuple(p['kf']),
+                                    inertia=tuple(p['inertia']),
+                                    derivative_cutoff_hz=p['derivative_cutoff_hz'],
+                                    dob_cutoff_hz=p['dob_cutoff_hz'], period_s=p['period'],
+                                    force_limit_n=p['actuator_limit_n'])
+        self.controller = ImpedanceController(self.gains)
+        self._raw_lpf = LowPassFilter(p['raw_lowpass_hz'], 1.0 / p['period']) \
+            if p['force_source'] == 'raw' else None
+        self.force_limit = p['force_limit_n']
+        self.force_command = min(p['force_command'], self.force_limit)
+        self.position_command = None
+        self.follower = None
+        self.force = None
+        self._force_t = None          # monotonic time of the last finite force [s]
+        self.mode = 'waiting'         # waiting | control | retract
+        self.retract_reason = ''
+        self.watchdog_trips = self.limit_trips = self.nonfinite = self.clamped = 0
+        self.commands = 0
+        self._started = False
+        self._out = WrenchStamped()
+        self._out.header.frame_id = 'carrier'
+        self._state_rate = RateMeter()
+        self._force_rate = RateMeter()
+
+        topic = 'ft_sensor/wrench_filtered' if p['force_source'] == 'estimate' \
+            else 'ft_sensor/wrench'
+        self._force_sub = self.create_subscription(WrenchStamped, topic, self._on_force,
+                                                   qos_profile_sensor_data)
+        self.create_subscription(JointState, 'carrier/state', self._on_state,
+                                 qos_profile_sensor_data)
+        self.create_subscription(Float64, '~/force_command', self._on_force_command, 10)
+        self.create_subscription(PointStamped, '~/target', self._on_target, 10)
+        self.create_subscription(Path, '~/path', self._on_path, 10)
+        self._pub = self.create_publisher(WrenchStamped, 'carrier/force_command',
+                                          QoSProfile(depth=10))
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               diagnostics_qos())
+        self.create_timer(p['diagnostics_period'], self._on_diagnostics)
+        self.get_logger().info(
+            f'force from {self._force_sub.topic_name}; control step on each carrier/state; '
+            f'gains kp={self.gains.kp} kd={self.gains.kd} kf={self.gains.kf}; '
+            f'watchdog {p["watchdog_timeout"]} s, force limit {self.force_limit} N')
+
+    # ----- inputs
+    def _on_force(self, msg):
+        f = msg.wrench.force.z
+        if not math.isfinite(f):
+            self.nonfinite += 1
+            return
+        if self._raw_lpf is not None:
+            f = self._raw_lpf.update(f)
+        self.force = f
+        self._force_t = time.monotonic()
+        self._force_rate.count += 1
+
+    def _on_force_command(self, msg):
+        v = msg.data
+        if not math.isfinite(v):
+            self.nonfinite += 1
+            self.get_logger().warn(f'ignored non-finite force command {v!r}')
+            return
+        c = min(max(v, 0.0), self.force_limit)
+        if c != v:
+            self.clamped += 1
+            self.get_logger().warn(f'force command {v} N clamped to {c} N '
+                                   f'(0..force_limit_n={self.force_limit})')
+        self.force_command = c
+
+    def _on_target(self, msg):
+        p = np.array([msg.point.x, msg.point.y, msg.point.z])
+        if not np.isfinite(p).all():
+            self.nonfinite += 1
+            self.get_logger().warn(f'ignored non-finite target {p.tolist()}')
+            return
+        self.follower = None
+        self.position_command = p
+
+    def _on_path(self, msg):
+        pts = np.array([[q.pose.position.x, q.pose.position.y, q.pose.position.z]
+                        for q in msg.poses]).reshape(-1, 3)
+        if not np.isfinite(pts).all():
+            self.nonfinite += 1
+            self.get_logger().warn('ignored a path with non-finite points')
+            return
+        if self.position_command is None:
+            self.get_logger().warn('path ignored: no robot state yet')
+            return
+        self.follower = PathFollower(self.position_command, pts, self.params['feed_rate'])
+
+    # ----- control step, one per robot state message
+    def _on_state(self, msg):
+        from grinding_force_estimator.conversions import joint_state_xyz
+        self._state_rate.count += 1
+        try:
+            pos, _ = joint_state_xyz(msg)
+        except InputError:
+            self.nonfinite += 1
+            return
+        if not self._started:
+            self.controller.reset(pos)
+            self.position_command = pos.copy()
+            self._started = True
+        if self.follower is not None:
+            self.position_command = self.follower.advance(self.gains.period_s)
+        now = time.monotonic()
+        fresh = self._force_t is not None and \
+            now - self._force_t <= self.params['watchdog_timeout']
+        if self.mode == 'retract':
+            if self.retract_reason == 'force limit' and self.force is not None and \
+                    self.force < 0.8 * self.force_limit and fresh:
+                self._end_retract()
+            elif self.retract_reason == 'watchdog' and fresh:
+                self._end_retract()
+        elif self.mode == 'control' and not fresh:
+            self._start_retract(pos, 'watchdog')
+            self.watchdog_trips += 1
+        elif self.mode == 'waiting' and fresh:
+            self.mode = 'control'
+        if self.mode == 'control' and self.force > self.force_limit:
+            self._start_retract(pos, 'force limit')
+            self.limit_trips += 1
+        if self.mode == 'control':
+            u = self.controller.update(pos, self.force, self.position_command,
+                                       self.force_command)
+        else:   # waiting / retract: hold or retract in position only, no force feedback
+            u = self.controller.update(pos, 0.0, self.position_command, 0.0)
+        if not np.isfinite(u).all():
+            self.nonfinite += 1
+            return
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        f = out.wrench.force
+        f.x, f.y, f.z = float(u[0]), float(u[1]), float(u[2])
+        self._pub.publish(out)
+        self.commands += 1
+
+    def _start_retract(self, pos, reason):
+        self.mode = 'retract'
+        self.retract_reason = reason
+        self.follower = None
+        self.position_command = np.array([pos[0], pos[1],
+                                          pos[2] + self.params['retract_distance']])
+        self.get_logger().error(f'{reason}: stop pushing, retracting to z='
+                                f'{self.position_command[2]:.4f} m')
+
+    def _end_retract(self):
+        self.get_logger().warn(f'{self.retract_reason} cleared: force control resumes')
+        self.mode = 'control'
+        self.retract_reason = ''
+
+    def _on_diagnostics(self):
+        age = float('inf') if self._force_t is None else time.monotonic() - self._force_t
+        values = {'mode': self.mode, 'retract reason': self.retract_reason,
+                  'force [N]': float('nan') if self.force is None else self.force,
+                  'force command [N]': self.force_command,
+                  'force age [s]': age, 'state rate [Hz]': self._state_rate.take(),
+                  'force rate [Hz]': self._force_rate.take(), 'commands': self.commands,
+                  'watchdog trips': self.watchdog_trips, 'force limit trips': self.limit_trips,
+                  'non-finite inputs': self.nonfinite, 'clamped force commands': self.clamped}
+        if self.mode == 'retract':
+            level, message = 'ERROR', f'retracting: {self.retract_reason}'
+        elif self.mode == 'waiting':
+            level, message = 'WARN', 'waiting for force and robot state'
+        else:
+            level, message = 'OK', 'force control'
+        publish_diagnostics(self, self._diag_pub, [status(
+            f'{self.get_name()}: impedance control', 'carrier', level, message, values)])
+
+
+def main(args=None):
+    """Console script ``impedance_controller``; returns the exit code."""
+    return run_node(ImpedanceControllerNode, args=args, name=NODE_NAME)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
