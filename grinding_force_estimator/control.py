@@ -112,15 +112,20 @@ class ImpedanceController:
         self._a_dob = 1.0 - math.exp(-self._g * t)
         self.reset(np.zeros(3))
 
-    def reset(self, position) -> None:
-        """Forget the history and start at ``position`` [m] (3,) at rest."""
+    def reset(self, position, actuator_force=None) -> None:
+        """Forget the history and start at ``position`` [m] (3,) at rest.
+
+        ``actuator_force`` [N] (3,), optional: the force currently holding the carrier (e.g. its
+        weight on z); seeds the DOB so that the first command continues it without a jump.
+        """
         p = self._vec('position', position)
+        u0 = np.zeros(3) if actuator_force is None else self._vec('actuator_force',
+                                                                  actuator_force)
         self._p_prev = p.copy()
         self._v_f = np.zeros(3)
-        self._u_prev = np.zeros(3)
-        self._lpf = np.zeros(3)         # LPF(u + M g v), seeded at rest with zero force
-        self._dob_seeded = False
-        self.d_hat = np.zeros(3)        # last disturbance estimate [N] (3,)
+        self._u_prev = u0.copy()
+        self._lpf = u0.copy()           # LPF(u + M g v) at rest
+        self.d_hat = -u0                # last disturbance estimate [N] (3,)
         self.velocity = np.zeros(3)     # last filtered velocity [m/s] (3,)
 
     @staticmethod
@@ -153,12 +158,7 @@ class ImpedanceController:
         self._v_f = self._a_der * self._v_f + (1.0 - self._a_der) * v_raw
         # disturbance observer: d_hat = M g v - LPF(u_prev + M g v)
         mgv = self._m * self._g * v_raw
-        x = self._u_prev + mgv
-        if not self._dob_seeded:
-            self._lpf = x.copy()
-            self._dob_seeded = True
-        else:
-            self._lpf += self._a_dob * (x - self._lpf)
+        self._lpf += self._a_dob * (self._u_prev + mgv - self._lpf)
         self.d_hat = mgv - self._lpf
         f_err = np.array([0.0, 0.0, f - fc])
         f_imp = self._kp * (pc - p) - self._kd * self._v_f + self._kf * f_err

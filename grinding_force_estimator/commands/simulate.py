@@ -1,13 +1,110 @@
-"""``gfe simulate``: not implemented yet (placeholder until its issue lands)."""
+"""``gfe simulate``: write one of the paper's datasets as rosbag2 directories."""
 
-HELP = 'simulate (not implemented yet)'
-DESCRIPTION = 'Not implemented yet.'
+HELP = 'simulate a dataset (data1..data4, hysteresis) as rosbag2 bags'
+DESCRIPTION = """\
+Simulate the MuJoCo grinder under impedance control and write a dataset:
+  DIR/manifest.json               settings + one entry per trial (path, split, metadata)
+  DIR/{train,test}/<trial>/       one rosbag2 directory per trial: /ft_sensor/wrench,
+                                  /worktable/wrench, /trial/metadata
+  DIR/hysteresis.json             (--dataset hysteresis) residual per push, mean, variance
+Datasets: data1 plain; data2 +OFFSET N added in software to the wrist force.z; data3 the
+offset from a weight present at tare time; data4 XY motion after contact; hysteresis nine
+alternating ~100 N pushes per trial (trials = TRAIN+TEST, all in test/).
+z commands are relative to the contact point, z up: +1 mm is above the contact point and
+gives 1.5 N less force (F = F_cmd - 1.5 N/mm * z). Negative lists need '=':
+  gfe simulate --dataset data1 --out /tmp/d1 --z-commands=-2,0,2 --trials-per-command 3:1
+An existing dataset with identical settings is reused (use --force to regenerate).
+Progress goes to stderr; the output location to stdout. See docs/simulator.md."""
 
 
-def add_arguments(parser):
-    pass
+def _floats(text):
+    import argparse
+    try:
+        return [float(v) for v in text.split(',') if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
+
+
+def _split(text):
+    import argparse
+    try:
+        if ':' in text:
+            a, b = text.split(':')
+            return int(a), int(b)
+        n = int(text)
+        return n, max(1, n // 3)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected TRAIN:TEST or N, got {text!r}')
+
+
+def add_arguments(p):
+    p.add_argument('--dataset', required=True,
+                   choices=('data1', 'data2', 'data3', 'data4', 'hysteresis'))
+    p.add_argument('--out', required=True, metavar='DIR', help='output dataset directory')
+    p.add_argument('--trials-per-command', type=_split, default=(15, 5), metavar='TRAIN:TEST',
+                   help='trials per z command, train:test (default 15:5; a single N means '
+                        'N:max(1, N//3)); hysteresis: TRAIN+TEST trials')
+    p.add_argument('--duration', type=float, default=8.0, metavar='S',
+                   help='seconds per trial (default 8; hysteresis trials have a fixed length)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--offset', type=float, default=None, metavar='N',
+                   help='wrist offset [N] for data2/data3 (default 2.0)')
+    p.add_argument('--drift-rate', type=float, default=0.0, metavar='N_PER_S',
+                   help='slow linear ramp on the wrist force.z [N/s] (default 0)')
+    p.add_argument('--xy', type=_floats, default=None, metavar='X,Y',
+                   help='XY motion after contact [m] (data4 default 0.02,-0.03)')
+    p.add_argument('--z-commands', type=_floats, default=None, metavar='MM,...',
+                   help='z commands relative to the contact point [mm], z up '
+                        '(default -2,-1,0,1,2)')
+    p.add_argument('--force-command', type=float, default=None, metavar='N',
+                   help='force command [N] (default 3.5)')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    p.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+    p.add_argument('--no-randomise', action='store_true',
+                   help='switch off the per-trial randomisation (grinder and sensor draws)')
+    p.add_argument('--control-force', choices=('true', 'wrist'), default='true',
+                   help="force the controller feeds back: the true contact force ('true', "
+                        "default) or the measured wrist force")
+    p.add_argument('--force', action='store_true', help='regenerate even if cached')
 
 
 def run(args):
-    from grinding_force_estimator.errors import GfeError
-    raise GfeError('gfe simulate is not implemented yet')
+    import json
+    import sys
+    from pathlib import Path
+
+    from grinding_force_estimator.sim import datasets
+
+    settings = {
+        'train_per_command': args.trials_per_command[0],
+        'test_per_command': args.trials_per_command[1],
+        'duration_s': args.duration, 'seed': args.seed, 'offset_n': args.offset,
+        'drift_rate_n_per_s': args.drift_rate, 'xy_m': args.xy,
+        'z_commands_mm': args.z_commands, 'force_command_n': args.force_command,
+        'storage': args.storage, 'randomise': not args.no_randomise,
+        'control_force': args.control_force,
+    }
+    resolved = datasets.resolve_settings(args.dataset, **settings)
+    out = Path(args.out)
+    if not args.force and datasets.is_cached(out, resolved):
+        print(f'{out}: dataset {args.dataset} with these settings exists; reused '
+              '(--force regenerates)', file=sys.stderr)
+    else:
+        n = len(datasets.trial_plan(resolved))
+        print(f'simulating {args.dataset}: {n} trials of {resolved["duration_s"]:g} s, '
+              f'{args.jobs} job(s) -> {out}', file=sys.stderr)
+    out = datasets.simulate_dataset(args.dataset, out, jobs=args.jobs, reuse=not args.force,
+                                    **settings)
+    man = datasets.load_manifest(out)
+    splits = {}
+    for t in man['trials']:
+        splits[t['split']] = splits.get(t['split'], 0) + 1
+    parts = ', '.join(f'{k} {v}' for k, v in sorted(splits.items()))
+    print(f'wrote {out / datasets.MANIFEST} ({parts} trial bags under {out})')
+    if args.dataset == 'hysteresis':
+        with open(out / 'hysteresis.json') as f:
+            h = json.load(f)
+        print(f"wrote {out / 'hysteresis.json'}: residual mean {h['mean_n']:.2f} N, variance "
+              f"{h['variance_n2']:.2f} N^2 over {len(h['residuals_n'])} x {h['pushes']} pushes "
+              f"(paper: 4.31 N, 1.54 N^2)")
+    return 0

@@ -261,6 +261,12 @@ class GrindingSim:
         self._ring = np.zeros((128, 6))
         self._ring_n = 0
 
+    def hold_force(self):
+        """Actuator force [N] (3,) that holds the carrier and tool against gravity."""
+        p = self.params
+        return np.array([0.0, 0.0, (p.mass_z_slide_kg + p.mass_tool_kg + p.stone_mass_kg)
+                         * GRAVITY])
+
     # ------------------------------------------------------------------ motor
     def no_load_speed_hz(self):
         """Steady no-load spindle speed with bearing drag at t = 0 [Hz]."""

@@ -177,6 +177,10 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     ss = np.random.SeedSequence(int(spec.seed))
     s_params, s_sim, s_sensor = ss.spawn(3)
     grinder = spec.grinder
+    hyst = spec.kind == 'hysteresis'
+    if hyst and grinder.start_height_m < 0.02:
+        # the hand pushes move the held tool by ~+-5 mm: keep it clear of the table
+        grinder = dataclasses.replace(grinder, start_height_m=0.03)
     if spec.randomise:
         grinder = randomise_params(grinder, np.random.default_rng(s_params))
     sensor = None
@@ -187,9 +191,9 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
                       sensor=sensor if per_sample_sensor else None)
     ctrl = ImpedanceController(spec.gains)
     n = int(round(spec.duration_s * 1000))
-    p0 = sim.step(np.zeros(3)).position  # 1 ms free fall is negligible; gives a start state
-    ctrl.reset(p0)
-    hyst = spec.kind == 'hysteresis'
+    u = sim.hold_force()
+    p0 = sim.step(u).position           # start at rest, the weight held (no free fall)
+    ctrl.reset(p0, u)
     if hyst:
         sim.motor_enabled = False
         sim.data.qvel[sim._vspin] = 0.0
@@ -215,7 +219,6 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     ramp_from = None
     xy = np.array(spec.xy_m)
     s = None
-    u = np.zeros(3)
     for k in range(n):
         t = k * 1e-3
         if k == tare_k:
