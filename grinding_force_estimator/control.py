@@ -130,7 +130,7 @@ class ImpedanceController:
 
     @staticmethod
     def _vec(name, value):
-        a = np.asarray(value, dtype=float)
+        a = np.array(value, dtype=float)    # a copy: callers may mutate their arrays
         if a.shape != (3,):
             raise InputError(f'{name} must have shape (3,), got {a.shape}')
         if not np.all(np.isfinite(a)):

@@ -1,0 +1,111 @@
+"""ImpedanceController: static force law, derivative filter, DOB, finite output, validation."""
+
+import math
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator.control import ImpedanceController, ImpedanceGains
+from grinding_force_estimator.errors import ConfigError, InputError
+
+
+def _plant(ctrl, steps, force_fn, p_cmd, f_cmd, mass=(1.58, 1.40, 0.80), dist=(0, 0, 0)):
+    """Unit-mass-per-axis carrier: m a = u + d + contact; returns final position, u."""
+    m = np.array(mass)
+    p = np.zeros(3)
+    v = np.zeros(3)
+    ctrl.reset(p)
+    u = np.zeros(3)
+    for _ in range(steps):
+        f = force_fn(p)
+        u = ctrl.update(p, f, p_cmd, f_cmd)
+        ext = np.array(dist, dtype=float)
+        ext[2] += f       # contact pushes up (+z) with the pressing force
+        for _ in range(10):
+            a = (u + ext) / m
+            v += a * 1e-4
+            p += v * 1e-4
+    return p, u
+
+
+def test_static_force_law_one_mm_is_1p5_newton():
+    k = 5e4   # contact stiffness [N/m], contact point at z = 0
+    for z_mm in (-2.0, 0.0, 1.0):
+        ctrl = ImpedanceController()
+        p_cmd = np.array([0.0, 0.0, z_mm * 1e-3])
+        p, _ = _plant(ctrl, 3000, lambda p: max(0.0, -k * p[2]), p_cmd, 3.5,
+                      dist=(0, 0, -7.85))
+        f = -k * p[2]
+        # F = F_cmd + 1.5 N/mm (p - p_cmd) exactly at the actual tool position p
+        assert f == pytest.approx(3.5 + 1500.0 * (p[2] - p_cmd[2]), abs=1e-3)
+        # and relative to the contact point within the contact compliance (3 %)
+        assert f == pytest.approx(3.5 - 1.5 * z_mm, rel=0.04)
+
+
+def test_dob_rejects_constant_disturbance():
+    ctrl = ImpedanceController()
+    p_cmd = np.array([0.001, -0.002, 0.003])
+    p, u = _plant(ctrl, 4000, lambda p: 0.0, p_cmd, 0.0, dist=(5.0, -3.0, -7.85))
+    # x, y: no force term, the DOB cancels the disturbance: no steady-state error
+    assert p[0] == pytest.approx(0.001, abs=2e-6)
+    assert p[1] == pytest.approx(-0.002, abs=2e-6)
+    assert u[0] == pytest.approx(-5.0, abs=1e-3)
+    assert u[2] == pytest.approx(7.85, abs=1e-3)
+    # z in air: Kp (p_cmd - p) + Kf (0 - 0) = 0; overdamped, tau = Kd / Kp = 0.8 s, so after
+    # 4 s about 1 % of the 3 mm is left
+    assert p[2] == pytest.approx(0.003, abs=5e-5)
+
+
+def test_derivative_filter_is_first_order_10hz():
+    g = ImpedanceGains()
+    ctrl = ImpedanceController(g)
+    ctrl.reset(np.zeros(3))
+    v = 0.01   # constant velocity [m/s]
+    out = []
+    for k in range(1, 200):
+        ctrl.update(np.array([0.0, 0.0, v * k * 1e-3]), 0.0, np.zeros(3), 0.0)
+        out.append(ctrl.velocity[2])
+    a = math.exp(-2 * math.pi * 10.0 * 1e-3)
+    expect = v * (1 - a ** np.arange(1, 200))
+    np.testing.assert_allclose(out, expect, rtol=1e-9, atol=1e-12)
+    # -3 dB near 10 Hz: after one time constant (15.9 ms) 63 %
+    assert out[15] / v == pytest.approx(1 - math.exp(-16 / 15.9), abs=0.02)
+
+
+def test_output_finite_and_clamped():
+    ctrl = ImpedanceController(ImpedanceGains(force_limit_n=50.0))
+    ctrl.reset(np.zeros(3))
+    u = ctrl.update(np.array([1e6, -1e6, 1e9]), 1e12, np.zeros(3), 0.0)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 50.0)
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0]):
+        with pytest.raises(InputError, match='position'):
+            ctrl.update(np.array(bad), 0.0, np.zeros(3), 0.0)
+    with pytest.raises(InputError, match='force_z'):
+        ctrl.update(np.zeros(3), float('nan'), np.zeros(3), 0.0)
+    with pytest.raises(InputError, match='force_command_z'):
+        ctrl.update(np.zeros(3), 0.0, np.zeros(3), float('inf'))
+    with pytest.raises(InputError, match='position_command'):
+        ctrl.update(np.zeros(3), 0.0, np.zeros(2), 0.0)
+
+
+@pytest.mark.parametrize('kw, match', [
+    ({'kp': (700.0, 700.0)}, 'kp must have 3 values'),
+    ({'kd': (70.0, -1.0, 120.0)}, 'kd values'),
+    ({'inertia': (1.0, 0.0, 1.0)}, 'inertia values'),
+    ({'kf': (0.0, 0.0, 0.0)}, 'kf'),
+    ({'derivative_cutoff_hz': 600.0}, 'derivative_cutoff_hz=600.0 must be below'),
+    ({'dob_cutoff_hz': -1.0}, 'dob_cutoff_hz'),
+    ({'period_s': float('nan')}, 'period_s'),
+    ({'force_limit_n': 0.0}, 'force_limit_n'),
+    ({'kp': 'abc'}, 'kp must'),
+])
+def test_bad_gains_raise_config_error(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        ImpedanceGains(**kw)
+
+
+def test_defaults_are_the_papers():
+    g = ImpedanceGains()
+    assert g.kp == (700.0, 700.0, 150.0) and g.kd == (70.0, 70.0, 120.0)
+    assert g.kf == (0.0, 0.0, 0.1) and g.inertia == (1.58, 1.40, 0.80)
+    assert g.newton_per_metre_z == pytest.approx(1500.0)
