@@ -29,7 +29,7 @@ def _ramp_profile(peak, up=400, down=400, rest=600):
 
 def test_residual_after_one_push_nominal():
     quiet = hysteresis_push_test(SensorParams(**QUIET), seed=0, pushes=1)
-    assert quiet['residuals_n'][0][0] == pytest.approx(4.31, abs=1e-9)
+    assert quiet['residuals_n'][0][0] == pytest.approx(4.31, abs=1e-4)  # low-pass tail
     noisy = hysteresis_push_test(SensorParams(randomise=False), seed=0, pushes=1)
     assert noisy['mean_n'] == pytest.approx(4.31, abs=0.05)
 
@@ -37,10 +37,11 @@ def test_residual_after_one_push_nominal():
 def test_residual_any_peak_above_twice_largest_radius():
     p = SensorParams(**QUIET)
     for peak in (95.0, 100.0, 150.0):
-        assert hysteresis_push_test(p, pushes=1, peak_n=peak)['mean_n'] == pytest.approx(4.31)
-    # a 40 N push saturates only the plays of radius <= 20 N: 5 + 15 + 10 + 0 of 95
+        assert hysteresis_push_test(p, pushes=1, peak_n=peak)['mean_n'] == pytest.approx(
+            4.31, abs=1e-4)
+    # a 40 N push moves the plays of radius 15 N and 30 N part way: 15 + 10 + 0 of 90
     small = hysteresis_push_test(p, pushes=1, peak_n=40.0)['mean_n']
-    assert small == pytest.approx(4.31 * (5 + 15 + 10) / 95, abs=0.01)
+    assert small == pytest.approx(4.31 * (15 + 10) / 90, abs=0.01)
 
 
 def test_no_accumulation_over_nine_pushes():
@@ -111,19 +112,20 @@ def test_offset_tare_weight_and_drift():
 
 
 def test_small_signal_slope_of_hysteresis():
-    """Documented consequence of Prandtl-Ishlinskii: within the dead band of all plays (first
-    loading from the relaxed state, |F| < smallest radius) the slope is 1 - sum(w) = 0.82; on
-    the large-signal branches it is 1."""
+    """Calibrated on the small-signal branch: within the dead band of all plays (grinding
+    forces after a tare at rest, |F| < smallest radius) the slope is exactly 1; on the
+    large-signal branch it is 1 + sum(w)."""
     p = SensorParams(**QUIET)
     w, st = _const(3000, 3.0)
     s = FTSensorModel(p)
     s.tare(np.zeros(6))
     out = s.measure_series(w, st)[-1, 2]
-    assert out == pytest.approx(3.0 * (1 - sum(p.play_weights())), rel=1e-6)
+    assert out == pytest.approx(3.0, rel=1e-6)
     w, st = _const(3000, 100.0)
     s = FTSensorModel(p)
     s.tare(np.zeros(6))
-    assert s.measure_series(w, st)[-1, 2] == pytest.approx(100.0 - 4.31, rel=1e-6)
+    assert s.measure_series(w, st)[-1, 2] == pytest.approx(
+        100.0 * (1 + sum(p.play_weights())) - 4.31, rel=1e-6)
 
 
 def test_tare_zeroes_current_load():

@@ -9,12 +9,15 @@ force.z (the pressing axis) only:
 * Hysteresis: a Prandtl-Ishlinskii model, a weighted sum of play (backlash) operators with radii
   ``hysteresis_radii_n`` and equal weights scaled so that ``sum(w_i r_i)`` is
   ``hysteresis_residual_n`` times a per-trial scale (lognormal, mean 1, relative spread
-  ``hysteresis_spread``). The error term is ``sum_i w_i (play_i(f_lp) - f_lp)``: bounded by the
-  residual, exactly the residual after 0 -> 100 N -> 0 (any peak >= 2 max(r_i)), no accumulation
-  under repeated pushes. Inherent to the model: where every play is stuck (first loading from
-  the relaxed state within the smallest radius, or just after a reversal) the slope is
-  ``1 - sum(w) = 0.82`` by default, on the large-signal branches it is 1; e.g. a 3 N press after
-  a tare at rest reads about 2.46 N. It acts on ``f_lp``, a first-order low-pass (``hysteresis_lowpass_hz``)
+  ``hysteresis_spread``). The error term is ``sum_i w_i (play_i(f_lp) - f_0)`` with ``f_0`` the
+  relaxed load the plays started from: exactly the residual after 0 -> 100 N -> 0 (any peak >=
+  2 max(r_i)), no accumulation under repeated pushes. The sensor is calibrated on its
+  small-signal branch: while every play is stuck (loads within the smallest radius, 15 N by
+  default, i.e. all grinding forces after a tare at rest) the slope is exactly 1; on the
+  large-signal branches it is ``1 + sum(w)`` (1.14 by default: 100 N reads about 110 N).
+  (The alternative normalisation, large-signal slope 1, would read every small grinding force
+  ``sum(w)`` low, which no calibrated sensor does.) It acts on ``f_lp``, a first-order low-pass
+  (``hysteresis_lowpass_hz``)
   of force.z; the vibration ``f - f_lp`` passes through unchanged, so stuck plays do not damp
   the AC gain (a 200 Hz vibration keeps its amplitude to well under 1 %).
 * Creep: first order (``creep_tau_s``); under a constant load F the reading creeps by
@@ -74,7 +77,7 @@ class SensorParams:
     hysteresis_spread: float = math.sqrt(1.54) / 4.31
     """Relative standard deviation of the per-trial hysteresis scale (lognormal, mean 1):
     residual variance ``(4.31 * 0.288)^2 = 1.54 N^2`` across trials."""
-    hysteresis_radii_n: tuple = (5.0, 15.0, 30.0, 45.0)
+    hysteresis_radii_n: tuple = (15.0, 30.0, 45.0)
     """Radii of the play operators [N], strictly increasing, positive."""
     hysteresis_lowpass_hz: float = 5.0
     """Cut-off of the first-order low-pass whose output the hysteresis acts on [Hz]."""
@@ -254,6 +257,7 @@ class FTSensorModel:
         z = float(true_wrench[2])
         self._lp = z                                 # last low-passed force.z [N]
         self._plays = np.full(self._radii.shape, z)  # play operator outputs [N]
+        self._play_ref = z                           # relaxed load the plays started from [N]
         self._creep = self._creep_k * z              # creep settled on the initial load [N]
         self._walk = float(self._walk_rng.standard_normal()) * self.params.random_walk_sigma_n
         self._initialised = True
@@ -287,7 +291,7 @@ class FTSensorModel:
         plays = np.minimum(np.maximum(self._plays, z - self._radii), z + self._radii)
         e_h = 0.0
         for i in range(len(self._radii)):
-            e_h = e_h + self._weights[i] * (plays[i] - z)
+            e_h = e_h + self._weights[i] * (plays[i] - self._play_ref)
         det = w.copy()
         det[2] = z + e_h + self._creep
         det = det * self.gain
@@ -322,7 +326,7 @@ class FTSensorModel:
             r = float(self._radii[i])
             y = min(max(float(plays[i]), lp - r), lp + r)
             plays[i] = y
-            e_h = e_h + float(self._weights[i]) * (y - lp)
+            e_h = e_h + float(self._weights[i]) * (y - self._play_ref)
         ac = self._creep_a
         creep = ((1.0 - ac) * self._creep_k) * z + ac * self._creep
         aw = self._walk_a
@@ -384,7 +388,7 @@ class FTSensorModel:
         plays = _clamp_scan(lp[:, None] - self._radii, lp[:, None] + self._radii, self._plays)
         e_h = np.zeros(n)
         for i in range(len(self._radii)):
-            e_h = e_h + self._weights[i] * (plays[:, i] - lp)
+            e_h = e_h + self._weights[i] * (plays[:, i] - self._play_ref)
 
         ac = self._creep_a
         creep, _ = lfilter([(1.0 - ac) * self._creep_k], [1.0, -ac], z, zi=[ac * self._creep])
