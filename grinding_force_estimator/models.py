@@ -38,19 +38,23 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
+from grinding_force_estimator.fusion import BiasObserver, FusionConfig
 from grinding_force_estimator.features import (FeatureConfig, StreamingWindow, _as_windows,
                                                _features, features_of_signal)
 
 FORMAT = 'grinding_force_estimator.model'
 FORMAT_VERSION = 1
-KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all')
+KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all',
+         'fused')
 #: Kinds that are neural networks (have weights).
 NETWORK_KINDS = KINDS[1:]
+#: Kinds whose estimate depends on the whole history, not only on the last window.
+STATEFUL_KINDS = ('lpf', 'fused')
 
 
 def feature_config_for(kind, **overrides):
     """The :class:`FeatureConfig` a model kind uses (the paper's settings unless overridden)."""
-    if kind not in KINDS and kind != 'fused':
+    if kind not in KINDS:
         raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
     base = {'lpf': {'representation': 'raw', 'raw_decimation': 1},
             'fnn': {'representation': 'raw'}, 'cnn': {'representation': 'raw'},
@@ -120,7 +124,7 @@ def default_arch(kind, feature_shape):
     if kind == 'cnn':
         return {'type': 'raw_cnn', 'length': int(feature_shape[0]),
                 'conv': [[8, 9, 2], [16, 5, 2]], 'pool': 2, 'hidden': [30, 30]}
-    if kind in ('cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all'):
+    if kind in ('cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all', 'fused'):
         return {'type': 'tdnn', 'steps': int(feature_shape[0]), 'n_in': int(feature_shape[1]),
                 'conv': [[20, 3, 1], [10, 2, 1]], 'pool': 2, 'hidden': [30, 30]}
     raise ConfigError(f'model kind {kind!r} has no network architecture')
@@ -371,17 +375,21 @@ class Estimator:
     """
 
     def __init__(self, kind, feature_config, network=None, normalisation=None, meta=None,
-                 lpf_cutoff_hz=5.0):
+                 lpf_cutoff_hz=5.0, fusion=None):
         if kind not in KINDS:
             raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
         self.kind = kind
+        if kind == 'fused':
+            self.fusion = fusion if fusion is not None else FusionConfig(
+                sample_rate_hz=feature_config.sample_rate_hz)
+            lpf_cutoff_hz = self.fusion.lpf_cutoff_hz
         self.feature_config = feature_config
         self.meta = dict(meta or {})
         self.name = self.meta.get('name', kind)
         self.network = network
+        self.lpf_cutoff_hz = float(lpf_cutoff_hz)
+        LowPassFilter(lpf_cutoff_hz, feature_config.sample_rate_hz)  # validates
         if kind == 'lpf':
-            self.lpf_cutoff_hz = float(lpf_cutoff_hz)
-            LowPassFilter(lpf_cutoff_hz, feature_config.sample_rate_hz)  # validates
             self._ops = None
         else:
             if network is None or normalisation is None:
@@ -398,8 +406,8 @@ class Estimator:
     # -- properties
     @property
     def window(self):
-        """Samples an estimate needs (1 for the low-pass, ``feature_config.window`` else)."""
-        return 1 if self.kind == 'lpf' else self.feature_config.window
+        """Samples an estimate needs (1 for the low-pass and the fused estimator)."""
+        return 1 if self.kind in STATEFUL_KINDS else self.feature_config.window
 
     @property
     def warmup_samples(self):
@@ -419,6 +427,9 @@ class Estimator:
         The low-pass runs over each window seeded with its first sample and returns the last
         output (a 512-sample window is 16 time constants at 5 Hz).
         """
+        if self.kind == 'fused':
+            raise ConfigError('the fused estimator depends on the history of the signal; use '
+                              'estimate_signal or stream')
         if self.kind == 'lpf':
             w = np.asarray(windows, dtype=np.float64)
             if w.ndim < 1 or not np.isfinite(w).all():
@@ -448,11 +459,53 @@ class Estimator:
                 raise InputError('signal is empty')
             return LowPassFilter(self.lpf_cutoff_hz,
                                  self.feature_config.sample_rate_hz).filter(signal)
+        if self.kind == 'fused':
+            return self.fused_trace(signal)['estimate']
         feats = features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk)
         out = np.empty(feats.shape[0])
         for start in range(0, feats.shape[0], chunk):
             out[start:start + chunk] = self.predict_features(feats[start:start + chunk])
         return out
+
+    def ms_signal(self, signal):
+        """The MS network's per-sample estimates for a window model or the fused one."""
+        feats = features_of_signal(signal, self.feature_config, dtype=np.float64)
+        return self.predict_features(feats)
+
+    def fused_trace(self, signal, initial_bias_n=0.0):
+        """Run the fused estimator over a signal; every intermediate, per sample.
+
+        Returns a dict of arrays ``[shape=(n,)]``: ``estimate``, ``bias``, ``bias_sigma``,
+        ``lowpass``, ``ms`` (NaN during the MS warm-up) and ``state`` (index into
+        :attr:`BiasObserver.STATES`).
+        """
+        if self.kind != 'fused':
+            raise ConfigError(f'fused_trace needs a fused model, this one is {self.kind!r}')
+        signal = np.asarray(signal, dtype=np.float64)
+        if signal.ndim != 1 or signal.size == 0:
+            raise InputError(f'signal must be 1-D and non-empty, got shape {signal.shape}')
+        c = self.fusion
+        lp = LowPassFilter(c.lpf_cutoff_hz, c.sample_rate_hz).filter(signal)
+        slow = LowPassFilter(c.slow_cutoff_hz, c.sample_rate_hz).filter(signal)
+        w = self.feature_config.window
+        ms = np.full(signal.size, np.nan)
+        if signal.size >= w:
+            ms[w - 1:] = self.ms_signal(signal)
+        obs = BiasObserver(c, initial_bias_n)
+        est = np.empty(signal.size)
+        bias = np.empty(signal.size)
+        sigma = np.empty(signal.size)
+        state = np.empty(signal.size, dtype=np.int8)
+        codes = {name: i for i, name in enumerate(BiasObserver.STATES)}
+        lp_l, slow_l, ms_l = lp.tolist(), slow.tolist(), ms.tolist()
+        for i in range(signal.size):
+            m = ms_l[i]
+            est[i] = obs.update(lp_l[i], slow_l[i], None if i < w - 1 else m)
+            bias[i] = obs.bias
+            sigma[i] = obs.p
+            state[i] = codes[obs.state]
+        return {'estimate': est, 'bias': bias, 'bias_sigma': np.sqrt(sigma), 'lowpass': lp,
+                'ms': ms, 'state': state}
 
     def stream(self):
         """A fresh :class:`EstimatorStream` (online, one sample at a time)."""
@@ -473,39 +526,59 @@ class EstimatorStream:
 
     def __init__(self, estimator):
         self.estimator = estimator
-        if estimator.kind == 'lpf':
+        self._lpf = self._slow = self._ring = self.observer = None
+        if estimator.kind in ('lpf', 'fused'):
             self._lpf = LowPassFilter(estimator.lpf_cutoff_hz,
                                       estimator.feature_config.sample_rate_hz)
-            self._ring = None
-        else:
-            self._lpf = None
+        if estimator.kind != 'lpf':
             self._ring = StreamingWindow(estimator.feature_config)
+        if estimator.kind == 'fused':
+            c = estimator.fusion
+            self._slow = LowPassFilter(c.slow_cutoff_hz, c.sample_rate_hz)
+            self.observer = BiasObserver(c)
+        #: the last MS estimate [N] (None before the window is full or for the low-pass)
+        self.last_ms = None
 
     @property
     def ready(self):
-        """True once an estimate is available (buffer full)."""
-        return self._lpf is not None and self._lpf.y is not None or \
-            self._ring is not None and self._ring.full
+        """True once an estimate is available (the low-pass is seeded / the buffer is full)."""
+        if self._ring is not None and self.estimator.kind != 'fused':
+            return self._ring.full
+        return self._lpf.y is not None
+
+    @property
+    def window_full(self):
+        """True once the MS window is full (always True for the low-pass)."""
+        return self._ring is None or self._ring.full
 
     def reset(self):
-        """Forget all samples; warm up again."""
-        if self._lpf is not None:
-            self._lpf.reset()
-        else:
+        """Forget all samples and warm up again (a fused model keeps its learned bias)."""
+        for f in (self._lpf, self._slow):
+            if f is not None:
+                f.reset()
+        if self._ring is not None:
             self._ring.reset()
+        if self.observer is not None:
+            self.observer.reset(self.observer.bias, self.observer.sigma_n)
+        self.last_ms = None
 
     def push(self, sample):
         """Add one sample [N]; return the estimate [N] or None while warming up.
 
         Non-finite samples raise :class:`InputError` and are not stored.
         """
-        if self._lpf is not None:
+        if self._ring is None:
             return self._lpf.update(sample)
         self._ring.push(sample)
-        if not self._ring.full:
-            return None
-        feats = self._ring.features(copy=False)
-        return float(_run_numpy(self.estimator._ops, feats[None])[0])
+        ms = None
+        if self._ring.full:
+            feats = self._ring.features(copy=False)
+            ms = float(_run_numpy(self.estimator._ops, feats[None])[0])
+        self.last_ms = ms
+        if self.observer is None:
+            return ms
+        y_lp = self._lpf.update(sample)
+        return self.observer.update(y_lp, self._slow.update(sample), ms)
 
 
 # ----- model files ------------------------------------------------------------------------
@@ -519,6 +592,8 @@ def save_model(path, estimator, training=None):
         'training': dict(training if training is not None else estimator.meta.get('training', {})),
     }
     state = {}
+    if estimator.kind == 'fused':
+        meta['fusion'] = estimator.fusion.to_dict()
     if estimator.kind == 'lpf':
         meta['lpf_cutoff_hz'] = estimator.lpf_cutoff_hz
     else:
@@ -553,6 +628,27 @@ def build_estimator(kind, feature_config=None, arch=None, normalisation=None, me
         normalisation = Normalisation([0.0] * width, [1.0] * width)
     meta['arch'] = arch
     return Estimator(kind, feature_config, network, normalisation, meta=meta)
+
+
+def make_fused(ms_estimator, fusion=None):
+    """A fused estimator around a trained CNN+MS model (same network and features).
+
+    ``fusion`` defaults to :class:`FusionConfig` with the force range taken from the MS
+    model's training labels when its metadata records them (``training.label_min_n`` /
+    ``training.label_max_n``).
+    """
+    if ms_estimator.kind not in ('cnn_ms', 'fused'):
+        raise ConfigError(f'a fused estimator wraps a cnn_ms model, not {ms_estimator.kind!r}')
+    if fusion is None:
+        tr = ms_estimator.meta.get('training', {})
+        fusion = FusionConfig(sample_rate_hz=ms_estimator.feature_config.sample_rate_hz,
+                              force_min_n=tr.get('label_min_n', -math.inf),
+                              force_max_n=tr.get('label_max_n', math.inf))
+    meta = dict(ms_estimator.meta)
+    meta['name'] = 'fused'
+    meta['kind'] = 'fused'
+    return Estimator('fused', ms_estimator.feature_config, ms_estimator.network,
+                     ms_estimator.normalisation, meta=meta, fusion=fusion)
 
 
 def load_model(path):
@@ -599,7 +695,8 @@ def load_model(path):
         network.load_state_dict(state, strict=True)
         network.eval()
         normalisation = Normalisation(**meta['normalisation'])
-        return Estimator(kind, feature_config, network, normalisation, meta=meta)
+        fusion = FusionConfig.from_dict(meta['fusion']) if kind == 'fused' else None
+        return Estimator(kind, feature_config, network, normalisation, meta=meta, fusion=fusion)
     except ModelFileError:
         raise
     except (ConfigError, KeyError, TypeError, ValueError, RuntimeError) as exc:

@@ -52,7 +52,18 @@ def test_baseline_sizes():
             if isinstance(m, torch.nn.Linear)] == [50, 50, 1]
 
 
-@pytest.mark.parametrize('kind', M.NETWORK_KINDS)
+WINDOW_KINDS = [k for k in M.NETWORK_KINDS if k not in M.STATEFUL_KINDS]
+
+
+def _any(kind):
+    if kind == 'lpf':
+        return M.build_estimator('lpf')
+    if kind == 'fused':
+        return M.make_fused(_normalised('cnn_ms'))
+    return _normalised(kind)
+
+
+@pytest.mark.parametrize('kind', WINDOW_KINDS)
 def test_numpy_inference_equals_torch(kind):
     est = _normalised(kind)
     x = RNG.normal(2.0, 1.0, (5, 512))
@@ -68,7 +79,7 @@ def test_numpy_inference_equals_torch(kind):
 
 @pytest.mark.parametrize('kind', M.KINDS)
 def test_stream_equals_estimate_signal(kind):
-    est = _normalised(kind) if kind != 'lpf' else M.build_estimator('lpf')
+    est = _any(kind)
     signal = RNG.normal(1.0, 0.5, 900)
     stream = est.stream()
     online = [stream.push(v) for v in signal]
@@ -78,7 +89,7 @@ def test_stream_equals_estimate_signal(kind):
     assert offline.shape == (900 - est.warmup_samples,)
     np.testing.assert_allclose(online, offline, rtol=0, atol=1e-9)
     # single-window API agrees too
-    if kind != 'lpf':
+    if kind not in M.STATEFUL_KINDS:
         assert est.estimate_window(signal[-512:]) == pytest.approx(offline[-1], abs=1e-9)
 
 
@@ -111,14 +122,16 @@ def test_stream_refuses_non_finite_without_storing():
 
 @pytest.mark.parametrize('kind', M.KINDS)
 def test_model_file_round_trip(tmp_path, kind):
-    est = _normalised(kind) if kind != 'lpf' else M.build_estimator('lpf')
+    est = _any(kind)
     path = est.save(tmp_path / f'{kind}.pt', training={'epochs': 3, 'seed': 1})
     loaded = M.load_model(path)
     assert loaded.kind == kind
     assert loaded.feature_config == est.feature_config
     assert loaded.meta['training'] == {'epochs': 3, 'seed': 1}
-    x = RNG.normal(size=(3, 512))
-    np.testing.assert_array_equal(loaded.estimate_windows(x), est.estimate_windows(x))
+    x = RNG.normal(size=800)
+    np.testing.assert_array_equal(loaded.estimate_signal(x), est.estimate_signal(x))
+    if kind == 'fused':
+        assert loaded.fusion == est.fusion
     assert not list(tmp_path.glob('.*tmp*'))
 
 

@@ -1,0 +1,94 @@
+"""The fused estimator's bias observer: learns an offset, gates, converges, stays finite."""
+
+import math
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import models as M
+from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.fusion import BiasObserver, FusionConfig
+
+RNG = np.random.default_rng(11)
+
+
+def _run(obs, force, offset, ms_noise=0.3, ms_bias=0.0):
+    out = []
+    for f in force:
+        y_lp = f + offset
+        out.append(obs.update(y_lp, y_lp, f + ms_bias + RNG.normal(0, ms_noise)))
+    return np.array(out)
+
+
+def test_learns_a_constant_offset_quickly_and_then_slowly():
+    obs = BiasObserver(FusionConfig())
+    force = np.full(3000, 3.0)
+    out = _run(obs, force, offset=2.0)
+    assert obs.state == 'learning'
+    # within 0.1 s the prior has collapsed onto the data; after 3 s the mean is well learned
+    assert abs(out[100] - 3.0) < 0.2
+    assert abs(obs.bias - 2.0) < 0.05
+    assert np.sqrt(np.mean((out[1000:] - 3.0) ** 2)) < 0.05
+
+
+def test_tracks_a_slow_drift():
+    obs = BiasObserver(FusionConfig(bias_tau_s=2.0))
+    n = 20000
+    drift = np.linspace(0.0, 2.0, n)          # 0.1 N/s
+    out = []
+    for i in range(n):
+        out.append(obs.update(3.0 + drift[i], 3.0 + drift[i], 3.0 + RNG.normal(0, 0.3)))
+    assert abs(out[-1] - 3.0) < 0.3           # lag ~ tau * rate = 0.2 N
+    assert abs(obs.bias - 2.0) < 0.3
+
+
+@pytest.mark.parametrize('y_lp, y_slow, y_ms, state', [
+    (3.0, 3.0, None, 'warming_up'),
+    (0.2, 0.2, 0.1, 'no_contact'),
+    (3.0, 3.0, 30.0, 'out_of_range'),
+    (3.0, 1.0, 3.0, 'unsteady'),
+])
+def test_gates_keep_the_bias(y_lp, y_slow, y_ms, state):
+    obs = BiasObserver(FusionConfig(force_max_n=10.0), initial_bias_n=0.7)
+    for _ in range(100):
+        est = obs.update(y_lp, y_slow, y_ms)
+    assert obs.state == state
+    assert obs.bias == 0.7
+    assert est == pytest.approx(y_lp - 0.7)
+
+
+def test_config_validation_and_round_trip():
+    with pytest.raises(ConfigError, match='bias_tau_s=0'):
+        FusionConfig(bias_tau_s=0)
+    with pytest.raises(ConfigError, match=r'force range \[5.0, 1.0\] is empty'):
+        FusionConfig(force_min_n=5.0, force_max_n=1.0)
+    with pytest.raises(ConfigError, match="unknown fusion config keys"):
+        FusionConfig.from_dict({'gain': 1})
+    c = FusionConfig(force_min_n=0.2, bias_tau_s=3.0)
+    assert FusionConfig.from_dict(c.to_dict()) == c
+    assert FusionConfig.from_dict(FusionConfig().to_dict()).force_max_n == math.inf
+
+
+def test_fused_estimator_removes_offset_that_lowpass_keeps():
+    # an MS "model" that is exact: a network that outputs the label mean; label mean = 3 N
+    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+                                                                     3.0, 1e-9))
+    fused = M.make_fused(ms)
+    t = np.arange(6000) / 1000.0
+    wrist = 3.0 + 2.0 + 0.5 * np.sin(2 * np.pi * 200 * t)        # true 3 N, 2 N offset
+    est = fused.estimate_signal(wrist)
+    lpf = M.build_estimator('lpf').estimate_signal(wrist)
+    assert abs(lpf[-1] - 5.0) < 0.05
+    assert abs(est[-1] - 3.0) < 0.05
+    trace = fused.fused_trace(wrist)
+    assert trace['bias'][-1] == pytest.approx(2.0, abs=0.05)
+    assert np.isnan(trace['ms'][:511]).all() and np.isfinite(trace['ms'][511:]).all()
+    assert np.isfinite(est).all()
+
+
+def test_fused_refuses_stateless_window_api():
+    fused = M.make_fused(M.build_estimator('cnn_ms'))
+    with pytest.raises(ConfigError, match='depends on the history'):
+        fused.estimate_windows(np.zeros((2, 512)))
+    with pytest.raises(ConfigError, match="wraps a cnn_ms model, not 'fnn'"):
+        M.make_fused(M.build_estimator('fnn'))
