@@ -106,16 +106,21 @@ class RosSession:
 
 
 class Collector:
-    """Subscribes ``topic`` (reliable, large depth) and keeps every message."""
+    """Subscribes ``topic`` (reliable, large depth) and keeps every message.
 
-    def __init__(self, session, msg_type, topic, depth=10000, best_effort=False):
+    ``raw=True`` keeps the serialised bytes in the callback (cheap at kHz rates) and
+    deserialises in :meth:`take`.
+    """
+
+    def __init__(self, session, msg_type, topic, depth=10000, best_effort=False, raw=False):
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         qos = QoSProfile(depth=depth)
         if best_effort:
             qos.reliability = ReliabilityPolicy.BEST_EFFORT
         self.messages = []
         self._lock = threading.Lock()
-        self.sub = session.node.create_subscription(msg_type, topic, self._cb, qos)
+        self.msg_type = msg_type
+        self.sub = session.node.create_subscription(msg_type, topic, self._cb, qos, raw=raw)
 
     def _cb(self, msg):
         with self._lock:
@@ -124,6 +129,9 @@ class Collector:
     def take(self):
         with self._lock:
             out, self.messages = self.messages, []
+        if out and isinstance(out[0], bytes):     # raw=True: deserialise now, not in the cb
+            from rclpy.serialization import deserialize_message
+            out = [deserialize_message(b, self.msg_type) for b in out]
         return out
 
     def __len__(self):

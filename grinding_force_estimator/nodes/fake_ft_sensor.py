@@ -1,0 +1,260 @@
+"""fake_ft_sensor node: the MuJoCo grinder in real time at 1 kHz, as a robot + F/T sensor.
+
+``ros2 run grinding_force_estimator fake_ft_sensor --ros-args --params-file
+config/fake_ft_sensor.yaml``
+
+A dedicated thread steps :class:`~grinding_force_estimator.sim.physics.GrindingSim` at 1 kHz
+paced by the wall clock (``time.sleep`` until each 1 ms deadline; a 1 ms rclpy timer is too
+jittery). A late loop runs the missed steps back to back (counted as late steps) and gives up
+catching up after ``max_catch_up`` [s] behind (the skipped wall time is counted; simulated time
+and stamps stay continuous). Stamps are simulated time.
+
+Topics (relative names; all reliable, depth ``publish_depth`` except the command):
+
+* pub ``ft_sensor/wrench`` geometry_msgs/WrenchStamped, frame ``ft_sensor``: the wrist sensor
+  with the error model (:class:`~grinding_force_estimator.sim.sensor.FTSensorModel`) and the
+  injected offset; pressing = +force.z.
+* pub ``worktable/wrench`` geometry_msgs/WrenchStamped, frame ``worktable``: the reference.
+* pub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s].
+* pub ``~/spindle_hz`` std_msgs/Float64 [Hz] (``publish_spindle:=true``).
+* sub ``carrier/force_command`` geometry_msgs/WrenchStamped: force x, y, z = actuator force
+  [N] of the slides; older than ``command_timeout`` [s] -> zero force (a drive disabling).
+* srv ``~/tare`` std_srvs/Trigger: zero the wrist sensor now (like ATI netft ``bias``).
+* pub ``/diagnostics``: real-time factor, late steps, skipped time, command age.
+
+The wrist is tared automatically at ``tare_at_s`` of simulated time (in air).
+"""
+
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+
+from grinding_force_estimator.errors import GfeError
+from grinding_force_estimator.nodes._common import (declare, diagnostics_qos,
+                                                    publish_diagnostics, run_node, status)
+
+NODE_NAME = 'fake_ft_sensor'
+PERIOD_NS = 1_000_000
+
+
+def _node_base():
+    from rclpy.node import Node
+    return Node
+
+
+class FakeFTSensorNode(_node_base()):
+    """See the module docstring."""
+
+    def __init__(self, node_name=NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+        from std_srvs.srv import Trigger
+        from grinding_force_estimator.sim.physics import (GrinderParams, GrindingSim,
+                                                          randomise_params)
+        from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
+
+        p = {}
+        p['seed'] = declare(self, 'seed', 0, 'Seed of the simulator and the sensor model',
+                            read_only=True, int_range=(0, 2 ** 31 - 1))
+        p['randomise'] = declare(self, 'randomise', False, 'Randomise the grinder (friction, '
+                                 'motor, unbalance) and the sensor draws from the seed',
+                                 read_only=True)
+        p['sensor_errors'] = declare(self, 'sensor_errors', True, 'Apply the F/T error model '
+                                     '(hysteresis, drift, noise, ...) to the wrist',
+                                     read_only=True)
+        p['offset_n'] = declare(self, 'offset_n', 0.0, 'Offset added to the wrist force.z from '
+                                'offset_at_s on [N]', float_range=(-1000.0, 1000.0))
+        p['offset_at_s'] = declare(self, 'offset_at_s', 0.0, 'Simulated time the offset '
+                                   'appears [s]', float_range=(0.0, 1e6))
+        p['drift_rate_n_per_s'] = declare(self, 'drift_rate_n_per_s', 0.0, 'Linear drift of '
+                                          'the wrist force.z [N/s]', read_only=True,
+                                          float_range=(-100.0, 100.0))
+        p['tare_weight_n'] = declare(self, 'tare_weight_n', 0.0, 'Weight present at tare '
+                                     '(reads low by it afterwards) [N]', read_only=True,
+                                     float_range=(-1000.0, 1000.0))
+        p['tare_at_s'] = declare(self, 'tare_at_s', 0.2, 'Automatic tare in air at this '
+                                 'simulated time [s] (< 0.016: none)', read_only=True,
+                                 float_range=(0.0, 1e6))
+        p['command_timeout'] = declare(self, 'command_timeout', 0.05, 'A force command older '
+                                       'than this is replaced by zero force [s]',
+                                       float_range=(0.001, 10.0))
+        p['max_catch_up'] = declare(self, 'max_catch_up', 0.05, 'Behind by more than this, '
+                                    'stop catching up (skip wall time) [s]', read_only=True,
+                                    float_range=(0.002, 10.0))
+        p['publish_spindle'] = declare(self, 'publish_spindle', True, 'Publish ~/spindle_hz',
+                                       read_only=True)
+        p['publish_depth'] = declare(self, 'publish_depth', 100, 'Queue depth of the published '
+                                     'topics [messages]', read_only=True,
+                                     int_range=(1, 100000))
+        p['diagnostics_period'] = declare(self, 'diagnostics_period', 1.0, 'Period of '
+                                          '/diagnostics [s]', read_only=True,
+                                          float_range=(0.05, 60.0))
+        self.params = p
+        rng = np.random.default_rng(p['seed'])
+        grinder = GrinderParams()
+        if p['randomise']:
+            grinder = randomise_params(grinder, rng)
+        sensor = None
+        if p['sensor_errors']:
+            sensor = FTSensorModel(SensorParams(drift_rate_n_per_s=p['drift_rate_n_per_s'],
+                                                tare_weight_n=p['tare_weight_n'],
+                                                randomise=p['randomise']), seed=p['seed'])
+        self.sim = GrindingSim(grinder, seed=p['seed'], sensor=sensor)
+        self._tare_k = int(round(p['tare_at_s'] * 1000)) if p['tare_at_s'] >= 0.016 else None
+        self._tare_request = False
+
+        qos = QoSProfile(depth=p['publish_depth'])
+        self._pub_wrist = self.create_publisher(WrenchStamped, 'ft_sensor/wrench', qos)
+        self._pub_ref = self.create_publisher(WrenchStamped, 'worktable/wrench', qos)
+        self._pub_state = self.create_publisher(JointState, 'carrier/state', qos)
+        self._pub_spin = self.create_publisher(Float64, '~/spindle_hz', qos) \
+            if p['publish_spindle'] else None
+        self.create_subscription(WrenchStamped, 'carrier/force_command', self._on_command,
+                                 qos_profile_sensor_data)
+        self.create_service(Trigger, '~/tare', self._on_tare)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               diagnostics_qos())
+        self.create_timer(p['diagnostics_period'], self._on_diagnostics)
+        self._msgs = (WrenchStamped(), WrenchStamped(), JointState(), Float64())
+        self._msgs[0].header.frame_id = 'ft_sensor'
+        self._msgs[1].header.frame_id = 'worktable'
+        self._msgs[2].name = ['x', 'y', 'z']
+        self._command = np.zeros(3)
+        self._command_t = None
+        self._lock = threading.Lock()
+        self.steps = self.late_steps = self.commands = self.bad_commands = 0
+        self.skipped_s = 0.0
+        self.error = None
+        self._diag_last = (time.monotonic(), 0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name='grinding_sim', daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f'simulating the grinder at 1 kHz (seed {p["seed"]}, sensor errors '
+            f'{p["sensor_errors"]}, offset {p["offset_n"]} N at {p["offset_at_s"]} s)')
+
+    # ----- callbacks (executor thread)
+    def _on_command(self, msg):
+        f = msg.wrench.force
+        u = np.array([f.x, f.y, f.z])
+        if not np.isfinite(u).all():
+            self.bad_commands += 1
+            return
+        with self._lock:
+            self._command = u
+            self._command_t = time.monotonic()
+        self.commands += 1
+
+    def _on_tare(self, request, response):
+        self._tare_request = True
+        response.success = True
+        response.message = 'wrist sensor tared at the next step'
+        return response
+
+    # ----- the 1 kHz loop (its own thread)
+    def _loop(self):
+        period = PERIOD_NS
+        max_behind = int(self.params['max_catch_up'] * 1e9)
+        next_t = time.monotonic_ns() + period
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic_ns()
+                if now < next_t:
+                    time.sleep((next_t - now) / 1e9)
+                    continue
+                behind = now - next_t
+                if behind > max_behind:
+                    self.skipped_s += behind / 1e9
+                    next_t = now
+                elif behind > period:
+                    self.late_steps += 1
+                self._step()
+                next_t += period
+        except GfeError as exc:     # SimulationError, InputError: stop, report
+            self.error = f'{type(exc).__name__}: {exc}'
+            self.get_logger().error(f'simulation stopped: {self.error}')
+        except Exception as exc:    # publishing after the context shut down (Ctrl-C/SIGTERM)
+            if self.context.ok() and not self._stop.is_set():
+                self.error = f'{type(exc).__name__}: {exc}'
+                self.get_logger().error(f'simulation loop failed: {self.error}')
+
+    def _step(self):
+        sim = self.sim
+        k = sim.stamp_ns // PERIOD_NS
+        if k >= 16 and ((self._tare_k is not None and k == self._tare_k)
+                        or self._tare_request):
+            self._tare_request = False
+            sim.tare()
+        with self._lock:
+            u = self._command
+            t_cmd = self._command_t
+        if t_cmd is None or time.monotonic() - t_cmd > self.params['command_timeout']:
+            u = np.zeros(3)
+        s = sim.step(u)
+        self.steps += 1
+        wrist = s.wrist
+        p = self.params
+        if p['offset_n'] and s.stamp_ns >= p['offset_at_s'] * 1e9:
+            wrist = wrist.copy()
+            wrist[2] += p['offset_n']
+        mw, mr, ms, mf = self._msgs
+        sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
+        for m, v in ((mw, wrist), (mr, s.reference)):
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            f, t = m.wrench.force, m.wrench.torque
+            f.x, f.y, f.z = float(v[0]), float(v[1]), float(v[2])
+            t.x, t.y, t.z = float(v[3]), float(v[4]), float(v[5])
+        ms.header.stamp.sec, ms.header.stamp.nanosec = sec, nsec
+        ms.position = [float(x) for x in s.position]
+        ms.velocity = [float(x) for x in s.velocity]
+        self._pub_wrist.publish(mw)
+        self._pub_ref.publish(mr)
+        self._pub_state.publish(ms)
+        if self._pub_spin is not None:
+            mf.data = float(s.spindle_hz)
+            self._pub_spin.publish(mf)
+
+    # ----- diagnostics
+    def _on_diagnostics(self):
+        t_last, steps_last = self._diag_last
+        now = time.monotonic()
+        steps = self.steps
+        rtf = (steps - steps_last) * 1e-3 / (now - t_last) if now > t_last else float('nan')
+        self._diag_last = (now, steps)
+        age = float('inf') if self._command_t is None else now - self._command_t
+        values = {'real-time factor': rtf, 'simulated time [s]': self.sim.stamp_ns / 1e9,
+                  'steps': steps, 'late steps': self.late_steps,
+                  'skipped wall time [s]': self.skipped_s, 'commands': self.commands,
+                  'bad commands': self.bad_commands, 'command age [s]': age,
+                  'error': self.error or ''}
+        if self.error:
+            level, message = 'ERROR', f'simulation stopped: {self.error}'
+        elif not math.isfinite(rtf) or rtf < 0.9:
+            level, message = 'WARN', f'behind real time (factor {rtf:.2f})'
+        else:
+            level, message = 'OK', 'simulating in real time'
+        publish_diagnostics(self, self._diag_pub, [status(
+            f'{self.get_name()}: grinding simulator', 'fake_ft_sensor', level, message,
+            values)])
+
+    def destroy_node(self):
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Console script ``fake_ft_sensor``; returns the exit code."""
+    return run_node(FakeFTSensorNode, args=args, name=NODE_NAME)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
