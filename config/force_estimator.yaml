@@ -1,0 +1,28 @@
+# force_estimator node parameters (ros2 run grinding_force_estimator force_estimator
+#   --ros-args --params-file config/force_estimator.yaml). See docs/ros.md.
+force_estimator:
+  ros__parameters:
+    # Model file written by `gfe train`; '' = the shipped CNN+MS model
+    # (share/grinding_force_estimator/models/cnn_ms.pt). Read-only.
+    model_path: ''
+    # Expected input rate [Hz]; must equal the model's sample rate. Read-only.
+    sample_rate_hz: 1000.0
+    # Output until the 512-sample buffer is full (after start and after every reset):
+    # 'lowpass' = the 5 Hz low-passed wrist force.z, 'none' = publish nothing.
+    warmup: 'lowpass'
+    # Publish every k-th output (1 = one estimate per input sample). Changeable at run time.
+    decimation: 1
+    # The five other axes: 'raw' = copied from the input, 'lowpass' = low-passed.
+    passthrough: 'raw'
+    # Cut-off of the warm-up / pass-through low-pass [Hz]. Read-only.
+    lowpass_cutoff_hz: 5.0
+    # A stamp gap (or a jump back) longer than this resets the buffer and warms up again [s].
+    max_gap: 0.05
+    # Period of the /diagnostics status [s].
+    diagnostics_period: 1.0
+    # Input QoS: 'best_effort' (SensorDataQoS, REP 2003: accepts reliable and best-effort
+    # publishers) or 'reliable' (lossless bag replay). Read-only.
+    input_reliability: 'best_effort'
+    # Input / output queue depths [messages]. Read-only.
+    input_depth: 50
+    output_depth: 100
