@@ -317,6 +317,13 @@ def run_node(make_node, args=None, name='node'):
             f'cannot start: {type(exc).__name__}: {exc}')
         rclpy.try_shutdown()
         return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rclpy.try_shutdown()
+        return 0
+    except Exception:
+        if not rclpy.ok():      # SIGINT/SIGTERM during start-up invalidated the context
+            return 0
+        raise
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
