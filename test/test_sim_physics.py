@@ -129,3 +129,19 @@ def test_params_validation_and_randomisation():
         TrialSpec(kind='spin')
     p = randomise_params(GrinderParams(), np.random.default_rng(0))
     assert 0.3 <= p.mu <= 0.6 and 1e-6 <= p.runout_m <= 5e-6
+
+
+def test_force_step_scenario_alternates_levels():
+    spec = TrialSpec(kind='force_step', duration_s=6.0, randomise=False, seed=6,
+                     force_step_n=(1.5, 4.0), step_period_s=1.5)
+    r = run_trial(spec)
+    first = r.metadata['first_step_ns']
+    assert r.metadata['contact_phase_ns'][0] == first
+    t = (r.stamps_ns - first) * 1e-9
+    for lo, hi, level in ((1.0, 1.5, 1.5), (2.5, 3.0, 4.0), (4.0, 4.45, 1.5)):
+        m = (t > lo) & (t < hi)
+        assert r.reference[m, 2].mean() == pytest.approx(level, rel=0.05)
+    # the spindle lags the force step (mechanical time constant ~0.17 s)
+    m1 = (t > 1.52) & (t < 1.6)
+    m2 = (t > 2.8) & (t < 3.0)
+    assert r.spindle_hz[m1].mean() > r.spindle_hz[m2].mean() + 30.0
