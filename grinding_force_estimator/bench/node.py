@@ -1,12 +1,261 @@
-"""``gfe bench node``: placeholder until its issue lands."""
+"""``gfe bench node``: 1 kHz WrenchStamped through the force_estimator node vs a bare relay.
 
-HELP = 'node benchmark (not implemented yet)'
+Three processes per run: a publisher process sends ``--rate`` Hz WrenchStamped (reliable)
+for 1 s of warm-up (not timed) plus ``--duration`` s on ``/ft_sensor/wrench``; the node under test (the force_estimator node,
+or a bare rclpy relay node that republishes every message unchanged) publishes
+``/ft_sensor/wrench_filtered``; this process receives. The send time (CLOCK_MONOTONIC [ns],
+shared by all processes on the machine) travels in ``wrench.torque.z``, which the estimator
+passes through unchanged (``passthrough='raw'``); header stamps are a regular 1 ms sequence
+so the estimator's input guard sees a clean stream. Measured per run: lost messages,
+publish-to-receive latency p50/p99/max [ms], CPU time of the node process per message [us]
+(/proc/<pid>/stat utime+stime over the run). Targets: estimator p99 <= 1.5x relay p99, CPU per
+message <= 2x relay's.
+
+Also runnable as ``python -m grinding_force_estimator.bench.node {relay,publish}`` (the two
+helper processes).
+"""
+
+import argparse
+import math
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HELP = '1 kHz WrenchStamped through force_estimator vs a bare relay node'
+TOPIC_IN = '/ft_sensor/wrench'
+TOPIC_OUT = '/ft_sensor/wrench_filtered'
+DEPTH = 2000
 
 
 def add_arguments(parser):
-    pass
+    parser.add_argument('--duration', type=float, default=60.0,
+                        help='seconds of 1 kHz traffic per run (default 60)')
+    parser.add_argument('--rate', type=float, default=1000.0, help='messages/s (default 1000)')
+    parser.add_argument('--model', default=None,
+                        help='model file (default: the shipped one, else an untrained TDNN)')
+
+
+# ----- helper processes ----------------------------------------------------------------------
+def _qos():
+    from rclpy.qos import QoSProfile
+    return QoSProfile(depth=DEPTH)
+
+
+def relay_main():
+    """A bare relay node: subscribe, republish the same message object."""
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init()
+    node = rclpy.create_node('bench_relay')
+    pub = node.create_publisher(WrenchStamped, TOPIC_OUT, _qos())
+    node.create_subscription(WrenchStamped, TOPIC_IN, pub.publish, _qos())
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def publish_main(duration, rate, warmup=1.0):
+    """Publish ``(warmup + duration) * rate`` messages at ``rate``; print the count sent.
+
+    The first ``warmup`` s carry send time 0 (excluded from the latency statistics): they
+    cover DDS's first reliable repairs after matching and the estimator's 511-sample warm-up.
+    """
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.duration import Duration
+    rclpy.init()
+    node = rclpy.create_node('bench_publisher')
+    pub = node.create_publisher(WrenchStamped, TOPIC_IN, _qos())
+    deadline = time.monotonic() + 120
+    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    n_warm = int(round(warmup * rate))
+    n = n_warm + int(round(duration * rate))
+    period = int(round(1e9 / rate))
+    msg = WrenchStamped()
+    msg.header.frame_id = 'ft_sensor'
+    f, t = msg.wrench.force, msg.wrench.torque
+    start = time.monotonic_ns() + 50_000_000
+    for i in range(n):
+        due = start + i * period
+        now = time.monotonic_ns()
+        if due > now:
+            time.sleep((due - now) / 1e9)
+        stamp = 1_000_000_000 + i * 1_000_000
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        x = i * 1e-3
+        f.z = 20.0 + 5.0 * np.sin(0.8 * x) + 0.8 * np.sin(2 * np.pi * 250 * x)
+        t.z = float(time.monotonic_ns()) if i >= n_warm else 0.0
+        pub.publish(msg)
+    pub.wait_for_all_acked(Duration(seconds=30))
+    print(n, flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+# ----- the benchmark -------------------------------------------------------------------------
+def _cpu_s(pid):
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def _run_one(kind, model_path, duration, rate, session):
+    py = sys.executable
+    if kind == 'relay':
+        cmd = [py, '-m', 'grinding_force_estimator.bench.node', 'relay']
+    else:
+        cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
+               '-p', f'model_path:={model_path}', '-p', 'input_reliability:=reliable',
+               '-p', f'input_depth:={DEPTH}', '-p', f'output_depth:={DEPTH}']
+    node = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    recv_t, sent_t = session['recv'], session['sent']
+    recv_t.clear()
+    sent_t.clear()
+    pub = None
+    try:
+        sub = session['sub']
+        deadline = time.monotonic() + 120
+        while sub.get_publisher_count() == 0 and time.monotonic() < deadline:
+            if node.poll() is not None:
+                raise RuntimeError(f'{kind} node exited: {node.stderr.read().decode()[-2000:]}')
+            time.sleep(0.05)
+        time.sleep(0.5)
+        cpu0 = _cpu_s(node.pid)
+        pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.bench.node', 'publish',
+                                '--duration', str(duration), '--rate', str(rate)],
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        out, _ = pub.communicate(timeout=duration * 3 + 120)
+        sent = int(out.strip().splitlines()[-1])
+        deadline = time.monotonic() + 30
+        while len(recv_t) < sent and time.monotonic() < deadline:
+            time.sleep(0.05)
+        cpu1 = _cpu_s(node.pid)
+    finally:
+        if pub is not None:
+            _stop(pub)
+        _stop(node)
+    recv = np.array(recv_t, dtype=np.float64)
+    send = np.array(sent_t, dtype=np.float64)
+    n = len(recv)
+    timed = send > 0                      # the warm-up second carries send time 0
+    lat_ms = (recv[timed] - send[timed]) / 1e6
+    return {'sent': sent, 'received': n, 'lost': sent - n,
+            'latency_p50_ms': float(np.percentile(lat_ms, 50)) if lat_ms.size else math.nan,
+            'latency_p99_ms': float(np.percentile(lat_ms, 99)) if lat_ms.size else math.nan,
+            'latency_max_ms': float(lat_ms.max()) if lat_ms.size else math.nan,
+            'cpu_us_per_msg': (cpu1 - cpu0) / max(n, 1) * 1e6}
 
 
 def run(args):
-    from grinding_force_estimator.errors import GfeError
-    raise GfeError('gfe bench node is not implemented yet')
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from grinding_force_estimator import models
+    model_path = args.model
+    note = ''
+    tmp = None
+    if model_path is None:
+        shipped = models.shipped_model_path()
+        if shipped.is_file():
+            model_path = str(shipped)
+        else:
+            tmp = tempfile.TemporaryDirectory()
+            model_path = str(Path(tmp.name) / 'cnn_ms_untrained.pt')
+            models.build_estimator('cnn_ms', seed=0).save(model_path)
+            note = 'shipped model absent: an untrained cnn_ms TDNN (same compute cost)'
+    recv, sent = [], []
+
+    def on_msg(raw):      # raw CDR: torque.z is the last 8 bytes (little-endian double)
+        recv.append(time.monotonic_ns())
+        sent.append(struct.unpack_from('<d', raw, len(raw) - 8)[0])
+
+    rclpy.init()
+    node = rclpy.create_node('bench_receiver')
+    sub = node.create_subscription(WrenchStamped, TOPIC_OUT, on_msg, _qos(), raw=True)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+    th = threading.Thread(target=spin, daemon=True)
+    th.start()
+    session = {'sub': sub, 'recv': recv, 'sent': sent}
+    results = {}
+    try:
+        for kind in ('relay', 'estimator'):
+            print(f'bench node: {kind}, {args.duration:g} s at {args.rate:g} Hz ...',
+                  file=sys.stderr, flush=True)
+            results[kind] = _run_one(kind, model_path, args.duration, args.rate, session)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if tmp is not None:
+            tmp.cleanup()
+    r, e = results['relay'], results['estimator']
+    p99_ratio = e['latency_p99_ms'] / r['latency_p99_ms']
+    cpu_ratio = e['cpu_us_per_msg'] / r['cpu_us_per_msg']
+    results.update({'duration_s': args.duration, 'rate_hz': args.rate, 'model': model_path,
+                    'note': note, 'p99_ratio': p99_ratio, 'cpu_ratio': cpu_ratio,
+                    'p99_target_ok': bool(p99_ratio <= 1.5),
+                    'cpu_target_ok': bool(cpu_ratio <= 2.0),
+                    'no_loss': bool(r['lost'] == 0 and e['lost'] == 0)})
+    results['ok'] = bool(results['no_loss'])
+    print(f"{'node':<10} {'sent':>7} {'lost':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+          f"{'CPU us/msg':>11}")
+    for kind in ('relay', 'estimator'):
+        x = results[kind]
+        print(f"{kind:<10} {x['sent']:>7} {x['lost']:>6} {x['latency_p50_ms']:>8.3f} "
+              f"{x['latency_p99_ms']:>8.3f} {x['latency_max_ms']:>8.3f} "
+              f"{x['cpu_us_per_msg']:>11.1f}")
+    print(f'estimator/relay: p99 latency {p99_ratio:.2f}x (target <= 1.5x: '
+          f"{'met' if results['p99_target_ok'] else 'NOT met'}), CPU per message "
+          f"{cpu_ratio:.2f}x (target <= 2x: {'met' if results['cpu_target_ok'] else 'NOT met'})")
+    if note:
+        print(f'note: {note}')
+    return results
+
+
+def _main(argv=None):
+    p = argparse.ArgumentParser(prog='python -m grinding_force_estimator.bench.node')
+    sub = p.add_subparsers(dest='role', required=True)
+    sub.add_parser('relay')
+    pp = sub.add_parser('publish')
+    pp.add_argument('--duration', type=float, default=60.0)
+    pp.add_argument('--rate', type=float, default=1000.0)
+    a = p.parse_args(argv)
+    if a.role == 'relay':
+        return relay_main()
+    return publish_main(a.duration, a.rate)
+
+
+if __name__ == '__main__':
+    sys.exit(_main())
