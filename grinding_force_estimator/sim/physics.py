@@ -329,7 +329,8 @@ class GrindingSim:
         """Apply ``actuator_force`` [N] (3,) to the x, y, z slides for 1 ms; return the sample."""
         mujoco = self._mj
         u = np.asarray(actuator_force, dtype=float)
-        if u.shape != (3,) or not np.all(np.isfinite(u)):
+        if u.shape != (3,) or not math.isfinite(u[0] + u[1] + u[2]) \
+                or not np.isfinite(u).all():
             raise InputError(f'actuator_force must be finite with shape (3,), got {u!r}')
         m, d, p = self.model, self.data, self.params
         t = self.stamp_ns * 1e-9
@@ -372,10 +373,11 @@ class GrindingSim:
         k_c, b_c, ro = p.contact_stiffness_n_per_m, p.contact_damping_ns_per_m, p.runout_m
         sp = self._b_spindle
         base = xfrc[sp].copy()
+        js, vs = self._jspin, self._vspin
         for _ in range(self._nsub):
             # penalty normal force at the stone's lowest point (runout: centre offset ro)
-            th = q[self._jspin]
-            w = qv[self._vspin]
+            th = q[js]
+            w = qv[vs]
             pen = ro * math.sin(th) - q[2]
             if pen > 0.0:
                 fz = k_c * pen + b_c * (ro * math.cos(th) * w - qv[2])
@@ -392,7 +394,7 @@ class GrindingSim:
         acc /= self._nsub
         fn = touch / self._nsub
         self._contact_prev = fn
-        if not (np.all(np.isfinite(d.qvel)) and np.all(np.isfinite(acc))) or \
+        if not math.isfinite(float(d.qvel.sum()) + float(acc.sum())) or \
                 abs(d.qpos[2]) > 0.5:
             raise SimulationError(f'simulation unstable at t={t:.3f} s: '
                                   f'qpos={d.qpos.tolist()!r}')
