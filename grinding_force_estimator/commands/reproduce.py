@@ -1,13 +1,38 @@
-"""``gfe reproduce``: not implemented yet (placeholder until its issue lands)."""
+"""``gfe reproduce``: the paper's experiments end to end on simulated data."""
 
-HELP = 'reproduce (not implemented yet)'
-DESCRIPTION = 'Not implemented yet.'
+HELP = 'reproduce the paper: simulate, train every model, evaluate, tables and figures'
+DESCRIPTION = """\
+Simulate Data1..Data4 and the hysteresis test (bags cached in OUT/cache/, reused when their
+settings match), train every model on the Data1 training split, evaluate cases a)-d) (test
+splits of Data1..Data4), the low-band deletion ablation and the frequency-method comparison,
+and write OUT/report.json, OUT/tables.md and OUT/fig_*.png. Trained models go to
+OUT/cache/models/. See docs/reproduction.md for the report schema.
+
+--quick runs the same pipeline on fewer, shorter trials and 60 epochs (a few minutes; its
+numbers are a smoke test, not the paper's experiment). --ship DIR also writes the CNN+MS(LC)
+model as DIR/cnn_ms.pt with its test metrics DIR/cnn_ms.report.json (the package's shipped
+model is regenerated with --ship models).
+"""
 
 
 def add_arguments(parser):
-    pass
+    parser.add_argument('--out', required=True, metavar='DIR', help='output directory')
+    parser.add_argument('--quick', action='store_true', help='small, fast run of the pipeline')
+    parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
+    parser.add_argument('--ship', metavar='DIR', default=None,
+                        help='also write DIR/cnn_ms.pt and DIR/cnn_ms.report.json')
+    parser.add_argument('--epochs', type=int, default=None, help='override the epochs')
 
 
 def run(args):
-    from grinding_force_estimator.errors import GfeError
-    raise GfeError('gfe reproduce is not implemented yet')
+    from grinding_force_estimator import reproduce
+    from grinding_force_estimator.errors import ConfigError
+    if args.jobs < 1:
+        raise ConfigError(f'--jobs {args.jobs}: must be >= 1')
+    settings = {'epochs': args.epochs} if args.epochs is not None else None
+    report = reproduce.run(args.out, quick=args.quick, jobs=args.jobs, ship=args.ship,
+                           settings=settings)
+    held = sum(p['holds'] for p in report['patterns'].values())
+    print(f'gfe reproduce: {args.out}/report.json, tables.md; {held}/{len(report["patterns"])} '
+          f'of the paper\'s patterns hold; {report["run_time_s"]:.0f} s')
+    return 0

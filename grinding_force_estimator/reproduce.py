@@ -1,0 +1,541 @@
+"""``gfe reproduce``: the paper's experiments end to end, on simulated data.
+
+Steps (see ``docs/reproduction.md``):
+
+1. simulate Data1..Data4 and the hysteresis test with the simulator's Python API into
+   ``OUT/cache/<dataset>/`` (bags whose manifest settings match are reused);
+2. train every model on the Data1 training split (1000 epochs, Adam 1e-3, MSE; one seed),
+   in ``--jobs`` worker processes of one torch thread each;
+3. evaluate every model on the test splits of Data1..Data4 (cases a..d) on the same samples;
+4. the low-band deletion ablation (CNN+MS with 0..5 lowest mel bands removed; cases a and c)
+   and the frequency-method comparison (raw CNN, STFT, MFCC, MS(all), MS(LC); all cases);
+5. write ``OUT/report.json``, ``OUT/tables.md`` and the PNG figures; with ``ship`` also the
+   shipped model ``models/cnn_ms.pt`` and ``models/cnn_ms.report.json``.
+
+``quick`` runs the same pipeline on fewer, shorter trials and fewer epochs (a smoke test of
+the whole chain, minutes instead of tens of minutes); its numbers are not the paper's test.
+"""
+
+import concurrent.futures
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from grinding_force_estimator import evaluation as E
+from grinding_force_estimator import training as T
+from grinding_force_estimator.errors import ConfigError, GfeError
+
+CASES = {'a': 'data1', 'b': 'data2', 'c': 'data3', 'd': 'data4'}
+CASE_TITLES = {'a': 'a) Data1: plain grinding', 'b': 'b) Data2: +2 N offset (software)',
+               'c': 'c) Data3: 2 N weight at offset acquisition',
+               'd': 'd) Data4: XY motion after contact'}
+MAIN_MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms')
+MODEL_TITLES = {'lpf': 'LPF', 'fnn': 'FNN', 'cnn': 'CNN', 'fnn_ms': 'FNN+MS',
+                'cnn_ms': 'CNN+MS'}
+METHODS = {'cnn': 'cnn', 'cnn_stft': 'cnn_stft', 'cnn_mfcc': 'cnn_mfcc',
+           'cnn_ms_all': 'cnn_ms_all', 'cnn_ms_lc': 'cnn_ms'}
+METHOD_TITLES = {'cnn': 'CNN', 'cnn_stft': 'CNN+STFT', 'cnn_mfcc': 'CNN+MFCC',
+                 'cnn_ms_all': 'CNN+MS(all)', 'cnn_ms_lc': 'CNN+MS(LC)'}
+ABLATION_CASES = ('a', 'c')
+ABLATION_K = (0, 1, 2, 3, 4, 5)
+#: Extra model: CNN+MS(LC) with the package's default zero padding of the STFT frames (the
+#: reproduction's spectral models use reflection padding; this shows why).
+ZERO_PAD_MODEL = 'cnn_ms_zero_pad'
+
+#: The paper's RMSE [N] (DESIGN-NOTES section 1). Frequency-method values the notes do not give
+#: are None; CNN and CNN+MS(LC) are the main table's CNN and CNN+MS, MS(all) is the ablation's
+#: "none removed".
+PAPER = {
+    'rmse': {
+        'a': {'lpf': 0.153, 'fnn': 0.107, 'cnn': 0.081, 'fnn_ms': 0.141, 'cnn_ms': 0.147},
+        'b': {'lpf': 1.93, 'fnn': 1.49, 'cnn': 1.48, 'fnn_ms': 0.262, 'cnn_ms': 0.272},
+        'c': {'lpf': 1.91, 'fnn': 1.57, 'cnn': 1.56, 'fnn_ms': 0.285, 'cnn_ms': 0.286},
+        'd': {'lpf': 0.478, 'fnn': 0.376, 'cnn': 0.369, 'fnn_ms': 0.712, 'cnn_ms': 0.655},
+    },
+    'low_band_deletion': {
+        'a': {'0': 0.074, '1': 0.143, '2': 0.170, '3': 0.165, '4': 0.151, '5': 0.147},
+        'c': {'0': 1.94, '1': 0.292, '2': 0.275, '3': 0.287, '4': 0.289, '5': 0.286},
+    },
+    'frequency_methods': {
+        case: {'cnn': v['cnn'], 'cnn_stft': None, 'cnn_mfcc': None,
+               'cnn_ms_all': {'a': 0.074, 'c': 1.94}.get(case), 'cnn_ms_lc': v['cnn_ms']}
+        for case, v in {
+            'a': {'cnn': 0.081, 'cnn_ms': 0.147}, 'b': {'cnn': 1.48, 'cnn_ms': 0.272},
+            'c': {'cnn': 1.56, 'cnn_ms': 0.286}, 'd': {'cnn': 0.369, 'cnn_ms': 0.655}}.items()},
+    'hysteresis': {'pushes': 9, 'push_n': 100.0, 'residual_mean_n': 4.31,
+                   'residual_variance_n2': 1.54},
+}
+
+#: Settings of the full run and the quick run.
+FULL = {'epochs': T.DEFAULT_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 1,
+        'batch_size': T.DEFAULT_BATCH_SIZE, 'lr': T.DEFAULT_LR, 'seed': 0, 'quick': False}
+QUICK = {'epochs': 200, 'train_stride': 32, 'eval_stride': 8, 'batch_size': 256,
+         'lr': T.DEFAULT_LR, 'seed': 0, 'quick': True}
+
+
+def _progress(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ----- model specifications -----------------------------------------------------------------
+def model_specs(settings):
+    """Every model to train: ``{name: {'kind', 'drop_low', 'pad_mode'}}``, longest first."""
+    specs = {}
+    for kind in ('cnn', 'cnn_stft', 'cnn_ms', 'cnn_ms_all', 'cnn_mfcc'):
+        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
+    for k in ABLATION_K:
+        if k not in (0, 5):       # k = 5 is cnn_ms, k = 0 is cnn_ms_all
+            specs[f'cnn_ms_drop{k}'] = {'kind': 'cnn_ms', 'drop_low': k,
+                                        'pad_mode': T.DEFAULT_PAD_MODE}
+    specs[ZERO_PAD_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': 'constant'}
+    for kind in ('fnn_ms', 'fnn', 'lpf'):
+        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
+    return specs
+
+
+def ablation_model(k):
+    """Name of the model of the low-band deletion with ``k`` bands removed."""
+    return {0: 'cnn_ms_all', 5: 'cnn_ms'}.get(k, f'cnn_ms_drop{k}')
+
+
+# ----- the training worker -------------------------------------------------------------------
+def _train_job(job):
+    """Worker: train one model from cached windows and write its model file."""
+    import torch
+    torch.set_num_threads(1)
+    name, spec, data_dir, settings, out = job['name'], job['spec'], job['data_dir'], \
+        job['settings'], job['out']
+    log = Path(out).with_suffix('.log')
+    if _reusable(out, spec, data_dir, settings) is None:
+        log.unlink(missing_ok=True)
+
+    count = [0]
+
+    def progress(msg):  # everything to the model's log, every 4th line to stderr
+        with open(log, 'a') as f:
+            f.write(msg + '\n')
+        if count[0] % 4 == 0:
+            print(msg, file=sys.stderr, flush=True)
+        count[0] += 1
+
+    reused = _reusable(out, spec, data_dir, settings)
+    if reused is not None:
+        print(f'[train {name}] reusing {out} (same data, settings and seed)', file=sys.stderr,
+              flush=True)
+        return name, reused
+    est, meta = T.train_on_dataset(
+        data_dir, spec['kind'], drop_low=spec['drop_low'], pad_mode=spec['pad_mode'],
+        epochs=settings['epochs'], seed=settings['seed'], batch_size=settings['batch_size'],
+        lr=settings['lr'], stride=settings['train_stride'], threads=1, progress=progress,
+        name=name)
+    meta['name'] = name
+    T.save_trained(est, meta, out)
+    return name, {k: meta[k] for k in _SUMMARY_KEYS}
+
+
+class _InProcess:
+    """A stand-in for the process pool with ``jobs=1``: runs the jobs here, in order."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def map(self, fn, items):
+        return map(fn, items)
+
+
+_SUMMARY_KEYS = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'parameters',
+                 'train_wall_time_s', 'wall_time_s', 'epochs', 'drop_low', 'pad_mode', 'kind')
+
+
+def _reusable(out, spec, data_dir, settings):
+    """The training summary of an existing model file trained exactly as asked, else None."""
+    from grinding_force_estimator.errors import ModelFileError
+    from grinding_force_estimator.models import load_model
+    if not Path(out).is_file():
+        return None
+    try:
+        meta = load_model(out).meta.get('training', {})
+    except ModelFileError:
+        return None
+    config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
+    want = {'manifest_sha256': T.manifest_hash(data_dir), 'kind': spec['kind'],
+            'drop_low': config.drop_low, 'pad_mode': config.pad_mode,
+            'epochs': settings['epochs'] if spec['kind'] != 'lpf' else 0,
+            'seed': settings['seed'], 'batch_size': settings['batch_size'],
+            'lr': settings['lr'], 'stride': settings['train_stride']}
+    if any(meta.get(k) != v for k, v in want.items()):
+        return None
+    return {k: meta.get(k) for k in _SUMMARY_KEYS}
+
+
+def _pool(jobs):
+    if jobs == 1:
+        return _InProcess()
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=jobs, mp_context=multiprocessing.get_context('spawn'))
+
+
+def _eval_job(job):
+    """Worker: evaluate a set of model files on one dataset's test trials."""
+    from grinding_force_estimator.models import load_model
+    ests = {name: load_model(path) for name, path in job['models'].items()}
+    trials = T.load_trials(job['data_dir'], split='test')
+    result, series = E.evaluate_trials(ests, trials, stride=job['stride'], keep_series=True)
+    keep = {n: s for n, s in series.items() if n in job['keep_series']}
+    return job['case'], result, keep
+
+
+# ----- datasets --------------------------------------------------------------------------------
+#: Simulator settings per mode (``sim.datasets.simulate_dataset`` keyword arguments); the
+#: datasets' own defaults (15 + 5 trials per z command, 8 s) are the full run's.
+SIM_FULL = {'data': {}, 'hysteresis': {'train_per_command': 0, 'test_per_command': 5}}
+SIM_QUICK = {'data': {'train_per_command': 2, 'test_per_command': 1, 'duration_s': 4.0},
+             'hysteresis': {'train_per_command': 0, 'test_per_command': 1}}
+
+
+def simulate_datasets(cache_dir, quick, jobs, progress=_progress):
+    """Simulate (or reuse) Data1..Data4 and the hysteresis dataset under ``cache_dir``.
+
+    Returns ``{name: Path}``. Calls :func:`grinding_force_estimator.sim.datasets.
+    simulate_dataset`, which returns at once when the directory already holds a dataset made
+    with the same settings.
+    """
+    try:
+        from grinding_force_estimator.sim import datasets as D
+    except ImportError as exc:
+        raise GfeError(f'the simulator (grinding_force_estimator.sim.datasets) is not '
+                       f'available: {exc}') from None
+    sim = SIM_QUICK if quick else SIM_FULL
+    dirs = {}
+
+    def sim_progress(done, total, entry, elapsed):
+        if done == total or done % max(1, total // 5) == 0:
+            progress(f'[simulate {entry["metadata"].get("dataset")}] {done}/{total} trials '
+                     f'({elapsed:.0f} s)')
+
+    for name in list(CASES.values()) + ['hysteresis']:
+        kwargs = sim['hysteresis' if name == 'hysteresis' else 'data']
+        t0 = time.perf_counter()
+        dirs[name] = Path(D.simulate_dataset(name, Path(cache_dir) / name, jobs=jobs,
+                                             progress=sim_progress, **kwargs))
+        progress(f'[reproduce] dataset {name}: {dirs[name]} ({time.perf_counter() - t0:.0f} s)')
+    return dirs
+
+
+# ----- the reproduction -------------------------------------------------------------------------
+def _rounded(x, nd=4):
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def patterns(report):
+    """The paper's qualitative claims, checked on ``report``: ``{name: {'holds', 'detail'}}``."""
+    r = report['rmse']
+    out = {}
+
+    def add(name, ok, detail):
+        out[name] = {'holds': bool(ok), 'detail': detail}
+
+    a = r['a']
+    add('a: CNN <= FNN <= LPF', a['cnn'] <= a['fnn'] <= a['lpf'],
+        f'CNN {a["cnn"]:.3f}, FNN {a["fnn"]:.3f}, LPF {a["lpf"]:.3f} N')
+    for case in ('b', 'c'):
+        c = r[case]
+        for m in ('fnn_ms', 'cnn_ms'):
+            add(f'{case}: {MODEL_TITLES[m]} <= 0.25 x LPF', c[m] <= 0.25 * c['lpf'],
+                f'{c[m]:.3f} vs 0.25 x {c["lpf"]:.3f} = {0.25 * c["lpf"]:.3f} N')
+            add(f'{case}: {MODEL_TITLES[m]} <= 0.3 x CNN', c[m] <= 0.3 * c['cnn'],
+                f'{c[m]:.3f} vs 0.3 x {c["cnn"]:.3f} = {0.3 * c["cnn"]:.3f} N')
+    add('d: CNN+MS worse than in a', r['d']['cnn_ms'] > r['a']['cnn_ms'],
+        f'd {r["d"]["cnn_ms"]:.3f} vs a {r["a"]["cnn_ms"]:.3f} N')
+    lb = report['low_band_deletion']['c']
+    for k in ABLATION_K[1:]:
+        add(f'c: low-band deletion k={k} at least 3x better than k=0',
+            3 * lb[str(k)] <= lb['0'], f'k={k} {lb[str(k)]:.3f} vs k=0 {lb["0"]:.3f} N')
+    return out
+
+
+def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=None,
+        settings=None):
+    """Run the reproduction into ``out_dir``; returns the report dict.
+
+    ``ship``: a directory to write ``cnn_ms.pt`` and ``cnn_ms.report.json`` into (the shipped
+    model), or None. ``simulate``: ``f(cache_dir, quick, jobs, progress) -> {name: Path}``
+    (default :func:`simulate_datasets`). ``settings`` overrides :data:`FULL`/:data:`QUICK`.
+    """
+    t_run = time.perf_counter()
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f'jobs={jobs!r}: must be an integer >= 1')
+    settings = dict(QUICK if quick else FULL, **(settings or {}))
+    out_dir = Path(out_dir)
+    cache = out_dir / 'cache'
+    models_dir = cache / 'models'
+    models_dir.mkdir(parents=True, exist_ok=True)
+    timings = {}
+
+    # 1. data
+    t0 = time.perf_counter()
+    dirs = (simulate or simulate_datasets)(cache, quick, jobs, progress)
+    timings['simulate_s'] = time.perf_counter() - t0
+    data1 = dirs['data1']
+
+    # 2. training (features are computed and cached first, in this process)
+    t0 = time.perf_counter()
+    specs = model_specs(settings)
+    train_trials = T.load_trials(data1, split='train')
+    tr, va = T.split_validation(train_trials)
+    for name, spec in specs.items():
+        if spec['kind'] != 'lpf':
+            config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
+            for group in (tr, va):
+                if group:
+                    T.cached_window_set(data1, group, config, settings['train_stride'])
+    del train_trials, tr, va
+    timings['train_features_s'] = time.perf_counter() - t0
+    progress(f'[reproduce] training {len(specs)} models on {data1} with {jobs} job(s), '
+             f'{settings["epochs"]} epochs')
+    t0 = time.perf_counter()
+    training = {}
+    paths = {name: models_dir / f'{name}.pt' for name in specs}
+    job_list = [{'name': n, 'spec': s, 'data_dir': str(data1), 'settings': settings,
+                 'out': str(paths[n])} for n, s in specs.items()]
+    with _pool(jobs) as pool:
+        for name, info in pool.map(_train_job, job_list):
+            training[name] = info
+            progress(f'[reproduce] trained {name}: train RMSE '
+                     f'{_fmt(info["train_rmse"])}, val RMSE {_fmt(info["val_rmse"])} '
+                     f'({info["train_wall_time_s"]:.0f} s)')
+    timings['train_s'] = time.perf_counter() - t0
+
+    # 3. evaluation: every case, the models it needs
+    t0 = time.perf_counter()
+    needed = {case: set(MAIN_MODELS) | set(METHODS.values()) | {ZERO_PAD_MODEL}
+              for case in CASES}
+    for case in ABLATION_CASES:
+        needed[case] |= {ablation_model(k) for k in ABLATION_K}
+    show = {}
+    eval_jobs = []
+    for case, name in CASES.items():
+        names = T.read_manifest(dirs[name])['trials']
+        test = [T._entry_fields(e, dirs[name] / 'manifest.json')[0] for e in names
+                if e.get('split') == 'test']
+        show[case] = test[: max(1, len(test))]
+        eval_jobs.append({'case': case, 'data_dir': str(dirs[name]),
+                          'models': {m: str(paths[m]) for m in sorted(needed[case])},
+                          'stride': settings['eval_stride'], 'keep_series': show[case]})
+    results, series = {}, {}
+    with _pool(jobs) as pool:
+        for case, result, keep in pool.map(_eval_job, eval_jobs):
+            results[case], series[case] = result, keep
+            progress(f'[reproduce] evaluated case {case}: ' + ', '.join(
+                f'{m} {result[m]["overall"]["rmse"]:.3f}' for m in MAIN_MODELS))
+    timings['evaluate_s'] = time.perf_counter() - t0
+
+    # 4. report
+    def table(metric, models, cases=CASES):
+        return {case: {m: _rounded(results[case][m]['overall'][metric]) for m in models}
+                for case in cases}
+
+    report = {
+        'schema_version': 1,
+        'mode': 'quick' if quick else 'full',
+        'rmse': table('rmse', MAIN_MODELS),
+        'mae': table('mae', MAIN_MODELS),
+        'max_error': table('max_error', MAIN_MODELS),
+        'low_band_deletion': {case: {str(k): _rounded(
+            results[case][ablation_model(k)]['overall']['rmse']) for k in ABLATION_K}
+            for case in ABLATION_CASES},
+        'frequency_methods': {case: {meth: _rounded(results[case][m]['overall']['rmse'])
+                                     for meth, m in METHODS.items()} for case in CASES},
+        'zero_padding': {case: {'cnn_ms_reflect': _rounded(results[case]['cnn_ms']['overall']
+                                                           ['rmse']),
+                                'cnn_ms_zero_pad': _rounded(
+                                    results[case][ZERO_PAD_MODEL]['overall']['rmse'])}
+                         for case in CASES},
+        'bias': table('bias', MAIN_MODELS),
+        'per_trial_rmse': {case: {m: {t: _rounded(v['rmse']) for t, v in
+                                      results[case][m]['trials'].items()}
+                                  for m in MAIN_MODELS} for case in CASES},
+        'paper': PAPER,
+        'training': training,
+        'settings': {**settings, 'jobs': jobs, 'label': 'reference force.z at the last '
+                     'sample of the window', 'window': 512, 'stft_pad_mode': T.DEFAULT_PAD_MODE,
+                     'datasets': {n: _dataset_summary(d) for n, d in dirs.items()}},
+        'seeds': {'training': settings['seed'],
+                  'datasets': {n: _dataset_seeds(d) for n, d in dirs.items()}},
+    }
+    report['patterns'] = patterns(report)
+    t0 = time.perf_counter()
+    report['hysteresis'] = hysteresis_summary(dirs.get('hysteresis'),
+                                              {m: paths[m] for m in ('lpf', 'cnn_ms')})
+    timings['hysteresis_s'] = time.perf_counter() - t0
+
+    # 5. figures and files
+    t0 = time.perf_counter()
+    from grinding_force_estimator import figures
+    report['figures'] = figures.make_all(out_dir, report, dirs, series, paths, progress)
+    timings['figures_s'] = time.perf_counter() - t0
+    if ship is not None:
+        report['shipped_model'] = ship_model(paths['cnn_ms'], results, dirs, settings, ship)
+    report['timings'] = {k: round(v, 1) for k, v in timings.items()}
+    report['run_time_s'] = round(time.perf_counter() - t_run, 1)
+    E.write_json(out_dir / 'report.json', report)
+    _write_atomic(out_dir / 'tables.md', tables_markdown(report))
+    progress(f'[reproduce] wrote {out_dir / "report.json"} and {out_dir / "tables.md"} '
+             f'({report["run_time_s"]:.0f} s)')
+    return report
+
+
+def _fmt(x):
+    return '-' if x is None else f'{x:.3f} N'
+
+
+def _write_atomic(path, text):
+    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _dataset_summary(d):
+    try:
+        m = T.read_manifest(d)
+    except GfeError:
+        return {'dir': str(d)}
+    splits = {}
+    for e in m['trials']:
+        splits[e.get('split')] = splits.get(e.get('split'), 0) + 1
+    return {'dir': str(d), 'manifest_sha256': T.manifest_hash(d), 'trials': splits,
+            'settings': m.get('settings')}
+
+
+def _dataset_seeds(d):
+    try:
+        m = T.read_manifest(d)
+    except GfeError:
+        return None
+    seeds = []
+    for e in m['trials']:
+        meta = e.get('metadata') or {}
+        seeds.append(meta.get('seed', e.get('seed')))
+    return {'settings_seed': (m.get('settings') or {}).get('seed'), 'trial_seeds': seeds}
+
+
+# ----- hysteresis ---------------------------------------------------------------------------
+def hysteresis_summary(data_dir, model_paths=None):
+    """Residual after each release of the hysteresis trials (the simulator's per-push
+    ``hysteresis_residuals_n``: sign x mean of wrist - true force.z over the last 0.3 s of each
+    rest), their mean and variance (ddof=1), beside the paper's; ``None`` without a dataset."""
+    if data_dir is None:
+        return None
+    manifest = T.read_manifest(data_dir)
+    per_trial = {}
+    for entry in manifest['trials']:
+        meta = dict(entry.get('metadata') or {})
+        res = meta.get('hysteresis_residuals_n')
+        if res:
+            per_trial[entry.get('name') or Path(entry['path']).name] = [float(r) for r in res]
+    flat = np.asarray([r for v in per_trial.values() for r in v], dtype=float)
+    return {'trials': len(per_trial), 'pushes_per_trial': max((len(v) for v in
+                                                               per_trial.values()), default=0),
+            'push_peak_n': (manifest['trials'][0].get('metadata') or {}).get('push_peak_n'),
+            'residuals_n': {k: [_rounded(r) for r in v] for k, v in per_trial.items()},
+            'residual_mean_n': _rounded(float(flat.mean())) if flat.size else None,
+            'residual_variance_n2': _rounded(float(flat.var(ddof=1))) if flat.size > 1
+            else None,
+            'paper': PAPER['hysteresis']}
+
+
+# ----- tables -----------------------------------------------------------------------------
+def _cell(ours, paper):
+    o = '-' if ours is None else f'{ours:.3f}'
+    p = '-' if paper is None else f'{paper:.3f}'
+    return f'{o} ({p})'
+
+
+def tables_markdown(report):
+    """Our tables beside the paper's (in parentheses), in the paper's layout."""
+    lines = [f'# Reproduction ({report["mode"]} run)', '',
+             'RMSE [N] against the reference force over the contact phase of the test trials; '
+             'ours first, the paper\'s in parentheses. Models trained on Data1 only.', '',
+             '## Table: RMSE of the estimators, cases a) to d)', '',
+             '| case | ' + ' | '.join(MODEL_TITLES[m] for m in MAIN_MODELS) + ' |',
+             '|---|' + '---|' * len(MAIN_MODELS)]
+    for case in CASES:
+        lines.append(f'| {CASE_TITLES[case]} | ' + ' | '.join(
+            _cell(report['rmse'][case][m], PAPER['rmse'][case][m]) for m in MAIN_MODELS) + ' |')
+    lines += ['', '## Table: low-band deletion (CNN+MS, k lowest mel bands removed), RMSE [N]',
+              '', '| case | ' + ' | '.join('none' if k == 0 else str(k) for k in ABLATION_K)
+              + ' |', '|---|' + '---|' * len(ABLATION_K)]
+    for case in ABLATION_CASES:
+        lines.append(f'| {case}) | ' + ' | '.join(
+            _cell(report['low_band_deletion'][case][str(k)],
+                  PAPER['low_band_deletion'][case][str(k)]) for k in ABLATION_K) + ' |')
+    lines += ['', '## Table: frequency-analysis methods, RMSE [N] (paper values where the '
+              'design notes give them)', '',
+              '| case | ' + ' | '.join(METHOD_TITLES[m] for m in METHODS) + ' |',
+              '|---|' + '---|' * len(METHODS)]
+    for case in CASES:
+        lines.append(f'| {case}) | ' + ' | '.join(
+            _cell(report['frequency_methods'][case][m], PAPER['frequency_methods'][case][m])
+            for m in METHODS) + ' |')
+    lines += ['', '## MAE and maximum error [N] (ours)', '',
+              '| case | ' + ' | '.join(f'{MODEL_TITLES[m]} MAE / max' for m in MAIN_MODELS)
+              + ' |', '|---|' + '---|' * len(MAIN_MODELS)]
+    for case in CASES:
+        lines.append(f'| {case}) | ' + ' | '.join(
+            f'{report["mae"][case][m]:.3f} / {report["max_error"][case][m]:.3f}'
+            for m in MAIN_MODELS) + ' |')
+    lines += ['', '## STFT framing padding (CNN+MS(LC)), RMSE [N]', '',
+              '| case | reflection padding (used) | zero padding |', '|---|---|---|']
+    for case in CASES:
+        z = report['zero_padding'][case]
+        lines.append(f'| {case}) | {z["cnn_ms_reflect"]:.3f} | {z["cnn_ms_zero_pad"]:.3f} |')
+    h = report.get('hysteresis')
+    if h:
+        lines += ['', '## Hysteresis test (nine alternating 100 N pushes)', '',
+                  f'Residual after release: mean {_fmt(h.get("residual_mean_n"))}, variance '
+                  f'{"-" if h.get("residual_variance_n2") is None else h["residual_variance_n2"]}'
+                  f' N^2 (paper: mean 4.31 N, variance 1.54).']
+    lines += ['', '## The paper\'s claims on this run', '']
+    for name, p in report['patterns'].items():
+        lines.append(f'- [{"x" if p["holds"] else " "}] {name}: {p["detail"]}')
+    lines.append('')
+    return '\n'.join(lines)
+
+
+# ----- the shipped model -------------------------------------------------------------------
+def ship_model(model_path, results, dirs, settings, ship_dir):
+    """Copy the CNN+MS(LC) model to ``ship_dir/cnn_ms.pt`` with ``cnn_ms.report.json``."""
+    from grinding_force_estimator.models import load_model
+    ship_dir = Path(ship_dir)
+    ship_dir.mkdir(parents=True, exist_ok=True)
+    est = load_model(model_path)
+    target = ship_dir / 'cnn_ms.pt'
+    tmp = ship_dir / f'.cnn_ms.pt.tmp-{os.getpid()}'
+    shutil.copyfile(model_path, tmp)
+    os.replace(tmp, target)
+    digest = hashlib.sha256(target.read_bytes()).hexdigest()
+    rep = {
+        'model': 'cnn_ms.pt', 'sha256': digest, 'kind': est.kind,
+        'feature_config': est.feature_config.to_dict(),
+        'parameters': est.meta['training'].get('parameters'),
+        'training': {k: v for k, v in est.meta['training'].items() if k != 'curve'},
+        'eval_stride': settings['eval_stride'],
+        'test': {case: {'dataset': CASES[case], 'manifest_sha256': T.manifest_hash(dirs[n]),
+                        'settings': T.read_manifest(dirs[n]).get('settings'),
+                        'overall': results[case]['cnn_ms']['overall'],
+                        'trials': results[case]['cnn_ms']['trials']}
+                 for case, n in CASES.items()},
+    }
+    E.write_json(ship_dir / 'cnn_ms.report.json', rep)
+    return {'path': str(target), 'sha256': digest}
