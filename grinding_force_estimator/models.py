@@ -538,6 +538,8 @@ class EstimatorStream:
             self.observer = BiasObserver(c)
         #: the last MS estimate [N] (None before the window is full or for the low-pass)
         self.last_ms = None
+        #: the last window's features (a buffer reused by the next push; None in warm-up)
+        self.last_features = None
 
     @property
     def ready(self):
@@ -561,6 +563,7 @@ class EstimatorStream:
         if self.observer is not None:
             self.observer.reset(self.observer.bias, self.observer.sigma_n)
         self.last_ms = None
+        self.last_features = None
 
     def push(self, sample):
         """Add one sample [N]; return the estimate [N] or None while warming up.
@@ -570,11 +573,12 @@ class EstimatorStream:
         if self._ring is None:
             return self._lpf.update(sample)
         self._ring.push(sample)
-        ms = None
+        ms = feats = None
         if self._ring.full:
             feats = self._ring.features(copy=False)
             ms = float(_run_numpy(self.estimator._ops, feats[None])[0])
         self.last_ms = ms
+        self.last_features = feats
         if self.observer is None:
             return ms
         y_lp = self._lpf.update(sample)
