@@ -45,8 +45,10 @@ class WrenchSeries:
 
     ``stamps_ns``: header stamps, int64 ``[shape=(n,)]`` [ns] (any integer dtype is converted;
     floats are refused; order is not checked: header stamps of a real recording need not be
-    monotonic). ``values``: ``[shape=(n, 6)]`` float64, force x y z [N], torque x y z [Nm],
-    finite. ``frame_id``: header frame. ``log_ns``: bag receive/log times int64 ``[shape=(n,)]``
+    monotonic). ``values``: ``[shape=(n, 6)]`` float64, force x y z [N], torque x y z [Nm];
+    non-finite samples are kept as recorded (a real sensor may send NaN: reading must not lose
+    or alter data) and counted by :attr:`non_finite_rows`; consumers decide (the estimator and
+    ``gfe replay`` drop and count them, feature extraction refuses them). ``frame_id``: header frame. ``log_ns``: bag receive/log times int64 ``[shape=(n,)]``
     [ns]; ``None`` means the same as ``stamps_ns``. Invalid input raises InputError.
     """
 
@@ -63,10 +65,6 @@ class WrenchSeries:
             raise InputError(f'WrenchSeries.values shape {values.shape} dtype {values.dtype}: '
                              f'expected real ({n}, 6) [force xyz N, torque xyz Nm]')
         self.values = np.ascontiguousarray(values, dtype=np.float64)
-        if not np.all(np.isfinite(self.values)):
-            row = int(np.argwhere(~np.isfinite(self.values))[0][0])
-            raise InputError(f'WrenchSeries.values row {row} is non-finite: '
-                             f'{self.values[row].tolist()}')
         if not isinstance(self.frame_id, str):
             raise InputError(f'WrenchSeries.frame_id={self.frame_id!r}: expected a str')
         if self.log_ns is not None:
@@ -77,6 +75,11 @@ class WrenchSeries:
 
     def __len__(self):
         return self.stamps_ns.shape[0]
+
+    @property
+    def non_finite_rows(self):
+        """Indices of the samples with a NaN or Inf in any axis ``[shape=(k,)]``."""
+        return np.flatnonzero(~np.isfinite(self.values).all(axis=1))
 
     @property
     def log_times_ns(self):

@@ -238,8 +238,9 @@ def test_input_validation():
         WrenchSeries(np.zeros(3), np.zeros((3, 6)), 'f')
     with pytest.raises(InputError, match=r'values shape \(3, 5\)'):
         WrenchSeries(np.zeros(3, np.int64), np.zeros((3, 5)), 'f')
-    with pytest.raises(InputError, match='row 1 is non-finite'):
-        WrenchSeries(np.zeros(2, np.int64), np.array([[0.0] * 6, [np.nan] * 6]), 'f')
+    # non-finite samples are kept as recorded and counted, never silently dropped
+    nan = WrenchSeries(np.zeros(2, np.int64), np.array([[0.0] * 6, [np.nan] * 6]), 'f')
+    assert nan.non_finite_rows.tolist() == [1]
     with pytest.raises(InputError, match=r'log_ns shape \(2,\): expected \(3,\)'):
         WrenchSeries(np.zeros(3, np.int64), np.zeros((3, 6)), 'f', log_ns=np.zeros(2, int))
     with pytest.raises(InputError, match='frame_id=3'):
@@ -256,3 +257,15 @@ def test_input_validation():
         write_bag('/tmp/never', {TOPIC_WRIST: s}, storage='rosbag1')
     with pytest.raises(InputError, match='wrench_fz expects a WrenchSeries'):
         wrench_fz(np.zeros((3, 6)))
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_non_finite_samples_survive_a_round_trip(tmp_path, storage):
+    values = np.zeros((5, 6))
+    values[2, 2] = np.nan
+    values[3, 0] = np.inf
+    s = WrenchSeries(np.arange(5, dtype=np.int64) * 1_000_000, values, 'ft_sensor')
+    path = write_bag(tmp_path / 'nan', {'/ft_sensor/wrench': s}, storage=storage)
+    back = read_bag(path).series['/ft_sensor/wrench']
+    assert back.non_finite_rows.tolist() == [2, 3]
+    assert np.isnan(back.values[2, 2]) and np.isinf(back.values[3, 0])
