@@ -44,8 +44,10 @@ def _contact_mean(trial):
 
 
 def feature_figure(path, trials, config):
-    """Wrist force, its 5 Hz low-pass and the reference, and the MS image, for the trials whose
-    contact force is closest to 1 N and 3 N. ``trials``: Data1 trials; ``config``: MS config."""
+    """Wrist force, its 5 Hz low-pass and the reference, a zoom on the vibration, and the MS
+    image of one window, for the trials whose contact force is nearest 1 N and 3 N.
+
+    ``trials``: Data1 trials; ``config``: the MS feature config."""
     from grinding_force_estimator.features import band_edges_hz, features
     from grinding_force_estimator.models import LowPassFilter
     plt = _plt()
@@ -54,43 +56,54 @@ def feature_figure(path, trials, config):
     for target in (1.0, 3.0):
         i = int(np.nanargmin(np.abs(means - target)))
         picks.append((target, trials[i], means[i]))
-    fig, axes = plt.subplots(2, 2, figsize=(9.0, 6.0), gridspec_kw={'height_ratios': [1, 1.1]},
-                             layout='constrained')
+    fig, axes = plt.subplots(3, 2, figsize=(9.0, 8.2), layout='constrained',
+                             gridspec_kw={'height_ratios': [1, 0.8, 1.1]})
     edges = band_edges_hz(config)[config.kept_bands]
     images = []
     for col, (target, trial, mean) in enumerate(picks):
-        t = (trial.stamps_ns - trial.contact_ns[0]) / 1e9
+        t = (trial.stamps_ns - trial.stamps_ns[0]) / 1e9
+        phase = [(c - trial.stamps_ns[0]) / 1e9 for c in trial.contact_ns]
         end = T.contact_end_indices(trial, 512, 1)
         i_end = int(end[len(end) * 3 // 4])
+        lpf = LowPassFilter(5.0).filter(trial.wrist)
         ax = axes[0, col]
-        ax.plot(t, trial.wrist, color=COLORS['wrist'], lw=0.5, label='wrist F/T force.z')
-        ax.plot(t, LowPassFilter(5.0).filter(trial.wrist), color=COLORS['lpf'], lw=1.0,
-                label='wrist, 5 Hz low-pass')
-        ax.plot(t, trial.reference, color=COLORS['reference'], lw=1.0,
-                label='reference (worktable)')
-        ax.axvspan(t[i_end - 511], t[i_end], color='0.85', zorder=0, label='window of the MS')
+        ax.axvspan(*phase, color='0.93', zorder=0)
+        ax.axvspan(t[i_end - 511], t[i_end], color='0.78', zorder=0)
+        ax.plot(t, trial.wrist, color=COLORS['wrist'], lw=0.4)
+        ax.plot(t, lpf, color=COLORS['lpf'], lw=1.0)
+        ax.plot(t, trial.reference, color=COLORS['reference'], lw=0.9)
         ax.set_xlim(t[0], t[-1])
-        ax.set_title(f'about {target:.0f} N: {trial.name} (mean contact force {mean:.2f} N)')
-        ax.set_xlabel('time from contact [s]')
+        ax.set_title(f'nearest {target:.0f} N: {trial.name}, mean contact force {mean:.2f} N')
+        ax.set_xlabel('time [s]')
         ax.set_ylabel('force z [N]')
-        if col == 0:
-            ax.legend(loc='upper left', ncol=2, framealpha=0.9)
-        ms = features(trial.wrist[i_end - 511:i_end + 1], config)
-        images.append((ax, ms, i_end, t))
-    vmin = min(m.min() for _, m, _, _ in images)
-    vmax = max(m.max() for _, m, _, _ in images)
-    for col, (_, ms, i_end, t) in enumerate(images):
         ax = axes[1, col]
+        z = slice(i_end - 59, i_end + 1)
+        ax.plot(t[z] * 1e3, trial.wrist[z], '.-', color=COLORS['wrist'], lw=0.8, ms=2)
+        ax.plot(t[z] * 1e3, lpf[z], color=COLORS['lpf'], lw=1.0)
+        ax.plot(t[z] * 1e3, trial.reference[z], color=COLORS['reference'], lw=0.9)
+        ax.set_xlabel('time [ms] (last 60 ms of the MS window)')
+        ax.set_ylabel('force z [N]')
+        images.append((features(trial.wrist[i_end - 511:i_end + 1], config), t[i_end]))
+    vmin = min(m.min() for m, _ in images)
+    vmax = max(m.max() for m, _ in images)
+    for col, (ms, t_end) in enumerate(images):
+        ax = axes[2, col]
         frame_t = np.arange(ms.shape[0]) * config.hop / config.sample_rate_hz
         im = ax.pcolormesh(frame_t, edges[:, 1], ms.T, shading='nearest', vmin=vmin, vmax=vmax,
                            cmap='magma')
-        ax.set_xlabel('frame time in window [s]')
+        ax.set_xlabel('STFT frame centre in the window [s]')
         ax.set_ylabel('mel band centre [Hz]')
         ax.set_title(f'MS (log mel, bands {config.drop_low + 1}-'
-                     f'{config.n_mels - config.drop_high}) of the shaded window')
+                     f'{config.n_mels - config.drop_high}), window ending at {t_end:.2f} s')
         ax.grid(False)
-    fig.colorbar(im, ax=axes[1, :].tolist(), label='log power [log N$^2$]', shrink=0.9)
-    fig.suptitle('Data1 test trials: wrist force, 5 Hz low-pass, reference, and the MS input')
+    fig.colorbar(im, ax=axes[2, :].tolist(), label='log power [log N$^2$]', shrink=0.9)
+    handles = [plt.Line2D([], [], color=COLORS['wrist'], label='wrist F/T force.z'),
+               plt.Line2D([], [], color=COLORS['lpf'], label='wrist, 5 Hz low-pass (LPF)'),
+               plt.Line2D([], [], color=COLORS['reference'], label='reference (worktable)'),
+               plt.Rectangle((0, 0), 1, 1, color='0.93', label='contact phase (evaluated)'),
+               plt.Rectangle((0, 0), 1, 1, color='0.78', label='512-sample MS window')]
+    fig.legend(handles=handles, loc='outside lower center', ncol=5, fontsize=7)
+    fig.suptitle('Data1 test trials: the force signals and the MS feature')
     return _save(fig, path)
 
 

@@ -41,9 +41,11 @@ from grinding_force_estimator.features import features_of_signal
 from grinding_force_estimator.models import (KINDS, Estimator, Normalisation, build_estimator,
                                              count_parameters, feature_config_for)
 
-#: Training stride [samples]: one window every 32 ms (one STFT hop) of contact phase. With
-#: the full Data1 this keeps 1000 epochs well inside 15 minutes on one CPU core.
-DEFAULT_TRAIN_STRIDE = 32
+#: Training stride [samples]: one window every 64 ms of contact phase (neighbours overlap by
+#: 448 of 512 samples). With the full Data1 (70 training trials x 6.4 s of contact: 7,000
+#: windows) 1000 epochs of the TDNN take about 2.5 minutes on one free CPU core, so the whole
+#: reproduction (12 networks) fits a shared 2-core machine.
+DEFAULT_TRAIN_STRIDE = 64
 DEFAULT_EPOCHS = 1000
 DEFAULT_BATCH_SIZE = 512
 DEFAULT_LR = 1e-3

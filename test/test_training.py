@@ -81,7 +81,7 @@ def test_training_learns_and_is_deterministic():
 def test_train_on_dataset_metadata_cache_and_file(dataset, tmp_path):
     est, meta = T.train_on_dataset(dataset, 'fnn_ms', epochs=3, progress=lambda m: None)
     assert meta['manifest_sha256'] == T.manifest_hash(dataset)
-    assert meta['epochs'] == 3 and meta['seed'] == 0 and meta['stride'] == 32
+    assert meta['epochs'] == 3 and meta['seed'] == 0 and meta['stride'] == 64
     assert meta['train_windows'] > 0 and np.isfinite(meta['train_rmse'])
     assert list((dataset / T.CACHE_DIRNAME).glob('windows-*.npz'))
     path = T.save_trained(est, meta, tmp_path / 'm.pt')

@@ -5,7 +5,7 @@ DESCRIPTION = """\
 Train one model kind on the contact phase of the TRAINING trials of a dataset directory
 (DIR/manifest.json + DIR/train/<trial>/ bags) and write the model file.
 
-Windows: the 512 wrist force.z samples ending at every STRIDE-th sample (default 32) whose
+Windows: the 512 wrist force.z samples ending at every STRIDE-th sample (default 64) whose
 stamp lies in the trial's contact phase; label: reference force.z at the window's last sample.
 Inputs and labels are normalised from the training windows only. One trial per z command is
 held out for the validation metrics (when a command has >= 5 trials). Adam, lr 1e-3, MSE,
