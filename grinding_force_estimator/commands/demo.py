@@ -1,13 +1,74 @@
-"""``gfe demo``: not implemented yet (placeholder until its issue lands)."""
+"""``gfe demo``: the closed-loop grinding demo (letter "A", four runs) over DDS."""
 
-HELP = 'demo (not implemented yet)'
-DESCRIPTION = 'Not implemented yet.'
+HELP = 'closed-loop grinding of the letter "A" over DDS: conventional vs estimated feedback'
+DESCRIPTION = """\
+Grind the letter "A" in simulation with the real ROS 2 loop at 1 kHz: fake_ft_sensor (MuJoCo
+grinder in real time) -> force_estimator -> impedance_controller -> simulator, as separate
+processes on a private ROS_DOMAIN_ID (localhost discovery). Four runs: force feedback from
+the conventional signal (wrist force, 5 Hz low-pass) and from the estimator, each without and
+with a wrist offset error (--offset, present from the start).
+Writes to --out (default results/demo):
+  summary.json, summary.md        per run: contact-force RMSE / mean / max error against the
+                                  command (reference sensor), feedback error, Preston depth
+                                  statistics, real-time factor, late steps; the targets
+  forces.png                      force traces vs the reference, one panel per run
+  depth_maps.png                  the four depth maps of the "A", one shared colour scale
+  depth_profiles.png              depth along the strokes
+  bags/<run>/ (+ <run>.npz)       rosbag2 (mcap) of each run; positions and spindle speed
+  logs/                           the nodes' logs
+Model: --model FILE (default: the shipped models/cnn_ms.pt). --offline runs the same scenario
+in-process without ROS (a reference for the physics). Progress on stderr; the table and the
+paths of the pictures on stdout. See docs/demo.md."""
 
 
-def add_arguments(parser):
-    pass
+def add_arguments(p):
+    p.add_argument('--out', default='results/demo', metavar='DIR',
+                   help='output directory (default results/demo)')
+    p.add_argument('--model', default=None, metavar='FILE',
+                   help='CNN+MS model file (default: the shipped models/cnn_ms.pt)')
+    p.add_argument('--estimator', choices=('fused', 'ms'), default='fused',
+                   help='estimated feedback: fused (low-pass minus a bias learned from the MS '
+                        'estimate, default) or ms (the CNN+MS estimate itself)')
+    p.add_argument('--offset', type=float, default=2.0, metavar='N',
+                   help='wrist offset error of the offset runs [N] (default 2)')
+    p.add_argument('--force-command', type=float, default=3.0, metavar='N',
+                   help='constant force command [N] (default 3)')
+    p.add_argument('--height', type=float, default=30.0, metavar='MM',
+                   help='letter height [mm] (default 30)')
+    p.add_argument('--width', type=float, default=20.0, metavar='MM',
+                   help='letter width [mm] (default 20)')
+    p.add_argument('--feed', type=float, default=5.0, metavar='MM_PER_S',
+                   help='feed along the path [mm/s] (default 5)')
+    p.add_argument('--strokes', type=int, default=3, choices=(1, 2, 3),
+                   help='strokes of the "A" to grind (default 3: both legs and the crossbar)')
+    p.add_argument('--seed', type=int, default=0, help='simulator/sensor seed (default 0)')
+    p.add_argument('--offline', action='store_true',
+                   help='run the scenario in-process without ROS (reference loop)')
+    p.add_argument('--no-bags', action='store_true', help='do not write the run bags')
 
 
 def run(args):
-    from grinding_force_estimator.errors import GfeError
-    raise GfeError('gfe demo is not implemented yet')
+    import sys
+    import time
+
+    from grinding_force_estimator import demo
+
+    t0 = time.monotonic()
+    cfg = demo.DemoConfig(height_m=args.height * 1e-3, width_m=args.width * 1e-3,
+                          feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
+                          offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
+                          seed=args.seed)
+    doc = demo.run_demo(args.out, cfg, model_path=args.model,
+                        mode='offline' if args.offline else 'ros', bags=not args.no_bags)
+    print(demo.summary_table(doc['runs']))
+    print()
+    for k, t in doc['targets'].items():
+        ok = {True: 'ok', False: 'MISSED', None: 'info'}[t['ok']]
+        v = '-' if t['value'] is None else f"{t['value']:.3f}"
+        print(f"{k}: {v} (target {t['limit']}) {ok}")
+    print()
+    print(f"summary: {doc['paths']['summary_json']}, {doc['paths']['summary_md']}")
+    for f in doc['paths']['figures']:
+        print(f'figure:  {f}')
+    print(f'gfe demo: done in {time.monotonic() - t0:.0f} s', file=sys.stderr)
+    return 0
