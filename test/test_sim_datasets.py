@@ -32,7 +32,7 @@ def test_dataset_layout_and_bag_round_trip(tmp_path, storage):
                 'offset_n', 'drift_rate_n_per_s', 'xy_m', 'duration_s', 'contact_start_ns',
                 'contact_phase_ns', 'grinder'):
         assert key in meta, key
-    assert 0.3 <= meta['grinder']['mu'] <= 0.6
+    assert 0.42 <= meta['grinder']['mu'] <= 0.50
     # the bag holds exactly what run_trial produces for that trial
     plan = {name: spec for name, _, spec in datasets.trial_plan(man['settings'])}
     r = run_trial(plan[entry['name']])

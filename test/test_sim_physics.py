@@ -128,7 +128,12 @@ def test_params_validation_and_randomisation():
     with pytest.raises(ConfigError, match="kind='spin'"):
         TrialSpec(kind='spin')
     p = randomise_params(GrinderParams(), np.random.default_rng(0))
-    assert 0.3 <= p.mu <= 0.6 and 1e-6 <= p.runout_m <= 5e-6
+    assert 0.42 <= p.mu <= 0.50 and 1e-6 <= p.runout_m <= 5e-6
+    wide = [randomise_params(GrinderParams(), np.random.default_rng(i), (0.3, 0.6)).mu
+            for i in range(50)]
+    assert 0.3 <= min(wide) < 0.35 and 0.55 < max(wide) <= 0.6
+    with pytest.raises(ConfigError, match=r'mu_range=\(0.6, 0.3\)'):
+        randomise_params(GrinderParams(), np.random.default_rng(0), (0.6, 0.3))
 
 
 def test_force_step_scenario_alternates_levels():

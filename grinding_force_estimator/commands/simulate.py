@@ -65,6 +65,9 @@ def add_arguments(p):
     p.add_argument('--control-force', choices=('true', 'wrist'), default='true',
                    help="force the controller feeds back: the true contact force ('true', "
                         "default) or the measured wrist force")
+    p.add_argument('--mu-range', type=_floats, default=None, metavar='LOW,HIGH',
+                   help='per-trial friction coefficient range (default 0.42,0.50: one stone on '
+                        'one material; 0.3,0.6 spans stones and materials)')
     p.add_argument('--force', action='store_true', help='regenerate even if cached')
 
 
@@ -82,7 +85,7 @@ def run(args):
         'drift_rate_n_per_s': args.drift_rate, 'xy_m': args.xy,
         'z_commands_mm': args.z_commands, 'force_command_n': args.force_command,
         'storage': args.storage, 'randomise': not args.no_randomise,
-        'control_force': args.control_force,
+        'control_force': args.control_force, 'mu_range': args.mu_range,
     }
     resolved = datasets.resolve_settings(args.dataset, **settings)
     out = Path(args.out)

@@ -51,6 +51,7 @@ DEFAULTS = {
     'storage': 'mcap',
     'randomise': True,
     'control_force': 'true',
+    'mu_range': None,          # None -> physics.SESSION_MU_RANGE (one stone on one material)
 }
 
 
@@ -74,6 +75,16 @@ def resolve_settings(name, **settings):
         s['xy_m'] = (0.02, -0.03) if name == 'data4' else (0.0, 0.0)
     if s['force_command_n'] is None:
         s['force_command_n'] = DEFAULT_FORCE_N
+    if s['mu_range'] is None:
+        from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
+        s['mu_range'] = SESSION_MU_RANGE
+    try:
+        s['mu_range'] = [float(v) for v in s['mu_range']]
+    except (TypeError, ValueError):
+        raise ConfigError(f"mu_range={s['mu_range']!r}: expected two numbers") from None
+    if len(s['mu_range']) != 2 or not 0.0 < s['mu_range'][0] <= s['mu_range'][1] <= 1.5:
+        raise ConfigError(f"mu_range={s['mu_range']!r}: expected (low, high) with "
+                          '0 < low <= high <= 1.5')
     for key in ('train_per_command', 'test_per_command', 'seed'):
         v = s[key]
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
@@ -153,7 +164,8 @@ def trial_plan(settings):
                              z_command_mm=z, force_command_n=s['force_command_n'],
                              duration_s=s['duration_s'], xy_m=tuple(s['xy_m']),
                              sensor=sensor, randomise=s['randomise'],
-                             control_force=s['control_force'])
+                             control_force=s['control_force'],
+                             mu_range=tuple(s['mu_range']))
             trial = f'{name}_{_z_label(z)}_{i:03d}'
             plan.append((trial, f'{split}/{trial}', spec))
     return plan

@@ -116,8 +116,15 @@ class GrinderParams:
 
 
 #: Ranges of the per-trial randomisation (uniform): name -> (low, high).
+#: Per-trial ranges. Friction: one grinding session (one stone on one material, as in each of
+#: the paper's experiments) varies by about +-8 % around its mean (dressing state, coolant,
+#: temperature) on top of the fast grain noise; across stones and materials mu spans 0.3-0.6.
+#: The frequency encodes mu * F, so a model is valid for the session (material) it was trained
+#: on: simulate other sessions with the dataset setting ``mu_range`` (``gfe simulate
+#: --mu-range 0.3,0.6``) and re-calibrate (``gfe train --labels tared-sensor``).
+SESSION_MU_RANGE = (0.42, 0.50)
 RANDOM_RANGES = {
-    'mu': (0.3, 0.6),
+    'mu': SESSION_MU_RANGE,
     'winding_temp_rise_c': (0.0, 10.0),
     'winding_heating_c_per_s': (0.0, 0.5),
     'supply_level': (0.985, 1.015),
@@ -127,10 +134,20 @@ RANDOM_RANGES = {
 }
 
 
-def randomise_params(params: GrinderParams, rng: np.random.Generator) -> GrinderParams:
-    """Draw the per-trial parameters of :data:`RANDOM_RANGES` uniformly (others unchanged)."""
-    return replace(params, **{k: float(rng.uniform(lo, hi))
-                              for k, (lo, hi) in RANDOM_RANGES.items()})
+def randomise_params(params: GrinderParams, rng: np.random.Generator,
+                     mu_range=None) -> GrinderParams:
+    """Draw the per-trial parameters of :data:`RANDOM_RANGES` uniformly (others unchanged).
+
+    ``mu_range``: (low, high) friction range replacing the session default
+    :data:`SESSION_MU_RANGE`.
+    """
+    ranges = dict(RANDOM_RANGES)
+    if mu_range is not None:
+        lo, hi = (float(v) for v in mu_range)
+        if not 0.0 < lo <= hi <= 1.5:
+            raise ConfigError(f'mu_range={tuple(mu_range)!r}: expected 0 < low <= high <= 1.5')
+        ranges['mu'] = (lo, hi)
+    return replace(params, **{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()})
 
 
 def _cross(a, b):

@@ -67,6 +67,7 @@ class TrialSpec:
     force_command_n: float = DEFAULT_FORCE_N
     duration_s: float = 8.0
     xy_m: tuple = (0.0, 0.0)
+    mu_range: tuple = None      # per-trial friction range; None: physics.SESSION_MU_RANGE
     xy_delay_s: float = 1.0
     xy_duration_s: float = 4.0
     sensor: object = None
@@ -182,7 +183,7 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
         # the hand pushes move the held tool by ~+-5 mm: keep it clear of the table
         grinder = dataclasses.replace(grinder, start_height_m=0.03)
     if spec.randomise:
-        grinder = randomise_params(grinder, np.random.default_rng(s_params))
+        grinder = randomise_params(grinder, np.random.default_rng(s_params), spec.mu_range)
     sensor = None
     if spec.sensor is not None:
         sensor = FTSensorModel(spec.sensor, seed=int(s_sensor.generate_state(1)[0]))
