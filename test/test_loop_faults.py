@@ -1,0 +1,286 @@
+"""Faults in the loop, real nodes over DDS: the estimator dies or stalls, bad inputs.
+
+Set-up (all real processes except the robot): this process plays the robot and the wrist
+sensor at 1 kHz from one thread (``ft_sensor/wrench`` force.z = 1 N and ``carrier/state`` at a
+fixed position, stamped with the send time); the real ``force_estimator`` (an ``lpf`` model
+file: its estimate is the 5 Hz low-pass of the input, so the numbers are known) feeds the real
+``impedance_controller`` (config/impedance_controller.yaml: watchdog 20 ms). The force command
+is 5 N, so while in force control the impedance law's z term is ``kf (f - F) = -0.4 N``
+and, with the robot not moving, the disturbance observer integrates it: the z command steps
+DOWN every period. In the retract there is no force term and ``kp dz = +0.75 N``: the z
+command steps UP. The first upward step after the estimator stops is the retract.
+
+Both streams are stamped with their send time (CLOCK_MONOTONIC): the estimator copies the
+wrench header, the controller stamps each command with the state's stamp. Reaction time =
+stamp of the first retract command - stamp of the last estimate, i.e. from the send time of
+the last sample that got an estimate to the send time of the robot state that the controller
+answered with the retract (independent of this process's own receive lag).
+"""
+
+import math
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import models
+
+from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
+
+pytestmark = pytest.mark.ros
+
+WATCHDOG_S = 0.02
+#: Allowed reaction beyond the watchdog on this shared 2-core machine (DDS both ways,
+#: a 1 ms state period, scheduling). The measured values go to the log and docs.
+SLACK_S = 0.03
+
+
+class Robot:
+    """1 kHz ``carrier/state`` + ``ft_sensor/wrench`` from a thread; records everything."""
+
+    def __init__(self, session):
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.qos import QoSProfile
+        from sensor_msgs.msg import JointState
+        n = session.node
+        self.pub_state = n.create_publisher(JointState, 'carrier/state', QoSProfile(depth=100))
+        self.pub_wrench = n.create_publisher(WrenchStamped, 'ft_sensor/wrench',
+                                             QoSProfile(depth=100))
+        self.state = JointState(name=['x', 'y', 'z'], position=[0.0, 0.0, 0.0],
+                                velocity=[0.0] * 3)
+        self.wrench = WrenchStamped()
+        self.wrench.header.frame_id = 'ft_sensor'
+        self.force_z = 1.0
+        self.send_wrench = True
+        self.bad_state = None        # a (position, velocity) to send instead, once
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self):
+        self._thread.start()
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def _run(self):
+        period = 1_000_000
+        t0 = time.monotonic_ns()
+        k = 0
+        sim_ns = 1_000_000_000
+        while not self._stop.is_set():
+            due = t0 + k * period
+            delay = due - time.monotonic_ns()
+            if delay > 0:
+                time.sleep(delay / 1e9)
+            now = time.monotonic_ns()
+            if self.send_wrench:
+                w = self.wrench
+                w.header.stamp.sec, w.header.stamp.nanosec = divmod(now, 1_000_000_000)
+                w.wrench.force.z = self.force_z
+                self.pub_wrench.publish(w)
+            st = self.state
+            st.header.stamp.sec, st.header.stamp.nanosec = divmod(now, 1_000_000_000)
+            if self.bad_state is not None:
+                st.position, st.velocity = self.bad_state
+                self.pub_state.publish(st)
+                self.bad_state = None
+                st.position, st.velocity = [0.0, 0.0, 0.0], [0.0] * 3
+            else:
+                self.pub_state.publish(st)
+            self.sent += 1
+            sim_ns += period
+            k += 1
+            if time.monotonic_ns() - due > 100 * period:      # far behind: do not burst
+                t0, k = time.monotonic_ns(), 0
+
+
+class Recorder:
+    """(receive time [ns], message) of every message on ``topic``."""
+
+    def __init__(self, session, msg_type, topic):
+        from rclpy.qos import QoSProfile
+        self.items = []
+        self._lock = threading.Lock()
+        self.msg_type = msg_type
+        self.sub = session.node.create_subscription(msg_type, topic, self._cb,
+                                                    QoSProfile(depth=10000), raw=True)
+
+    def _cb(self, raw):
+        t = time.monotonic_ns()
+        with self._lock:
+            self.items.append((t, raw))
+
+    def __len__(self):
+        return len(self.items)
+
+    def since(self, t_ns):
+        from rclpy.serialization import deserialize_message
+        with self._lock:
+            items = [(t, r) for t, r in self.items if t >= t_ns]
+        return [(t, deserialize_message(r, self.msg_type)) for t, r in items]
+
+    def last_time(self):
+        with self._lock:
+            return self.items[-1][0] if self.items else None
+
+
+@pytest.fixture()
+def loop(tmp_path):
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64
+    model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    procs = {}
+    procs['controller'] = start_node(
+        'grinding_force_estimator.nodes.impedance_controller',
+        ['--params-file', str(REPO / 'config' / 'impedance_controller.yaml'),
+         '-p', 'diagnostics_period:=0.5'], log_path=tmp_path / 'controller.log')
+    procs['estimator'] = start_node(
+        'grinding_force_estimator.nodes.force_estimator',
+        ['--params-file', str(REPO / 'config' / 'force_estimator.yaml'),
+         '-p', f'model_path:={model}', '-p', 'diagnostics_period:=0.5'],
+        log_path=tmp_path / 'estimator.log')
+    s = RosSession('loop_faults_test')
+    robot = None
+    try:
+        cmds = Recorder(s, WrenchStamped, 'carrier/force_command')
+        est = Recorder(s, WrenchStamped, 'ft_sensor/wrench_filtered')
+        fcmd = s.node.create_publisher(Float64, 'impedance_controller/force_command',
+                                       QoSProfile(depth=10))
+        from geometry_msgs.msg import PointStamped
+        target = s.node.create_publisher(PointStamped, 'impedance_controller/target',
+                                         QoSProfile(depth=10))
+        robot = Robot(s)
+        s.spin_in_background()
+
+        def logs():
+            return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in procs.items())
+        assert s.spin_until(lambda: robot.pub_state.get_subscription_count() > 0
+                            and robot.pub_wrench.get_subscription_count() > 0
+                            and fcmd.get_subscription_count() > 0
+                            and cmds.sub.get_publisher_count() > 0
+                            and est.sub.get_publisher_count() > 0, timeout=90), logs()
+        fcmd.publish(Float64(data=5.0))
+        robot.start()
+        assert s.spin_until(lambda: len(est) > 300 and len(cmds) > 300, timeout=30), logs()
+        yield {'session': s, 'robot': robot, 'cmds': cmds, 'est': est, 'procs': procs,
+               'logs': logs, 'fcmd': fcmd, 'target': target}
+    finally:
+        if robot is not None:
+            robot.stop()
+        s.close()
+        for p in procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
+            stop_process(p)
+
+
+def _stamp(m):
+    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+
+def _z_steps(items):
+    t = np.array([_stamp(i[1]) for i in items], dtype=np.int64)
+    uz = np.array([i[1].wrench.force.z for i in items])
+    return t, uz
+
+
+def _reaction(loop, fault):
+    """Apply ``fault`` to the estimator process; returns (reaction [s], commands after)."""
+    s, est, cmds = loop['session'], loop['est'], loop['cmds']
+    proc = loop['procs']['estimator']
+    from geometry_msgs.msg import PointStamped
+    # A spontaneous watchdog trip (a >20 ms hiccup of this shared machine) leaves the position
+    # command 5 mm up; re-target z = 0 until 0.3 s of clean force control (z stepping down).
+    for attempt in range(8):
+        loop['target'].publish(PointStamped())
+        s.spin_until(lambda: False, timeout=0.4)
+        now = time.monotonic_ns()
+        recent = [i for i in cmds.since(now - 1_000_000_000)
+                  if _stamp(i[1]) > now - 300_000_000]
+        if len(recent) > 100 and (np.diff(_z_steps(recent)[1]) < 0).all():
+            break
+    loop['spontaneous_retries'] = attempt
+    print(f'clean force control after {attempt} re-targets')
+    t_fault = time.monotonic_ns()
+    os.kill(proc.pid, fault)
+    s.spin_until(lambda: False, timeout=1.5)
+    t_last_est = max(_stamp(m) for _, m in est.since(t_fault - 500_000_000))
+    items = [i for i in cmds.since(t_fault - 1_000_000_000) if _stamp(i[1]) >= t_fault
+             - 300_000_000]
+    t, uz = _z_steps(items)
+    du = np.diff(uz)
+    before = t[1:] <= t_last_est
+    assert before.sum() > 50 and (du[before] < 0).mean() > 0.8, \
+        ('not in force control before the fault', du[before][-20:], loop['logs']())
+    after = np.flatnonzero((~before) & (du > 0))
+    assert after.size, ('no retract after the fault', uz[-20:], loop['logs']())
+    first = after[0] + 1
+    reaction = (t[first] - t_last_est) / 1e9
+    # from then on the controller holds the retract: every later step goes up, or is clamped
+    assert (du[first:] > -1e-9).all(), uz[first:first + 20]
+    return reaction, items[first:]
+
+
+def test_estimator_sigkill_watchdog_retracts(loop):
+    reaction, after = _reaction(loop, signal.SIGKILL)
+    print(f'SIGKILL: watchdog reaction {reaction * 1e3:.1f} ms (timeout {WATCHDOG_S * 1e3} ms)')
+    assert WATCHDOG_S * 0.9 <= reaction <= WATCHDOG_S + SLACK_S, reaction
+    assert all(math.isfinite(m.wrench.force.z) for _, m in after)
+
+
+def test_estimator_sigstop_watchdog_retracts_then_resumes(loop):
+    s, cmds = loop['session'], loop['cmds']
+    proc = loop['procs']['estimator']
+    reaction, _ = _reaction(loop, signal.SIGSTOP)
+    print(f'SIGSTOP: watchdog reaction {reaction * 1e3:.1f} ms (timeout {WATCHDOG_S * 1e3} ms)')
+    assert WATCHDOG_S * 0.9 <= reaction <= WATCHDOG_S + SLACK_S, reaction
+    t_cont, t_cont_wall = time.monotonic_ns(), time.time()
+    os.kill(proc.pid, signal.SIGCONT)
+    s.spin_until(lambda: False, timeout=2.0)
+    # estimates come back and the controller leaves the retract (its log, wall-clock stamps);
+    # the position command stays at the retract height until a new target (docs/ros.md)
+    assert any(_stamp(m) > t_cont for _, m in loop['est'].since(t_cont)), loop['logs']()
+    log = node_log(loop['procs']['controller'])
+    cleared = [float(line.split('[')[2].split(']')[0]) for line in log.splitlines()
+               if 'watchdog cleared: force control resumes' in line]
+    assert any(t > t_cont_wall for t in cleared), log[-2000:]
+    t, uz = _z_steps(cmds.since(t_cont))
+    assert np.isfinite(uz).all() and t.size > 500
+
+
+def test_controller_never_publishes_non_finite(loop):
+    """NaN/Inf force and state messages into the running controller: every command finite."""
+    from geometry_msgs.msg import WrenchStamped
+    from std_msgs.msg import Float64
+    s, robot, cmds = loop['session'], loop['robot'], loop['cmds']
+    t0 = time.monotonic_ns()
+    pub = s.node.create_publisher(WrenchStamped, 'ft_sensor/wrench_filtered', 100)
+    assert s.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
+    bad = [math.nan, math.inf, -math.inf]
+    for i in range(60):
+        v = bad[i % 3]
+        w = WrenchStamped()
+        w.wrench.force.z = v          # straight into the controller's force input
+        pub.publish(w)
+        robot.force_z = v             # and through the estimator (it drops them)
+        loop['fcmd'].publish(Float64(data=v))
+        robot.bad_state = ([0.0, v, 0.0], [0.0, 0.0, v]) if i % 2 else ([v, 0.0, 0.0],
+                                                                          [0.0] * 3)
+        s.spin_until(lambda: False, timeout=0.01)
+    robot.force_z = 1.0
+    s.spin_until(lambda: False, timeout=0.5)
+    items = cmds.since(t0)
+    assert len(items) > 300
+    u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in items])
+    assert np.isfinite(u).all(), u[~np.isfinite(u).all(axis=1)][:5]
+    assert np.abs(u).max() <= 200.0
+    assert loop['procs']['controller'].poll() is None, loop['logs']()
