@@ -1103,8 +1103,13 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
                    depth_figure(out / 'depth_maps.png', config, dmaps, specs),
                    profile_figure(out / 'depth_profiles.png', config, dmaps, specs)]
         targets = check_targets(results, config)
+        notes = _notes(config)
+        if mode == 'offline':
+            notes.insert(0, 'mode offline: the in-process reference loop (GrindingSim + '
+                            'ImpedanceController + EstimatorPipeline, no ROS, no latency); '
+                            'real-time factor and late steps do not apply')
         extra = {'mode': mode, 'model': model_info, 'wall_time_s': time.monotonic() - t0,
-                 'notes': _notes(config)}
+                 'notes': notes}
         js, md = write_summary(out, config, results, targets, figures, extra)
         _gitignore(out)
         doc = json.loads(js.read_text())
