@@ -11,6 +11,10 @@ fake_ft_sensor:
     tare_at_s: 0.2                  # automatic tare in air at this simulated time [s]
     command_timeout: 0.05           # older force command -> zero actuator force [s]
     max_catch_up: 0.05              # further behind real time -> skip, stop catching up [s]
+    hold_until_command: true        # brakes hold the carrier until the first force command
+    # wait (<= command_timeout) for the command of each state before the next step: loop
+    # delay of one step whatever the load (slower than real time on a loaded host)
+    lockstep: false
     publish_spindle: true           # publish ~/spindle_hz
     publish_depth: 100              # queue depth of the published topics
     diagnostics_period: 1.0         # [s]

@@ -328,6 +328,11 @@ def run_node(make_node, args=None, name='node'):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGTERM shuts the context down while a callback may still publish: rclpy then
+        # raises RCLError ('publisher's context is invalid'); that is a clean stop too
+        if rclpy.ok(context=node.context):
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

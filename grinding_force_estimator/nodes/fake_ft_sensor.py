@@ -93,6 +93,15 @@ class FakeFTSensorNode(_node_base()):
         p['publish_depth'] = declare(self, 'publish_depth', 100, 'Queue depth of the published '
                                      'topics [messages]', read_only=True,
                                      int_range=(1, 100000))
+        p['hold_until_command'] = declare(
+            self, 'hold_until_command', True, 'Hold the carrier against gravity (brakes) until '
+            'the first force command arrives; false = drives off, it drops onto the table',
+            read_only=True)
+        p['lockstep'] = declare(self, 'lockstep', False, 'After publishing a state, wait '
+                                '(at most command_timeout) for the force command stamped with '
+                                'it before the next step: the loop delay is one step whatever '
+                                'the host load; slower than real time when the loop is slow',
+                                read_only=True)
         p['diagnostics_period'] = declare(self, 'diagnostics_period', 1.0, 'Period of '
                                           '/diagnostics [s]', read_only=True,
                                           float_range=(0.05, 60.0))
@@ -107,6 +116,7 @@ class FakeFTSensorNode(_node_base()):
                                                 tare_weight_n=p['tare_weight_n'],
                                                 randomise=p['randomise']), seed=p['seed'])
         self.sim = GrindingSim(grinder, seed=p['seed'], sensor=sensor)
+        self._hold = self.sim.hold_force()
         self._tare_k = int(round(p['tare_at_s'] * 1000)) if p['tare_at_s'] >= 0.016 else None
         self._tare_request = False
 
@@ -129,8 +139,12 @@ class FakeFTSensorNode(_node_base()):
         self._command = np.zeros(3)
         self._command_t = None
         self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._command_stamp_ns = -1
+        self.lockstep_timeouts = 0
         self.steps = self.late_steps = self.commands = self.bad_commands = 0
         self.skipped_s = 0.0
+        self._lag_ms = []     # loop delay per command: now - the stamp of its state [ms]
         self.error = None
         self._diag_last = (time.monotonic(), 0)
         self._stop = threading.Event()
@@ -147,10 +161,17 @@ class FakeFTSensorNode(_node_base()):
         if not np.isfinite(u).all():
             self.bad_commands += 1
             return
+        st = msg.header.stamp
+        stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        lag = self.sim.stamp_ns - stamp_ns
         with self._lock:
             self._command = u
             self._command_t = time.monotonic()
+            self._command_stamp_ns = stamp_ns
+            self._cond.notify()
         self.commands += 1
+        if 0 <= lag < 10_000_000_000:     # stamped with a state of this simulator
+            self._lag_ms.append(lag / 1e6)
 
     def _on_tare(self, request, response):
         self._tare_request = True
@@ -175,8 +196,10 @@ class FakeFTSensorNode(_node_base()):
                     next_t = now
                 elif behind > period:
                     self.late_steps += 1
-                self._step()
+                stamp_ns = self._step()
                 next_t += period
+                if self.params['lockstep'] and self._command_t is not None:
+                    self._wait_for_command(stamp_ns)
         except GfeError as exc:     # SimulationError, InputError: stop, report
             self.error = f'{type(exc).__name__}: {exc}'
             self.get_logger().error(f'simulation stopped: {self.error}')
@@ -184,6 +207,17 @@ class FakeFTSensorNode(_node_base()):
             if self.context.ok() and not self._stop.is_set():
                 self.error = f'{type(exc).__name__}: {exc}'
                 self.get_logger().error(f'simulation loop failed: {self.error}')
+
+    def _wait_for_command(self, stamp_ns):
+        """Lockstep: block until the command for the state ``stamp_ns`` [ns] arrived."""
+        deadline = time.monotonic() + self.params['command_timeout']
+        with self._cond:
+            while self._command_stamp_ns < stamp_ns and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.lockstep_timeouts += 1
+                    return
+                self._cond.wait(left)
 
     def _step(self):
         sim = self.sim
@@ -195,7 +229,11 @@ class FakeFTSensorNode(_node_base()):
         with self._lock:
             u = self._command
             t_cmd = self._command_t
-        if t_cmd is None or time.monotonic() - t_cmd > self.params['command_timeout']:
+        if t_cmd is None:
+            # brakes: the carrier is held against gravity until a first command arrives
+            # (else it drops onto the table and the automatic tare zeroes a contact force)
+            u = self._hold if self.params['hold_until_command'] else np.zeros(3)
+        elif time.monotonic() - t_cmd > self.params['command_timeout']:
             u = np.zeros(3)
         s = sim.step(u)
         self.steps += 1
@@ -220,6 +258,7 @@ class FakeFTSensorNode(_node_base()):
         if self._pub_spin is not None:
             mf.data = float(s.spindle_hz)
             self._pub_spin.publish(mf)
+        return s.stamp_ns
 
     # ----- diagnostics
     def _on_diagnostics(self):
@@ -229,10 +268,15 @@ class FakeFTSensorNode(_node_base()):
         rtf = (steps - steps_last) * 1e-3 / (now - t_last) if now > t_last else float('nan')
         self._diag_last = (now, steps)
         age = float('inf') if self._command_t is None else now - self._command_t
-        values = {'real-time factor': rtf, 'simulated time [s]': self.sim.stamp_ns / 1e9,
+        lags, self._lag_ms = self._lag_ms, []
+        lag50, lag_max = (float(np.median(lags)), float(max(lags))) if lags else (math.nan,) * 2
+        values = {'real-time factor': rtf, 'loop delay p50 [ms]': lag50,
+                  'loop delay max [ms]': lag_max, 'simulated time [s]': self.sim.stamp_ns / 1e9,
                   'steps': steps, 'late steps': self.late_steps,
                   'skipped wall time [s]': self.skipped_s, 'commands': self.commands,
                   'bad commands': self.bad_commands, 'command age [s]': age,
+                  'lockstep': self.params['lockstep'],
+                  'lockstep timeouts': self.lockstep_timeouts,
                   'error': self.error or ''}
         if self.error:
             level, message = 'ERROR', f'simulation stopped: {self.error}'

@@ -154,7 +154,14 @@ class ImpedanceControllerNode(_node_base()):
         self.retract_reason = ''
         self.watchdog_trips = self.limit_trips = self.nonfinite = self.clamped = 0
         self.commands = 0
+        self.missed_states = self.state_gaps = self.out_of_order_states = 0
         self._started = False
+        self._state_ns = None
+        self._p_last = None
+        self._last_u = None
+        self._period_ns = int(round(p['period'] * 1e9))
+        # a gap longer than this (or the watchdog) restarts the filters instead of catching up
+        self._max_steps = max(1, int(p['watchdog_timeout'] / p['period']))
         self._out = WrenchStamped()
         self._out.header.frame_id = 'carrier'
         self._state_rate = RateMeter()
@@ -234,10 +241,52 @@ class ImpedanceControllerNode(_node_base()):
         except InputError:
             self.nonfinite += 1
             return
+        s = msg.header.stamp
+        stamp_ns = s.sec * 1_000_000_000 + s.nanosec
         if not self._started:
-            self.controller.reset(pos)
+            self.controller.reset(pos, self._last_u)
             self.position_command = pos.copy()
             self._started = True
+            self._p_last = pos
+            steps = 1
+        else:
+            steps = self._steps_since(stamp_ns)
+            if steps == 0:          # repeated or older stamp: no new state
+                self.out_of_order_states += 1
+                return
+        self._state_ns = stamp_ns
+        if steps > self._max_steps:  # a long gap: restart the filters, holding the command
+            self.state_gaps += 1
+            self.controller.reset(pos, self._last_u)
+            steps = 1
+        elif steps > 1:
+            # states lost on the way (best-effort input on a loaded host): run the missed
+            # periods on positions interpolated between the last state and this one, so that
+            # the derivative filter and the DOB keep seeing one period per update
+            self.missed_states += steps - 1
+            p0 = self._p_last
+            for i in range(1, steps):
+                self._control_step(p0 + (pos - p0) * (i / steps), pos)
+        self._p_last = pos
+        u = self._control_step(pos, pos)
+        if u is None:
+            return
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        f = out.wrench.force
+        f.x, f.y, f.z = float(u[0]), float(u[1]), float(u[2])
+        self._pub.publish(out)
+        self.commands += 1
+
+    def _steps_since(self, stamp_ns):
+        """Control periods [count] from the last state's stamp to ``stamp_ns`` (0: not newer)."""
+        dt = stamp_ns - self._state_ns
+        if dt <= 0:
+            return 0
+        return max(1, (dt + self._period_ns // 2) // self._period_ns)
+
+    def _control_step(self, pos, pos_now):
+        """One control period at ``pos`` [m]; the actuator force [N] (3,) or None."""
         if self.follower is not None:
             self.position_command = self.follower.advance(self.gains.period_s)
         now = time.monotonic()
@@ -250,12 +299,12 @@ class ImpedanceControllerNode(_node_base()):
             elif self.retract_reason == 'watchdog' and fresh:
                 self._end_retract()
         elif self.mode == 'control' and not fresh:
-            self._start_retract(pos, 'watchdog')
+            self._start_retract(pos_now, 'watchdog')
             self.watchdog_trips += 1
         elif self.mode == 'waiting' and fresh:
             self.mode = 'control'
         if self.mode == 'control' and self.force > self.force_limit:
-            self._start_retract(pos, 'force limit')
+            self._start_retract(pos_now, 'force limit')
             self.limit_trips += 1
         if self.mode == 'control':
             u = self.controller.update(pos, self.force, self.position_command,
@@ -264,13 +313,9 @@ class ImpedanceControllerNode(_node_base()):
             u = self.controller.update(pos, 0.0, self.position_command, 0.0)
         if not np.isfinite(u).all():
             self.nonfinite += 1
-            return
-        out = self._out
-        out.header.stamp = msg.header.stamp
-        f = out.wrench.force
-        f.x, f.y, f.z = float(u[0]), float(u[1]), float(u[2])
-        self._pub.publish(out)
-        self.commands += 1
+            return None
+        self._last_u = u
+        return u
 
     def _start_retract(self, pos, reason):
         self.mode = 'retract'
@@ -294,7 +339,10 @@ class ImpedanceControllerNode(_node_base()):
                   'force age [s]': age, 'state rate [Hz]': self._state_rate.take(),
                   'force rate [Hz]': self._force_rate.take(), 'commands': self.commands,
                   'watchdog trips': self.watchdog_trips, 'force limit trips': self.limit_trips,
-                  'non-finite inputs': self.nonfinite, 'clamped force commands': self.clamped}
+                  'non-finite inputs': self.nonfinite, 'clamped force commands': self.clamped,
+                  'missed states (caught up)': self.missed_states,
+                  'state gaps (filters restarted)': self.state_gaps,
+                  'out-of-order states': self.out_of_order_states}
         if self.mode == 'retract':
             level, message = 'ERROR', f'retracting: {self.retract_reason}'
         elif self.mode == 'waiting':

@@ -1,0 +1,136 @@
+"""Closed loop over DDS: fake_ft_sensor -> force_estimator -> impedance_controller -> back.
+
+The three console-script modules run as subprocesses with the shipped parameter files
+(config/*.yaml), like ``ros2 launch grinding_force_estimator grinding.launch.py``; this
+process commands a force and checks the reference force under the workpiece settles on it.
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import models
+
+from conftest_ros import REPO, Collector, RosSession, node_log, start_node, stop_process
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+FORCE_N = 3.0
+SHIPPED = REPO / 'models' / 'cnn_ms.pt'
+
+
+def _diag_values(diag, prefix):
+    """The latest key-values of the status whose name starts with ``prefix`` (or None)."""
+    for arr in reversed(diag.messages):
+        for st in arr.status:
+            if st.name.startswith(prefix):
+                return {kv.key: kv.value for kv in st.values}, st
+    return None
+
+
+def test_closed_loop_presses_the_commanded_force(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PointStamped, WrenchStamped
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+    if SHIPPED.is_file():
+        model, source = SHIPPED, 'estimate'
+    else:       # no trained model in the tree: an untrained one runs, the loop uses raw force
+        model, source = models.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.pt'), 'raw'
+    cfg = REPO / 'config'
+    t_start = time.monotonic()
+    procs = {}
+    s = None
+
+    def logs():
+        return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in procs.items())
+    try:
+        # controller and estimator first: the simulator's carrier drops onto the table while
+        # nobody commands it, and it tares the wrist at 0.2 s of simulated time (in the air)
+        procs['impedance_controller'] = start_node(
+            'grinding_force_estimator.nodes.impedance_controller',
+            ['--params-file', str(cfg / 'impedance_controller.yaml'),
+             '-p', f'force_source:={source}', '-p', 'diagnostics_period:=0.5',
+             '-p', 'watchdog_timeout:=0.2'],
+            log_path=tmp_path / 'controller.log')
+        procs['force_estimator'] = start_node(
+            'grinding_force_estimator.nodes.force_estimator',
+            ['--params-file', str(cfg / 'force_estimator.yaml'),
+             '-p', f'model_path:={model}', '-p', 'diagnostics_period:=0.5'],
+            log_path=tmp_path / 'estimator.log')
+        s = RosSession('closed_loop_test')
+        ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
+        cmds = Collector(s, WrenchStamped, 'carrier/force_command', raw=True)
+        filt = s.node.create_subscription(WrenchStamped, 'ft_sensor/wrench_filtered',
+                                          lambda m: None, QoSProfile(depth=1))
+        diag = Collector(s, DiagnosticArray, '/diagnostics')
+        pub_f = s.node.create_publisher(Float64, 'impedance_controller/force_command',
+                                        QoSProfile(depth=10))
+        pub_t = s.node.create_publisher(PointStamped, 'impedance_controller/target',
+                                        QoSProfile(depth=10))
+        s.spin_in_background()
+        assert s.spin_until(lambda: pub_f.get_subscription_count() > 0
+                            and pub_t.get_subscription_count() > 0
+                            and filt.get_publisher_count() > 0, timeout=60), \
+            logs()
+        procs['fake_ft_sensor'] = start_node(
+            'grinding_force_estimator.nodes.fake_ft_sensor',
+            ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'diagnostics_period:=0.5',
+             '-p', 'lockstep:=true'],
+            log_path=tmp_path / 'sim.log')
+        assert s.spin_until(lambda: len(cmds) > 200, timeout=60), \
+            (len(cmds), logs())
+        # lift 2 mm and tare the wrist there, in the air (as an operator would before grinding)
+        target = PointStamped()     # the carrier starts at x = y = 0
+        target.point.z = 0.002
+        pub_t.publish(target)
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 800, timeout=20), logs()
+        tare = s.node.create_client(Trigger, 'fake_ft_sensor/tare')
+        assert tare.wait_for_service(timeout_sec=10)
+        fut = tare.call_async(Trigger.Request())
+        assert s.spin_until(fut.done, timeout=10) and fut.result().success
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 200, timeout=20), logs()
+        target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
+        pub_t.publish(target)
+        pub_f.publish(Float64(data=FORCE_N))
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 3000, timeout=30), (len(ref) - n0, logs())
+        t_cmd_end = time.monotonic()
+        assert s.spin_until(lambda: _diag_values(diag, 'fake_ft_sensor') is not None, 10)
+        assert s.spin_until(lambda: False, timeout=0.6) is False
+        for p in procs.values():
+            assert p.poll() is None, logs()
+    finally:
+        if s is not None:
+            s.close()
+        codes = {k: stop_process(p) for k, p in procs.items()}
+    r = ref.take()
+    stamps = np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in r])
+    fz = np.array([m.wrench.force.z for m in r])
+    c = cmds.take()
+    assert all(code == 0 for code in codes.values()), (codes, logs())
+    # every simulated 1 ms step arrived (reliable) and the loop closed on (nearly) each one:
+    # the controller runs at 1 kHz of simulated time
+    assert np.all(np.diff(stamps) == 1_000_000), np.unique(np.diff(stamps))
+    cs = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in c}
+    tail = stamps[-2000:]
+    per_step = np.isin(tail, list(cs)).mean()
+    assert per_step > 0.95, per_step
+    # contact made, the reference force settles near the command (last second)
+    last = fz[-1000:]
+    assert last.min() > 0.5, 'no contact'
+    assert abs(last.mean() - FORCE_N) < 0.5, last.mean()
+    kv, _ = _diag_values(diag, 'fake_ft_sensor')
+    rtf = float(kv['real-time factor'])
+    assert 0.02 < rtf < 1.3, kv          # lockstep: below 1 when the shared host is loaded
+    assert kv['lockstep'] == 'True' and int(kv['steps']) > 3000
+    ctrl, _ = _diag_values(diag, 'impedance_controller')
+    assert ctrl['mode'] == 'control', ctrl
+    assert time.monotonic() - t_start < 40
+    print(f'closed loop: reference {last.mean():.2f} N (cmd {FORCE_N}), commands per step '
+          f'{per_step:.3f}, real-time factor {rtf}, wall {t_cmd_end - t_start:.1f} s')
