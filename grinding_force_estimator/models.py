@@ -33,6 +33,7 @@ import dataclasses
 import json
 import math
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -611,8 +612,12 @@ def save_model(path, estimator, training=None):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -667,10 +672,19 @@ def load_model(path):
     if not path.is_file():
         raise ModelFileError(f'model file {str(path)!r} does not exist')
     try:
+        with zipfile.ZipFile(path) as archive:
+            bad_member = archive.testzip()       # CRC of every member: catches bit rot
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ModelFileError(f'cannot load model file {str(path)!r} safely: not a complete '
+                             f'model archive ({type(exc).__name__}: {_first_line(exc)})') from None
+    if bad_member is not None:
+        raise ModelFileError(f'cannot load model file {str(path)!r} safely: member '
+                             f'{bad_member!r} is corrupt (CRC mismatch)')
+    try:
         payload = torch.load(path, map_location='cpu', weights_only=True)
     except Exception as exc:  # torch raises many types for bad files
         raise ModelFileError(f'cannot load model file {str(path)!r} safely: '
-                             f'{type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+                             f'{type(exc).__name__}: {_first_line(exc)}') from None
     if not isinstance(payload, dict) or payload.get('format') != FORMAT:
         raise ModelFileError(f'{str(path)!r} is not a grinding_force_estimator model file')
     version = payload.get('format_version')
@@ -696,6 +710,9 @@ def load_model(path):
                                  f'not fit the feature shape {feature_config.shape}')
         network = build_network(arch)
         state = payload['state']
+        for name, tensor in state.items():
+            if not bool(torch.isfinite(tensor).all()):
+                raise ModelFileError(f'{str(path)!r}: weights {name!r} contain NaN or Inf')
         network.load_state_dict(state, strict=True)
         network.eval()
         normalisation = Normalisation(**meta['normalisation'])
@@ -705,7 +722,12 @@ def load_model(path):
         raise
     except (ConfigError, KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise ModelFileError(f'{str(path)!r} does not fit: {type(exc).__name__}: '
-                             f'{str(exc).splitlines()[0][:300]}') from None
+                             f'{_first_line(exc, 300)}') from None
+
+
+def _first_line(exc, limit=200):
+    """The first line of an exception's message (some torch errors have none)."""
+    return (str(exc).splitlines() or [''])[0][:limit]
 
 
 def _arch_input(arch):

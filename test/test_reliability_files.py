@@ -108,14 +108,7 @@ CASES = ['missing', 'truncated', 'empty', 'corrupt', 'corrupt_inside_zip', 'futu
          'config_does_not_fit', 'weights_do_not_fit', 'not_a_model', 'pickle_zip',
          'pickle_legacy', 'pickle_bare']
 #: Known bugs in models.load_model (see docs/reliability.md); strict: fixing them flags here.
-KNOWN_BUGS = {
-    'empty': 'models.load_model: torch raises EOFError() with an empty message and '
-             "str(exc).splitlines()[0] raises IndexError, so no ModelFileError (the node dies "
-             'with a traceback instead of a FATAL reason)',
-    'corrupt_inside_zip': 'models.load_model does not check the zip CRCs (ZipFile.testzip) nor '
-                          'that the weights are finite: a corrupted weight record loads and '
-                          'the estimator outputs NaN',
-}
+KNOWN_BUGS = {}
 
 
 def _cases(names):
