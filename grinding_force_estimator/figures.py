@@ -207,8 +207,9 @@ def ablation_figure(path, report):
 
 
 def hysteresis_figure(path, data_dir, summary):
-    """The hysteresis test: wrist force.z during the pushes of the first trial, and the
-    residual after every release of every trial beside the paper's mean."""
+    """The hysteresis test: wrist force.z during the pushes of the first trial (full scale and
+    zoomed on the rests), and the residual after every release of every trial beside the
+    paper's mean."""
     from grinding_force_estimator.models import LowPassFilter
     plt = _plt()
     manifest = T.read_manifest(data_dir)
@@ -217,26 +218,25 @@ def hysteresis_figure(path, data_dir, summary):
     trial = T.load_trial(Path(data_dir) / entry['path'], entry.get('name', 'hysteresis'),
                          entry.get('split'), tuple(meta.get('contact_phase_ns', (0, 0))), meta)
     t = (trial.stamps_ns - trial.stamps_ns[0]) / 1e9
-    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.4), layout='constrained',
-                             gridspec_kw={'height_ratios': [1.3, 1]})
-    ax = axes[0]
-    ax.plot(t, trial.wrist, color=COLORS['wrist'], lw=0.6, label='wrist F/T force.z')
-    ax.plot(t, trial.reference, color=COLORS['reference'], lw=0.8, ls='--',
-            label='true force on the tool')
-    ax.set_ylabel('force z [N]')
-    ax.set_xlabel('time [s]')
-    ax.legend(loc='upper right')
-    ax.set_title(f'Hysteresis test ({trial.name}): alternating ~100 N pushes by hand, '
-                 'spindle off')
-    inset = ax.inset_axes([0.08, 0.08, 0.35, 0.35])
-    err = LowPassFilter(5.0).filter(trial.wrist - trial.reference)
-    inset.plot(t, err, color=COLORS['lpf'], lw=0.7)
-    inset.set_ylim(-10, 10)
-    inset.set_title('wrist - true, 5 Hz low-pass [N]', fontsize=7)
-    inset.tick_params(labelsize=6)
-    ax = axes[1]
-    res = summary['residuals_n']
-    for j, (name, values) in enumerate(sorted(res.items())):
+    fig, axes = plt.subplots(3, 1, figsize=(8.0, 7.0), layout='constrained',
+                             gridspec_kw={'height_ratios': [1, 1, 1]})
+    lpf = LowPassFilter(5.0).filter(trial.wrist)
+    for ax, zoom in zip(axes[:2], (False, True)):
+        ax.plot(t, trial.wrist, color=COLORS['wrist'], lw=0.6, label='wrist F/T force.z')
+        ax.plot(t, lpf, color=COLORS['lpf'], lw=0.9, label='wrist, 5 Hz low-pass')
+        ax.axhline(0.0, color='k', lw=0.8, ls='--', label='true force after release (0 N)')
+        ax.set_ylabel('force z [N]')
+        ax.set_xlim(t[0], t[-1])
+        if zoom:
+            ax.set_ylim(-15, 15)
+            ax.set_title('zoom: the force reported at rest after each release is the residual')
+        else:
+            ax.legend(loc='upper right', ncol=3, fontsize=7)
+            ax.set_title(f'Hysteresis test ({trial.name}): alternating pushes of about '
+                         f'{summary.get("push_peak_n") or 100:.0f} N on the tool, spindle off')
+    axes[1].set_xlabel('time [s]')
+    ax = axes[2]
+    for name, values in sorted(summary['residuals_n'].items()):
         ax.plot(np.arange(1, len(values) + 1), values, 'o-', ms=3, lw=0.7, label=name)
     ax.axhline(summary['residual_mean_n'], color='k', lw=1.0,
                label=f'mean {summary["residual_mean_n"]:.2f} N (variance '
@@ -244,7 +244,8 @@ def hysteresis_figure(path, data_dir, summary):
     ax.axhline(summary['paper']['residual_mean_n'], color='k', ls='--', lw=1.0,
                label='paper: mean 4.31 N (variance 1.54 N$^2$)')
     ax.set_xlabel('push number')
-    ax.set_ylabel('residual after release [N]')
+    ax.set_ylabel('|residual| after release [N]')
+    ax.set_ylim(0, None)
     ax.legend(fontsize=7, ncol=2, loc='lower right')
     return _save(fig, path)
 

@@ -11,7 +11,8 @@ OUT/cache/models/. See docs/reproduction.md for the report schema.
 --quick runs the same pipeline on fewer, shorter trials and 60 epochs (a few minutes; its
 numbers are a smoke test, not the paper's experiment). --ship DIR also writes the CNN+MS(LC)
 model as DIR/cnn_ms.pt with its test metrics DIR/cnn_ms.report.json (the package's shipped
-model is regenerated with --ship models).
+model is regenerated with --ship models). --ideal-check runs only the physics-or-pipeline
+check (Data1/Data3 without per-trial randomisation, 300 epochs) into OUT/ideal_check.json.
 """
 
 
@@ -22,6 +23,9 @@ def add_arguments(parser):
     parser.add_argument('--ship', metavar='DIR', default=None,
                         help='also write DIR/cnn_ms.pt and DIR/cnn_ms.report.json')
     parser.add_argument('--epochs', type=int, default=None, help='override the epochs')
+    parser.add_argument('--ideal-check', action='store_true',
+                        help='only run the physics-or-pipeline check: Data1/Data3 with the '
+                             'per-trial randomisation off -> OUT/ideal_check.json')
 
 
 def run(args):
@@ -29,6 +33,10 @@ def run(args):
     from grinding_force_estimator.errors import ConfigError
     if args.jobs < 1:
         raise ConfigError(f'--jobs {args.jobs}: must be >= 1')
+    if args.ideal_check:
+        r = reproduce.ideal_physics_check(args.out, epochs=args.epochs or 300, jobs=args.jobs)
+        print(f'gfe reproduce: {args.out}/ideal_check.json ({r["run_time_s"]:.0f} s)')
+        return 0
     settings = {'epochs': args.epochs} if args.epochs is not None else None
     report = reproduce.run(args.out, quick=args.quick, jobs=args.jobs, ship=args.ship,
                            settings=settings)
