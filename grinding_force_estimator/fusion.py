@@ -12,9 +12,15 @@ bias state learns ``b`` from ``z = y_lp - y_ms`` while the contact is steady, an
 ``r`` is the MS model's error variance (inflated for the correlation between successive
 windows) and ``q`` is chosen so that the steady-state gain corresponds to ``bias_tau_s``;
 ``P`` starts at ``initial_sigma_n ** 2`` so that the first steady samples converge quickly.
-The gate is open when the MS estimate says contact (``y_ms >= contact_threshold_n``), the MS
-estimate lies within the trained force range, and the force is steady: the 5 Hz low-pass and
-a slower 0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``.
+The gate is open when the MS estimate says contact (``y_ms >= contact_threshold_n``, or above
+the in-air level learned by :meth:`BiasObserver.tare` plus ``air_margin_n``), the MS estimate
+lies within the trained force range, and the force is steady: the 5 Hz low-pass and a slower
+0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``.
+
+:meth:`BiasObserver.tare` (the node's ``~/tare`` service; call it with the tool in the air and
+the spindle running) sets the bias so that the current low-passed reading is zero force, as an
+F/T driver's tare does, and records the MS model's in-air output: a network trained on contact
+windows only need not read zero in the air, and its in-air level is what "no contact" means.
 
 The fusion state is pure Python floats so that the online stream and the batch path run the
 same arithmetic (tested equal).
@@ -37,6 +43,7 @@ class FusionConfig:
     initial_sigma_n: float = 3.0      #: prior standard deviation of the bias [N]
     contact_threshold_n: float = 0.5  #: learn only above this MS estimate [N]
     steady_band_n: float = 0.3        #: learn only while |lp5 - lp0.5| is below this [N]
+    air_margin_n: float = 0.3         #: contact = MS estimate above its tared in-air level + this
     force_min_n: float = -math.inf    #: trained force range (MS estimates outside: no learning)
     force_max_n: float = math.inf
     sample_rate_hz: float = 1000.0    #: [Hz]
@@ -101,6 +108,28 @@ class BiasObserver:
         s = self.config.initial_sigma_n if sigma_n is None else float(sigma_n)
         self.p = s * s
         self.state = 'warming_up'
+        if not hasattr(self, 'air_level_n'):
+            #: MS estimate in the air recorded by :meth:`tare` [N] (None: not tared)
+            self.air_level_n = None
+
+    def tare(self, y_lp, y_ms=None):
+        """Zero force now (tool in the air): bias = the low-passed reading ``y_lp`` [N].
+
+        ``y_ms``: the MS estimate at this moment [N], recorded as the in-air level (None keeps
+        the previous one). The bias is then trusted as a measurement of the MS model's
+        accuracy (standard deviation ``ms_sigma_n``).
+        """
+        self.reset(float(y_lp), self.config.ms_sigma_n)
+        if y_ms is not None:
+            self.air_level_n = float(y_ms)
+
+    @property
+    def contact_threshold_n(self):
+        """The MS estimate [N] above which the tool is taken to be in contact."""
+        c = self.config
+        if self.air_level_n is None:
+            return c.contact_threshold_n
+        return max(c.contact_threshold_n, self.air_level_n + c.air_margin_n)
 
     @property
     def sigma_n(self):
@@ -113,7 +142,7 @@ class BiasObserver:
         self.p += self._q
         if y_ms is None:
             self.state = 'warming_up'
-        elif y_ms < c.contact_threshold_n:
+        elif y_ms < self.contact_threshold_n:
             self.state = 'no_contact'
         elif not c.force_min_n <= y_ms <= c.force_max_n:
             self.state = 'out_of_range'

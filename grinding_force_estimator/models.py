@@ -566,6 +566,22 @@ class EstimatorStream:
         self.last_ms = None
         self.last_features = None
 
+    def tare(self):
+        """Zero force now (call it with the tool in the air, spindle running).
+
+        Fused models: the learned bias becomes the current low-passed reading and the MS
+        model's current output is recorded as its in-air level (see
+        :meth:`BiasObserver.tare`). The low-pass baseline has no tare of its own (it reads the
+        sensor's zero); window models are drift-free and need none. Returns the bias [N]
+        (0.0 when the model keeps none). Raises :class:`InputError` before the first sample.
+        """
+        if self.observer is None:
+            return 0.0
+        if self._lpf.y is None:
+            raise InputError('cannot tare before the first sample')
+        self.observer.tare(self._lpf.y, self.last_ms)
+        return self.observer.bias
+
     def push(self, sample):
         """Add one sample [N]; return the estimate [N] or None while warming up.
 

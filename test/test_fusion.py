@@ -92,3 +92,30 @@ def test_fused_refuses_stateless_window_api():
         fused.estimate_windows(np.zeros((2, 512)))
     with pytest.raises(ConfigError, match="wraps a cnn_ms model, not 'fnn'"):
         M.make_fused(M.build_estimator('fnn'))
+
+
+def test_tare_in_air_sets_bias_and_the_no_contact_level():
+    obs = BiasObserver(FusionConfig(contact_threshold_n=0.5, air_margin_n=0.3))
+    # in the air the reading drifted to 1.2 N and the MS network reads 1.0 N
+    obs.tare(1.2, 1.0)
+    assert obs.bias == 1.2 and obs.air_level_n == 1.0
+    assert obs.contact_threshold_n == pytest.approx(1.3)
+    assert obs.update(1.2, 1.2, 1.1) == pytest.approx(0.0)
+    assert obs.state == 'no_contact' and obs.bias == 1.2
+    obs.update(4.2, 4.2, 3.1)
+    assert obs.state == 'learning'
+
+
+def test_stream_tare():
+    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+                                                                     0.8, 1e-9))
+    stream = M.make_fused(ms).stream()
+    with pytest.raises(Exception, match='before the first sample'):
+        stream.tare()
+    t = np.arange(1000) / 1000.0
+    for v in 1.5 + 0.3 * np.sin(2 * np.pi * 300 * t):
+        stream.push(v)
+    assert stream.tare() == pytest.approx(1.5, abs=0.05)
+    assert stream.observer.air_level_n == pytest.approx(0.8, abs=1e-6)
+    assert stream.push(1.5) == pytest.approx(0.0, abs=0.05)
+    assert M.build_estimator('cnn_ms').stream().tare() == 0.0
