@@ -185,7 +185,7 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from grinding_force_estimator.conversions import ns_to_stamp
+    from grinding_force_estimator.cdr import encode_wrench
     own = not rclpy.ok()
     if own:
         rclpy.init()
@@ -202,7 +202,6 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
         while time.monotonic() < deadline and \
                 all(p.get_subscription_count() == 0 for p in waited):
             time.sleep(0.05)
-        msg = WrenchStamped()
         t_bag0 = events[0][0]
         t_wall0 = time.monotonic_ns()
         for i, (t, topic, stamp_ns, v, frame) in enumerate(events):
@@ -210,12 +209,8 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
             delay = due - time.monotonic_ns()
             if delay > 200_000:
                 time.sleep(delay / 1e9)
-            ns_to_stamp(stamp_ns, msg.header.stamp)
-            msg.header.frame_id = frame
-            w = msg.wrench
-            w.force.x, w.force.y, w.force.z = float(v[0]), float(v[1]), float(v[2])
-            w.torque.x, w.torque.y, w.torque.z = float(v[3]), float(v[4]), float(v[5])
-            pubs[topic].publish(msg)
+            # raw CDR (cdr.encode_wrench): no rclpy message conversion per sample
+            pubs[topic].publish(encode_wrench(stamp_ns, frame, v.tolist()))
         if reliable:   # let subscribers acknowledge before the writers go away
             from rclpy.duration import Duration
             for p in pubs.values():

@@ -30,7 +30,12 @@ def _diag_values(diag, prefix):
     return None
 
 
-def test_closed_loop_presses_the_commanded_force(tmp_path):
+# Free-running (lockstep False) with raw CDR on every 1 kHz path, on the loaded shared 2-core
+# host: real-time factor ~0.8, ~2400 late steps in 15 s, loop delay p50 1 ms / max 13 ms, 66 %
+# of the steps got their own command, and in 1 of 2 runs the simulator went unstable; so the
+# suite runs lockstep only. `pytest -k free_running` after adding False here to re-measure.
+@pytest.mark.parametrize('lockstep', [True], ids=['lockstep'])
+def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from rclpy.qos import QoSProfile
@@ -79,7 +84,7 @@ def test_closed_loop_presses_the_commanded_force(tmp_path):
         procs['fake_ft_sensor'] = start_node(
             'grinding_force_estimator.nodes.fake_ft_sensor',
             ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'diagnostics_period:=0.5',
-             '-p', 'lockstep:=true'],
+             '-p', f'lockstep:={str(lockstep).lower()}'],
             log_path=tmp_path / 'sim.log')
         assert s.spin_until(lambda: len(cmds) > 200, timeout=60), \
             (len(cmds), logs())
@@ -120,17 +125,27 @@ def test_closed_loop_presses_the_commanded_force(tmp_path):
     cs = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in c}
     tail = stamps[-2000:]
     per_step = np.isin(tail, list(cs)).mean()
-    assert per_step > 0.95, per_step
-    # contact made, the reference force settles near the command (last second)
-    last = fz[-1000:]
-    assert last.min() > 0.5, 'no contact'
-    assert abs(last.mean() - FORCE_N) < 0.5, last.mean()
     kv, _ = _diag_values(diag, 'fake_ft_sensor')
     rtf = float(kv['real-time factor'])
-    assert 0.02 < rtf < 1.3, kv          # lockstep: below 1 when the shared host is loaded
-    assert kv['lockstep'] == 'True' and int(kv['steps']) > 3000
+    print(f'closed loop (lockstep {lockstep}): commands per step {per_step:.3f}, real-time '
+          f"factor {rtf}, late steps {kv['late steps']}, skipped {kv['skipped wall time [s]']}"
+          f" s, loop delay p50 {kv['loop delay p50 [ms]']} max {kv['loop delay max [ms]']} ms")
+    # lockstep: one command per simulated step; free-running: states lost on a loaded host
+    # get no command of their own (the controller catches up on the next one)
+    assert per_step > (0.95 if lockstep else 0.5), per_step
+    # contact made, the reference force settles near the command (last second)
+    last = fz[-1000:]
+    assert last.min() > 0.5, ('no contact', np.round(fz[::250], 2).tolist())
+    assert abs(last.mean() - FORCE_N) < 0.5, last.mean()
+    assert kv['lockstep'] == str(lockstep) and int(kv['steps']) > 3000
+    if lockstep:
+        assert 0.02 < rtf < 1.3, kv      # lockstep: below 1 when the shared host is loaded
+    else:       # free-running in real time (raw CDR on the 1 kHz paths)
+        assert 0.8 < rtf < 1.3, kv
     ctrl, _ = _diag_values(diag, 'impedance_controller')
     assert ctrl['mode'] == 'control', ctrl
     assert time.monotonic() - t_start < 40
-    print(f'closed loop: reference {last.mean():.2f} N (cmd {FORCE_N}), commands per step '
-          f'{per_step:.3f}, real-time factor {rtf}, wall {t_cmd_end - t_start:.1f} s')
+    print(f'closed loop (lockstep {lockstep}): reference {last.mean():.2f} N (cmd {FORCE_N}), '
+          f'commands per step {per_step:.3f}, real-time factor {rtf}, late steps '
+          f"{kv['late steps']}, loop delay p50 {kv['loop delay p50 [ms]']} max "
+          f"{kv['loop delay max [ms]']} ms, wall {t_cmd_end - t_start:.1f} s")

@@ -32,7 +32,9 @@ import time
 
 import numpy as np
 
-from grinding_force_estimator.errors import GfeError
+from grinding_force_estimator.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
+                                          wrench_header, wrench_values)
+from grinding_force_estimator.errors import GfeError, InputError
 from grinding_force_estimator.nodes._common import (declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status)
 
@@ -127,15 +129,14 @@ class FakeFTSensorNode(_node_base()):
         self._pub_spin = self.create_publisher(Float64, '~/spindle_hz', qos) \
             if p['publish_spindle'] else None
         self.create_subscription(WrenchStamped, 'carrier/force_command', self._on_command,
-                                 qos_profile_sensor_data)
+                                 qos_profile_sensor_data, raw=True)
         self.create_service(Trigger, '~/tare', self._on_tare)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
         self.create_timer(p['diagnostics_period'], self._on_diagnostics)
-        self._msgs = (WrenchStamped(), WrenchStamped(), JointState(), Float64())
-        self._msgs[0].header.frame_id = 'ft_sensor'
-        self._msgs[1].header.frame_id = 'worktable'
-        self._msgs[2].name = ['x', 'y', 'z']
+        # raw CDR templates: publishing bytes skips rclpy's message conversion (1 kHz x 4)
+        self._encoders = (WrenchEncoder('ft_sensor'), WrenchEncoder('worktable'),
+                          JointStateEncoder('', ('x', 'y', 'z'), 3, 3))
         self._command = np.zeros(3)
         self._command_t = None
         self._lock = threading.Lock()
@@ -155,14 +156,18 @@ class FakeFTSensorNode(_node_base()):
             f'{p["sensor_errors"]}, offset {p["offset_n"]} N at {p["offset_at_s"]} s)')
 
     # ----- callbacks (executor thread)
-    def _on_command(self, msg):
-        f = msg.wrench.force
-        u = np.array([f.x, f.y, f.z])
-        if not np.isfinite(u).all():
+    def _on_command(self, raw):
+        """Raw CDR WrenchStamped (``raw=True``): force x, y, z = slide forces [N]."""
+        try:
+            stamp_ns, _, off = wrench_header(raw)
+        except InputError:
             self.bad_commands += 1
             return
-        st = msg.header.stamp
-        stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        fx, fy, fz = wrench_values(raw, off)[:3]
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            self.bad_commands += 1
+            return
+        u = np.array([fx, fy, fz])
         lag = self.sim.stamp_ns - stamp_ns
         with self._lock:
             self._command = u
@@ -242,22 +247,17 @@ class FakeFTSensorNode(_node_base()):
         if p['offset_n'] and s.stamp_ns >= p['offset_at_s'] * 1e9:
             wrist = wrist.copy()
             wrist[2] += p['offset_n']
-        mw, mr, ms, mf = self._msgs
-        sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
-        for m, v in ((mw, wrist), (mr, s.reference)):
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-            f, t = m.wrench.force, m.wrench.torque
-            f.x, f.y, f.z = float(v[0]), float(v[1]), float(v[2])
-            t.x, t.y, t.z = float(v[3]), float(v[4]), float(v[5])
-        ms.header.stamp.sec, ms.header.stamp.nanosec = sec, nsec
-        ms.position = [float(x) for x in s.position]
-        ms.velocity = [float(x) for x in s.velocity]
-        self._pub_wrist.publish(mw)
-        self._pub_ref.publish(mr)
-        self._pub_state.publish(ms)
+        ew, er, es = self._encoders
+        st = s.stamp_ns
+        v = wrist
+        self._pub_wrist.publish(ew.encode(st, float(v[0]), float(v[1]), float(v[2]),
+                                          float(v[3]), float(v[4]), float(v[5])))
+        v = s.reference
+        self._pub_ref.publish(er.encode(st, float(v[0]), float(v[1]), float(v[2]),
+                                        float(v[3]), float(v[4]), float(v[5])))
+        self._pub_state.publish(es.encode(st, s.position.tolist(), s.velocity.tolist()))
         if self._pub_spin is not None:
-            mf.data = float(s.spindle_hz)
-            self._pub_spin.publish(mf)
+            self._pub_spin.publish(encode_float64(float(s.spindle_hz)))
         return s.stamp_ns
 
     # ----- diagnostics

@@ -17,10 +17,12 @@ Per sample the callback runs :meth:`EstimatorPipeline.step` (input guard, ring b
 object with ``force.z`` overwritten: no allocation besides rclpy's own, no logging.
 """
 
+import struct
 import sys
 import time
 
-from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.cdr import FZ_OFFSET, patch_wrench, wrench_header, wrench_values
+from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MODES,
                                                     ComputeTimer, EstimatorPipeline, RateMeter,
                                                     declare, diagnostics_qos,
@@ -28,6 +30,7 @@ from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MO
                                                     validate_choice)
 
 NODE_NAME = 'force_estimator'
+_F64 = struct.Struct('<d')
 TOPIC_IN = 'ft_sensor/wrench'
 TOPIC_OUT = 'ft_sensor/wrench_filtered'
 
@@ -102,13 +105,16 @@ class ForceEstimatorNode(_node_base()):
             in_qos.reliability = ReliabilityPolicy.RELIABLE
         self._pub = self.create_publisher(WrenchStamped, TOPIC_OUT,
                                           QoSProfile(depth=p['output_depth']))
-        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos)
+        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
+                                             raw=True)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
         self._timer = ComputeTimer()
         self._in_rate = RateMeter()
         self._out_rate = RateMeter()
         self._ready_logged = None
+        self._frame_bytes, self._frame_id = None, None
+        self.malformed = 0
         self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
         self.get_logger().info(
             f'model {self.estimator.name!r} ({self.estimator.kind}) from {path}; '
@@ -116,21 +122,29 @@ class ForceEstimatorNode(_node_base()):
             f'({self.estimator.warmup_samples} samples, warmup={p["warmup"]})')
 
     # -- per message: keep short
-    def _on_wrench(self, msg):
+    def _on_wrench(self, raw):
+        """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path."""
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
-        w = msg.wrench
-        f, t = w.force, w.torque
-        s = msg.header.stamp
-        values = (f.x, f.y, f.z, t.x, t.y, t.z)
+        try:
+            stamp_ns, frame, off = wrench_header(raw)
+        except InputError:
+            self.malformed += 1
+            return
+        if frame != self._frame_bytes:          # decode the frame_id once per change
+            self._frame_bytes, self._frame_id = frame, frame.decode(errors='replace')
+        values = wrench_values(raw, off)
         pipe = self.pipeline
-        out = pipe.step(s.sec * 1_000_000_000 + s.nanosec, msg.header.frame_id, values)
+        out = pipe.step(stamp_ns, self._frame_id, values)
         if out is not None:
-            f.z = out
             if pipe.passthrough == 'lowpass':
                 o = pipe.others
-                f.x, f.y, t.x, t.y, t.z = o[0], o[1], o[2], o[3], o[4]
-            self._pub.publish(msg)        # the received object, reused as the output
+                buf = bytearray(raw)
+                patch_wrench(buf, off, (o[0], o[1], out, o[2], o[3], o[4]))
+                self._pub.publish(bytes(buf))
+            else:   # the input bytes with force.z replaced
+                self._pub.publish(raw[:off + FZ_OFFSET] + _F64.pack(out)
+                                  + raw[off + FZ_OFFSET + 8:])
             self._out_rate.count += 1
         if pipe.ready is not self._ready_logged:
             self._log_ready(pipe.ready)
@@ -183,7 +197,8 @@ class ForceEstimatorNode(_node_base()):
             'input rate [Hz]': in_rate, 'output rate [Hz]': out_rate,
             'compute p50 [us]': p50, 'compute p99 [us]': p99, 'compute max [us]': mx,
             'samples in': self._in_rate.count, 'samples out': self._out_rate.count,
-            'non-finite inputs': g.nonfinite, 'out-of-order inputs (dropped)': g.out_of_order,
+            'non-finite inputs': g.nonfinite, 'malformed inputs': self.malformed,
+            'out-of-order inputs (dropped)': g.out_of_order,
             'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
             'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
         }

@@ -36,16 +36,20 @@ Safety:
 """
 
 import math
+import struct
 import sys
 import time
 
 import numpy as np
 
+from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
+                                          wrench_header)
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status)
 
 NODE_NAME = 'impedance_controller'
+_F64 = struct.Struct('<d')
 
 
 class PathFollower:
@@ -162,17 +166,18 @@ class ImpedanceControllerNode(_node_base()):
         self._period_ns = int(round(p['period'] * 1e9))
         # a gap longer than this (or the watchdog) restarts the filters instead of catching up
         self._max_steps = max(1, int(p['watchdog_timeout'] / p['period']))
-        self._out = WrenchStamped()
-        self._out.header.frame_id = 'carrier'
+        self._out = WrenchEncoder('carrier')
+        self._state_names, self._state_idx = None, None
+        self.malformed = 0
         self._state_rate = RateMeter()
         self._force_rate = RateMeter()
 
         topic = 'ft_sensor/wrench_filtered' if p['force_source'] == 'estimate' \
             else 'ft_sensor/wrench'
         self._force_sub = self.create_subscription(WrenchStamped, topic, self._on_force,
-                                                   qos_profile_sensor_data)
+                                                   qos_profile_sensor_data, raw=True)
         self.create_subscription(JointState, 'carrier/state', self._on_state,
-                                 qos_profile_sensor_data)
+                                 qos_profile_sensor_data, raw=True)
         self.create_subscription(Float64, '~/force_command', self._on_force_command, 10)
         self.create_subscription(PointStamped, '~/target', self._on_target, 10)
         self.create_subscription(Path, '~/path', self._on_path, 10)
@@ -187,8 +192,14 @@ class ImpedanceControllerNode(_node_base()):
             f'watchdog {p["watchdog_timeout"]} s, force limit {self.force_limit} N')
 
     # ----- inputs
-    def _on_force(self, msg):
-        f = msg.wrench.force.z
+    def _on_force(self, raw):
+        """Raw CDR WrenchStamped (``raw=True``): only force.z [N] is read."""
+        try:
+            _, _, off = wrench_header(raw)
+        except InputError:
+            self.malformed += 1
+            return
+        f = _F64.unpack_from(raw, off + FZ_OFFSET)[0]
         if not math.isfinite(f):
             self.nonfinite += 1
             return
@@ -233,16 +244,15 @@ class ImpedanceControllerNode(_node_base()):
         self.follower = PathFollower(self.position_command, pts, self.params['feed_rate'])
 
     # ----- control step, one per robot state message
-    def _on_state(self, msg):
-        from grinding_force_estimator.conversions import joint_state_xyz
+    def _on_state(self, raw):
+        """Raw CDR JointState (``raw=True``): one control step (plus missed ones)."""
         self._state_rate.count += 1
         try:
-            pos, _ = joint_state_xyz(msg)
+            stamp_ns, _, names, position, velocity, _ = decode_joint_state(raw)
+            pos = self._xyz(names, position, velocity)
         except InputError:
             self.nonfinite += 1
             return
-        s = msg.header.stamp
-        stamp_ns = s.sec * 1_000_000_000 + s.nanosec
         if not self._started:
             self.controller.reset(pos, self._last_u)
             self.position_command = pos.copy()
@@ -271,12 +281,28 @@ class ImpedanceControllerNode(_node_base()):
         u = self._control_step(pos, pos)
         if u is None:
             return
-        out = self._out
-        out.header.stamp = msg.header.stamp
-        f = out.wrench.force
-        f.x, f.y, f.z = float(u[0]), float(u[1]), float(u[2])
-        self._pub.publish(out)
+        self._pub.publish(self._out.encode(stamp_ns, float(u[0]), float(u[1]), float(u[2]),
+                                           0.0, 0.0, 0.0))
         self.commands += 1
+
+    def _xyz(self, names, position, velocity):
+        """Joints x, y, z of a decoded JointState -> position (3,) [m]; InputError if absent
+        or non-finite (velocity too). The name -> index map is cached per name tuple."""
+        if names != self._state_names:
+            index = {n: i for i, n in enumerate(names)}
+            idx = tuple(index.get(n) for n in ('x', 'y', 'z'))
+            self._state_names, self._state_idx = names, idx
+        idx = self._state_idx
+        try:
+            pos = np.array([position[idx[0]], position[idx[1]], position[idx[2]]])
+        except (TypeError, IndexError):
+            raise InputError(f'joint state has no position for joints x, y, z (joints: '
+                             f'{list(names)})') from None
+        vel = [velocity[i] for i in idx if i is not None and i < len(velocity)]
+        if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])
+                and all(math.isfinite(v) for v in vel)):
+            raise InputError(f'joint state is not finite: position {pos}, velocity {vel}')
+        return pos
 
     def _steps_since(self, stamp_ns):
         """Control periods [count] from the last state's stamp to ``stamp_ns`` (0: not newer)."""
@@ -339,7 +365,8 @@ class ImpedanceControllerNode(_node_base()):
                   'force age [s]': age, 'state rate [Hz]': self._state_rate.take(),
                   'force rate [Hz]': self._force_rate.take(), 'commands': self.commands,
                   'watchdog trips': self.watchdog_trips, 'force limit trips': self.limit_trips,
-                  'non-finite inputs': self.nonfinite, 'clamped force commands': self.clamped,
+                  'non-finite inputs': self.nonfinite, 'malformed inputs': self.malformed,
+                  'clamped force commands': self.clamped,
                   'missed states (caught up)': self.missed_states,
                   'state gaps (filters restarted)': self.state_gaps,
                   'out-of-order states': self.out_of_order_states}
