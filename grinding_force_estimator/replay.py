@@ -11,6 +11,7 @@
   recorded pace (a stand-in for ``ros2 bag play``); rclpy is imported only there.
 """
 
+import math
 import os
 import shutil
 import sys
@@ -21,7 +22,8 @@ import numpy as np
 
 from grinding_force_estimator.errors import BagError, ConfigError
 from grinding_force_estimator.models import LowPassFilter
-from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MODES,
+from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,
+                                                    WARMUP_MODES, EstimatorPipeline,
                                                     InputGuard, validate_choice)
 
 TOPIC_WRIST = '/ft_sensor/wrench'
@@ -41,15 +43,21 @@ def guard_actions(stamps_ns, values, frame_id, max_gap_s=0.05, sample_rate_hz=10
 
 def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', sample_rate_hz=None,
                     warmup='lowpass', passthrough='raw', decimation=1, max_gap_s=0.05,
-                    lowpass_cutoff_hz=5.0):
+                    lowpass_cutoff_hz=5.0, invalid_output='fallback', saturation_n=math.inf):
     """What the force_estimator node publishes for a wrist series, computed in batch.
 
     ``stamps_ns`` int64 ``[shape=(n,)]`` [ns], ``values`` ``[shape=(n, 6)]`` [N, N m].
     Returns ``(index, out_values)``: ``index`` int64 ``[shape=(m,)]`` the input samples that
     get an output (their stamps and header are the input's) and ``out_values``
     ``[shape=(m, 6)]`` with ``force.z`` the estimate [N]. Parameters as the node's.
+
+    With ``invalid_output='estimate'``, no saturation limit and regular 1-period stamps the
+    batch :meth:`Estimator.estimate_signal` is used (fast); otherwise (self-diagnosis and
+    fallback, saturation, rate checks) the node's own :class:`EstimatorPipeline` runs sample
+    by sample, so the output is the node's exactly.
     """
     validate_choice('warmup', warmup, WARMUP_MODES)
+    validate_choice('invalid_output', invalid_output, INVALID_OUTPUT_MODES)
     validate_choice('passthrough', passthrough, PASSTHROUGH_MODES)
     if not (isinstance(decimation, (int, np.integer)) and decimation >= 1):
         raise ConfigError(f'decimation={decimation!r}: must be an integer >= 1')
@@ -62,6 +70,13 @@ def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', sample_r
         raise ConfigError(f'values must be (n, 6) with n = len(stamps_ns), got {values.shape}')
     actions, _ = guard_actions(stamps_ns, values, frame_id, max_gap_s, fs)
     kept = np.flatnonzero(actions <= InputGuard.RESET)
+    period = 1e9 / fs
+    regular = np.all(np.abs(np.diff(np.asarray(stamps_ns, np.int64)[kept]) - period)
+                     <= 0.25 * period)
+    if invalid_output != 'estimate' or math.isfinite(saturation_n) or not regular:
+        return _estimate_stream(estimator, stamps_ns, values, frame_id, fs, warmup,
+                                passthrough, int(decimation), max_gap_s, lowpass_cutoff_hz,
+                                invalid_output, saturation_n)
     starts = np.flatnonzero(actions[kept] == InputGuard.RESET)
     bounds = [0] + [int(s) for s in starts if s > 0] + [kept.size]
     w = estimator.warmup_samples
@@ -95,8 +110,33 @@ def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', sample_r
     return np.concatenate(out_idx).astype(np.int64), np.concatenate(out_vals)
 
 
+def _estimate_stream(estimator, stamps_ns, values, frame_id, fs, warmup, passthrough,
+                     decimation, max_gap_s, lowpass_cutoff_hz, invalid_output, saturation_n):
+    pipe = EstimatorPipeline(estimator, fs, warmup=warmup, passthrough=passthrough,
+                             decimation=decimation, max_gap_s=max_gap_s,
+                             lowpass_cutoff_hz=lowpass_cutoff_hz,
+                             invalid_output=invalid_output, saturation_n=saturation_n)
+    idx, out = [], []
+    for i, (s, v) in enumerate(zip(np.asarray(stamps_ns, np.int64).tolist(),
+                                   values.tolist())):
+        z = pipe.step(s, frame_id, v)
+        if z is None:
+            continue
+        row = list(v)
+        row[2] = z
+        if passthrough == 'lowpass':
+            o = pipe.others
+            row[0], row[1], row[3], row[4], row[5] = o
+        idx.append(i)
+        out.append(row)
+    if not idx:
+        return np.empty(0, dtype=np.int64), np.empty((0, 6))
+    return np.array(idx, dtype=np.int64), np.array(out, dtype=np.float64)
+
+
 def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, warmup='lowpass',
-                   passthrough='raw', decimation=1, max_gap_s=0.05, lowpass_cutoff_hz=5.0):
+                   passthrough='raw', decimation=1, max_gap_s=0.05, lowpass_cutoff_hz=5.0,
+                   invalid_output='fallback', saturation_n=math.inf):
     """Read ``bag``, estimate, write ``out`` with the input topics + the filtered wrench.
 
     The output is written under a temporary name and renamed when complete, so an error
@@ -119,7 +159,8 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, w
         raise BagError(f'{str(bag)!r}: {bags.TOPIC_WRIST} has no messages')
     idx, vals = estimate_series(estimator, wrist.stamps_ns, wrist.values, wrist.frame_id,
                                 warmup=warmup, passthrough=passthrough, decimation=decimation,
-                                max_gap_s=max_gap_s, lowpass_cutoff_hz=lowpass_cutoff_hz)
+                                max_gap_s=max_gap_s, lowpass_cutoff_hz=lowpass_cutoff_hz,
+                                invalid_output=invalid_output, saturation_n=saturation_n)
     series = {k: v for k, v in data.series.items() if k != bags.TOPIC_FILTERED}
     log_ns = None if getattr(wrist, 'log_ns', None) is None else np.asarray(wrist.log_ns)[idx]
     series[bags.TOPIC_FILTERED] = bags.WrenchSeries(

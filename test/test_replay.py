@@ -41,7 +41,7 @@ def test_offline_replay_writes_filtered_topic(tmp_path, model_file, estimator):
     bag = bags.write_bag(tmp_path / 'in', _series(), metadata={'trial': 't1'})
     out = tmp_path / 'out'
     assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file),
-                '--storage', 'sqlite3']) == 0
+                '--storage', 'sqlite3', '--invalid-output', 'estimate']) == 0
     data = bags.read_bag(out, require=(bags.TOPIC_WRIST, bags.TOPIC_FILTERED))
     assert data.storage == 'sqlite3' and data.metadata == {'trial': 't1'}
     assert set(data.series) == {bags.TOPIC_WRIST, bags.TOPIC_REFERENCE, bags.TOPIC_FILTERED}

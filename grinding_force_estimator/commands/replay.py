@@ -5,7 +5,7 @@ DESCRIPTION = """\
 Offline (fast path):  gfe replay BAG --out OUTBAG [--model FILE] [--storage mcap|sqlite3]
   Reads /ft_sensor/wrench (and every other WrenchStamped topic) from BAG - a rosbag2
   directory (mcap or sqlite3) or a bare .mcap file - computes the force_estimator node's output
-  in batch (same model code, same input policy and low-pass warm-up as the node's defaults) and
+  (same model code, input policy, self-diagnosis/fallback and warm-up as the node's defaults) and
   writes OUTBAG with the input topics plus /ft_sensor/wrench_filtered. OUTBAG ending in .mcap is
   written as a bare mcap file, otherwise as a rosbag2 directory. Nothing is left at OUTBAG on
   error.
@@ -32,6 +32,11 @@ def add_arguments(parser):
                         help="as the node's decimation parameter (default 1)")
     parser.add_argument('--max-gap', type=float, default=0.05, metavar='S',
                         help="as the node's max_gap parameter [s] (default 0.05)")
+    parser.add_argument('--invalid-output', choices=('fallback', 'estimate', 'none'),
+                        default='fallback', help="as the node's invalid_output parameter "
+                        '(default fallback)')
+    parser.add_argument('--saturation', type=float, default=1000.0, metavar='N',
+                        help="as the node's saturation_n parameter [N] (default 1000)")
     parser.add_argument('--rate', type=float, default=1.0,
                         help='--publish: speed factor over the recorded pace (default 1.0)')
     parser.add_argument('--wait', type=float, default=2.0, metavar='S',
@@ -47,7 +52,8 @@ def run(args):
     summary = replay.replay_offline(
         args.bag, args.out, model_path=args.model, storage=args.storage,
         overwrite=args.overwrite, warmup=args.warmup, passthrough=args.passthrough,
-        decimation=args.decimation, max_gap_s=args.max_gap)
+        decimation=args.decimation, max_gap_s=args.max_gap,
+        invalid_output=args.invalid_output, saturation_n=args.saturation)
     print(f"{summary['bag']} -> {summary['out']}: model {summary['model']}, "
           f"{summary['samples']} samples, {summary['estimates']} outputs, "
           f"{summary['dropped']} without output (warm-up none/decimation/dropped); topics "

@@ -22,6 +22,10 @@ from grinding_force_estimator.models import LowPassFilter
 
 WARMUP_MODES = ('lowpass', 'none')
 PASSTHROUGH_MODES = ('raw', 'lowpass')
+INVALID_OUTPUT_MODES = ('fallback', 'estimate', 'none')
+#: Why an output is not the model's estimate: diagnosis.REASONS plus the input checks.
+REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'no_contact', 'lateral_motion',
+           'saturated', 'rate_mismatch')
 
 
 # ----- pure Python: the input policy ------------------------------------------------------
@@ -117,8 +121,15 @@ class EstimatorPipeline:
     """
 
     def __init__(self, estimator, sample_rate_hz=1000.0, warmup='lowpass', passthrough='raw',
-                 decimation=1, max_gap_s=0.05, lowpass_cutoff_hz=5.0):
+                 decimation=1, max_gap_s=0.05, lowpass_cutoff_hz=5.0, invalid_output='fallback',
+                 saturation_n=math.inf, rate_tolerance=0.25):
+        from grinding_force_estimator.diagnosis import ValidityConfig, ValidityMonitor
         validate_choice('warmup', warmup, WARMUP_MODES)
+        validate_choice('invalid_output', invalid_output, INVALID_OUTPUT_MODES)
+        if not (saturation_n > 0):
+            raise ConfigError(f'saturation_n={saturation_n!r} N: must be > 0')
+        if not (0 < rate_tolerance < 1):
+            raise ConfigError(f'rate_tolerance={rate_tolerance!r}: must be in (0, 1)')
         validate_choice('passthrough', passthrough, PASSTHROUGH_MODES)
         if not (isinstance(decimation, int) and decimation >= 1):
             raise ConfigError(f'decimation={decimation!r}: must be an integer >= 1')
@@ -144,10 +155,97 @@ class EstimatorPipeline:
         self.ready = False
         self._count = 0          # outputs since the last (re)start, for decimation
         self.outputs = 0
+        self.invalid_output = invalid_output
+        self.saturation_n = float(saturation_n)
+        self.fused = estimator.kind == 'fused'
+        self.monitor = ValidityMonitor(
+            ValidityConfig.from_training(estimator.meta.get('training')),
+            estimator.feature_config, lowpass_cutoff_hz, sample_rate_hz)
+        self.tare_offset_n = 0.0    # subtracted from the fallback low-pass (non-fused models)
+        self.reason = 'warming_up'
+        self.valid = False
+        self.saturated = 0          # samples with |force| > saturation_n
+        self.invalid = 0            # outputs that were not the model's estimate (after warm-up)
+        # input rate from stamps: the last `round(fs)` intervals (1 s at the nominal rate);
+        # a mismatch when fewer than half of them are within rate_tolerance of the period
+        self._period_ns = int(round(1e9 / sample_rate_hz))
+        self._tol_ns = int(rate_tolerance * self._period_ns)
+        self._ring_n = max(10, int(round(sample_rate_hz)))
+        self._min_intervals = max(5, self._ring_n // 20)
+        self.rate_mismatch = False
+        self.rate_mismatches = 0    # transitions into a mismatch
+        self._rate_reset()
+
+    def _rate_reset(self):
+        self._dt = [0] * self._ring_n
+        self._on = [False] * self._ring_n
+        self._ri = self._rn = self._on_count = self._dt_sum = 0
+        self._prev_ns = None
+
+    @property
+    def stamp_rate_hz(self):
+        """Input rate [Hz] from the stamps of the last (up to 1 s of) samples; NaN if unknown."""
+        return self._rn * 1e9 / self._dt_sum if self._dt_sum > 0 else math.nan
+
+    def _rate_update(self, stamp_ns):
+        prev = self._prev_ns
+        self._prev_ns = stamp_ns
+        if prev is None:
+            return
+        dt = stamp_ns - prev
+        on = abs(dt - self._period_ns) <= self._tol_ns
+        i = self._ri
+        if self._rn == self._ring_n:
+            self._dt_sum -= self._dt[i]
+            self._on_count -= self._on[i]
+        else:
+            self._rn += 1
+        self._dt[i], self._on[i] = dt, on
+        self._dt_sum += dt
+        self._on_count += on
+        self._ri = (i + 1) % self._ring_n
+        mismatch = self._rn >= self._min_intervals and 2 * self._on_count < self._rn
+        if mismatch and not self.rate_mismatch:
+            self.rate_mismatches += 1
+        self.rate_mismatch = mismatch
+
+    def fallback(self):
+        """The safe output [N]: low-passed force.z minus the learned bias (fused models) or
+        minus the tare offset (others); None before the first sample."""
+        y = self._lpf_z.y
+        if y is None:
+            return None
+        if self.fused:
+            return y - self.stream.observer.bias
+        return y - self.tare_offset_n
+
+    @property
+    def bias_n(self):
+        """The learned bias [N] (fused models) or the fallback's tare offset (others)."""
+        return self.stream.observer.bias if self.fused else self.tare_offset_n
+
+    def tare(self):
+        """Make the current low-passed reading mean zero force (call it in the air).
+
+        Fused models: the observer's bias := the current low-passed force.z (its sigma kept);
+        others: the fallback low-pass is offset to zero. Returns the new bias [N]; raises
+        :class:`ConfigError` before the first sample.
+        """
+        if self._lpf_z.y is None:
+            raise ConfigError('tare: no input sample yet')
+        if self.fused:
+            obs = self.stream.observer
+            lp = self.stream._lpf.y if self.stream._lpf.y is not None else self._lpf_z.y
+            obs.reset(lp, obs.sigma_n)
+            return obs.bias
+        self.tare_offset_n = self._lpf_z.y
+        return self.tare_offset_n
 
     def reset(self):
-        """Forget every sample: warm up again from the next one."""
+        """Forget every sample: warm up again from the next one (bias and tare are kept)."""
         self.stream.reset()
+        self.monitor.reset()
+        self._rate_reset()
         self._lpf_z.reset()
         for f in self._lpf_others:
             f.reset()
@@ -162,29 +260,55 @@ class EstimatorPipeline:
         self.passthrough = mode
 
     def step(self, stamp_ns, frame_id, values):
-        """One sample in; the ``force.z`` [N] to publish or None (see the class docstring)."""
+        """One sample in; the ``force.z`` [N] to publish or None (see the class docstring).
+
+        Afterwards :attr:`reason` says why the output is (``'ok'``) or is not the model's
+        estimate, :attr:`valid` is ``reason == 'ok'``.
+        """
         action = self.guard.check(stamp_ns, frame_id, _finite6(values))
         if action >= InputGuard.NONFINITE:
             return None
         if action == InputGuard.RESET:
             self.reset()
+        self._rate_update(stamp_ns)
         fz = values[2]
         estimate = self.stream.push(fz)
-        if estimate is None:
-            if self.warmup == 'none':
-                out = None
-            else:
-                out = self._lpf_z.update(fz)
-        else:
+        lp = self._lpf_z.update(fz)
+        full = estimate is not None and self.stream.window_full
+        reason = self.monitor.update(estimate if full else None, self.stream.last_features,
+                                     values[0], values[1])
+        s = self.saturation_n
+        if abs(fz) > s or abs(values[0]) > s or abs(values[1]) > s:
+            self.saturated += 1
+            reason = 'saturated'
+        if self.rate_mismatch:
+            reason = 'rate_mismatch'
+        self.reason = reason
+        self.valid = reason == 'ok'
+        if full:
             self.ready = True
+        if self.valid:
             out = estimate
+        else:
+            fb = lp - (self.stream.observer.bias if self.fused else self.tare_offset_n)
+            if reason == 'warming_up':
+                out = fb if self.warmup == 'lowpass' else None
+            else:
+                self.invalid += 1
+                mode = self.invalid_output
+                if mode == 'fallback' or (mode == 'estimate' and reason == 'rate_mismatch'):
+                    out = fb        # an estimate at the wrong input rate is never published
+                elif mode == 'estimate':
+                    out = estimate
+                else:
+                    out = None
         if self.passthrough == 'lowpass':
-            o, lp = self.others, self._lpf_others
-            o[0] = lp[0].update(values[0])
-            o[1] = lp[1].update(values[1])
-            o[2] = lp[2].update(values[3])
-            o[3] = lp[3].update(values[4])
-            o[4] = lp[4].update(values[5])
+            o, lpf = self.others, self._lpf_others
+            o[0] = lpf[0].update(values[0])
+            o[1] = lpf[1].update(values[1])
+            o[2] = lpf[2].update(values[3])
+            o[3] = lpf[3].update(values[4])
+            o[4] = lpf[4].update(values[5])
         if out is None:
             return None
         k = self._count

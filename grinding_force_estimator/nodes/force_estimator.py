@@ -21,9 +21,11 @@ import struct
 import sys
 import time
 
-from grinding_force_estimator.cdr import FZ_OFFSET, patch_wrench, wrench_header, wrench_values
+from grinding_force_estimator.cdr import (FZ_OFFSET, encode_bool, encode_float64, patch_wrench,
+                                          wrench_header, wrench_values)
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MODES,
+from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,
+                                                    WARMUP_MODES,
                                                     ComputeTimer, EstimatorPipeline, RateMeter,
                                                     declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status,
@@ -31,6 +33,7 @@ from grinding_force_estimator.nodes._common import (PASSTHROUGH_MODES, WARMUP_MO
 
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
+_VALID, _INVALID = encode_bool(True), encode_bool(False)
 TOPIC_IN = 'ft_sensor/wrench'
 TOPIC_OUT = 'ft_sensor/wrench_filtered'
 
@@ -49,6 +52,8 @@ class ForceEstimatorNode(_node_base()):
         from rcl_interfaces.msg import SetParametersResult
         from rclpy.qos import (QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
         from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import Bool, Float64
+        from std_srvs.srv import Trigger
         from grinding_force_estimator.models import load_model, shipped_model_path
         self._SetParametersResult = SetParametersResult
 
@@ -87,6 +92,14 @@ class ForceEstimatorNode(_node_base()):
         p['output_depth'] = declare(
             self, 'output_depth', 100, 'Output queue depth [messages]', read_only=True,
             int_range=(1, 100000))
+        p['invalid_output'] = declare(
+            self, 'invalid_output', 'fallback', 'Output when the self-diagnosis finds the '
+            'estimate invalid (~/valid false): fallback = low-passed force.z minus the learned '
+            'bias (fused) / the tare offset (others), estimate = the model anyway, none = '
+            'publish nothing', choices=INVALID_OUTPUT_MODES)
+        p['saturation_n'] = declare(
+            self, 'saturation_n', 1000.0, '|force x, y or z| above this is a saturated '
+            'sensor: invalid, fallback + WARN [N]', float_range=(0.1, 1e6))
         self.params = p
 
         path = p['model_path'] or str(shipped_model_path())
@@ -95,7 +108,8 @@ class ForceEstimatorNode(_node_base()):
         self.pipeline = EstimatorPipeline(
             self.estimator, p['sample_rate_hz'], warmup=p['warmup'],
             passthrough=p['passthrough'], decimation=p['decimation'],
-            max_gap_s=p['max_gap'], lowpass_cutoff_hz=p['lowpass_cutoff_hz'])
+            max_gap_s=p['max_gap'], lowpass_cutoff_hz=p['lowpass_cutoff_hz'],
+            invalid_output=p['invalid_output'], saturation_n=p['saturation_n'])
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         in_qos = QoSProfile(depth=p['input_depth'])
@@ -107,6 +121,11 @@ class ForceEstimatorNode(_node_base()):
                                           QoSProfile(depth=p['output_depth']))
         self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
                                              raw=True)
+        self._valid_pub = self.create_publisher(Bool, '~/valid',
+                                                QoSProfile(depth=p['output_depth']))
+        self._bias_pub = self.create_publisher(Float64, '~/bias', QoSProfile(depth=10))
+        self.create_timer(0.1, self._on_bias_timer)
+        self.create_service(Trigger, '~/tare', self._on_tare)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
         self._timer = ComputeTimer()
@@ -115,6 +134,7 @@ class ForceEstimatorNode(_node_base()):
         self._ready_logged = None
         self._frame_bytes, self._frame_id = None, None
         self.malformed = 0
+        self._last_saturated = 0
         self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
         self.get_logger().info(
             f'model {self.estimator.name!r} ({self.estimator.kind}) from {path}; '
@@ -145,6 +165,7 @@ class ForceEstimatorNode(_node_base()):
             else:   # the input bytes with force.z replaced
                 self._pub.publish(raw[:off + FZ_OFFSET] + _F64.pack(out)
                                   + raw[off + FZ_OFFSET + 8:])
+            self._valid_pub.publish(_VALID if pipe.valid else _INVALID)
             self._out_rate.count += 1
         if pipe.ready is not self._ready_logged:
             self._log_ready(pipe.ready)
@@ -167,6 +188,8 @@ class ForceEstimatorNode(_node_base()):
             for prm in params:
                 if prm.name == 'warmup':
                     validate_choice('warmup', prm.value, WARMUP_MODES)
+                elif prm.name == 'invalid_output':
+                    validate_choice('invalid_output', prm.value, INVALID_OUTPUT_MODES)
                 elif prm.name == 'passthrough':
                     validate_choice('passthrough', prm.value, PASSTHROUGH_MODES)
                 elif prm.name == 'decimation' and not (isinstance(prm.value, int)
@@ -181,6 +204,10 @@ class ForceEstimatorNode(_node_base()):
                 self.pipeline.set_passthrough(prm.value)
             elif prm.name == 'decimation':
                 self.pipeline.decimation = prm.value
+            elif prm.name == 'invalid_output':
+                self.pipeline.invalid_output = prm.value
+            elif prm.name == 'saturation_n':
+                self.pipeline.saturation_n = float(prm.value)
         return self._SetParametersResult(successful=True)
 
     # -- diagnostics
@@ -201,6 +228,14 @@ class ForceEstimatorNode(_node_base()):
             'out-of-order inputs (dropped)': g.out_of_order,
             'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
             'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
+            'valid': self.pipeline.valid, 'reason': self.pipeline.reason,
+            'dominant frequency [Hz]': self.pipeline.monitor.frequency_hz,
+            'invalid outputs': self.pipeline.invalid,
+            'invalid_output': self.pipeline.invalid_output,
+            'saturated inputs': self.pipeline.saturated,
+            'input rate from stamps [Hz]': self.pipeline.stamp_rate_hz,
+            'rate mismatch': self.pipeline.rate_mismatch,
+            'bias [N]': self.pipeline.bias_n,
         }
         level, message = 'OK', 'estimating'
         problems = []
@@ -214,13 +249,39 @@ class ForceEstimatorNode(_node_base()):
                                 f'{self.pipeline.sample_rate_hz:.0f} Hz')
             if g.nonfinite != getattr(self, '_last_nonfinite', 0):
                 problems.append('non-finite input')
+            if self.pipeline.saturated != self._last_saturated:
+                problems.append(f'saturated input (|force| > {self.pipeline.saturation_n} N)')
+            if self.pipeline.ready and not self.pipeline.valid:
+                problems.append(f'estimate invalid: {self.pipeline.reason}')
             if problems:
                 level, message = 'WARN', '; '.join(problems)
-            if p99 > period_us:
+            if self.pipeline.rate_mismatch:
+                level = 'ERROR'
+                what = 'nothing' if self.pipeline.invalid_output == 'none' else 'the fallback'
+                message = (f'input rate {self.pipeline.stamp_rate_hz:.0f} Hz (from stamps) is '
+                           f"not the model's {self.pipeline.sample_rate_hz:.0f} Hz: "
+                           f'publishing {what}')
+            elif p99 > period_us:
                 level = 'ERROR'
                 message = f'compute p99 {p99:.0f} us exceeds the sample period {period_us:.0f} us'
         self._last_nonfinite = g.nonfinite
+        self._last_saturated = self.pipeline.saturated
         return level, message, values
+
+    def _on_bias_timer(self):
+        self._bias_pub.publish(encode_float64(float(self.pipeline.bias_n)))
+
+    def _on_tare(self, request, response):
+        try:
+            bias = self.pipeline.tare()
+        except ConfigError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        what = 'bias' if self.pipeline.fused else 'fallback low-pass offset'
+        response.success = True
+        response.message = f'tared: {what} {bias:.4f} N'
+        self.get_logger().info(response.message)
+        return response
 
     def _on_diagnostics(self):
         level, message, values = self.diagnostics_values()
