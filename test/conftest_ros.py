@@ -134,5 +134,11 @@ class Collector:
             out = [deserialize_message(b, self.msg_type) for b in out]
         return out
 
+    def take_raw(self):
+        """The messages kept so far as received (bytes with ``raw=True``); resets the list."""
+        with self._lock:
+            out, self.messages = self.messages, []
+        return out
+
     def __len__(self):
         return len(self.messages)

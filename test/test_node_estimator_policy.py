@@ -1,0 +1,299 @@
+"""force_estimator over DDS: self-diagnosis (~/valid, fallback), ~/tare, ~/bias, bursts, input
+rate mismatch, saturation and parameter refusal via the SetParameters service."""
+
+import math
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import models
+
+from conftest_ros import Collector, RosSession
+
+pytestmark = pytest.mark.ros
+
+SPINDLE_RANGE = [100.0, 130.0]      # [Hz] the "training" range in the test models' metadata
+
+
+@pytest.fixture(scope='module')
+def model_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp('models')
+    ms = models.build_estimator('cnn_ms', seed=0)
+    training = {'spindle_hz_range': SPINDLE_RANGE}
+    return {'cnn_ms': ms.save(d / 'ms.pt', training=training),
+            'fused': models.make_fused(ms).save(d / 'fused.pt', training=training)}
+
+
+@pytest.fixture()
+def session():
+    s = RosSession('policy_test')
+    yield s
+    s.close()
+
+
+class Rig:
+    """The node in the session's executor + a reliable publisher and collectors."""
+
+    def __init__(self, session, model_file, **params):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.parameter import Parameter
+        from rclpy.qos import QoSProfile
+        from std_msgs.msg import Bool, Float64
+        from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
+        base = {'model_path': str(model_file), 'input_reliability': 'reliable',
+                'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2}
+        base.update(params)
+        self.session = session
+        self.node = ForceEstimatorNode(context=session.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in base.items()])
+        session.add_node(self.node)
+        self.out = Collector(session, WrenchStamped, 'ft_sensor/wrench_filtered', raw=True)
+        self.valid = Collector(session, Bool, 'force_estimator/valid', raw=True)
+        self.bias = Collector(session, Float64, 'force_estimator/bias')
+        self.diag = Collector(session, DiagnosticArray, '/diagnostics')
+        self.pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
+                                                 QoSProfile(depth=5000))
+        assert session.spin_until(lambda: self.pub.get_subscription_count() > 0
+                                  and self.out.sub.get_publisher_count() > 0
+                                  and self.valid.sub.get_publisher_count() > 0, timeout=30)
+
+    def publish(self, stamps, values, spin_every=None):
+        """Raw CDR messages; ``spin_every=None``: a burst (no spinning while publishing)."""
+        from grinding_force_estimator.cdr import encode_wrench
+        for i, (s, v) in enumerate(zip(stamps.tolist(), values.tolist())):
+            self.pub.publish(encode_wrench(s, 'ft_sensor', v))
+            if spin_every and i % spin_every == spin_every - 1:
+                for _ in range(5):
+                    self.session.executor.spin_once(timeout_sec=0.0)
+
+    def wait_outputs(self, n, timeout=60):
+        assert self.session.spin_until(lambda: len(self.out) >= n and len(self.valid) >= n,
+                                       timeout=timeout), (len(self.out), len(self.valid), n)
+
+    def statuses(self):
+        for arr in self.diag.messages:
+            for st in arr.status:
+                yield {v.key: v.value for v in st.values}, st
+
+
+def _signal(n, freq_hz, fz=10.0, t0_ns=1_000_000_000, period_ns=1_000_000, seed=0):
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    stamps = t0_ns + k.astype(np.int64) * period_ns
+    v = rng.normal(0.0, 0.01, (n, 6))
+    v[:, 2] += fz + 1.5 * np.sin(2 * np.pi * freq_hz * k * period_ns / 1e9)
+    return stamps, v
+
+
+@pytest.mark.parametrize('kind', ['cnn_ms', 'fused'])
+def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, model_files, kind):
+    """Spindle at 250 Hz, outside the trained 100-130 Hz: invalid -> the fallback, ~/valid
+    false, reason + dominant frequency on /diagnostics; all equal to the offline pipeline."""
+    from grinding_force_estimator.cdr import decode_bool, decode_wrench
+    from grinding_force_estimator.nodes._common import EstimatorPipeline
+    from grinding_force_estimator.replay import estimate_series
+    rig = Rig(session, model_files[kind])
+    n = 900
+    stamps, values = _signal(n, 250.0)
+    rig.publish(stamps, values, spin_every=25)
+    rig.wait_outputs(n)
+    got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
+    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    assert len(got) == len(flags) == n
+    _, expect = estimate_series(rig.node.estimator, stamps, values)
+    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+    pipe = EstimatorPipeline(rig.node.estimator)
+    reasons = []
+    for s, v in zip(stamps.tolist(), values.tolist()):
+        pipe.step(s, 'ft_sensor', v)
+        reasons.append(pipe.reason)
+    assert flags == [r == 'ok' for r in reasons]
+    w = reasons.index('spindle_out_of_range')
+    assert 500 <= w <= 530, w
+    assert set(reasons[w + 10:]) == {'spindle_out_of_range'} and not any(flags[w + 10:])
+    # the fallback is the 5 Hz low-pass (minus the zero bias): smooth, near the 10 N contact
+    fb = models.LowPassFilter(5.0, 1000.0).filter(values[:, 2])
+    np.testing.assert_allclose(got[w + 10:], fb[w + 10:], atol=1e-9)
+    assert session.spin_until(lambda: any(kv.get('samples in') == str(n)
+                                          for kv, _ in rig.statuses()), timeout=30)
+    kv = next(kv for kv, _ in rig.statuses() if kv.get('samples in') == str(n))
+    assert kv['reason'] == 'spindle_out_of_range' and kv['valid'] == 'False'
+    assert 230.0 < float(kv['dominant frequency [Hz]']) < 270.0, kv
+    assert int(kv['invalid outputs']) == n - w
+
+
+def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files):
+    """Fused model, spindle 115 Hz in range and 10 N: valid; then 250 Hz with
+    invalid_output 'none' (nothing published) and 'estimate' (the estimate anyway)."""
+    from rclpy.parameter import Parameter
+    from grinding_force_estimator.cdr import decode_bool
+    rig = Rig(session, model_files['fused'])
+    w = 512         # the MS window: 'warming_up' until it is full
+    n = 800
+    stamps, values = _signal(n, 115.0)
+    rig.publish(stamps, values, spin_every=25)
+    rig.wait_outputs(n)
+    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    rig.out.take_raw()
+    assert not any(flags[:w - 1]) and all(flags[w + 10:]), flags[w - 5:w + 20]
+    assert rig.node.set_parameters([Parameter('invalid_output', value='none')])[0].successful
+    s2, v2 = _signal(400, 250.0, t0_ns=int(stamps[-1]) + 1_000_000)
+    rig.publish(s2, v2, spin_every=25)
+    assert session.spin_until(lambda: rig.node.pipeline.guard.accepted == n + 400, 30)
+    # the new window still holds 115 Hz for a while: valid outputs until 250 Hz dominates
+    ok_before = len(rig.out)
+    assert 0 < ok_before < 400 and all(decode_bool(b) for b in rig.valid.take_raw())
+    assert rig.node.pipeline.reason == 'spindle_out_of_range'
+    assert rig.node.set_parameters([Parameter('invalid_output', value='estimate')])[0].successful
+    s3, v3 = _signal(100, 250.0, t0_ns=int(s2[-1]) + 1_000_000)
+    rig.out.take_raw()
+    rig.publish(s3, v3, spin_every=25)
+    assert session.spin_until(lambda: len(rig.out) >= 100 and len(rig.valid) >= 100, 30)
+    assert not any(decode_bool(b) for b in rig.valid.take_raw())
+
+
+@pytest.mark.parametrize('kind', ['cnn_ms', 'fused'])
+def test_tare_zeroes_the_fallback_and_bias_is_published(session, model_files, kind):
+    from std_srvs.srv import Trigger
+    from grinding_force_estimator.cdr import decode_wrench
+    rig = Rig(session, model_files[kind])
+    tare = session.node.create_client(Trigger, 'force_estimator/tare')
+    assert tare.wait_for_service(timeout_sec=10)
+    fut = tare.call_async(Trigger.Request())
+    assert session.spin_until(fut.done, timeout=10)
+    assert not fut.result().success and 'no input' in fut.result().message
+    stamps, values = _signal(3000, 250.0, fz=4.0)       # "in the air", reading 4 N
+    rig.publish(stamps[:2000], values[:2000], spin_every=25)
+    rig.wait_outputs(2000)
+    fut = tare.call_async(Trigger.Request())
+    assert session.spin_until(fut.done, timeout=10) and fut.result().success, fut.result()
+    assert 'tared' in fut.result().message
+    rig.out.take_raw()
+    rig.publish(stamps[2000:], values[2000:], spin_every=25)
+    rig.wait_outputs(1000)
+    after = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
+    assert np.abs(after).max() < 0.1, after[:20]     # 4 N reading -> ~0 N (the fallback)
+    assert abs(rig.node.pipeline.bias_n - 4.0) < 0.1
+    assert session.spin_until(lambda: any(abs(m.data - rig.node.pipeline.bias_n) < 1e-12
+                                          for m in rig.bias.messages), timeout=5)
+    kv = [kv for kv, _ in rig.statuses()]
+    assert session.spin_until(lambda: any(abs(float(kv['bias [N]']) - 4.0) < 0.1
+                                          for kv, _ in rig.statuses()), timeout=5), kv
+
+
+def test_burst_all_processed_in_order(session, model_files):
+    """1500 messages published back to back (reliable input): every one processed, in order,
+    equal to the offline replay."""
+    from grinding_force_estimator.cdr import decode_wrench
+    from grinding_force_estimator.replay import estimate_series
+    rig = Rig(session, model_files['cnn_ms'])
+    n = 1500
+    stamps, values = _signal(n, 115.0)
+    rig.publish(stamps, values)         # a burst: no spinning while publishing
+    rig.wait_outputs(n, timeout=90)
+    msgs = [decode_wrench(b) for b in rig.out.take_raw()]
+    assert [m[0] for m in msgs] == stamps.tolist()
+    _, expect = estimate_series(rig.node.estimator, stamps, values)
+    np.testing.assert_allclose([m[2][2] for m in msgs], expect[:, 2], atol=1e-9)
+    assert rig.node.pipeline.guard.out_of_order == 0
+
+
+@pytest.mark.parametrize('period_ns,mode', [(2_000_000, 'fallback'), (500_000, 'none')])
+def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files, period_ns,
+                                                           mode):
+    """500 Hz or 2 kHz stamps: the fallback (or nothing) and an ERROR until 1 kHz is back."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from grinding_force_estimator.cdr import decode_bool, decode_wrench
+    from grinding_force_estimator.replay import estimate_series
+    rig = Rig(session, model_files['cnn_ms'], invalid_output=mode)
+    s1, v1 = _signal(1200, 115.0, period_ns=period_ns)
+    s2, v2 = _signal(1800, 115.0, t0_ns=int(s1[-1]) + 1_000_000)
+    rig.publish(s1, v1, spin_every=25)
+    assert session.spin_until(lambda: rig.node.pipeline.guard.accepted == 1200, 30)
+    assert rig.node.pipeline.rate_mismatch
+    assert abs(rig.node.pipeline.stamp_rate_hz - 1e9 / period_ns) < 0.05e9 / period_ns
+    assert session.spin_until(lambda: any(
+        st.level == DiagnosticStatus.ERROR and kv['rate mismatch'] == 'True'
+        and 'input rate' in st.message for kv, st in rig.statuses()), timeout=10)
+    rig.publish(s2, v2, spin_every=25)
+    assert session.spin_until(lambda: rig.node.pipeline.guard.accepted == 3000, 60)
+    assert not rig.node.pipeline.rate_mismatch
+    stamps, values = np.concatenate([s1, s2]), np.concatenate([v1, v2])
+    idx, expect = estimate_series(rig.node.estimator, stamps, values, invalid_output=mode)
+    rig.wait_outputs(idx.size, timeout=30)
+    msgs = [decode_wrench(b) for b in rig.out.take_raw()]
+    assert [m[0] for m in msgs] == stamps[idx].tolist()
+    np.testing.assert_allclose([m[2][2] for m in msgs], expect[:, 2], atol=1e-9)
+    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    in_mismatch = np.isin(stamps[idx], s1[60:])
+    assert not any(np.array(flags)[in_mismatch])
+    if mode == 'none':      # nothing once the mismatch was detected (after ~50 intervals)
+        assert np.isin(stamps[idx], s1).sum() <= 60
+    else:                   # the fallback: every sample published
+        assert idx.size == 3000
+    diag0 = len(rig.diag.messages)
+    assert session.spin_until(lambda: any(
+        st.level != DiagnosticStatus.ERROR for arr in rig.diag.messages[diag0:]
+        for st in arr.status), timeout=10)
+
+
+def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from grinding_force_estimator.cdr import decode_bool, decode_wrench
+    from grinding_force_estimator.replay import estimate_series
+    rig = Rig(session, model_files['fused'], saturation_n=50.0)
+    n = 900
+    stamps, values = _signal(n, 115.0)
+    values[700:720, 2] = 80.0                 # sensor saturated for 20 ms
+    rig.publish(stamps, values, spin_every=25)
+    rig.wait_outputs(n)
+    got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
+    flags = np.array([decode_bool(b) for b in rig.valid.take_raw()])
+    assert not flags[700:720].any() and flags[650:700].all()
+    _, expect = estimate_series(rig.node.estimator, stamps, values, saturation_n=50.0)
+    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+    assert rig.node.pipeline.saturated == 20
+    assert session.spin_until(lambda: any(
+        st.level == DiagnosticStatus.WARN and 'saturated input' in st.message
+        for _, st in rig.statuses()), timeout=10)
+
+
+def test_parameters_refused_with_reason_via_the_service(session, model_files):
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    rig = Rig(session, model_files['cnn_ms'])
+    cli = session.node.create_client(SetParameters, 'force_estimator/set_parameters')
+    assert cli.wait_for_service(timeout_sec=10)
+
+    def p(name, **value):
+        return ParameterMsg(name=name, value=ParameterValue(**value))
+    INT, DBL, STR = (ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_DOUBLE,
+                     ParameterType.PARAMETER_STRING)
+    cases = [
+        (p('decimation', type=INT, integer_value=0), 'out of range'),
+        (p('decimation', type=STR, string_value='two'), 'Wrong parameter type'),
+        (p('saturation_n', type=DBL, double_value=-5.0), 'out of range'),
+        (p('saturation_n', type=STR, string_value='high'), 'Wrong parameter type'),
+        (p('invalid_output', type=STR, string_value='maybe'), "invalid_output='maybe'"),
+        (p('warmup', type=STR, string_value='sometimes'), "warmup='sometimes'"),
+        (p('model_path', type=STR, string_value='/x.pt'), 'read-only'),
+        (p('sample_rate_hz', type=DBL, double_value=2000.0), 'read-only'),
+        (p('max_gap', type=DBL, double_value=1.0), 'read-only'),
+    ]
+    req = SetParameters.Request(parameters=[c[0] for c in cases]
+                                + [p('decimation', type=INT, integer_value=3),
+                                   p('saturation_n', type=DBL, double_value=200.0)])
+    fut = cli.call_async(req)
+    assert session.spin_until(fut.done, timeout=10)
+    results = fut.result().results
+    assert len(results) == len(cases) + 2
+    for (prm, why), r in zip(cases, results):
+        assert not r.successful and why in r.reason, (prm.name, r.reason)
+    assert results[-2].successful and results[-1].successful
+    pipe = rig.node.pipeline
+    assert pipe.decimation == 3 and pipe.saturation_n == 200.0
+    assert pipe.invalid_output == 'fallback' and pipe.warmup == 'lowpass'
+    assert rig.node.get_parameter('model_path').value == str(model_files['cnn_ms'])
+    assert not math.isnan(pipe.sample_rate_hz) and pipe.sample_rate_hz == 1000.0
