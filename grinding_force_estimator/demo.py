@@ -47,10 +47,13 @@ from grinding_force_estimator.errors import ConfigError, GfeError, ModelFileErro
     SimulationError
 
 MS = 1_000_000
+COMMAND_TIMEOUT_S = 0.05      # the simulator zeroes a command older than this (its default)
+# lockstep: simulated time stands still while the simulator waits for a command, so a wall-clock
+# stall there is harmless; the wall-clock timeouts only measure host stalls and are relaxed
+LOCKSTEP_TIMEOUT_S = 0.5
 FEEDBACKS = ('conventional', 'estimated')
 ESTIMATORS = ('fused', 'ms')
 NODES = ('impedance_controller', 'force_estimator', 'fake_ft_sensor')
-HOLD_FRAME = 'gfe_demo_hold'
 
 
 def _progress(msg):
@@ -67,7 +70,10 @@ class DemoConfig:
     the constant force command; ``offset_n``: the wrist offset of the offset runs;
     ``settle_s``: left out of the contact phase after each stroke's start; ``tail_s``: recorded
     after the path's end; ``estimator``: 'fused' | 'ms'; ``seed``: simulator and sensor seed
-    (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog.
+    (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (no
+    force message for this long -> retract; 50 ms = the simulator's own command timeout, i.e.
+    50 missing 1 ms samples: a stalled estimator, not scheduling jitter);
+    ``lockstep``: the simulator waits for each command (not real time; for overloaded hosts).
     """
 
     height_m: float = 0.03
@@ -82,7 +88,8 @@ class DemoConfig:
     tail_s: float = 0.3
     estimator: str = 'fused'
     seed: int = 0
-    watchdog_timeout_s: float = 0.1
+    watchdog_timeout_s: float = 0.05
+    lockstep: bool = False
     preston_params: preston.PrestonParams = field(default_factory=preston.PrestonParams)
 
     def __post_init__(self):
@@ -103,6 +110,8 @@ class DemoConfig:
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f'DemoConfig.estimator={self.estimator!r}: expected one of '
                               f'{ESTIMATORS}')
+        if not isinstance(self.lockstep, bool):
+            raise ConfigError(f'DemoConfig.lockstep={self.lockstep!r}: must be a bool')
         if self.settle_s < 0 or self.tail_s < 0:
             raise ConfigError(f'DemoConfig settle_s={self.settle_s!r}, tail_s={self.tail_s!r}: '
                               'must be >= 0')
@@ -177,12 +186,13 @@ def prepare_model(config, model_path=None, work_dir=None):
         if est.kind == 'fused':
             raise ModelFileError(f'estimator=ms needs a cnn_ms model, {str(path)!r} is fused')
         return path, est, {'model_path': str(path), 'estimator': 'ms', 'kind': est.kind}
-    air = air_estimate(est)
+    air = air_level(est)
     if est.kind == 'cnn_ms':
         base = make_fused(est).fusion
         # learn the bias only in contact: the MS network never saw the tool in the air (its
-        # training windows are contact-phase ones) and may report a force there
-        threshold = max(base.contact_threshold_n, air['p99_n'] + 0.3)
+        # training windows are contact-phase ones) and may report a force there. Not the
+        # estimator's ~/tare: that would hand it the offset error for free (see docs/demo.md)
+        threshold = max(base.contact_threshold_n, air['level_n'] + base.air_margin_n)
         est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
         work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
         out = est.save(work_dir / 'fused_demo.pt')
@@ -190,6 +200,20 @@ def prepare_model(config, model_path=None, work_dir=None):
         out = path
     return Path(out), est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
                             'fusion': est.fusion.to_dict(), 'air_estimate': air}
+
+
+def air_level(est):
+    """The MS network's in-air level for the contact gate [N]: ``{'level_n', 'source', ...}``.
+
+    ``meta['training']['air_level_n']`` of the model when the trainer recorded it, else the
+    99th percentile of :func:`air_estimate` (in-process simulation, tool in the air).
+    """
+    meta = (getattr(est, 'meta', None) or {}).get('training') or {}
+    v = meta.get('air_level_n') if isinstance(meta, dict) else None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+        return {'level_n': float(v), 'source': "model meta['training']['air_level_n']"}
+    air = air_estimate(est)
+    return dict(air, level_n=air['p99_n'], source='in-process air simulation, 99th percentile')
 
 
 def air_estimate(est, seconds=1.5, seed=12345):
@@ -344,14 +368,15 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
 
 
 # ----- the ROS loop ---------------------------------------------------------------------
-def _hold_force_n():
-    from grinding_force_estimator.sim.physics import GrinderParams
-    p = GrinderParams()
-    # half the weight: the carrier rests on the table with ~3.9 N. A full hold lets it float
-    # away with the velocity of its first bounce, and when the simulator times the hold out
-    # (a CPU stall > command_timeout) and gets it back, each drop-and-push pumps it up
-    # (about H^2 / (2 k (W - H)): 0.6 mm per event at 90 %, 0.04 mm at 50 %)
-    return 0.5 * (p.mass_z_slide_kg + p.mass_tool_kg + p.stone_mass_kg) * 9.81
+def _cpu_s(pid):
+    """CPU time (user + system) of process ``pid`` from /proc/<pid>/stat [s], None if gone."""
+    try:
+        with open(f'/proc/{pid}/stat', 'rb') as f:
+            fields = f.read().rsplit(b')', 1)[1].split()
+    except OSError:
+        return None
+    # after the ')' closing comm: field 3 (state) is index 0, utime (14) index 11, stime 12
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _child_env(domain_id):
@@ -371,6 +396,11 @@ class _Children:
 
     def start(self, name, params, env, log_path):
         cmd = [sys.executable, '-m', f'grinding_force_estimator.nodes.{name}', '--ros-args']
+        # the nodes' executor (read-only parameter `executor`, ignored by nodes without it):
+        # single-threaded; the events executor processed no input in force_estimator
+        # (docs/demo.md). GFE_DEMO_NODE_EXECUTOR=events to try it
+        params = dict(params, executor=os.environ.get('GFE_DEMO_NODE_EXECUTOR',
+                                                      'single_threaded'))
         for k, v in params.items():
             cmd += ['-p', f'{k}:={v}']
         log = open(log_path, 'wb')
@@ -417,7 +447,6 @@ class _Operator:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped, WrenchStamped
         from nav_msgs.msg import Path as PathMsg
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
@@ -426,7 +455,14 @@ class _Operator:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('gfe_demo', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        try:    # C++ events executor: several times less CPU per 1 kHz message
+            if os.environ.get('GFE_DEMO_EXECUTOR', 'events') != 'events':
+                raise ImportError
+            from rclpy.experimental import EventsExecutor
+            self.executor = EventsExecutor(context=self.context)
+        except ImportError:
+            from rclpy.executors import SingleThreadedExecutor
+            self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         qos = QoSProfile(depth=20000)
         self.raw = {}
@@ -457,37 +493,9 @@ class _Operator:
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
-    def start_hold(self, force_z_n, period_s=0.01):
-        """Publish a constant actuator force (gravity hold) on carrier/force_command every
-        ``period_s`` until :meth:`stop_hold` (frame ``gfe_demo_hold``, not recorded)."""
-        from geometry_msgs.msg import WrenchStamped
-        from rclpy.qos import QoSProfile
-        pub = self.node.create_publisher(WrenchStamped, '/carrier/force_command',
-                                         QoSProfile(depth=10))
-        msg = WrenchStamped()
-        msg.header.frame_id = HOLD_FRAME
-        msg.wrench.force.z = float(force_z_n)
-        self._hold_stop = threading.Event()
-
-        def loop():
-            while not self._hold_stop.is_set() and self.context.ok():
-                try:
-                    pub.publish(msg)
-                except Exception:   # noqa: BLE001 - context shut down
-                    break
-                time.sleep(period_s)
-        self._hold_thread = threading.Thread(target=loop, daemon=True)
-        self._hold_thread.start()
-
-    def stop_hold(self):
-        if getattr(self, '_hold_thread', None) is not None:
-            self._hold_stop.set()
-            self._hold_thread.join(timeout=2)
-            self._hold_thread = None
-
     def controller_commands(self):
-        """How many commands of the controller (not the hold) were recorded."""
-        return sum(1 for r, _ in self.raw['command'][-60:] if HOLD_FRAME.encode() not in r)
+        """How many commands of the controller were recorded."""
+        return len(self.raw['command'])
 
     def _make_cb(self, key):
         store = self.raw[key]
@@ -567,7 +575,6 @@ class _Operator:
             raise SimulationError(f'tare failed: {fut.result().message}')
 
     def close(self):
-        self.stop_hold()
         self._stop.set()
         self._thread.join(timeout=5)
         try:
@@ -585,8 +592,6 @@ def _decode(op, t_from_ns, t_to_ns):
     lost = {}
     for key in ('wrist', 'reference', 'filtered', 'command'):
         items = op.raw[key]
-        if key == 'command':
-            items = [(r, t) for r, t in items if HOLD_FRAME.encode() not in r]
         if not items:
             out[key] = None
             continue
@@ -663,6 +668,15 @@ def _fill(a):
     return a
 
 
+def _cpu_all(children):
+    """CPU seconds of each node process and of this (operator) process, and the wall time."""
+    out = {n: _cpu_s(p.pid) for n, p in children.procs.items()}
+    t = os.times()
+    out['operator'] = t.user + t.system
+    out['wall'] = time.monotonic()
+    return out
+
+
 def _diag_values(op, name_prefix, key, since_ns=None):
     vals = []
     for t, name, kv in op.diagnostics:
@@ -691,22 +705,28 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
     logs = Path(out_dir) / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
     path = config.path()
+    watchdog, timeout_cmd = config.watchdog_timeout_s, COMMAND_TIMEOUT_S
+    if config.lockstep:
+        watchdog = max(watchdog, LOCKSTEP_TIMEOUT_S)
+        timeout_cmd = LOCKSTEP_TIMEOUT_S
     children = _Children()
     op = None
     t_wall0 = time.monotonic()
     try:
         op = _Operator()
         globals()['_LAST_OPERATOR'] = op      # for post-mortem debugging of a failed run
-        # the simulator first; until the controller runs, this process holds the carrier up
-        # against gravity (its drives are off without commands: it drops onto the table)
+        # the simulator first: its brakes hold the carrier in the air until the controller's
+        # first command (hold_until_command); free-running unless config.lockstep
         children.start('fake_ft_sensor', {
             'seed': config.seed, 'randomise': False, 'sensor_errors': True,
             'offset_n': float(offset_n), 'offset_at_s': 0.0, 'tare_at_s': 0.0,
+            'hold_until_command': True, 'lockstep': bool(config.lockstep),
+            'command_timeout': timeout_cmd,
             'publish_depth': 1000, 'diagnostics_period': 0.5},
             env, logs / f'{name}_fake_ft_sensor.log')
-        op.start_hold(_hold_force_n())
         op.wait_for(lambda: len(op.raw['state']) > 100, timeout_s, 'the simulator', children)
         children.start('force_estimator', {'model_path': str(model_file),
+                                           'invalid_output': 'fallback',
                                            'diagnostics_period': 0.5, 'input_depth': 1000},
                        env, logs / f'{name}_force_estimator.log')
         op.wait_for(lambda: len(op.raw['filtered']) > 50, timeout_s, 'the estimator output',
@@ -714,11 +734,8 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
         children.start('impedance_controller', {
             'force_source': 'raw' if feedback == 'conventional' else 'estimate',
             'feed_rate': config.feed_m_per_s, 'force_command': 0.0,
-            'watchdog_timeout': config.watchdog_timeout_s, 'diagnostics_period': 0.5},
+            'watchdog_timeout': watchdog, 'diagnostics_period': 0.5},
             env, logs / f'{name}_impedance_controller.log')
-        op.wait_for(lambda: op.controller_commands() > 0, timeout_s,
-                    'the controller\'s commands', children)
-        op.stop_hold()
         op.wait_for(lambda: op.controller_commands() > 50, timeout_s,
                     'the loop to run', children)
         op.wait_for(lambda: op.pub_target.get_subscription_count() > 0
@@ -743,6 +760,7 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
         time.sleep(0.005)
         t_path = op.latest_state()[0]
         t_diag = time.monotonic_ns()
+        cpu0 = _cpu_all(children)
         op.send_path(path.points[1:])
         t_end = t_path + int(round((path.length_m() / config.feed_m_per_s + config.tail_s)
                                    * 1e9))
@@ -771,6 +789,7 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
                 raise SimulationError(f'run {name} did not finish in time (simulated '
                                       f'{(st[0] - t_path) * 1e-9:.1f} of {total:.1f} s)')
             time.sleep(0.05)
+        cpu1 = _cpu_all(children)
         time.sleep(0.6)                  # let the last diagnostics and messages arrive
         op.recording = False
         t_stop_wall = time.monotonic_ns()
@@ -800,6 +819,25 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
     stats['watchdog_trips'] = int(trips[-1][1]) if trips else None
     stats['force_limit_trips'] = int(limit[-1][1]) if limit else None
     stats['commands_per_step'] = float(np.isfinite(res['command'][:, 2]).mean())
+    missed = _diag_values(op, 'impedance_controller', 'missed states (caught up)', t_diag)
+    gaps = _diag_values(op, 'impedance_controller', 'state gaps (filters restarted)', t_diag)
+    stats['controller_missed_states'] = int(missed[-1][1] - missed[0][1]) if missed else None
+    stats['controller_state_gaps'] = int(gaps[-1][1] - gaps[0][1]) if gaps else None
+    delay = [v for _, v in _diag_values(op, 'fake_ft_sensor', 'loop delay max [ms]', t_diag)]
+    stats['loop_delay_max_ms'] = max(delay) if delay else None
+    delay = [v for _, v in _diag_values(op, 'fake_ft_sensor', 'loop delay p50 [ms]', t_diag)]
+    stats['loop_delay_p50_ms'] = float(np.median(delay)) if delay else None
+    inv = _diag_values(op, 'force_estimator', 'invalid outputs', t_diag)
+    stats['estimator_invalid_outputs'] = int(inv[-1][1] - inv[0][1]) if len(inv) >= 2 else None
+    lt = _diag_values(op, 'fake_ft_sensor', 'lockstep timeouts', t_diag)
+    stats['lockstep'] = bool(config.lockstep)
+    stats['watchdog_timeout_s'], stats['command_timeout_s'] = watchdog, timeout_cmd
+    stats['lockstep_timeouts'] = int(lt[-1][1] - lt[0][1]) if lt else None
+    # CPU per process during the path, as a fraction of one core (the bottleneck analysis)
+    wall = (cpu1['wall'] - cpu0['wall'])
+    stats['cpu_fraction'] = {k: (cpu1[k] - cpu0[k]) / wall for k in cpu0
+                             if k != 'wall' and cpu0[k] is not None
+                             and cpu1.get(k) is not None}
     wrist = _fill(res['wrist'])
     estimate = res['filtered'][:, 2]
     if feedback == 'conventional':

@@ -15,7 +15,9 @@ SHIPPED = REPO / 'models' / 'cnn_ms.pt'
 SHORT = dict(height_m=0.008, width_m=0.006, strokes=1, lift_m=0.002, settle_s=0.3,
              tail_s=0.2)
 KEYS = ('rmse_n', 'mean_error_n', 'max_error_n', 'feedback_rmse_n', 'depth_mean_um',
-        'depth_std_um', 'depth_map_max_um', 'real_time_factor', 'late_steps_fraction')
+        'depth_std_um', 'depth_map_max_um', 'real_time_factor', 'late_steps_fraction',
+        'real_time_factor_min_diag', 'skipped_wall_s', 'commands_per_step', 'watchdog_trips',
+        'controller_missed_states', 'loop_delay_p50_ms', 'loop_delay_max_ms')
 
 
 def _model(tmp_path):
@@ -54,7 +56,10 @@ def test_offline_run_analysis(tmp_path):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_demo_short_loop_over_dds(tmp_path):
-    cfg = demo.DemoConfig(**SHORT)
+    # lockstep: on a loaded shared host the free-running loop may fall behind real time and
+    # go unstable; this test checks the pipeline and its quantities, `gfe demo` measures
+    # the free-running loop (docs/demo.md)
+    cfg = demo.DemoConfig(**SHORT, lockstep=True)
     out = tmp_path / 'demo'
     specs = [{'name': 'estimated_offset_2N', 'feedback': 'estimated', 'offset_n': 2.0}]
     doc = demo.run_demo(out, cfg, model_path=_model(tmp_path), mode='ros', runs=specs)
@@ -63,7 +68,14 @@ def test_demo_short_loop_over_dds(tmp_path):
     _finite(run, KEYS)
     assert run['contact_samples'] > 500
     assert sum(run['lost_samples'].values()) == 0, run['lost_samples']
-    assert 0.5 < run['real_time_factor'] < 1.5
+    assert 0.05 < run['real_time_factor'] < 1.5
+    assert run['lockstep'] is True and run['watchdog_trips'] == 0
+    assert run['commands_per_step'] > 0.99
+    cpu = run['cpu_fraction']
+    assert set(cpu) == {'fake_ft_sensor', 'force_estimator', 'impedance_controller',
+                        'operator'}, cpu
+    assert all(math.isfinite(v) and 0 < v < 2.5 for v in cpu.values()), cpu
+    assert run['mean_force_n'] > 0.3     # it did touch down and grind
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['runs'][0]['feedback'] == 'estimated'
     assert (out / 'summary.md').read_text().count('estimated_offset_2N') == 1
