@@ -23,6 +23,14 @@ force_estimator:
     # Input QoS: 'best_effort' (SensorDataQoS, REP 2003: accepts reliable and best-effort
     # publishers) or 'reliable' (lossless bag replay). Read-only.
     input_reliability: 'best_effort'
+    # Output when the self-diagnosis finds the estimate invalid (~/valid false; reason on
+    # /diagnostics: spindle_out_of_range, no_contact, lateral_motion, saturated,
+    # rate_mismatch): 'fallback' = the 5 Hz low-passed force.z minus the learned bias (fused
+    # models) or minus the ~/tare offset (others); 'estimate' = the model's estimate anyway
+    # (except at a wrong input rate: the fallback); 'none' = publish nothing.
+    invalid_output: 'fallback'
+    # |force x, y or z| above this [N] = a saturated sensor: invalid (fallback) + WARN.
+    saturation_n: 1000.0
     # Input / output queue depths [messages]. Read-only.
     input_depth: 50
     output_depth: 100

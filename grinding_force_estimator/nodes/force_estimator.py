@@ -12,9 +12,13 @@ Topics (relative names, so ``-r`` remapping and namespaces work):
   the other five axes passed through (``passthrough:=raw``) or low-passed (``lowpass``).
 * pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s.
 
-Per sample the callback runs :meth:`EstimatorPipeline.step` (input guard, ring buffer of
-512 samples via ``EstimatorStream``, warm-up, decimation) and republishes the received message
-object with ``force.z`` overwritten: no allocation besides rclpy's own, no logging.
+* pub ``~/valid`` std_msgs/Bool with each output; ``~/bias`` std_msgs/Float64 at 10 Hz;
+  srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
+
+Per sample the callback gets the raw CDR bytes (``raw=True``), decodes them with
+:mod:`grinding_force_estimator.cdr`, runs :meth:`EstimatorPipeline.step` (input guard, ring
+buffer of 512 samples via ``EstimatorStream``, self-diagnosis, fallback, warm-up, decimation)
+and publishes the received bytes with ``force.z`` replaced: no message objects, no logging.
 """
 
 import struct
