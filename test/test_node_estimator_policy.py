@@ -255,8 +255,9 @@ def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
     np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
     assert rig.node.pipeline.saturated == 20
     assert session.spin_until(lambda: any(
-        st.level == DiagnosticStatus.WARN and 'saturated input' in st.message
-        for _, st in rig.statuses()), timeout=10)
+        st.level >= DiagnosticStatus.WARN and 'saturated input' in st.message
+        and kv['saturated inputs'] == '20' for kv, st in rig.statuses()), timeout=10), \
+        [st.message for _, st in rig.statuses()]
 
 
 def test_parameters_refused_with_reason_via_the_service(session, model_files):

@@ -259,15 +259,16 @@ class ForceEstimatorNode(_node_base()):
                 problems.append(f'estimate invalid: {self.pipeline.reason}')
             if problems:
                 level, message = 'WARN', '; '.join(problems)
-            if p99 > period_us:
+            if p99 > period_us:     # the other problems stay in the message
                 level = 'ERROR'
-                message = f'compute p99 {p99:.0f} us exceeds the sample period {period_us:.0f} us'
+                message = '; '.join([f'compute p99 {p99:.0f} us exceeds the sample period '
+                                     f'{period_us:.0f} us'] + problems)
         if self.pipeline.rate_mismatch:     # stays until the rate is back, input or not
             level = 'ERROR'
             what = 'nothing' if self.pipeline.invalid_output == 'none' else 'the fallback'
             message = (f'input rate {self.pipeline.stamp_rate_hz:.0f} Hz (from stamps) is '
                        f"not the model's {self.pipeline.sample_rate_hz:.0f} Hz: "
-                       f'publishing {what}')
+                       f'publishing {what}; ' + message)
         self._last_nonfinite = g.nonfinite
         self._last_saturated = self.pipeline.saturated
         return level, message, values
