@@ -114,6 +114,32 @@ def test_force_limit_and_bad_inputs(session):
                         and abs(m.wrench.force.z) <= 200.0 for m in cmds)
 
 
+def test_raw_inputs_malformed_counted_and_command_stamped_with_state(session):
+    from grinding_force_estimator.cdr import decode_wrench, encode_joint_state, encode_wrench
+    node, pubs, out = _setup(session, watchdog_timeout=2.0)
+    good = encode_wrench(0, 'ft_sensor', [0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    pubs['force'].publish(b'\x00\x00\x00\x00' + good[4:])     # big-endian: refused
+    state = encode_joint_state(0, '', ['x', 'y', 'z'], [0.0] * 3, [0.0] * 3)
+    pubs['state'].publish(state[:30])                          # truncated: refused
+    assert session.spin_until(lambda: node.malformed == 2, timeout=10), node.malformed
+    assert node.force is None and node.commands == 0
+    stamps = [5_000_000_000 + k * 1_000_000 for k in range(20)]
+    for s in stamps:
+        pubs['force'].publish(encode_wrench(s, 'ft_sensor', [0.0, 0.0, 1.5, 0.0, 0.0, 0.0]))
+        pubs['state'].publish(encode_joint_state(s, '', ['z', 'x', 'y'], [0.001, 0.0, 0.0],
+                                                 [0.0] * 3))
+        for _ in range(4):
+            session.executor.spin_once(timeout_sec=0.0)
+        time.sleep(0.001)
+    assert session.spin_until(lambda: len(out) >= 20, timeout=10)
+    from rclpy.serialization import serialize_message
+    cmds = [decode_wrench(serialize_message(m)) for m in out.take()]
+    assert [c[0] for c in cmds] == stamps and all(c[1] == 'carrier' for c in cmds)
+    assert node.force == 1.5 and node.malformed == 2
+    assert node.controller is not None and node.position_command[0] == 0.0
+    assert node.position_command[2] == pytest.approx(0.001)    # joints found by name
+
+
 def test_path_follower():
     from grinding_force_estimator.nodes.impedance_controller import PathFollower
     f = PathFollower([0, 0, 0], [[0.01, 0, 0], [0.01, 0.01, 0]], speed=0.01)

@@ -118,6 +118,15 @@ class EstimatorPipeline:
     * ``decimation=k``: every k-th output after a (re)start is published, the first one
       included. Every sample still goes through the estimator so that the output never
       depends on the decimation phase.
+    * Self-diagnosis (:class:`~grinding_force_estimator.diagnosis.ValidityMonitor` with the
+      model's training ranges) plus ``saturated`` (|fx|, |fy| or |fz| > ``saturation_n`` [N])
+      and ``rate_mismatch`` (fewer than half of the last ``round(sample_rate_hz)`` stamp
+      intervals within ``rate_tolerance`` of the period): :attr:`reason` (one of
+      :data:`REASONS`) and :attr:`valid` after each step. Not valid -> ``invalid_output``:
+      ``'fallback'`` = :meth:`fallback` (low-passed force.z minus the learned bias for fused
+      models, minus :attr:`tare_offset_n` for others), ``'estimate'`` = the estimate anyway
+      (the fallback at a wrong rate), ``'none'`` = None. ``warming_up`` follows ``warmup``.
+    * :meth:`tare` zeroes the fallback at the current reading (fused: sets the bias).
     """
 
     def __init__(self, estimator, sample_rate_hz=1000.0, warmup='lowpass', passthrough='raw',

@@ -249,6 +249,10 @@ class ImpedanceControllerNode(_node_base()):
         self._state_rate.count += 1
         try:
             stamp_ns, _, names, position, velocity, _ = decode_joint_state(raw)
+        except InputError:
+            self.malformed += 1
+            return
+        try:
             pos = self._xyz(names, position, velocity)
         except InputError:
             self.nonfinite += 1
