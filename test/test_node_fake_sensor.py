@@ -15,6 +15,8 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from grinding_force_estimator.cdr import decode_float64, encode_wrench
     proc = start_node('grinding_force_estimator.nodes.fake_ft_sensor', [
         '-p', 'offset_n:=50.0', '-p', 'offset_at_s:=1.0', '-p', 'diagnostics_period:=0.5',
         '-p', 'sensor_errors:=false', '-p', 'command_timeout:=1.0',
@@ -26,10 +28,14 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
         ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
         state = Collector(s, JointState, 'carrier/state', raw=True)
         diag = Collector(s, DiagnosticArray, '/diagnostics')
+        spin = Collector(s, Float64, 'fake_ft_sensor/spindle_hz', raw=True)
         cmd = s.node.create_publisher(WrenchStamped, 'carrier/force_command',
                                       QoSProfile(depth=10))
         s.spin_in_background()
         assert s.spin_until(lambda: len(wrist) > 0, timeout=90), node_log(proc)
+        assert s.spin_until(lambda: cmd.get_subscription_count() > 0, timeout=30)
+        # a big-endian command (raw bytes): refused and counted, never applied
+        cmd.publish(b'\x00\x00\x00\x00' + encode_wrench(0, 'carrier', [0, 0, 500, 0, 0, 0])[4:])
         # lift the carrier: +z actuator force a little above the weight of z slide + tool
         # (7.8 N), briefly (the simulator refuses to leave its 0.5 m workspace)
         up = WrenchStamped()
@@ -48,6 +54,8 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     assert code == 0, node_log(proc)
     assert 'simulation stopped' not in node_log(proc), node_log(proc)
     w, r, js = wrist.take(), ref.take(), state.take()
+    spindle = [decode_float64(b) for b in spin.take_raw()]
+    assert len(spindle) > 500 and np.isfinite(spindle).all()
     assert len(w) > 500 and len(r) > 500 and len(js) > 500, (len(w), len(r), len(js))
     stamps = np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in w])
     assert np.all(np.diff(stamps) == 1_000_000)          # simulated time, 1 ms, no loss
@@ -62,3 +70,4 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     assert z.max() - z[0] > 1e-3, 'the carrier did not follow the upward command'
     values = {kv.key: kv.value for a in diag.messages for st in a.status for kv in st.values}
     assert 'real-time factor' in values and 'late steps' in values
+    assert values['bad commands'] == '1', values
