@@ -51,6 +51,11 @@ COMMAND_TIMEOUT_S = 0.05      # the simulator zeroes a command older than this (
 # lockstep: simulated time stands still while the simulator waits for a command, so a wall-clock
 # stall there is harmless; the wall-clock timeouts only measure host stalls and are relaxed
 LOCKSTEP_TIMEOUT_S = 0.5
+# the wrist sensor's own tare: automatic, at 0.2 s simulated time, with the carrier held in the
+# air by the simulator's brakes (hold_until_command), before the estimator and controller start
+TARE_AT_S = 0.2
+# contact gate of the fused estimator: above the MS network's largest in-air estimate plus this
+AIR_GATE_MARGIN_N = 0.6
 FEEDBACKS = ('conventional', 'estimated')
 ESTIMATORS = ('fused', 'ms')
 NODES = ('impedance_controller', 'force_estimator', 'fake_ft_sensor')
@@ -186,13 +191,13 @@ def prepare_model(config, model_path=None, work_dir=None):
         if est.kind == 'fused':
             raise ModelFileError(f'estimator=ms needs a cnn_ms model, {str(path)!r} is fused')
         return path, est, {'model_path': str(path), 'estimator': 'ms', 'kind': est.kind}
-    air = air_level(est)
+    air = air_level(est, config)
     if est.kind == 'cnn_ms':
         base = make_fused(est).fusion
         # learn the bias only in contact: the MS network never saw the tool in the air (its
         # training windows are contact-phase ones) and may report a force there. Not the
         # estimator's ~/tare: that would hand it the offset error for free (see docs/demo.md)
-        threshold = max(base.contact_threshold_n, air['level_n'] + base.air_margin_n)
+        threshold = max(base.contact_threshold_n, air['level_n'] + AIR_GATE_MARGIN_N)
         est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
         work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
         out = est.save(work_dir / 'fused_demo.pt')
@@ -202,48 +207,61 @@ def prepare_model(config, model_path=None, work_dir=None):
                             'fusion': est.fusion.to_dict(), 'air_estimate': air}
 
 
-def air_level(est):
+def air_level(est, config=None):
     """The MS network's in-air level for the contact gate [N]: ``{'level_n', 'source', ...}``.
 
     ``meta['training']['air_level_n']`` of the model when the trainer recorded it, else the
-    99th percentile of :func:`air_estimate` (in-process simulation, tool in the air).
+    largest MS estimate of :func:`air_estimate` (in-process simulation: the scenario's own
+    moves, lifted clear of the workpiece).
     """
     meta = (getattr(est, 'meta', None) or {}).get('training') or {}
     v = meta.get('air_level_n') if isinstance(meta, dict) else None
     if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
         return {'level_n': float(v), 'source': "model meta['training']['air_level_n']"}
-    air = air_estimate(est)
-    return dict(air, level_n=air['p99_n'], source='in-process air simulation, 99th percentile')
+    air = air_estimate(est, config or DemoConfig())
+    return dict(air, level_n=air['max_n'],
+                source='in-process simulation of the path 6 mm above the workpiece, maximum')
 
 
-def air_estimate(est, seconds=1.5, seed=12345):
-    """The MS network's estimate with the tool held in the air (spindle running, wrist
-    sensor with its errors, tared): ``{'mean_n', 'p99_n'}`` [N] over the last second."""
+def air_estimate(est, config, clear_m=0.006, seed=12345):
+    """The MS network's estimate with the tool in the air (spindle running, wrist sensor with
+    its errors, tared at 1 s) while it makes the scenario's moves ``clear_m`` above the
+    workpiece (lifts and descents included: the MS network reacts to them):
+    ``{'mean_n', 'p99_n', 'max_n'}`` [N] over the path.
+
+    Measured along the path, not with the tool held still: held still, the shipped CNN+MS
+    model reads 1.2 N mean / 1.8 N p99 in the air; moving, up to 4 N (docs/demo.md).
+    """
     from grinding_force_estimator.control import ImpedanceController
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
     from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
-    sim = GrindingSim(GrinderParams(start_height_m=0.005), seed=seed,
+    sim = GrindingSim(GrinderParams(), seed=seed,
                       sensor=FTSensorModel(SensorParams(randomise=False), seed=seed))
     ctrl = ImpedanceController()
+    path = config.path()
+    up = np.array([0.0, 0.0, clear_m])
     u = sim.hold_force()
     s = sim.step(u)
     ctrl.reset(s.position, u)
-    p0 = s.position.copy()
-    n = int(seconds * 1000)
+    n_lift = 1200
+    cmds = letter.sample_path(path.points[0] + up, path.points[1:] + up, config.feed_m_per_s)
+    n = n_lift + cmds.shape[0]
     w = np.empty(n)
     for k in range(n):
-        if k == 100:
+        if k == 1000:
             sim.tare()
+        p_cmd = path.points[0] + up if k < n_lift else cmds[k - n_lift]
         s = sim.step(u)
-        u = ctrl.update(s.position, 0.0, p0, 0.0)
+        u = ctrl.update(s.position, 0.0, p_cmd, 0.0)
         w[k] = s.wrist[2]
-    if est.kind == 'fused':
-        ms = est.ms_signal(w[100:])
-    else:
-        ms = est.estimate_signal(w[100:])
-    ms = np.asarray(ms)[-1000:]
+        if s.reference[2] > 0.01:
+            raise SimulationError('air_estimate: the tool touched the workpiece')
+    sig = w[1000:]
+    ms = np.asarray(est.ms_signal(sig) if est.kind == 'fused' else est.estimate_signal(sig))
+    ms = ms[-(n - n_lift):]                 # the path (after the warm-up of the window)
     ms = ms[np.isfinite(ms)]
-    return {'mean_n': float(ms.mean()), 'p99_n': float(np.percentile(ms, 99))}
+    return {'mean_n': float(ms.mean()), 'p99_n': float(np.percentile(ms, 99)),
+            'max_n': float(ms.max())}
 
 
 # ----- analysis (pure numpy) --------------------------------------------------------------
@@ -327,7 +345,9 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
     ctrl.reset(s.position, u)
     p_cmd = s.position.copy()
     lift_cmd = path.points[0].copy()
-    n_lift, k_tare = 1200, 1000          # lift 1.2 s, tare at 1.0 s (in the air)
+    # lift 1.2 s; the sensor's tare at 0.2 s in the air (as the node's tare_at_s), and the
+    # estimator starts after it (in the ROS loop it starts seconds later)
+    n_lift, k_tare = 1200, 200
     commands = letter.sample_path(lift_cmd, path.points[1:], config.feed_m_per_s)
     n_path = commands.shape[0] + int(round(config.tail_s * 1000))
     n = n_lift + n_path
@@ -351,9 +371,9 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
         s = sim.step(u)
         w = s.wrist.copy()
         w[2] += offset_n
-        e = pipe.step(s.stamp_ns, 'ft_sensor', tuple(w))
+        e = pipe.step(s.stamp_ns, 'ft_sensor', tuple(w)) if k > k_tare else None
         lp = lpf.update(w[2])
-        f = lp if feedback == 'conventional' else e
+        f = lp if feedback == 'conventional' or e is None else e
         u = ctrl.update(s.position, f, p_cmd, f_cmd)
         stamps[k], wrist[k], ref[k], pos[k], spin[k] = (s.stamp_ns, w, s.reference, s.position,
                                                         s.spindle_hz)
@@ -719,16 +739,17 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
         # first command (hold_until_command); free-running unless config.lockstep
         children.start('fake_ft_sensor', {
             'seed': config.seed, 'randomise': False, 'sensor_errors': True,
-            'offset_n': float(offset_n), 'offset_at_s': 0.0, 'tare_at_s': 0.0,
+            'offset_n': float(offset_n), 'offset_at_s': 0.0, 'tare_at_s': TARE_AT_S,
             'hold_until_command': True, 'lockstep': bool(config.lockstep),
             'command_timeout': timeout_cmd,
             'publish_depth': 1000, 'diagnostics_period': 0.5},
             env, logs / f'{name}_fake_ft_sensor.log')
-        op.wait_for(lambda: len(op.raw['state']) > 100, timeout_s, 'the simulator', children)
+        # the estimator at the same time (its start-up, mostly importing torch, takes seconds)
         children.start('force_estimator', {'model_path': str(model_file),
                                            'invalid_output': 'fallback',
                                            'diagnostics_period': 0.5, 'input_depth': 1000},
                        env, logs / f'{name}_force_estimator.log')
+        op.wait_for(lambda: len(op.raw['state']) > 100, timeout_s, 'the simulator', children)
         op.wait_for(lambda: len(op.raw['filtered']) > 50, timeout_s, 'the estimator output',
                     children)
         children.start('impedance_controller', {
@@ -743,18 +764,14 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
                     and op.pub_force.get_subscription_count() > 0, 10.0,
                     'the controller\'s inputs', children)
         progress(f'[{name}] loop running after {time.monotonic() - t_wall0:.1f} s; lifting '
-                 'the tool, taring in the air')
+                 'the tool')
         start = path.points[0]
         op.send_target(start)
-        # in the air (1 mm clear) and 0.4 s later: tare the wrist there
         op.wait_for(lambda: op.latest_state() is not None
-                    and op.latest_state()[1][2] > 0.001, 15.0, 'the tool to lift', children)
-        t_air = op.latest_state()[0]
-        op.wait_for(lambda: op.latest_state()[0] > t_air + 400 * MS, 10.0, 'the lift',
+                    and op.latest_state()[1][2] > start[2] - 0.0005, 15.0, 'the tool to lift',
                     children)
-        op.call_tare()
-        t_tare = op.latest_state()[0]
-        op.wait_for(lambda: op.latest_state()[0] > t_tare + 200 * MS, 10.0, 'the tare',
+        t_air = op.latest_state()[0]
+        op.wait_for(lambda: op.latest_state()[0] > t_air + 300 * MS, 10.0, 'the lift',
                     children)
         op.send_force(config.force_command_n)
         time.sleep(0.005)
