@@ -141,6 +141,8 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     s2, v2 = _signal(400, 250.0, t0_ns=int(stamps[-1]) + 1_000_000)
     rig.publish(s2, v2, spin_every=25)
     assert session.spin_until(lambda: rig.node.pipeline.guard.accepted == n + 400, 30)
+    published = rig.node._out_rate.count - n
+    rig.wait_outputs(published)
     # the new window still holds 115 Hz for a while: valid outputs until 250 Hz dominates
     ok_before = len(rig.out)
     assert 0 < ok_before < 400 and all(decode_bool(b) for b in rig.valid.take_raw())

@@ -38,6 +38,7 @@ from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTH
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
 _VALID, _INVALID = encode_bool(True), encode_bool(False)
+_DRAIN = 100          # most queued messages taken per executor wake-up
 TOPIC_IN = 'ft_sensor/wrench'
 TOPIC_OUT = 'ft_sensor/wrench_filtered'
 
@@ -147,7 +148,23 @@ class ForceEstimatorNode(_node_base()):
 
     # -- per message: keep short
     def _on_wrench(self, raw):
-        """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path."""
+        """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path.
+
+        Then takes what queued up meanwhile (up to ``_DRAIN`` messages) straight from the
+        subscription: a backlog (a burst, a CPU-starved moment) costs one executor wake-up
+        instead of one per message, so it is worked off faster. Order is unchanged.
+        """
+        self._on_raw(raw)
+        sub = self._sub
+        handle, msg_type = sub.handle, sub.msg_type
+        for _ in range(_DRAIN):
+            with handle:
+                info = handle.take_message(msg_type, True)
+            if info is None:
+                break
+            self._on_raw(info[0])
+
+    def _on_raw(self, raw):
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
         try:
