@@ -343,11 +343,12 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
     u = sim.hold_force()
     s = sim.step(u)
     ctrl.reset(s.position, u)
-    p_cmd = s.position.copy()
+    p_start = s.position.copy()
     lift_cmd = path.points[0].copy()
-    # lift 1.2 s; the sensor's tare at 0.2 s in the air (as the node's tare_at_s), and the
-    # estimator starts after it (in the ROS loop it starts seconds later)
-    n_lift, k_tare = 1200, 200
+    # held still at the start height until the sensor's tare at 0.2 s (as the node's brakes and
+    # tare_at_s), then the estimator starts (in the ROS loop seconds later) and the tool lifts
+    # for 1.5 s
+    n_lift, k_tare = 1700, 200
     commands = letter.sample_path(lift_cmd, path.points[1:], config.feed_m_per_s)
     n_path = commands.shape[0] + int(round(config.tail_s * 1000))
     n = n_lift + n_path
@@ -363,7 +364,7 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
         if k == k_tare:
             sim.tare()
         if k < n_lift:
-            p_cmd = lift_cmd
+            p_cmd = p_start if k <= k_tare else lift_cmd
         else:
             j = min(k - n_lift, commands.shape[0] - 1)
             p_cmd = commands[j]

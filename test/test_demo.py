@@ -48,8 +48,10 @@ def test_offline_run_analysis(tmp_path):
     data = demo.run_offline(cfg, 'conventional', 2.0, models.load_model(model_file))
     m, dmap = demo.analyse(data, cfg)
     _finite(m, KEYS[:7])
-    # a +2 N offset on the conventional feedback presses about 2 N less than commanded
-    assert m['mean_error_n'] == pytest.approx(-2.0, abs=0.5)
+    # a +2 N offset on the conventional feedback: it believes 2 N more than there is and
+    # presses about 2 N less than commanded (the short stroke's touch-down costs some more)
+    assert m['feedback_mean_error_n'] == pytest.approx(2.0, abs=0.3)
+    assert -3.0 < m['mean_error_n'] < -1.5
     assert dmap.depth_m.max() > 0
 
 
