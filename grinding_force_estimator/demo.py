@@ -3,9 +3,11 @@
 Per run three node processes talk over DDS on a private ``ROS_DOMAIN_ID`` (localhost only):
 ``fake_ft_sensor`` (MuJoCo grinder + F/T error model in real time) -> ``force_estimator`` ->
 ``impedance_controller`` -> back to the simulator. This process is the operator: an rclpy node
-in a private context that records every message (raw CDR, decoded afterwards), lifts the tool,
-tares the wrist sensor in the air (``/fake_ft_sensor/tare``), sets the force command and sends
-the letter as one ``nav_msgs/Path``; afterwards it stops the nodes and analyses the recording.
+in a private context that records every message (raw CDR, decoded afterwards), lifts the tool
+(the wrist sensor tared itself at 0.2 s, held in the air by the simulator's brakes), sets the
+force command and sends the letter as one ``nav_msgs/Path``; afterwards it stops the nodes and
+analyses the recording. Free-running by default (``DemoConfig.lockstep``: the simulator waits
+for each command, not real time).
 
 Four runs (see docs/demo.md): force feedback from the conventional signal (wrist force
 low-passed at 5 Hz in the controller, ``force_source:=raw``) and from the estimator
