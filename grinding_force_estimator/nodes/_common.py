@@ -334,6 +334,20 @@ def validate_choice(name, value, choices):
         raise ConfigError(f'{name}={value!r}: expected one of {choices}')
 
 
+def drain(sub, callback, limit=100):
+    """Call ``callback(raw)`` for up to ``limit`` messages already queued on the raw
+    subscription ``sub`` (taken directly, in order): after a callback, a backlog then costs
+    one executor wake-up instead of one per message. Returns the number taken."""
+    handle, msg_type = sub.handle, sub.msg_type
+    for i in range(limit):
+        with handle:
+            info = handle.take_message(msg_type, True)
+        if info is None:
+            return i
+        callback(info[0])
+    return limit
+
+
 class ComputeTimer:
     """Per-callback compute times in a preallocated buffer; percentiles per report period."""
 
