@@ -45,7 +45,7 @@ import numpy as np
 from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos, drain,
+from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status)
 
 NODE_NAME = 'impedance_controller'
@@ -174,10 +174,12 @@ class ImpedanceControllerNode(_node_base()):
 
         topic = 'ft_sensor/wrench_filtered' if p['force_source'] == 'estimate' \
             else 'ft_sensor/wrench'
-        self._force_sub = self.create_subscription(WrenchStamped, topic, self._on_force_raw,
+        # no queue drain here (unlike the estimator): draining states back to back would leave
+        # the force unread meanwhile and make the wall-clock watchdog judge a stale force
+        self._force_sub = self.create_subscription(WrenchStamped, topic, self._on_force,
                                                    qos_profile_sensor_data, raw=True)
         self._state_sub = self.create_subscription(JointState, 'carrier/state',
-                                                   self._on_state_raw, qos_profile_sensor_data,
+                                                   self._on_state, qos_profile_sensor_data,
                                                    raw=True)
         self.create_subscription(Float64, '~/force_command', self._on_force_command, 10)
         self.create_subscription(PointStamped, '~/target', self._on_target, 10)
@@ -193,14 +195,6 @@ class ImpedanceControllerNode(_node_base()):
             f'watchdog {p["watchdog_timeout"]} s, force limit {self.force_limit} N')
 
     # ----- inputs
-    def _on_force_raw(self, raw):
-        self._on_force(raw)
-        drain(self._force_sub, self._on_force)
-
-    def _on_state_raw(self, raw):
-        self._on_state(raw)
-        drain(self._state_sub, self._on_state)
-
     def _on_force(self, raw):
         """Raw CDR WrenchStamped (``raw=True``): only force.z [N] is read."""
         try:
