@@ -1131,7 +1131,9 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
         datas, dmaps, results = [], [], []
         for i, sp in enumerate(specs):
             progress(f'gfe demo: run {i + 1}/{len(specs)} {sp["name"]}: {sp["feedback"]} '
-                     f'feedback, offset {sp["offset_n"]:g} N')
+                     f'feedback, offset {sp["offset_n"]:g} N (load average '
+                     f'{os.getloadavg()[0]:.2f})')
+            load0 = os.getloadavg()[0]
             if mode == 'ros':
                 data = run_ros(config, sp['feedback'], sp['offset_n'], model_file, out,
                                sp['name'], progress=progress)
@@ -1141,6 +1143,7 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
             metrics, dmap = analyse(data, config, extent)
             res = {'name': sp['name'], 'feedback': sp['feedback'], 'offset_n': sp['offset_n']}
             res.update(metrics)
+            res['load_average_1min'] = [load0, os.getloadavg()[0]]     # at start, at end
             sp = dict(sp, metrics=metrics)
             specs[i] = sp
             if bags:
@@ -1162,11 +1165,19 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
                    profile_figure(out / 'depth_profiles.png', config, dmaps, specs)]
         targets = check_targets(results, config)
         notes = _notes(config)
+        if mode == 'ros' and config.lockstep:
+            notes.insert(0, 'LOCKSTEP: the simulator waited for the command of each state, so '
+                            'the loop delay is one step whatever the host load, and the run is '
+                            'NOT real time (real-time factor and late steps as measured)')
         if mode == 'offline':
             notes.insert(0, 'mode offline: the in-process reference loop (GrindingSim + '
                             'ImpedanceController + EstimatorPipeline, no ROS, no latency); '
                             'real-time factor and late steps do not apply')
-        extra = {'mode': mode, 'model': model_info, 'wall_time_s': time.monotonic() - t0,
+        load = os.getloadavg()
+        notes.append(f'host: {os.cpu_count()} cores, load average at the end '
+                     f'{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)')
+        extra = {'mode': mode + (' lockstep' if mode == 'ros' and config.lockstep else ''),
+                 'load_average_end': list(load), 'model': model_info, 'wall_time_s': time.monotonic() - t0,
                  'notes': notes}
         js, md = write_summary(out, config, results, targets, figures, extra)
         _gitignore(out)

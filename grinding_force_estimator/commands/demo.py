@@ -44,6 +44,9 @@ def add_arguments(p):
     p.add_argument('--seed', type=int, default=0, help='simulator/sensor seed (default 0)')
     p.add_argument('--offline', action='store_true',
                    help='run the scenario in-process without ROS (reference loop)')
+    p.add_argument('--lockstep', action='store_true',
+                   help='the simulator waits for the command of each state: stable on an '
+                        'overloaded host, but NOT real time (the summary says so)')
     p.add_argument('--no-bags', action='store_true', help='do not write the run bags')
 
 
@@ -57,7 +60,7 @@ def run(args):
     cfg = demo.DemoConfig(height_m=args.height * 1e-3, width_m=args.width * 1e-3,
                           feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
                           offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
-                          seed=args.seed)
+                          seed=args.seed, lockstep=args.lockstep)
     doc = demo.run_demo(args.out, cfg, model_path=args.model,
                         mode='offline' if args.offline else 'ros', bags=not args.no_bags)
     print(demo.summary_table(doc['runs']))
