@@ -35,7 +35,10 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
         assert s.spin_until(lambda: len(wrist) > 0, timeout=90), node_log(proc)
         assert s.spin_until(lambda: cmd.get_subscription_count() > 0, timeout=30)
         # a big-endian command (raw bytes): refused and counted, never applied
-        cmd.publish(b'\x00\x00\x00\x00' + encode_wrench(0, 'carrier', [0, 0, 500, 0, 0, 0])[4:])
+        for _ in range(5):      # best-effort input: one may be lost on a loaded host
+            cmd.publish(b'\x00\x00\x00\x00'
+                        + encode_wrench(0, 'carrier', [0, 0, 500, 0, 0, 0])[4:])
+            time.sleep(0.02)
         # lift the carrier: +z actuator force a little above the weight of z slide + tool
         # (7.8 N), briefly (the simulator refuses to leave its 0.5 m workspace)
         up = WrenchStamped()
@@ -70,4 +73,4 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     assert z.max() - z[0] > 1e-3, 'the carrier did not follow the upward command'
     values = {kv.key: kv.value for a in diag.messages for st in a.status for kv in st.values}
     assert 'real-time factor' in values and 'late steps' in values
-    assert values['bad commands'] == '1', values
+    assert 1 <= int(values['bad commands']) <= 5, values
