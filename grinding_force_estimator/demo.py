@@ -700,6 +700,27 @@ def _cpu_all(children):
     return out
 
 
+def _loop_report(op, cpu0, children):
+    """One line on the loop so far (for a failed run): the simulator's last diagnostics and
+    CPU per process since ``cpu0`` (:func:`_cpu_all`)."""
+    cpu1 = _cpu_all(children)
+    wall = cpu1['wall'] - cpu0['wall']
+    cpu = ', '.join(f'{k} {(cpu1[k] - cpu0[k]) / wall:.2f}' for k in cpu0
+                    if k != 'wall' and cpu0[k] is not None and cpu1.get(k) is not None)
+    keys = ('real-time factor', 'late steps', 'skipped wall time [s]', 'loop delay p50 [ms]',
+            'loop delay max [ms]')
+    last, rtfs = {}, []
+    for _, name, kv in op.diagnostics:
+        if name.startswith('fake_ft_sensor'):
+            rtfs.append(kv.get('real-time factor', '?')[:4])
+            if not kv.get('error'):
+                last = kv
+    sim = ', '.join(f'{k} {last[k]}' for k in keys if k in last)
+    sim += f'; real-time factor per 0.5 s: {" ".join(rtfs[-30:])}'
+    return (f'loop so far: {sim}; CPU [cores] {cpu}; load average '
+            f'{os.getloadavg()[0]:.2f}')
+
+
 def _diag_values(op, name_prefix, key, since_ns=None):
     vals = []
     for t, name, kv in op.diagnostics:
@@ -798,14 +819,16 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
                 log = children.procs['fake_ft_sensor'].log_path.read_text(errors='replace')
                 raise SimulationError(f'run {name}: the simulator stopped publishing at '
                                       f'{(st[0] - t_path) * 1e-9:.1f} s of the path:\n'
-                                      f'{log[-1500:]}')
+                                      f'{log[-1500:]}\n{_loop_report(op, cpu0, children)}')
             if st[0] >= t_end:
                 break
             if time.monotonic() - last_report > 5.0:
                 last_report = time.monotonic()
                 progress(f'[{name}]   {(st[0] - t_path) * 1e-9:5.1f} / {total:.1f} s, '
                          f'z {st[1][2] * 1000:+.2f} mm')
-            if time.monotonic() - t_wall0 > timeout_s + 3 * total:
+            # free-running: real time or bust; lockstep: as slow as the host (stalls are
+            # caught above), up to a real-time factor of 0.05
+            if time.monotonic() - t_wall0 > timeout_s + (20 if config.lockstep else 3) * total:
                 raise SimulationError(f'run {name} did not finish in time (simulated '
                                       f'{(st[0] - t_path) * 1e-9:.1f} of {total:.1f} s)')
             time.sleep(0.05)
