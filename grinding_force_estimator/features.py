@@ -382,8 +382,7 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
         raise InputError(f'signal contains {int(finite.size - finite.sum())} non-finite '
                          'sample(s) (NaN or Inf)')
     out = np.empty((windows.shape[0],) + config.shape, dtype=dtype)
-    shared = (config.representation != 'raw' and config.center
-              and config.pad_mode == 'constant')
+    shared = config.representation != 'raw' and config.center
 
     def job(start):
         stop = min(start + chunk, windows.shape[0])
@@ -408,6 +407,17 @@ def _frame_masks(config):
     """Per frame ``k``: the valid sample range [lo, hi) inside the frame (rest is padding)."""
     p, h, n, w = config.frame // 2, config.hop, config.frame, config.window
     return [(max(0, p - k * h), min(n, w + p - k * h)) for k in range(config.n_frames)]
+
+
+@lru_cache(maxsize=64)
+def _reflect_offsets(config, k):
+    """Sample offsets (from the window's start) of frame ``k`` under reflect padding."""
+    p, w = config.frame // 2, config.window
+    u = k * config.hop + np.arange(config.frame) - p      # position relative to the window
+    u = np.where(u < 0, -u, u)                              # numpy 'reflect': x[-i] -> x[i]
+    u = np.where(u >= w, 2 * (w - 1) - u, u)
+    u.setflags(write=False)
+    return u
 
 
 def _features_shared(signal, config, s0, count, stride):
@@ -449,11 +459,18 @@ def _features_shared(signal, config, s0, count, stride):
     for k, (lo, hi) in enumerate(masks):
         if lo == 0 and hi == n:
             continue
-        window = hann.copy()
-        window[:lo] = 0
-        window[hi:] = 0
-        a = starts[0] - p + k * h - first
-        out[:, k] = project(all_frames[a:a + count * stride:stride], window)
+        if config.pad_mode == 'constant':
+            # the padding is zeros: the frame is the signal's frame with the Hann window
+            # masked where the padding is
+            window = hann.copy()
+            window[:lo] = 0
+            window[hi:] = 0
+            a = starts[0] - p + k * h - first
+            out[:, k] = project(all_frames[a:a + count * stride:stride], window)
+        else:
+            # reflected padding: gather the frame from the window's own samples
+            offsets = _reflect_offsets(config, k)
+            out[:, k] = project(signal[starts[:, None] + offsets[None, :]], hann)
     out += dtype.type(config.log_floor)
     np.log(out, out=out)
     if config.representation == 'mfcc':

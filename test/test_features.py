@@ -188,11 +188,12 @@ def test_float32_in_float32_out_close_to_float64():
     np.testing.assert_allclose(f32, f64, atol=1e-3)
 
 
+@pytest.mark.parametrize('pad_mode', ['constant', 'reflect'])
 @pytest.mark.parametrize('rep', ['ms', 'stft', 'mfcc', 'raw'])
 @pytest.mark.parametrize('stride', [1, 7, 32])
-def test_batch_signal_path_equals_per_window(rep, stride):
+def test_batch_signal_path_equals_per_window(rep, stride, pad_mode):
     # features_of_signal shares interior frames between windows; it must not change a number
-    config = F.FeatureConfig(representation=rep)
+    config = F.FeatureConfig(representation=rep, pad_mode=pad_mode)
     signal = RNG.normal(size=2000) + np.linspace(0.0, 4.0, 2000)
     fast = F.features_of_signal(signal, config, stride=stride, dtype=np.float64, chunk=100)
     slow = F.features(F.sliding_windows(signal, config, stride), config)
