@@ -4,8 +4,9 @@ Every model is scored on the same samples: the window end indices of
 :func:`grinding_force_estimator.training.contact_end_indices` (the grid ``511 + stride * j``
 inside the contact phase of each test trial, independent of the model) and the same labels
 (reference force.z at those samples). Window models estimate from the 512 samples ending there;
-the low-pass baseline runs once over the whole trial from its first sample (as the online filter
-would) and is read at those samples.
+the stateful kinds (``models.STATEFUL_KINDS``: the low-pass baseline and the fused estimator)
+run once over the whole trial from its first sample with ``Estimator.estimate_signal`` (as the
+online node would) and are read at those samples.
 """
 
 import json
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import GfeError, InputError
-from grinding_force_estimator.models import LowPassFilter
+from grinding_force_estimator.models import STATEFUL_KINDS
 from grinding_force_estimator.training import contact_end_indices, features_at
 
 #: Evaluation stride [samples]: every sample of the contact phase.
@@ -43,10 +44,9 @@ def trial_estimates(estimators, trial, stride=DEFAULT_EVAL_STRIDE, window=512):
     out = {}
     by_config = {}
     for name, est in estimators.items():
-        if est.kind == 'lpf':
-            if end.size:
-                lpf = LowPassFilter(est.lpf_cutoff_hz, est.feature_config.sample_rate_hz)
-                out[name] = lpf.filter(trial.wrist)[end]
+        if est.kind in STATEFUL_KINDS:
+            if end.size:   # element i of estimate_signal is sample i + warmup_samples
+                out[name] = est.estimate_signal(trial.wrist)[end - est.warmup_samples]
             else:
                 out[name] = np.empty(0)
         else:
@@ -101,11 +101,15 @@ def evaluate_trials(estimators, trials, stride=DEFAULT_EVAL_STRIDE, keep_series=
 def write_json(path, data):
     """Write ``data`` as indented JSON to ``path`` (temporary name, then rename)."""
     path = Path(path)
+    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-        tmp.write_text(json.dumps(_jsonable(data), indent=1, sort_keys=False) + '\n')
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(_jsonable(data), indent=1, sort_keys=False) + '\n')
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     except OSError as exc:
         raise GfeError(f'cannot write {str(path)!r}: {exc}') from None
     return path

@@ -39,7 +39,15 @@ CASE_TITLES = {'a': 'a) Data1: plain grinding', 'b': 'b) Data2: +2 N offset (sof
                'd': 'd) Data4: XY motion after contact'}
 MAIN_MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms')
 MODEL_TITLES = {'lpf': 'LPF', 'fnn': 'FNN', 'cnn': 'CNN', 'fnn_ms': 'FNN+MS',
-                'cnn_ms': 'CNN+MS'}
+                'cnn_ms': 'CNN+MS', 'fused': 'fused'}
+#: Models of the accuracy tables: the paper's and the fused estimator (issue 8, not the paper).
+REPORT_MODELS = MAIN_MODELS + ('fused',)
+#: CNN+MS(LC) trained with tared-sensor labels (no reference sensor; issue 8).
+TARED_MODEL = 'cnn_ms_tared'
+#: Force-step trials of the lag test: Data1's sensor model, (trials, duration [s]) per mode.
+LAG_TRIALS = {'full': (3, 12.0), 'quick': (2, 8.0)}
+LAG_PERIOD_S = 2.0
+LAG_MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'fused')
 METHODS = {'cnn': 'cnn', 'cnn_stft': 'cnn_stft', 'cnn_mfcc': 'cnn_mfcc',
            'cnn_ms_all': 'cnn_ms_all', 'cnn_ms_lc': 'cnn_ms'}
 METHOD_TITLES = {'cnn': 'CNN', 'cnn_stft': 'CNN+STFT', 'cnn_mfcc': 'CNN+MFCC',
@@ -91,6 +99,8 @@ def model_specs(settings):
     specs = {}
     for kind in ('cnn', 'cnn_ms', 'cnn_stft', 'cnn_ms_all', 'cnn_mfcc'):
         specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
+    specs[TARED_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE,
+                          'labels': 'tared-sensor'}
     for k in ABLATION_K:
         if k not in (0, 5):       # k = 5 is cnn_ms, k = 0 is cnn_ms_all
             specs[f'cnn_ms_drop{k}'] = {'kind': 'cnn_ms', 'drop_low': k,
@@ -135,7 +145,7 @@ def _train_job(job):
         data_dir, spec['kind'], drop_low=spec['drop_low'], pad_mode=spec['pad_mode'],
         epochs=settings['epochs'], seed=settings['seed'], batch_size=settings['batch_size'],
         lr=settings['lr'], stride=settings['train_stride'], threads=1, progress=progress,
-        name=name)
+        name=name, labels=spec.get('labels', 'reference'))
     meta['name'] = name
     T.save_trained(est, meta, out)
     return name, {k: meta[k] for k in _SUMMARY_KEYS}
@@ -175,6 +185,8 @@ def _reusable(out, spec, data_dir, settings):
             'seed': settings['seed'], 'batch_size': settings['batch_size'],
             'lr': settings['lr'], 'stride': settings['train_stride']}
     if any(meta.get(k) != v for k, v in want.items()):
+        return None
+    if meta.get('labels', 'reference') != spec.get('labels', 'reference'):
         return None
     return {k: meta.get(k) for k in _SUMMARY_KEYS}
 
@@ -297,10 +309,12 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     for name, spec in specs.items():
         if spec['kind'] != 'lpf':
             config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
+            labels = spec.get('labels', 'reference')
             for group in (tr, va):
                 if group:
-                    T.cached_window_set(data1, group, config, settings['train_stride'])
-    del train_trials, tr, va
+                    T.cached_window_set(data1, T.with_labels(group, labels), config,
+                                        settings['train_stride'], labels=labels)
+    del tr, va
     timings['train_features_s'] = time.perf_counter() - t0
     progress(f'[reproduce] training {len(specs)} models on {data1} with {jobs} job(s), '
              f'{settings["epochs"]} epochs')
@@ -315,11 +329,21 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
             progress(f'[reproduce] trained {name}: train RMSE '
                      f'{_fmt(info["train_rmse"])}, val RMSE {_fmt(info["val_rmse"])} '
                      f'({info["train_wall_time_s"]:.0f} s)')
+    # the fused estimator wraps the trained CNN+MS (no training of its own)
+    from grinding_force_estimator.models import load_model
+    fused, fmeta = T.fuse(load_model(paths['cnn_ms']), data1, train_trials,
+                          settings['train_stride'], progress=progress)
+    paths['fused'] = models_dir / 'fused.pt'
+    T.save_trained(fused, fmeta, paths['fused'])
+    training['fused'] = {k: fmeta.get(k) for k in _SUMMARY_KEYS + (
+        'air_level_n', 'label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n',
+        'fusion')}
+    del train_trials
     timings['train_s'] = time.perf_counter() - t0
 
     # 3. evaluation: every case, the models it needs
     t0 = time.perf_counter()
-    needed = {case: set(MAIN_MODELS) | set(METHODS.values()) | {ZERO_PAD_MODEL}
+    needed = {case: set(REPORT_MODELS) | set(METHODS.values()) | {ZERO_PAD_MODEL, TARED_MODEL}
               for case in CASES}
     for case in ABLATION_CASES:
         needed[case] |= {ablation_model(k) for k in ABLATION_K}
@@ -338,7 +362,7 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
         for case, result, keep in pool.map(_eval_job, eval_jobs):
             results[case], series[case] = result, keep
             progress(f'[reproduce] evaluated case {case}: ' + ', '.join(
-                f'{m} {result[m]["overall"]["rmse"]:.3f}' for m in MAIN_MODELS))
+                f'{m} {result[m]["overall"]["rmse"]:.3f}' for m in REPORT_MODELS))
     timings['evaluate_s'] = time.perf_counter() - t0
 
     # 4. report
@@ -349,9 +373,9 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     report = {
         'schema_version': 1,
         'mode': 'quick' if quick else 'full',
-        'rmse': table('rmse', MAIN_MODELS),
-        'mae': table('mae', MAIN_MODELS),
-        'max_error': table('max_error', MAIN_MODELS),
+        'rmse': table('rmse', REPORT_MODELS),
+        'mae': table('mae', REPORT_MODELS),
+        'max_error': table('max_error', REPORT_MODELS),
         'low_band_deletion': {case: {str(k): _rounded(
             results[case][ablation_model(k)]['overall']['rmse']) for k in ABLATION_K}
             for case in ABLATION_CASES},
@@ -362,10 +386,11 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
                                 'cnn_ms_zero_pad': _rounded(
                                     results[case][ZERO_PAD_MODEL]['overall']['rmse'])}
                          for case in CASES},
-        'bias': table('bias', MAIN_MODELS),
+        'bias': table('bias', REPORT_MODELS),
         'per_trial_rmse': {case: {m: {t: _rounded(v['rmse']) for t, v in
                                       results[case][m]['trials'].items()}
-                                  for m in MAIN_MODELS} for case in CASES},
+                                  for m in REPORT_MODELS} for case in CASES},
+        'tared_sensor_labels': tared_table(results),
         'paper': PAPER,
         'training': training,
         'settings': {**settings, 'jobs': jobs, 'label': 'reference force.z at the last '
@@ -380,11 +405,18 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     report['hysteresis'] = hysteresis_summary(dirs.get('hysteresis'),
                                               {m: paths[m] for m in ('lpf', 'cnn_ms')})
     timings['hysteresis_s'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    report['lag'], lag_series = lag_experiment(cache / 'lag', paths, quick, progress)
+    timings['lag_s'] = time.perf_counter() - t0
 
     # 5. figures and files
     t0 = time.perf_counter()
     from grinding_force_estimator import figures
     report['figures'] = figures.make_all(out_dir, report, dirs, series, paths, progress)
+    try:
+        report['figures']['lag'] = lag_figure(out_dir / 'fig_lag.png', lag_series)
+    except Exception as exc:  # noqa: BLE001 - a figure must not lose the numbers
+        progress(f'[reproduce] figure lag failed: {type(exc).__name__}: {exc}')
     timings['figures_s'] = time.perf_counter() - t0
     if ship is not None:
         report['shipped_model'] = ship_model(paths['cnn_ms'], results, dirs, settings, ship)
@@ -395,6 +427,10 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     progress(f'[reproduce] wrote {out_dir / "report.json"} and {out_dir / "tables.md"} '
              f'({report["run_time_s"]:.0f} s)')
     return report
+
+
+def _num(x):
+    return '-' if x is None else f'{x:.3f}'
 
 
 def _fmt(x):
@@ -429,6 +465,133 @@ def _dataset_seeds(d):
         meta = e.get('metadata') or {}
         seeds.append(meta.get('seed', e.get('seed')))
     return {'settings_seed': (m.get('settings') or {}).get('seed'), 'trial_seeds': seeds}
+
+
+# ----- issue 8: tared-sensor labels and lag --------------------------------------------------
+def tared_table(results):
+    """``[case] {'cnn_ms_reference', 'cnn_ms_tared_sensor', 'ratio'}``: RMSE [N] of CNN+MS(LC)
+    trained with reference labels and with tared-sensor labels, and their ratio."""
+    out = {}
+    for case in CASES:
+        ref = results[case]['cnn_ms']['overall']['rmse']
+        tared = results[case][TARED_MODEL]['overall']['rmse']
+        out[case] = {'cnn_ms_reference': _rounded(ref), 'cnn_ms_tared_sensor': _rounded(tared),
+                     'ratio': _rounded(tared / ref) if ref else None}
+    return out
+
+
+def _lag_key(n, duration):
+    import inspect
+    from grinding_force_estimator.sim import physics, scenarios, sensor
+    h = hashlib.sha256(json.dumps({'n': n, 'duration_s': duration, 'period_s': LAG_PERIOD_S,
+                                   'version': 1}).encode())
+    for mod in (physics, scenarios, sensor):   # a changed simulator invalidates the cache
+        h.update(inspect.getsource(mod).encode())
+    return h.hexdigest()[:16]
+
+
+def lag_trials(cache_dir, quick, progress=_progress):
+    """Simulate (or reuse from ``cache_dir``) the force-step trials of the lag test.
+
+    Data1's sensor model and per-trial randomisation; the force command alternates 1.5 N /
+    4.0 N every :data:`LAG_PERIOD_S`. Returns a list of dicts: ``wrist``, ``reference`` [N]
+    force.z ``[shape=(n,)]``, ``steps`` (command-step sample indices), ``seed``.
+    """
+    from grinding_force_estimator.sim.scenarios import TrialSpec, run_trial
+    from grinding_force_estimator.sim.sensor import SensorParams
+    n, duration = LAG_TRIALS['quick' if quick else 'full']
+    cache_dir = Path(cache_dir)
+    path = cache_dir / f'force_step-{_lag_key(n, duration)}.npz'
+    if path.is_file():
+        with np.load(path) as z:
+            return [{'wrist': z[f'wrist{i}'], 'reference': z[f'reference{i}'],
+                     'steps': z[f'steps{i}'], 'seed': int(z[f'seed{i}'])} for i in range(n)]
+    out = []
+    for i in range(n):
+        seed = int(np.random.SeedSequence([0, 99, i]).generate_state(1)[0])
+        spec = TrialSpec(kind='force_step', dataset='lag', split='test', index=i, seed=seed,
+                         duration_s=duration, step_period_s=LAG_PERIOD_S,
+                         sensor=SensorParams(randomise=True, drift_rate_n_per_s=0.0))
+        t0 = time.perf_counter()
+        r = run_trial(spec)
+        first = int(np.searchsorted(r.stamps_ns, r.metadata['first_step_ns']))
+        period = int(round(LAG_PERIOD_S * 1000))
+        steps = np.arange(first, r.stamps_ns.size - period + 1, period, dtype=np.int64)
+        out.append({'wrist': r.wrist[:, 2].copy(), 'reference': r.reference[:, 2].copy(),
+                    'steps': steps, 'seed': seed})
+        progress(f'[lag] force-step trial {i + 1}/{n} ({time.perf_counter() - t0:.0f} s)')
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = cache_dir / f'.{path.name}.tmp-{os.getpid()}.npz'
+    arrays = {}
+    for i, t in enumerate(out):
+        arrays.update({f'wrist{i}': t['wrist'], f'reference{i}': t['reference'],
+                       f'steps{i}': t['steps'], f'seed{i}': np.int64(t['seed'])})
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return out
+
+
+def lag_experiment(cache_dir, paths, quick, progress=_progress):
+    """Step response of every model on the force-step trials (:func:`lag.step_response`
+    against the reference force, at the command steps; every step pooled).
+
+    Returns ``(report['lag'], series)``: ``{model: {'delay_50_s', 'delay_90_s', 'overshoot',
+    'steps'}}`` plus ``'trials'``, ``'period_s'``, ``'seeds'``; ``series`` the first trial's
+    signals for :func:`lag_figure`.
+    """
+    from grinding_force_estimator.lag import step_response
+    from grinding_force_estimator.models import load_model
+    trials = lag_trials(cache_dir, quick, progress)
+    result = {'trials': len(trials), 'period_s': LAG_PERIOD_S,
+              'seeds': [t['seed'] for t in trials]}
+    series = {'reference': trials[0]['reference'], 'steps': trials[0]['steps']}
+    for name in LAG_MODELS:
+        est = load_model(paths[name])
+        rows = []
+        for k, t in enumerate(trials):
+            stop = int(t['steps'][-1]) + int(round(LAG_PERIOD_S * 1000))
+            full = np.full(t['wrist'].size, np.nan)
+            full[est.warmup_samples:] = est.estimate_signal(t['wrist'])
+            if k == 0:
+                series[name] = full
+            r = step_response(t['reference'][:stop], full[:stop], t['steps'])
+            rows += r['per_step']
+        if rows:
+            result[name] = {key: _rounded(float(np.mean([row[key] for row in rows])))
+                            for key in ('delay_50_s', 'delay_90_s', 'overshoot')}
+        else:
+            result[name] = {'delay_50_s': None, 'delay_90_s': None, 'overshoot': None}
+        result[name]['steps'] = len(rows)
+        progress(f'[lag] {name}: {result[name]}')
+    return result, series
+
+
+def lag_figure(path, series):
+    """Estimates vs reference around the first up-step of the first force-step trial."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    steps = series['steps']
+    k = 1 if len(steps) > 1 else 0
+    a, b = max(0, int(steps[k]) - 500), int(steps[k]) + 1500
+    t = (np.arange(a, b) - int(steps[k])) / 1000.0
+    fig, ax = plt.subplots(figsize=(9.0, 4.5))
+    ax.plot(t, series['reference'][a:b], color='0.6', lw=0.8, label='reference')
+    for name in LAG_MODELS:
+        ax.plot(t, series[name][a:b], lw=1.2 if name in ('fused', 'lpf') else 0.8,
+                label=MODEL_TITLES[name])
+    ax.axvline(0.0, color='k', lw=0.5, ls=':')
+    ax.set_xlabel('time after the force-command step [s]')
+    ax.set_ylabel('force.z [N]')
+    ax.set_title('Force step 1.5 N -> 4 N: estimates vs reference')
+    ax.legend(ncol=4, fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f'.{path.stem}.tmp-{os.getpid()}.png')
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path.name
 
 
 # ----- diagnostics ----------------------------------------------------------------------------
@@ -557,11 +720,14 @@ def tables_markdown(report):
              'RMSE [N] against the reference force over the contact phase of the test trials; '
              'ours first, the paper\'s in parentheses. Models trained on Data1 only.', '',
              '## Table: RMSE of the estimators, cases a) to d)', '',
-             '| case | ' + ' | '.join(MODEL_TITLES[m] for m in MAIN_MODELS) + ' |',
-             '|---|' + '---|' * len(MAIN_MODELS)]
+             '| case | ' + ' | '.join(MODEL_TITLES[m] for m in REPORT_MODELS) + ' |',
+             '|---|' + '---|' * len(REPORT_MODELS)]
     for case in CASES:
         lines.append(f'| {CASE_TITLES[case]} | ' + ' | '.join(
-            _cell(report['rmse'][case][m], PAPER['rmse'][case][m]) for m in MAIN_MODELS) + ' |')
+            _cell(report['rmse'][case].get(m), PAPER['rmse'][case].get(m))
+            for m in REPORT_MODELS) + ' |')
+    lines += ['', 'fused: the low-passed wrist force minus a bias learned from CNN+MS (not in '
+              'the paper; no paper value).']
     lines += ['', '## Table: low-band deletion (CNN+MS, k lowest mel bands removed), RMSE [N]',
               '', '| case | ' + ' | '.join('none' if k == 0 else str(k) for k in ABLATION_K)
               + ' |', '|---|' + '---|' * len(ABLATION_K)]
@@ -578,17 +744,35 @@ def tables_markdown(report):
             _cell(report['frequency_methods'][case][m], PAPER['frequency_methods'][case][m])
             for m in METHODS) + ' |')
     lines += ['', '## MAE and maximum error [N] (ours)', '',
-              '| case | ' + ' | '.join(f'{MODEL_TITLES[m]} MAE / max' for m in MAIN_MODELS)
-              + ' |', '|---|' + '---|' * len(MAIN_MODELS)]
+              '| case | ' + ' | '.join(f'{MODEL_TITLES[m]} MAE / max' for m in REPORT_MODELS)
+              + ' |', '|---|' + '---|' * len(REPORT_MODELS)]
     for case in CASES:
         lines.append(f'| {case}) | ' + ' | '.join(
             f'{report["mae"][case][m]:.3f} / {report["max_error"][case][m]:.3f}'
-            for m in MAIN_MODELS) + ' |')
+            for m in REPORT_MODELS) + ' |')
     lines += ['', '## STFT framing padding (CNN+MS(LC)), RMSE [N]', '',
               '| case | reflection padding (used) | zero padding |', '|---|---|---|']
     for case in CASES:
         z = report['zero_padding'][case]
         lines.append(f'| {case}) | {z["cnn_ms_reflect"]:.3f} | {z["cnn_ms_zero_pad"]:.3f} |')
+    ts = report.get('tared_sensor_labels')
+    if ts:
+        lines += ['', '## Training without a reference sensor (CNN+MS(LC)), RMSE [N]', '',
+                  '| case | reference labels | tared-sensor labels | ratio |', '|---|---|---|---|']
+        for case in CASES:
+            z = ts[case]
+            lines.append(f'| {case}) | {_num(z["cnn_ms_reference"])} | '
+                         f'{_num(z["cnn_ms_tared_sensor"])} | {_num(z["ratio"])} |')
+    lag = report.get('lag')
+    if lag:
+        lines += ['', f'## Lag: force steps 1.5 N <-> 4 N every {lag["period_s"]:g} s '
+                  f'({lag["trials"]} trials), relative to the reference sensor', '',
+                  '| model | delay 50 % [s] | delay 90 % [s] | overshoot | steps |',
+                  '|---|---|---|---|---|']
+        for m in LAG_MODELS:
+            z = lag[m]
+            lines.append(f'| {MODEL_TITLES[m]} | {_num(z["delay_50_s"])} | '
+                         f'{_num(z["delay_90_s"])} | {_num(z["overshoot"])} | {z["steps"]} |')
     h = report.get('hysteresis')
     if h:
         lines += ['', '## Hysteresis test (nine alternating 100 N pushes)', '',

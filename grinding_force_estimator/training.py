@@ -38,8 +38,9 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, GfeError, InputError
 from grinding_force_estimator.features import features_of_signal
-from grinding_force_estimator.models import (KINDS, Estimator, Normalisation, build_estimator,
-                                             count_parameters, feature_config_for)
+from grinding_force_estimator.models import (KINDS, Estimator, LowPassFilter, Normalisation,
+                                             build_estimator, count_parameters,
+                                             feature_config_for, make_fused)
 
 #: Training stride [samples]: one window every 64 ms of contact phase (neighbours overlap by
 #: 448 of 512 samples). With the full Data1 (70 training trials x 6.4 s of contact: 7,000
@@ -58,6 +59,22 @@ EXTRACTION_VERSION = 1
 
 TOPIC_WRIST = '/ft_sensor/wrench'
 TOPIC_REFERENCE = '/worktable/wrench'
+
+#: Label sources of ``gfe train --labels``: the reference sensor's force.z, or the wrist
+#: sensor's own force.z zero-phase low-passed (trials recorded right after taring; see
+#: ``docs/calibration.md``).
+LABELS = ('reference', 'tared-sensor')
+#: Zero-phase low-pass of the tared-sensor labels: 2nd-order Butterworth [Hz], run forwards
+#: and backwards (``scipy.signal.filtfilt``; offline, so no lag).
+TARED_LABEL_CUTOFF_HZ = 5.0
+#: Settings of the fused estimator that differ from :class:`FusionConfig`'s defaults, tuned on
+#: the Data1 training/validation split only (docs/reproduction.md): a wider steadiness band
+#: lets the bias start learning before the contact phase at high forces.
+FUSED_STEADY_BAND_N = 0.45
+#: Lowest contact gate of a fused model [N] (see :func:`fused_config`).
+MIN_CONTACT_GATE_N = 0.3
+#: In-air windows for ``air_level_n``: those ending in the last this-many ns before contact.
+AIR_SPAN_NS = 1_000_000_000
 
 
 def _progress(msg):
@@ -82,6 +99,8 @@ class Trial:
     stamps_ns: np.ndarray
     contact_ns: tuple
     metadata: dict = dataclasses.field(default_factory=dict)
+    #: wrist force (x, y) [N] ``[shape=(n, 2)]`` (None: not loaded, e.g. synthetic trials)
+    wrist_xy: np.ndarray = None
 
     @property
     def z_command_mm(self):
@@ -192,13 +211,45 @@ def load_trial(bag_dir, name, split, contact_ns, metadata):
     stamps = np.asarray(wrist.stamps_ns, dtype=np.int64)
     if stamps.size == 0 or np.asarray(ref.stamps_ns).size == 0:
         raise InputError(f'trial bag {str(bag_dir)!r} has no wrench samples')
+    for topic, series in ((TOPIC_WRIST, wrist), (TOPIC_REFERENCE, ref)):
+        bad = series.non_finite_rows
+        if bad.size:
+            raise InputError(f'trial bag {str(bag_dir)!r}: topic {topic} has {bad.size} '
+                             f'non-finite sample(s) (NaN or Inf), the first at stamp '
+                             f'{int(series.stamps_ns[bad[0]])} ns; refusing the trial')
     wz = np.asarray(wrist.values, dtype=np.float64)[:, 2]
     rs = np.asarray(ref.stamps_ns, dtype=np.int64)
     rz = np.asarray(ref.values, dtype=np.float64)[:, 2]
     t0 = stamps[0]
     rz_on_wrist = np.interp((stamps - t0).astype(np.float64), (rs - t0).astype(np.float64), rz)
+    wxy = np.asarray(wrist.values, dtype=np.float64)[:, :2]
     return Trial(name=name, split=split, wrist=wz, reference=rz_on_wrist, stamps_ns=stamps,
-                 contact_ns=contact_ns, metadata=metadata)
+                 contact_ns=contact_ns, metadata=metadata, wrist_xy=wxy)
+
+
+def tared_sensor_label(wrist, sample_rate_hz=1000.0, cutoff_hz=TARED_LABEL_CUTOFF_HZ):
+    """Labels from the wrist sensor itself: force.z [N] ``[shape=(n,)]`` zero-phase low-passed
+    (2nd-order Butterworth at ``cutoff_hz``, forwards and backwards: ``filtfilt``).
+
+    Valid as a label only in trials recorded right after taring in the air (the sensor's
+    offset and drift are then small); see ``docs/calibration.md``.
+    """
+    from scipy.signal import butter, filtfilt
+    wrist = np.asarray(wrist, dtype=np.float64)
+    b, a = butter(2, cutoff_hz, fs=sample_rate_hz)
+    if wrist.size <= 3 * max(len(a), len(b)):
+        raise InputError(f'{wrist.size} samples are too few for the tared-sensor low-pass')
+    return filtfilt(b, a, wrist)
+
+
+def with_labels(trials, labels):
+    """``trials`` with their ``reference`` replaced according to ``labels`` (see
+    :data:`LABELS`); 'reference' returns them unchanged."""
+    if labels not in LABELS:
+        raise ConfigError(f'labels={labels!r}: expected one of {LABELS}')
+    if labels == 'reference':
+        return list(trials)
+    return [dataclasses.replace(t, reference=tared_sensor_label(t.wrist)) for t in trials]
 
 
 def load_trials(data_dir, split=None, limit=None):
@@ -272,19 +323,23 @@ def window_set(trials, config, stride):
                      np.concatenate(es), [t.name for t in trials])
 
 
-def _cache_key(mhash, config, stride, names):
-    blob = json.dumps({'manifest': mhash, 'config': config.to_dict(), 'stride': stride,
-                       'trials': names, 'version': EXTRACTION_VERSION}, sort_keys=True)
+def _cache_key(mhash, config, stride, names, labels='reference'):
+    key = {'manifest': mhash, 'config': config.to_dict(), 'stride': stride,
+           'trials': names, 'version': EXTRACTION_VERSION}
+    if labels != 'reference':   # reference keys unchanged: existing caches stay valid
+        key['labels'] = labels
+    blob = json.dumps(key, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def cached_window_set(data_dir, trials, config, stride, cache=True):
+def cached_window_set(data_dir, trials, config, stride, cache=True, labels='reference'):
     """:func:`window_set`, cached as ``DIR/.gfe_cache/windows-<key>.npz`` (key: manifest hash,
-    feature config, stride, trial names). An unwritable dataset dir just skips the cache."""
+    feature config, stride, trial names, label source ``labels``: the trials' ``reference``
+    must hold those labels). An unwritable dataset dir just skips the cache."""
     if not cache or data_dir is None:
         return window_set(trials, config, stride)
     names = [t.name for t in trials]
-    key = _cache_key(manifest_hash(data_dir), config, stride, names)
+    key = _cache_key(manifest_hash(data_dir), config, stride, names, labels)
     path = Path(data_dir) / CACHE_DIRNAME / f'windows-{key}.npz'
     if path.is_file():
         try:
@@ -440,17 +495,148 @@ def model_feature_config(kind, drop_low=None, pad_mode=DEFAULT_PAD_MODE):
     return feature_config_for(kind, **overrides)
 
 
+def training_extras(est, trials, ws, config, stride):
+    """Training-data facts a model file records for the fused gate and the validity checks.
+
+    ``label_min_n`` / ``label_max_n`` [N]: range of the training labels ``ws.y``;
+    ``spindle_hz_range`` [Hz]: 1st-99th percentile of
+    :func:`grinding_force_estimator.diagnosis.dominant_frequency_hz` over the training windows
+    (log-mel models only); ``lateral_max_n`` [N]: 99th percentile of the 5 Hz low-passed wrist
+    ``|(fx, fy)|`` over the training contact phases (when the trials carry ``wrist_xy``);
+    ``air_level_n`` [N]: the network's median output on the in-air windows ending in the
+    :data:`AIR_SPAN_NS` before contact (``metadata['contact_start_ns']``, else the contact
+    phase's start; log-mel models only). Missing facts are None.
+    """
+    from grinding_force_estimator.diagnosis import dominant_frequency_hz
+    out = {'label_min_n': None, 'label_max_n': None, 'spindle_hz_range': None,
+           'lateral_max_n': None, 'air_level_n': None}
+    if len(ws):
+        out['label_min_n'] = float(np.min(ws.y))
+        out['label_max_n'] = float(np.max(ws.y))
+    ms = config.representation == 'ms'
+    if ms and len(ws):
+        f = dominant_frequency_hz(ws.x, config)
+        out['spindle_hz_range'] = [float(np.percentile(f, 1)), float(np.percentile(f, 99))]
+    lateral = []
+    for t in trials:
+        if t.wrist_xy is None:
+            continue
+        lp = LowPassFilter(5.0, config.sample_rate_hz).filter(np.hypot(t.wrist_xy[:, 0],
+                                                                       t.wrist_xy[:, 1]))
+        inside = (t.stamps_ns >= t.contact_ns[0]) & (t.stamps_ns <= t.contact_ns[1])
+        lateral.append(lp[inside])
+    if lateral and sum(x.size for x in lateral):
+        out['lateral_max_n'] = float(np.percentile(np.concatenate(lateral), 99))
+    if ms and getattr(est, 'network', None) is not None:
+        air = []
+        for t in trials:
+            start = t.metadata.get('contact_start_ns') or t.contact_ns[0]
+            idx = np.arange(config.window - 1, t.stamps_ns.size, stride, dtype=np.int64)
+            idx = idx[(t.stamps_ns[idx] >= start - AIR_SPAN_NS) & (t.stamps_ns[idx] < start)]
+            if idx.size:
+                air.append(est.predict_features(features_at(t.wrist, idx, config,
+                                                            dtype=np.float64)))
+        if air:
+            out['air_level_n'] = float(np.median(np.concatenate(air)))
+    return out
+
+
+def fused_config(extras, sample_rate_hz=1000.0):
+    """The :class:`FusionConfig` of a fused model from its :func:`training_extras`.
+
+    Force range: the training labels'. Contact gate: ``max(0.5, air_level_n + 0.3)``, but at
+    most the 1st percentile of the training labels (and at least :data:`MIN_CONTACT_GATE_N`), so that every trained force level can
+    teach the bias (the network's in-air output, about 1.1 N on Data1, lies above the lowest
+    trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
+    """
+    from grinding_force_estimator.fusion import FusionConfig
+    threshold = 0.5
+    if extras.get('air_level_n') is not None:
+        threshold = max(0.5, extras['air_level_n'] + 0.3)
+    if extras.get('label_p1_n') is not None:
+        threshold = max(MIN_CONTACT_GATE_N, min(threshold, extras['label_p1_n']))
+    lo, hi = extras.get('label_min_n'), extras.get('label_max_n')
+    return FusionConfig(sample_rate_hz=sample_rate_hz, contact_threshold_n=threshold,
+                        steady_band_n=FUSED_STEADY_BAND_N,
+                        force_min_n=-math.inf if lo is None else lo,
+                        force_max_n=math.inf if hi is None else hi)
+
+
+def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
+         validation=True, labels=None, progress=_progress):
+    """A fused model around the trained CNN+MS estimator ``ms_est`` (kind 'cnn_ms', e.g. from
+    ``gfe train --model fused --from FILE``): the training facts of :func:`training_extras`
+    are computed from the training trials of ``data_dir`` (preloaded ``trials``, else read) and
+    recorded; returns ``(fused estimator, training metadata)``."""
+    t_start = time.perf_counter()
+    if ms_est.kind != 'cnn_ms':
+        raise ConfigError(f'a fused model wraps a cnn_ms model, not {ms_est.kind!r}')
+    base = dict(ms_est.meta.get('training') or {})
+    labels = labels or base.get('labels', 'reference')
+    if trials is None:
+        trials = load_trials(data_dir, split='train')
+    train_trials = split_validation(trials)[0] if validation else list(trials)
+    train_trials = with_labels(train_trials, labels)
+    config = ms_est.feature_config
+    ws = cached_window_set(data_dir, train_trials, config, stride, cache, labels)
+    extras = training_extras(ms_est, train_trials, ws, config, stride)
+    extras['label_p1_n'] = float(np.percentile(ws.y, 1)) if len(ws) else None
+    fusion = fused_config(extras, config.sample_rate_hz)
+    fused = make_fused(ms_est, fusion)
+    training = dict(base, **extras, kind='fused', ms_kind='cnn_ms', labels=labels,
+                    fusion=fusion.to_dict(),
+                    fuse_wall_time_s=time.perf_counter() - t_start)
+    training.setdefault('manifest_sha256', manifest_hash(data_dir))
+    fused.meta['training'] = training
+    progress(f'[train fused] contact gate {fusion.contact_threshold_n:.2f} N (air level '
+             f'{_fmt_n(extras["air_level_n"])}), force range '
+             f'[{fusion.force_min_n:.2f}, {fusion.force_max_n:.2f}] N')
+    return fused, training
+
+
+def _fmt_n(x):
+    return '-' if x is None else f'{x:.2f} N'
+
+
 def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=0,
                      batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, stride=DEFAULT_TRAIN_STRIDE,
                      threads=DEFAULT_THREADS, validation=True, cache=True, trials=None,
-                     progress=_progress, name=None, pad_mode=DEFAULT_PAD_MODE):
+                     progress=_progress, name=None, pad_mode=DEFAULT_PAD_MODE,
+                     labels='reference', from_model=None):
     """Train ``kind`` on the training trials of dataset ``data_dir``; returns
     ``(estimator, training_metadata)``, the metadata being what the model file records.
 
-    ``trials``: preloaded training trials (else read from the bags). Raises
-    :class:`InputError` when the data dir is bad or there are no contact-phase windows.
+    ``trials``: preloaded training trials (else read from the bags). ``labels``: one of
+    :data:`LABELS` ('tared-sensor': the wrist force.z zero-phase low-passed, see
+    :func:`tared_sensor_label`). ``kind='fused'`` trains the CNN+MS network exactly as
+    'cnn_ms' (or takes the trained cnn_ms model file ``from_model``) and wraps it with
+    :func:`fuse`. Raises :class:`InputError` when the data dir is bad or there are no
+    contact-phase windows.
     """
     t_start = time.perf_counter()
+    if labels not in LABELS:
+        raise ConfigError(f'labels={labels!r}: expected one of {LABELS}')
+    if kind == 'fused':
+        if trials is None:
+            trials = load_trials(data_dir, split='train')
+        if from_model is not None:
+            from grinding_force_estimator.models import load_model
+            ms_est = load_model(from_model)
+            if ms_est.kind != 'cnn_ms':
+                raise ConfigError(f'--from {str(from_model)!r} is a {ms_est.kind!r} model; a '
+                                  'fused model wraps a cnn_ms model')
+            ms_est.meta.setdefault('training', {})['from_model'] = str(Path(from_model)
+                                                                      .resolve())
+        else:
+            ms_est, _ = train_on_dataset(
+                data_dir, 'cnn_ms', drop_low, epochs, seed, batch_size, lr, stride, threads,
+                validation, cache, trials, progress, name, pad_mode, labels)
+        fused, training = fuse(ms_est, data_dir, trials, stride, cache, validation,
+                               None if from_model is not None else labels, progress)
+        training['wall_time_s'] = time.perf_counter() - t_start
+        return fused, training
+    if from_model is not None:
+        raise ConfigError('--from applies to --model fused only')
     config = model_feature_config(kind, drop_low, pad_mode)
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ConfigError(f'stride={stride!r}: must be an integer >= 1')
@@ -458,21 +644,23 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
     if trials is None:
         trials = load_trials(data_dir, split='train')
     train_trials, val_trials = split_validation(trials) if validation else (trials, [])
+    train_trials = with_labels(train_trials, labels)
+    val_trials = with_labels(val_trials, labels)
     if kind == 'lpf':  # nothing to fit: only check that there is something to filter
         n = sum(contact_end_indices(t, config.window, stride).size for t in train_trials)
         ws = WindowSet(np.empty((n, 0), np.float32), np.zeros(n, np.float32),
                        np.zeros(n, np.int32), np.zeros(n, np.int64), [])
     else:
-        ws = cached_window_set(data_dir, train_trials, config, stride, cache)
+        ws = cached_window_set(data_dir, train_trials, config, stride, cache, labels)
     if len(ws) == 0:
         raise InputError(f'data dir {str(data_dir)!r}: no contact-phase windows in the '
                          f'{len(train_trials)} training trials (window {config.window}, '
                          f'stride {stride})')
-    wv = cached_window_set(data_dir, val_trials, config, stride, cache) \
+    wv = cached_window_set(data_dir, val_trials, config, stride, cache, labels) \
         if val_trials and kind != 'lpf' else None
     progress(f'[train {name or kind}] {len(ws)} training windows from {len(train_trials)} '
              f'trials, {len(wv) if wv else 0} validation windows from {len(val_trials)} trials '
-             f'(stride {stride}), features {config.shape}')
+             f'(stride {stride}), features {config.shape}, labels {labels}')
     est, info = train_arrays(kind, config, ws.x, ws.y, wv.x if wv else None,
                              wv.y if wv else None, epochs=epochs, seed=seed,
                              batch_size=batch_size, lr=lr, threads=threads, progress=progress,
@@ -480,18 +668,23 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
     import torch
     training = {
         'data_dir': str(Path(data_dir).resolve()), 'manifest_sha256': mhash,
-        'kind': kind, 'drop_low': config.drop_low, 'pad_mode': config.pad_mode, 'epochs': epochs if kind != 'lpf' else 0,
+        'kind': kind, 'drop_low': config.drop_low, 'pad_mode': config.pad_mode,
+        'epochs': epochs if kind != 'lpf' else 0,
         'seed': seed, 'batch_size': batch_size, 'lr': lr, 'optimizer': 'Adam', 'loss': 'MSE',
         'stride': stride, 'threads': threads, 'torch_version': torch.__version__,
-        'label': 'reference force.z at the window\'s last sample',
+        'labels': labels,
+        'label': ('reference force.z at the window\'s last sample' if labels == 'reference'
+                  else 'wrist force.z, zero-phase 5 Hz low-pass, at the window\'s last sample'),
         'train_trials': [t.name for t in train_trials],
         'val_trials': [t.name for t in val_trials],
         'train_windows': len(ws), 'val_windows': len(wv) if wv else 0,
         'train_rmse': info.get('train_rmse'), 'val_rmse': info.get('val_rmse'),
         'parameters': info.get('parameters', 0), 'curve': info.get('curve', []),
         'train_wall_time_s': info['wall_time_s'],
-        'wall_time_s': time.perf_counter() - t_start,
     }
+    if kind != 'lpf':
+        training.update(training_extras(est, train_trials, ws, config, stride))
+    training['wall_time_s'] = time.perf_counter() - t_start
     est.meta['training'] = training
     return est, training
 

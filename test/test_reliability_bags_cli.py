@@ -211,15 +211,7 @@ def test_replay_drops_and_counts_nan_like_the_node(dataset, model_file, tmp_path
 
 
 #: How the NaN cases fail today (strict: a fix makes them XPASS -> drop the mark).
-NAN_BUGS = {
-    ('train', 'wrist'): 'refused (exit 2) but the message does not name the trial: "signal '
-                        'contains 1 non-finite sample(s) (NaN or Inf)"',
-    ('evaluate', 'wrist'): 'refused (exit 2) but the message does not name the trial',
-    ('train', 'reference'): 'refused (exit 2) but with "label normalisation (nan, 1.0) must '
-                            'be finite", not naming the trial',
-    ('evaluate', 'reference'): 'NOT refused: exit 0, RMSE printed as nan and written as null '
-                               'to --json',
-}
+NAN_BUGS = {}
 TOPICS = {'wrist': bags.TOPIC_WRIST, 'reference': bags.TOPIC_REFERENCE}
 
 
@@ -251,8 +243,6 @@ def test_nan_sample_refuses_the_trial_naming_it(dataset, model_file, tmp_path, c
 def test_nan_sample_never_gives_a_result(dataset, model_file, tmp_path, capsys, command,
                                          which):
     """What holds today already, except for evaluate + NaN reference (see NAN_BUGS)."""
-    if (command, which) == ('evaluate', 'reference'):
-        pytest.xfail(NAN_BUGS[(command, which)])
     d = _copy(dataset, tmp_path)
     split = 'train' if command == 'train' else 'test'
     _nan(d / split / f'{split}_000', TOPICS[which], ON_GRID)

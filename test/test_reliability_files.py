@@ -231,8 +231,6 @@ def test_model_write_failure_leaves_no_model(tiny_dataset, tmp_path, monkeypatch
     assert not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason='models.save_model and evaluation.write_json leave '
-                   'their .<name>.tmp-<pid> file behind when the write fails (no cleanup)')
 def test_write_failure_cleans_temporary_files(tiny_dataset, tmp_path, monkeypatch, capsys):
     def failing_save(obj, f, *a, **k):
         open(f, 'wb').write(b'PK\x03\x04 partial')

@@ -10,7 +10,8 @@ import pytest
 from grinding_force_estimator import reproduce as R
 
 CASES = ('a', 'b', 'c', 'd')
-MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms')
+MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'fused')
+LAG_MODELS = MODELS
 METHODS = ('cnn', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all', 'cnn_ms_lc')
 
 
@@ -64,6 +65,24 @@ def test_quick_report_schema_and_files(quick):
         assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 20_000
     tables = (out / 'tables.md').read_text()
     assert '| b) Data2' in tables and '(0.272)' in tables
+    # issue 8: fused column, lag table and figure, tared-sensor labels
+    assert '| fused |' in tables and '## Lag' in tables and 'tared-sensor labels' in tables
+    lag = r['lag']
+    assert lag['trials'] >= 2 and lag['period_s'] == 2.0
+    for m in LAG_MODELS:
+        assert lag[m]['steps'] >= 2, (m, lag[m])
+        assert _finite(lag[m]['delay_90_s']) and _finite(lag[m]['overshoot']), (m, lag[m])
+    assert abs(lag['lpf']['delay_90_s']) < 0.2, lag['lpf']   # 5 Hz low-pass: tens of ms
+    png = out / r['figures']['lag']
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 20_000
+    for case in CASES:
+        ts = r['tared_sensor_labels'][case]
+        assert ts['cnn_ms_reference'] == r['rmse'][case]['cnn_ms']
+        assert _finite(ts['cnn_ms_tared_sensor']) and ts['cnn_ms_tared_sensor'] > 0
+        assert ts['ratio'] == pytest.approx(ts['cnn_ms_tared_sensor'] / ts['cnn_ms_reference'],
+                                            rel=1e-2)
+    assert r['training']['fused']['air_level_n'] is not None
+    assert r['training']['fused']['kind'] == 'fused'
     assert not list(out.glob('.*tmp*'))   # no partial outputs left behind
 
 

@@ -14,6 +14,9 @@ The same seed gives the same model. Progress goes to stderr.
 
 'lpf' (the 5 Hz first-order low-pass baseline) needs no training; its file is written for
 uniformity. Spectral models use reflection padding (see docs/reproduction.md).
+'fused' trains the CNN+MS network exactly as cnn_ms (or wraps --from FILE) and adds the bias
+observer (low-passed wrist force minus a bias learned from the MS estimate).
+--labels tared-sensor trains without a reference sensor (see docs/calibration.md).
 """
 
 
@@ -38,6 +41,13 @@ def add_arguments(parser):
     parser.add_argument('--no-validation', action='store_true',
                         help='train on every training trial (no held-out validation trials)')
     parser.add_argument('--no-cache', action='store_true', help='do not use the feature cache')
+    parser.add_argument('--labels', choices=T.LABELS, default='reference',
+                        help='label source: the reference sensor (default), or the wrist '
+                             'sensor itself, zero-phase 5 Hz low-passed, in trials recorded '
+                             'right after taring (docs/calibration.md)')
+    parser.add_argument('--from', dest='from_model', metavar='FILE', default=None,
+                        help='--model fused: wrap this trained cnn_ms model file instead of '
+                             'training one')
 
 
 def run(args):
@@ -46,11 +56,12 @@ def run(args):
     est, training = T.train_on_dataset(
         args.data, args.model, drop_low=args.drop_low, epochs=args.epochs, seed=args.seed,
         batch_size=args.batch_size, lr=args.lr, stride=args.stride, threads=args.threads,
-        validation=not args.no_validation, cache=not args.no_cache, pad_mode=args.pad_mode)
+        validation=not args.no_validation, cache=not args.no_cache, pad_mode=args.pad_mode,
+        labels=args.labels, from_model=args.from_model)
     path = T.save_trained(est, training, args.out)
     val = training.get('val_rmse')
     train = training.get('train_rmse')
-    print(f'gfe train: wrote {path} ({args.model}, {training["parameters"]} parameters, '
+    print(f'gfe train: wrote {path} ({args.model}, {training.get("parameters", 0)} parameters, '
           f'train RMSE {"-" if train is None else f"{train:.3f} N"}, val RMSE '
           f'{"-" if val is None else f"{val:.3f} N"}, {training["wall_time_s"]:.0f} s)',
           file=sys.stderr)
