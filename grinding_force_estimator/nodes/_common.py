@@ -348,6 +348,75 @@ def drain(sub, callback, limit=100):
     return limit
 
 
+class HotLoop:
+    """Serve the 1 kHz raw subscriptions from a thread that waits on them alone.
+
+    rclpy's executor rebuilds a wait set over every entity of the node (parameter services,
+    timers, clients, ...) and schedules a task per message: about 130-400 us of CPU per
+    message on this machine, against about 8 us to take a raw message directly. The hot
+    subscriptions are therefore taken out of the node's entity list (so the executor, which
+    still spins services, timers and low-rate topics in the main thread, never sees them) and
+    served here: wait on them (plus a guard condition to stop), take every queued message in
+    order, call ``callback(raw_bytes)``. ``entries``: ``[(subscription, callback), ...]``
+    created with ``raw=True``; callbacks run in this thread, so they must not block.
+    """
+
+    def __init__(self, node, entries, name='hot-loop'):
+        import threading
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self._rclpy = _rclpy
+        self._node = node
+        self._entries = [(sub, sub.handle, sub.msg_type, cb) for sub, cb in entries]
+        subs = node._subscriptions           # rclpy keeps a node's subscriptions in this list
+        for sub, _ in entries:
+            if sub in subs:
+                subs.remove(sub)
+        self._stop = False
+        self._guard = node.context and _rclpy.GuardCondition(node.context.handle)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        _rclpy = self._rclpy
+        ctx = self._node.context
+        try:
+            with ctx.handle, self._guard:
+                ws = _rclpy.WaitSet(len(self._entries), 1, 0, 0, 0, 0, ctx.handle)
+                while not self._stop and ctx.ok():
+                    ws.clear_entities()
+                    for _, handle, _, _ in self._entries:
+                        with handle:
+                            ws.add_subscription(handle)
+                    ws.add_guard_condition(self._guard)
+                    ws.wait(200_000_000)
+                    for _, handle, msg_type, cb in self._entries:
+                        while not self._stop:
+                            with handle:
+                                info = handle.take_message(msg_type, True)
+                            if info is None:
+                                break
+                            cb(info[0])
+        except Exception:      # shutdown invalidated a handle: the node is going away
+            if not self._stop and ctx.ok():
+                raise
+
+    def stop(self):
+        """Stop the thread and destroy the hot subscriptions (call before destroy_node)."""
+        if self._stop:
+            return
+        self._stop = True
+        try:
+            self._guard.trigger_guard_condition()
+        except Exception:  # context already shut down
+            pass
+        self._thread.join(timeout=2.0)
+        for sub, _, _, _ in self._entries:
+            try:
+                sub.destroy()
+            except Exception:  # already invalid after shutdown
+                pass
+
+
 class ComputeTimer:
     """Per-callback compute times in a preallocated buffer; percentiles per report period."""
 
