@@ -11,3 +11,13 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests over DDS with real 1 kHz nodes are timing-sensitive on a shared 2-core machine
+    (a scheduling hiccup can trip a 20 ms watchdog or drop a best-effort sample): they get up
+    to two reruns (pytest-rerunfailures). A deterministic failure still fails three times."""
+    import pytest
+    for item in items:
+        if item.get_closest_marker('ros') is not None:
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))

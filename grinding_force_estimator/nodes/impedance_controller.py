@@ -45,7 +45,7 @@ import numpy as np
 from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.nodes._common import (HotLoop, RateMeter, declare, diagnostics_qos,
+from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status)
 
 NODE_NAME = 'impedance_controller'
@@ -193,14 +193,6 @@ class ImpedanceControllerNode(_node_base()):
             f'force from {self._force_sub.topic_name}; control step on each carrier/state; '
             f'gains kp={self.gains.kp} kd={self.gains.kd} kf={self.gains.kf}; '
             f'watchdog {p["watchdog_timeout"]} s, force limit {self.force_limit} N')
-        # force and state (1 kHz each) are served by their own wait loop (HotLoop): force
-        # first, so that each control step sees the newest force
-        self._hot = HotLoop(self, [(self._force_sub, self._on_force),
-                                   (self._state_sub, self._on_state)], name='controller-input')
-
-    def destroy_node(self):
-        self._hot.stop()
-        return super().destroy_node()
 
     # ----- inputs
     def _on_force(self, raw):
