@@ -35,7 +35,7 @@ import numpy as np
 from grinding_force_estimator.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import GfeError, InputError
-from grinding_force_estimator.nodes._common import (HotLoop, declare, diagnostics_qos,
+from grinding_force_estimator.nodes._common import (declare, diagnostics_qos,
                                                     publish_diagnostics, run_node, status)
 
 NODE_NAME = 'fake_ft_sensor'
@@ -128,9 +128,8 @@ class FakeFTSensorNode(_node_base()):
         self._pub_state = self.create_publisher(JointState, 'carrier/state', qos)
         self._pub_spin = self.create_publisher(Float64, '~/spindle_hz', qos) \
             if p['publish_spindle'] else None
-        self._command_sub = self.create_subscription(
-            WrenchStamped, 'carrier/force_command', self._on_command, qos_profile_sensor_data,
-            raw=True)
+        self.create_subscription(WrenchStamped, 'carrier/force_command', self._on_command,
+                                 qos_profile_sensor_data, raw=True)
         self.create_service(Trigger, '~/tare', self._on_tare)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
@@ -151,8 +150,6 @@ class FakeFTSensorNode(_node_base()):
         self._diag_last = (time.monotonic(), 0)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name='grinding_sim', daemon=True)
-        # commands (1 kHz) are served by their own wait loop, not by the executor (HotLoop)
-        self._hot = HotLoop(self, [(self._command_sub, self._on_command)], name='sim-commands')
         self._thread.start()
         self.get_logger().info(
             f'simulating the grinder at 1 kHz (seed {p["seed"]}, sensor errors '
@@ -292,7 +289,6 @@ class FakeFTSensorNode(_node_base()):
             values)])
 
     def destroy_node(self):
-        self._hot.stop()
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5)

@@ -29,7 +29,6 @@ from grinding_force_estimator.cdr import (FZ_OFFSET, encode_bool, encode_float64
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,
-                                                    HotLoop,
                                                     WARMUP_MODES,
                                                     ComputeTimer, EstimatorPipeline, RateMeter,
                                                     declare, diagnostics_qos,
@@ -39,6 +38,7 @@ from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTH
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
 _VALID, _INVALID = encode_bool(True), encode_bool(False)
+_DRAIN = 100          # most queued messages taken per executor wake-up
 TOPIC_IN = 'ft_sensor/wrench'
 TOPIC_OUT = 'ft_sensor/wrench_filtered'
 
@@ -124,7 +124,7 @@ class ForceEstimatorNode(_node_base()):
             in_qos.reliability = ReliabilityPolicy.RELIABLE
         self._pub = self.create_publisher(WrenchStamped, TOPIC_OUT,
                                           QoSProfile(depth=p['output_depth']))
-        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_raw, in_qos,
+        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
                                              raw=True)
         self._valid_pub = self.create_publisher(Bool, '~/valid',
                                                 QoSProfile(depth=p['output_depth']))
@@ -145,14 +145,25 @@ class ForceEstimatorNode(_node_base()):
             f'model {self.estimator.name!r} ({self.estimator.kind}) from {path}; '
             f'{TOPIC_IN} -> {TOPIC_OUT}; warming up '
             f'({self.estimator.warmup_samples} samples, warmup={p["warmup"]})')
-        # the 1 kHz input is served by its own wait loop, not by the executor (HotLoop)
-        self._hot = HotLoop(self, [(self._sub, self._on_raw)], name='estimator-input')
-
-    def destroy_node(self):
-        self._hot.stop()
-        return super().destroy_node()
 
     # -- per message: keep short
+    def _on_wrench(self, raw):
+        """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path.
+
+        Then takes what queued up meanwhile (up to ``_DRAIN`` messages) straight from the
+        subscription: a backlog (a burst, a CPU-starved moment) costs one executor wake-up
+        instead of one per message, so it is worked off faster. Order is unchanged.
+        """
+        self._on_raw(raw)
+        sub = self._sub
+        handle, msg_type = sub.handle, sub.msg_type
+        for _ in range(_DRAIN):
+            with handle:
+                info = handle.take_message(msg_type, True)
+            if info is None:
+                break
+            self._on_raw(info[0])
+
     def _on_raw(self, raw):
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
