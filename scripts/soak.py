@@ -25,7 +25,6 @@ import signal
 import struct
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -71,16 +70,8 @@ def run_soak(duration_s, model_path=None, rate=1000.0, bucket_s=60.0, settle_s=1
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile
-    tmp = None
-    if model_path is None:
-        from grinding_force_estimator import models
-        shipped = models.shipped_model_path()
-        if shipped.is_file():
-            model_path = str(shipped)
-        else:
-            tmp = tempfile.TemporaryDirectory()
-            model_path = str(Path(tmp.name) / 'cnn_ms_untrained.pt')
-            models.build_estimator('cnn_ms', seed=0).save(model_path)
+    from grinding_force_estimator.bench.node import benchmark_model
+    model_path, tmp, _ = benchmark_model(model_path)
     py = sys.executable
     recv, sent_t = [], []
 

@@ -170,23 +170,29 @@ def _run_one(kind, model_path, duration, rate, session):
             'cpu_us_per_msg': (cpu1 - cpu0) / max(n, 1) * 1e6}
 
 
+def benchmark_model(model_path=None):
+    """The model file a node benchmark runs: ``model_path``, else the shipped model, else an
+    untrained CNN+MS TDNN (the same compute cost) in a temporary directory.
+
+    Returns ``(path, tmpdir or None, note)``; keep ``tmpdir`` alive while the node runs.
+    """
+    from grinding_force_estimator import models
+    if model_path is not None:
+        return str(model_path), None, ''
+    shipped = models.shipped_model_path()
+    if shipped.is_file():
+        return str(shipped), None, ''
+    tmp = tempfile.TemporaryDirectory()
+    path = str(Path(tmp.name) / 'cnn_ms_untrained.pt')
+    models.build_estimator('cnn_ms', seed=0).save(path)
+    return path, tmp, 'shipped model absent: an untrained cnn_ms TDNN (same compute cost)'
+
+
 def run(args):
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
-    from grinding_force_estimator import models
-    model_path = args.model
-    note = ''
-    tmp = None
-    if model_path is None:
-        shipped = models.shipped_model_path()
-        if shipped.is_file():
-            model_path = str(shipped)
-        else:
-            tmp = tempfile.TemporaryDirectory()
-            model_path = str(Path(tmp.name) / 'cnn_ms_untrained.pt')
-            models.build_estimator('cnn_ms', seed=0).save(model_path)
-            note = 'shipped model absent: an untrained cnn_ms TDNN (same compute cost)'
+    model_path, tmp, note = benchmark_model(args.model)
     recv, sent = [], []
 
     def on_msg(raw):      # raw CDR: torque.z is the last 8 bytes (little-endian double)
