@@ -2,20 +2,36 @@
 
 The wrist sensor's low-passed force ``y_lp`` [N] is accurate but carries the sensor's drift,
 hysteresis and offset error ``b`` (slow); the MS model's estimate ``y_ms`` [N] is drift-free but
-noisier and lags (512 ms window, spindle inertia). A scalar Kalman filter with a random-walk
-bias state learns ``b`` from ``z = y_lp - y_ms`` while the contact is steady, and the output is
-``y_lp - b_hat``:
+noisier, lags (512 ms window, spindle inertia) and is off by a per-trial error of its own
+(friction, supply, motor heating: about 0.1-0.3 N). A scalar Kalman filter with a random-walk
+bias state learns the raw bias ``b_raw`` from ``z = y_lp - y_ms`` while the contact is
+steady:
 
     predict:  P += q
-    update:   K = P / (P + r);  b += K (z - b);  P *= 1 - K      (only when the gate is open)
+    update:   K = P / (P + r);  b_raw += K (z - b_raw);  P *= 1 - K   (only when the gate is open)
 
-``r`` is the MS model's error variance (inflated for the correlation between successive
-windows) and ``q`` is chosen so that the steady-state gain corresponds to ``bias_tau_s``;
-``P`` starts at ``initial_sigma_n ** 2`` so that the first steady samples converge quickly.
-The gate is open when the MS estimate says contact (``y_ms >= contact_threshold_n``, or above
-the in-air level learned by :meth:`BiasObserver.tare` plus ``air_margin_n``), the MS estimate
-lies within the trained force range, and the force is steady: the 5 Hz low-pass and a slower
-0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``.
+``r`` is the MS model's error variance and ``q`` is chosen so that the steady-state gain
+corresponds to ``bias_tau_s``; ``P`` starts at ``initial_sigma_n ** 2``.
+
+**Gate.** Learning needs the MS estimate to say contact (``y_ms >= contact_threshold_n``, or
+above the in-air level recorded by :meth:`BiasObserver.tare` plus ``air_margin_n``), the MS
+estimate within the trained force range, and a steady force: the 5 Hz low-pass and a slower
+0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``. These conditions
+must hold for ``settle_samples`` consecutive samples before the first learning (after start,
+:meth:`BiasObserver.reset` or a tare), and those ``settle_samples`` values of ``z`` are then
+applied as one averaged (batch) update: a single MS excursion at a touch-down or in the first
+steady samples can no longer set the bias on its own (with the prior of 3 N against
+``ms_sigma_n`` 0.3 N the first sample alone would get a gain of about 1). Once learned, the
+gain is small and later openings learn from their first sample.
+
+**Offset detection.** The output is ``y_lp - bias`` with the *applied* bias
+``bias = b_ref + g * (b_raw - b_ref)``, ``b_ref`` the trusted zero (0, or the reading at the
+last :meth:`BiasObserver.tare`) and ``g = clip(|b_raw - b_ref| / d - 1, 0, 1)`` with
+``d = offset_deadband_n``: a learned deviation below ``d`` is taken for the MS model's own
+per-trial error and not applied (the output stays the tare-accurate low-pass), one above
+``2 d`` is an offset and applied in full; in between the correction grows continuously (no
+jump). ``d = 0`` applies the raw bias always. :func:`offset_deadband_from_validation` derives
+``d`` from the MS model's validation RMSE.
 
 :meth:`BiasObserver.tare` (the node's ``~/tare`` service; call it with the tool in the air and
 the spindle running) sets the bias so that the current low-passed reading is zero force, as an
@@ -30,6 +46,10 @@ import dataclasses
 import math
 
 from grinding_force_estimator.errors import ConfigError
+
+#: Offset deadband = this many times the MS model's validation RMSE [N] (see
+#: :func:`offset_deadband_from_validation`).
+DEADBAND_PER_VAL_RMSE = 4.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +67,10 @@ class FusionConfig:
     force_min_n: float = -math.inf    #: trained force range (MS estimates outside: no learning)
     force_max_n: float = math.inf
     sample_rate_hz: float = 1000.0    #: [Hz]
+    #: consecutive gate-open samples before learning; they form one averaged update [samples]
+    settle_samples: int = 1
+    #: learned deviations from the trusted zero below this are not applied, above 2x in full [N]
+    offset_deadband_n: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -64,6 +88,15 @@ class FusionConfig:
         if self.force_min_n >= self.force_max_n:
             raise ConfigError(f'FusionConfig force range [{self.force_min_n}, '
                               f'{self.force_max_n}] is empty')
+        s = self.settle_samples
+        if s != int(s) or not 1 <= s <= 10 * self.sample_rate_hz:
+            raise ConfigError(f'FusionConfig.settle_samples={s!r}: must be an integer in '
+                              f'[1, {10 * self.sample_rate_hz:g}] (at most 10 s)')
+        object.__setattr__(self, 'settle_samples', int(s))
+        d = self.offset_deadband_n
+        if not 0 <= d < math.inf:
+            raise ConfigError(f'FusionConfig.offset_deadband_n={d!r}: must be a finite '
+                              'number >= 0')
 
     def to_dict(self):
         """JSON-serialisable dict (infinite bounds become None)."""
@@ -88,11 +121,29 @@ class FusionConfig:
         return cls(**data)
 
 
+def offset_deadband_from_validation(val_rmse_n, factor=DEADBAND_PER_VAL_RMSE):
+    """Offset deadband [N] for an MS model of validation RMSE ``val_rmse_n`` [N].
+
+    The learned bias averages the MS error over a few seconds; if that error were entirely a
+    per-trial constant, its size would be the MS RMSE. ``factor`` (4) times the validation
+    RMSE bounds it with room for conditions the validation trials do not show (a false offset
+    at 4 sigma of a normal per-trial error is rare), while a 2 N offset is still detected
+    (full correction above ``2 d``, about 1.1 N for the Data1 CNN+MS). None or a non-positive
+    RMSE gives 0 (no deadband).
+    """
+    if val_rmse_n is None:
+        return 0.0
+    v = float(val_rmse_n)
+    if not math.isfinite(v) or v <= 0:
+        return 0.0
+    return factor * v
+
+
 class BiasObserver:
     """The scalar Kalman filter of the module docstring; one :meth:`update` per sample."""
 
     #: Reasons the gate is closed (reported by :attr:`state`).
-    STATES = ('learning', 'warming_up', 'no_contact', 'out_of_range', 'unsteady')
+    STATES = ('learning', 'warming_up', 'no_contact', 'out_of_range', 'unsteady', 'settling')
 
     def __init__(self, config=FusionConfig(), initial_bias_n=0.0):
         self.config = config
@@ -103,14 +154,26 @@ class BiasObserver:
         self.reset(initial_bias_n)
 
     def reset(self, bias_n=0.0, sigma_n=None):
-        """Set the bias estimate [N] and its standard deviation [N] (default: the prior)."""
-        self.bias = float(bias_n)
+        """Trust ``bias_n`` [N] as the zero (raw and applied bias, the deadband's reference),
+        with standard deviation ``sigma_n`` [N] (default: the prior)."""
+        self.raw_bias = float(bias_n)
+        #: the trusted zero the deadband is measured from [N] (initial bias or last tare)
+        self.reference_bias = float(bias_n)
         s = self.config.initial_sigma_n if sigma_n is None else float(sigma_n)
         self.p = s * s
         self.state = 'warming_up'
+        self._run = 0           # consecutive gate-open samples
+        self._z_sum = 0.0       # sum of z over the current opening's settling samples
+        self.learned = False    # True after the first (settled, averaged) update
         if not hasattr(self, 'air_level_n'):
             #: MS estimate in the air recorded by :meth:`tare` [N] (None: not tared)
             self.air_level_n = None
+
+    def restart(self):
+        """Warm up again (e.g. after an input gap) keeping everything learned."""
+        self._run = 0
+        self._z_sum = 0.0
+        self.state = 'warming_up'
 
     def tare(self, y_lp, y_ms=None):
         """Zero force now (tool in the air): bias = the low-passed reading ``y_lp`` [N].
@@ -124,6 +187,20 @@ class BiasObserver:
             self.air_level_n = float(y_ms)
 
     @property
+    def bias(self):
+        """The applied bias [N]: the raw bias past the offset deadband (module docstring)."""
+        dev = self.raw_bias - self.reference_bias
+        d = self.config.offset_deadband_n
+        if d <= 0.0:
+            return self.raw_bias
+        g = abs(dev) / d - 1.0
+        if g <= 0.0:
+            return self.reference_bias
+        if g >= 1.0:
+            return self.raw_bias
+        return self.reference_bias + g * dev
+
+    @property
     def contact_threshold_n(self):
         """The MS estimate [N] above which the tool is taken to be in contact."""
         c = self.config
@@ -133,7 +210,7 @@ class BiasObserver:
 
     @property
     def sigma_n(self):
-        """Standard deviation of the bias estimate [N]."""
+        """Standard deviation of the raw bias estimate [N]."""
         return math.sqrt(self.p)
 
     def update(self, y_lp, y_slow, y_ms):
@@ -149,8 +226,56 @@ class BiasObserver:
         elif abs(y_lp - y_slow) > c.steady_band_n:
             self.state = 'unsteady'
         else:
-            self.state = 'learning'
-            k = self.p / (self.p + self._r)
-            self.bias += k * ((y_lp - y_ms) - self.bias)
-            self.p *= 1.0 - k
+            z = y_lp - y_ms
+            self._run += 1
+            n = c.settle_samples
+            if not self.learned and self._run < n:
+                self._z_sum += z
+                self.state = 'settling'
+            else:
+                if not self.learned:    # the settling samples as one batch of n measurements
+                    n_eff, z = n, (self._z_sum + z) / n
+                    self._z_sum = 0.0
+                    self.learned = True
+                else:
+                    n_eff = 1
+                self.state = 'learning'
+                k = self.p * n_eff / (self.p * n_eff + self._r)
+                self.raw_bias += k * (z - self.raw_bias)
+                self.p *= 1.0 - k
+            return y_lp - self.bias
+        self._run = 0
+        self._z_sum = 0.0
         return y_lp - self.bias
+
+
+#: Tuned fused settings (Data1 training/validation split only, the validation trials also
+#: shifted by +-2 N in software; docs/reproduction.md): a wider steadiness band lets the bias
+#: start learning before the contact phase at high forces; a short settling keeps one
+#: sample's MS excursion from setting the bias.
+TUNED_STEADY_BAND_N = 0.45
+TUNED_SETTLE_SAMPLES = 20
+
+
+def config_from_training(training, sample_rate_hz=1000.0, **overrides):
+    """The :class:`FusionConfig` for an MS model from its ``meta['training']`` facts.
+
+    Force range: ``label_min_n`` .. ``label_max_n`` (unbounded where missing); offset
+    deadband: :func:`offset_deadband_from_validation` of ``val_rmse``; steadiness band and
+    settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`. ``overrides``: any
+    other :class:`FusionConfig` field (e.g. ``contact_threshold_n``).
+    """
+    training = training if isinstance(training, dict) else {}
+
+    def num(key, default):
+        v = training.get(key)
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return float(v) if ok else default
+
+    kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
+              settle_samples=TUNED_SETTLE_SAMPLES,
+              offset_deadband_n=offset_deadband_from_validation(num('val_rmse', None)),
+              force_min_n=num('label_min_n', -math.inf),
+              force_max_n=num('label_max_n', math.inf))
+    kw.update(overrides)
+    return FusionConfig(**kw)

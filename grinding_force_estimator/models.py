@@ -33,15 +33,16 @@ import dataclasses
 import json
 import math
 import os
+import threading
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
-from grinding_force_estimator.fusion import BiasObserver, FusionConfig
+from grinding_force_estimator.fusion import BiasObserver, FusionConfig, config_from_training
 from grinding_force_estimator.features import (FeatureConfig, StreamingWindow, _as_windows,
-                                               _features, features_of_signal)
+                                               _features, _matmul, features_of_signal)
 
 FORMAT = 'grinding_force_estimator.model'
 FORMAT_VERSION = 1
@@ -297,28 +298,36 @@ def _compile_ops(ops, normalisation, feature_shape):
     last = out[-1]
     out[-1] = ('linear', last[1] * normalisation.label_std,
                last[2] * normalisation.label_std + normalisation.label_mean)
-    return [(op[0],) + tuple(np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a
-                             for a in op[1:]) for op in out]
+    return _Ops([(op[0],) + tuple(np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a
+                                  for a in op[1:]) for op in out], feature_shape)
+
+
+class _Ops(list):
+    """Compiled ops (a list, see :func:`_compile_ops`) plus their one-window runner."""
+
+    def __init__(self, ops, feature_shape):
+        super().__init__(ops)
+        self.feature_shape = tuple(feature_shape)
+        self.single = _SingleRunner.build(self, self.feature_shape)
 
 
 def _run_numpy(ops, x):
-    """Evaluate compiled ``ops`` on ``x`` ``[shape=(B,) + feature_shape]`` -> ``(B,)``."""
+    """Evaluate compiled ``ops`` on ``x`` ``[shape=(B,) + feature_shape]`` -> ``(B,)``.
+
+    One window (``B == 1``, the node's path) runs through the ops' :class:`_SingleRunner`
+    when they have one; batches run every conv as one matrix product over the whole batch.
+    """
+    single = getattr(ops, 'single', None)
+    if single is not None and x.shape[0] == 1 and x.shape[1:] == ops.feature_shape:
+        return single(x[0])
     for op in ops:
         kind = op[0]
         if kind == 'conv':
-            _, wmat, bias, k, stride = op
-            b, t, c = x.shape
-            t_out = (t - k) // stride + 1
-            x = np.ascontiguousarray(x)
-            e = x.itemsize        # explicit strides: size-1 axes may carry any stride
-            cols = np.ndarray((b, t_out, k * c), x.dtype, x, 0,
-                              (t * c * e, c * e * stride, e))
-            x = cols @ wmat
-            x += bias
+            x = _conv_batch(np.ascontiguousarray(x), *op[1:])
         elif kind == 'relu':
             np.maximum(x, 0.0, out=x)
         elif kind == 'linear':
-            x = x @ op[1]
+            x = _matmul(x, op[1], np.empty((x.shape[0], op[1].shape[1]), x.dtype))
             x += op[2]
         elif kind == 'unsqueeze':
             x = x[:, :, None]
@@ -333,6 +342,163 @@ def _run_numpy(ops, x):
             b, t, c = x.shape
             x = x[:, :(t // p) * p].reshape(b, t // p, p, c).mean(axis=2)
     return x[:, 0]
+
+
+def _conv_batch(x, wmat, bias, k, stride):
+    """Conv1d of time-major ``x`` ``[shape=(B, T, C)]`` (contiguous) -> ``(B, t_out, O)``.
+
+    When ``stride`` divides ``T`` the batch is one sequence of ``B T`` steps and the conv is
+    one matrix product over it (the few outputs that straddle two windows are computed and
+    dropped); otherwise the im2col columns are copied per window first.
+    """
+    b, t, c = x.shape
+    t_out = (t - k) // stride + 1
+    e = x.itemsize        # explicit strides: size-1 axes may carry any stride
+    if t % stride == 0:
+        rows = (b * t - k) // stride + 1
+        cols = np.ndarray((rows, k * c), x.dtype, x, 0, (c * e * stride, e))
+        y = np.empty((b * t // stride, wmat.shape[1]), x.dtype)
+        _matmul(cols, wmat, y[:rows])
+        y = y.reshape(b, t // stride, -1)[:, :t_out]
+    else:
+        cols = np.ndarray((b, t_out, k * c), x.dtype, x, 0, (t * c * e, c * e * stride, e))
+        cols = cols.reshape(b * t_out, k * c)
+        y = _matmul(cols, wmat, np.empty((b * t_out, wmat.shape[1]), x.dtype))
+        y = y.reshape(b, t_out, -1)
+    y += bias
+    return y
+
+
+class _SingleRunner:
+    """The compiled ops for one window with preallocated buffers (the 1 kHz path).
+
+    Every activation lives in a buffer with a trailing constant 1 (a column of ones for
+    time-major activations ``[shape=(T, C + 1)]``, one element for flat ones), and every
+    weight matrix carries its bias in the matching row, so a conv or linear layer is one
+    ``matmul`` into the next buffer and a ReLU one in-place ``maximum``; im2col columns are
+    fixed strided views of those buffers. About ten numpy calls for the TDNN. Buffers are per
+    thread. :meth:`build` returns None for op sequences it does not cover (the batch path
+    then serves them).
+    """
+
+    def __init__(self, plan, in_layout, dtype=np.float64):
+        self._plan = plan            # [(kind, arrays...)] from build()
+        self._in_layout = in_layout
+        self._dtype = dtype
+        self._local = threading.local()
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != '_local'}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    @classmethod
+    def build(cls, ops, feature_shape):
+        dtype = np.float64
+        if len(feature_shape) == 2:
+            layout = ('tm', feature_shape[0], feature_shape[1])      # (T, C), ones column
+        elif len(feature_shape) == 1:
+            layout = ('flat', feature_shape[0], None)
+        else:
+            return None
+        in_layout, plan = layout, []
+        for i, op in enumerate(ops):
+            kind = op[0]
+            last = i == len(ops) - 1
+            if kind == 'relu':
+                plan.append(('relu',))
+            elif kind == 'unsqueeze' and layout[0] == 'flat' and not plan:
+                layout = in_layout = ('tm', layout[1], 1)
+            elif kind == 'conv' and layout[0] == 'tm':
+                _, wmat, bias, k, stride = op
+                t, c = layout[1], layout[2]
+                o = wmat.shape[1]
+                w = np.zeros((k * (c + 1), o), dtype)
+                for j in range(k):
+                    w[j * (c + 1):j * (c + 1) + c] = wmat[j * c:(j + 1) * c]
+                w[c] = bias
+                t_out = (t - k) // stride + 1
+                plan.append(('conv', w, t_out, k, stride, c + 1))
+                layout = ('tm', t_out, o)
+            elif kind in ('flatten_tm', 'flatten') and layout[0] == 'tm':
+                t, c = layout[1], layout[2]
+                keep = op[1] if kind == 'flatten_tm' and op[1] is not None else t
+                layout = ('flat_from_tm', keep, c, kind == 'flatten', t)
+            elif kind == 'flatten_tm' and layout[0] == 'flat':
+                pass
+            elif kind == 'linear':
+                wmat, bias = op[1], op[2]
+                n_in, o = wmat.shape
+                if (layout[0] == 'flat' and layout[1] != n_in) or \
+                        (layout[0] != 'flat' and layout[1] * layout[2] != n_in):
+                    return None
+                if layout[0] == 'flat':
+                    w = np.vstack([wmat, bias[None]])
+                    rows = None
+                else:
+                    _, keep, c, channel_major, t = layout
+                    w = np.zeros((keep * (c + 1), o), dtype)
+                    for tz in range(keep):
+                        src = np.arange(c) * t + tz if channel_major else tz * c + np.arange(c)
+                        w[tz * (c + 1):tz * (c + 1) + c] = wmat[src]
+                    w[c] = bias
+                    rows = keep
+                plan.append(('linear', np.ascontiguousarray(w), rows, last))
+                layout = ('flat', o, None)
+            else:
+                return None
+        if not plan or plan[-1][0] != 'linear' or not plan[-1][3] or layout[1] != 1:
+            return None
+        return cls(plan, in_layout, dtype)
+
+    def _steps(self):
+        """Per thread: the input view to copy into and the list of (function, args)."""
+        steps = getattr(self._local, 'steps', None)
+        if steps is not None:
+            return steps
+        lay = self._in_layout
+        if lay[0] == 'tm':
+            buf = np.ones((lay[1], lay[2] + 1), self._dtype)
+            target = buf[:, :lay[2]]
+        else:
+            buf = np.ones(lay[1] + 1, self._dtype)
+            target = buf[:lay[1]]
+        calls = []
+        e = np.dtype(self._dtype).itemsize
+        final = None
+        for item in self._plan:
+            kind = item[0]
+            if kind == 'relu':
+                calls.append((np.maximum, (buf, 0.0, buf)))
+            elif kind == 'conv':
+                _, w, t_out, k, stride, width = item
+                cols = np.ndarray((t_out, k * width), self._dtype, buf, 0,
+                                  (stride * width * e, e))
+                nxt = np.ones((t_out, w.shape[1] + 1), self._dtype)
+                calls.append((np.matmul, (cols, w, nxt[:, :w.shape[1]])))
+                buf = nxt
+            elif kind == 'linear':
+                _, w, rows, last = item
+                vec = buf if rows is None else buf[:rows].reshape(-1)
+                if last:
+                    final = (vec, w)
+                    break
+                nxt = np.ones(w.shape[1] + 1, self._dtype)
+                calls.append((np.matmul, (vec, w, nxt[:w.shape[1]])))
+                buf = nxt
+        steps = (target, tuple(calls), final)
+        self._local.steps = steps
+        return steps
+
+    def __call__(self, x):
+        """Network output ``[shape=(1,)]`` for one window's features ``x`` (feature_shape)."""
+        target, calls, (vec, w) = self._steps()
+        np.copyto(target, x.reshape(target.shape))
+        for fn, args in calls:
+            fn(*args)
+        return np.matmul(vec, w)
 
 
 # ----- the estimator interface ------------------------------------------------------------
@@ -446,11 +612,13 @@ class Estimator:
         """Estimate [N] for one window ``[shape=(window,)]``."""
         return float(self.estimate_windows(np.asarray(window)[None])[0])
 
-    def estimate_signal(self, signal, chunk=8192):
+    def estimate_signal(self, signal, chunk=512, workers=2):
         """Per-sample estimates [N] for a 1-D signal, ``[shape=(n - warmup_samples,)]``.
 
         Element ``i`` is the estimate at sample ``i + warmup_samples``. Raises
         :class:`InputError` for non-finite samples or a signal shorter than one window.
+        Window models compute features and network together ``chunk`` windows at a time (the
+        chunk's features stay in cache) on ``workers`` threads.
         """
         signal = np.asarray(signal, dtype=np.float64)
         if signal.ndim != 1:
@@ -462,11 +630,8 @@ class Estimator:
                                  self.feature_config.sample_rate_hz).filter(signal)
         if self.kind == 'fused':
             return self.fused_trace(signal)['estimate']
-        feats = features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk)
-        out = np.empty(feats.shape[0])
-        for start in range(0, feats.shape[0], chunk):
-            out[start:start + chunk] = self.predict_features(feats[start:start + chunk])
-        return out
+        return features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk,
+                                  workers=workers, apply=self.predict_features)
 
     def ms_signal(self, signal):
         """The MS network's per-sample estimates for a window model or the fused one."""
@@ -476,7 +641,8 @@ class Estimator:
     def fused_trace(self, signal, initial_bias_n=0.0):
         """Run the fused estimator over a signal; every intermediate, per sample.
 
-        Returns a dict of arrays ``[shape=(n,)]``: ``estimate``, ``bias``, ``bias_sigma``,
+        Returns a dict of arrays ``[shape=(n,)]``: ``estimate``, ``bias`` (applied),
+        ``raw_bias`` (the Kalman state before the offset deadband), ``bias_sigma``,
         ``lowpass``, ``ms`` (NaN during the MS warm-up) and ``state`` (index into
         :attr:`BiasObserver.STATES`).
         """
@@ -495,6 +661,7 @@ class Estimator:
         obs = BiasObserver(c, initial_bias_n)
         est = np.empty(signal.size)
         bias = np.empty(signal.size)
+        raw = np.empty(signal.size)
         sigma = np.empty(signal.size)
         state = np.empty(signal.size, dtype=np.int8)
         codes = {name: i for i, name in enumerate(BiasObserver.STATES)}
@@ -503,9 +670,11 @@ class Estimator:
             m = ms_l[i]
             est[i] = obs.update(lp_l[i], slow_l[i], None if i < w - 1 else m)
             bias[i] = obs.bias
+            raw[i] = obs.raw_bias
             sigma[i] = obs.p
             state[i] = codes[obs.state]
-        return {'estimate': est, 'bias': bias, 'bias_sigma': np.sqrt(sigma), 'lowpass': lp,
+        return {'estimate': est, 'bias': bias, 'raw_bias': raw, 'bias_sigma': np.sqrt(sigma),
+                'lowpass': lp,
                 'ms': ms, 'state': state}
 
     def stream(self):
@@ -562,7 +731,7 @@ class EstimatorStream:
         if self._ring is not None:
             self._ring.reset()
         if self.observer is not None:
-            self.observer.reset(self.observer.bias, self.observer.sigma_n)
+            self.observer.restart()
         self.last_ms = None
         self.last_features = None
 
@@ -658,17 +827,16 @@ def build_estimator(kind, feature_config=None, arch=None, normalisation=None, me
 def make_fused(ms_estimator, fusion=None):
     """A fused estimator around a trained CNN+MS model (same network and features).
 
-    ``fusion`` defaults to :class:`FusionConfig` with the force range taken from the MS
-    model's training labels when its metadata records them (``training.label_min_n`` /
-    ``training.label_max_n``).
+    ``fusion`` defaults to :func:`grinding_force_estimator.fusion.config_from_training` of the
+    MS model's training metadata: the force range of its training labels, the offset
+    deadband from its validation RMSE and the tuned settling and steadiness settings (what
+    the demo uses; the contact gate stays the default unless the caller sets it).
     """
     if ms_estimator.kind not in ('cnn_ms', 'fused'):
         raise ConfigError(f'a fused estimator wraps a cnn_ms model, not {ms_estimator.kind!r}')
     if fusion is None:
-        tr = ms_estimator.meta.get('training', {})
-        fusion = FusionConfig(sample_rate_hz=ms_estimator.feature_config.sample_rate_hz,
-                              force_min_n=tr.get('label_min_n', -math.inf),
-                              force_max_n=tr.get('label_max_n', math.inf))
+        fusion = config_from_training(ms_estimator.meta.get('training') or {},
+                                      ms_estimator.feature_config.sample_rate_hz)
     meta = dict(ms_estimator.meta)
     meta['name'] = 'fused'
     meta['kind'] = 'fused'

@@ -119,3 +119,103 @@ def test_stream_tare():
     assert stream.observer.air_level_n == pytest.approx(0.8, abs=1e-6)
     assert stream.push(1.5) == pytest.approx(0.0, abs=0.05)
     assert M.build_estimator('cnn_ms').stream().tare() == 0.0
+
+
+def test_offset_deadband_keeps_a_small_learned_bias_out_and_applies_a_large_one():
+    c = FusionConfig(offset_deadband_n=0.5)
+    obs = BiasObserver(c)
+    for raw, applied in ((0.0, 0.0), (0.4, 0.0), (-0.5, 0.0), (0.75, 0.375), (-1.0, -1.0),
+                         (2.0, 2.0)):
+        obs.raw_bias = raw
+        assert obs.bias == pytest.approx(applied)
+    # measured from the trusted zero (the tare), not from 0
+    obs.tare(1.5)
+    obs.raw_bias = 1.8
+    assert obs.bias == 1.5 and obs.update(4.0, 4.0, None) == pytest.approx(2.5)
+
+
+def test_deadband_leaves_the_lowpass_under_a_per_trial_ms_error_and_removes_an_offset():
+    force = np.full(4000, 3.0)
+    plain = BiasObserver(FusionConfig(offset_deadband_n=0.5))
+    out = _run(plain, force, offset=0.0, ms_noise=0.1, ms_bias=0.3)
+    assert abs(plain.raw_bias + 0.3) < 0.05       # learned the MS model's own error ...
+    assert plain.bias == 0.0 and out[-1] == 3.0   # ... but does not apply it
+    shifted = BiasObserver(FusionConfig(offset_deadband_n=0.5))
+    out = _run(shifted, force, offset=2.0, ms_noise=0.1, ms_bias=0.3)
+    assert abs(out[-1] - 3.3) < 0.05 and shifted.bias == shifted.raw_bias
+
+
+def test_first_update_waits_for_settle_samples_and_averages_them():
+    c = FusionConfig(settle_samples=20)
+    obs = BiasObserver(c)
+    # one MS excursion (z = 2 N for one sample) between gate closures is never learned
+    for _ in range(3):
+        obs.update(3.0, 3.0, 0.1)
+        obs.update(5.0, 5.0, 3.0)                  # z = 2 for one sample
+        assert obs.state == 'settling' and obs.bias == 0.0
+    for _ in range(18):
+        obs.update(5.0, 5.0, 3.0)
+    assert obs.state == 'settling' and obs.bias == 0.0 and not obs.learned
+    zs = [2.0 + 0.1 * k for k in range(-10, 10)]   # mean 1.95 is learned in one update
+    obs.reset()
+    for z in zs:
+        obs.update(3.0 + z, 3.0 + z, 3.0)
+    assert obs.learned and obs.state == 'learning'
+    assert obs.bias == pytest.approx(float(np.mean(zs)), abs=1e-3)
+    # once learned, a new opening learns from its first sample
+    obs.update(3.0, 3.0, 0.1)
+    obs.update(5.0, 5.0, 3.0)
+    assert obs.state == 'learning'
+
+
+def test_restart_keeps_what_was_learned():
+    obs = BiasObserver(FusionConfig())
+    _run(obs, np.full(2000, 3.0), offset=1.0, ms_noise=0.05)
+    bias, p = obs.bias, obs.p
+    obs.restart()
+    assert obs.bias == bias and obs.p == p and obs.learned and obs.state == 'warming_up'
+
+
+@pytest.mark.parametrize('kw, match', [
+    ({'settle_samples': 0}, r'settle_samples=0: must be an integer'),
+    ({'settle_samples': 2.5}, r'settle_samples=2.5'),
+    ({'offset_deadband_n': -0.1}, r'offset_deadband_n=-0.1: must be a finite number >= 0'),
+    ({'offset_deadband_n': math.inf}, r'offset_deadband_n=inf'),
+])
+def test_new_settings_are_validated(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        FusionConfig(**kw)
+
+
+def test_config_from_training_reads_the_ms_models_facts():
+    from grinding_force_estimator import fusion as F
+    c = F.config_from_training({'val_rmse': 0.135, 'label_min_n': 0.2, 'label_max_n': 6.9})
+    assert c.offset_deadband_n == pytest.approx(F.DEADBAND_PER_VAL_RMSE * 0.135)
+    assert (c.force_min_n, c.force_max_n) == (0.2, 6.9)
+    assert c.settle_samples == F.TUNED_SETTLE_SAMPLES
+    assert c.steady_band_n == F.TUNED_STEADY_BAND_N
+    bare = F.config_from_training({'val_rmse': None, 'label_min_n': 'x'},
+                                  contact_threshold_n=0.7)
+    assert bare.offset_deadband_n == 0.0 and bare.force_min_n == -math.inf
+    assert bare.contact_threshold_n == 0.7
+    assert F.offset_deadband_from_validation(float('nan')) == 0.0
+    # make_fused without a config uses them (the demo's path)
+    ms = M.build_estimator('cnn_ms', meta={'training': {'val_rmse': 0.1}})
+    assert M.make_fused(ms).fusion.offset_deadband_n == pytest.approx(0.4)
+
+
+def test_stream_equals_batch_with_settling_and_deadband():
+    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+                                                                     3.0, 0.3))
+    fused = M.make_fused(ms, FusionConfig(settle_samples=30, offset_deadband_n=0.3,
+                                          steady_band_n=0.45))
+    rng = np.random.default_rng(3)
+    t = np.arange(3000) / 1000.0
+    wrist = 5.0 + 0.4 * np.sin(2 * np.pi * (200 + 30 * t) * t) + rng.normal(0, 0.05, t.size)
+    batch = fused.fused_trace(wrist)
+    stream = fused.stream()
+    online = np.array([stream.push(v) for v in wrist])
+    np.testing.assert_allclose(online, batch['estimate'], rtol=0, atol=1e-9)
+    assert np.isfinite(batch['raw_bias']).all()
+    codes = set(batch['state'].tolist())
+    assert BiasObserver.STATES.index('settling') in codes
