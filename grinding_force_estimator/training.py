@@ -67,9 +67,8 @@ LABELS = ('reference', 'tared-sensor')
 #: Zero-phase low-pass of the tared-sensor labels: 2nd-order Butterworth [Hz], run forwards
 #: and backwards (``scipy.signal.filtfilt``; offline, so no lag).
 TARED_LABEL_CUTOFF_HZ = 5.0
-#: Settings of the fused estimator that differ from :class:`FusionConfig`'s defaults, tuned on
-#: the Data1 training/validation split only (docs/reproduction.md): a wider steadiness band
-#: lets the bias start learning before the contact phase at high forces.
+#: Steadiness band of the fused estimator (tuned on the Data1 training/validation split only;
+#: see :data:`grinding_force_estimator.fusion.TUNED_STEADY_BAND_N`).
 FUSED_STEADY_BAND_N = 0.45
 #: Lowest contact gate of a fused model [N] (see :func:`fused_config`).
 MIN_CONTACT_GATE_N = 0.3
@@ -124,6 +123,20 @@ def contact_end_indices(trial, window=512, stride=1):
     t = trial.stamps_ns[idx]
     start, end = trial.contact_ns
     return idx[(t >= start) & (t <= end)]
+
+
+def air_end_indices(trial, window=512, stride=1):
+    """Window end indices before ``trial``'s contact phase ``[shape=(m,)]`` int64: the tool in
+    the air, the touch-down and the force ramp (``gfe train --air-windows``).
+
+    The same grid as :func:`contact_end_indices` (``window - 1 + stride * j``), stamps before
+    ``contact_ns[0]``; labelled like every window with the reference force at its last sample
+    (about 0 N in the air).
+    """
+    if stride < 1:
+        raise InputError(f'stride must be >= 1, got {stride}')
+    idx = np.arange(window - 1, trial.stamps_ns.shape[0], stride, dtype=np.int64)
+    return idx[trial.stamps_ns[idx] < trial.contact_ns[0]]
 
 
 def features_at(signal, end_indices, config, dtype=np.float32):
@@ -305,17 +318,21 @@ class WindowSet:
         return int(self.y.shape[0])
 
 
-def window_set(trials, config, stride):
-    """:class:`WindowSet` of every contact-phase window of ``trials`` at ``stride``."""
+def window_set(trials, config, stride, air=False):
+    """:class:`WindowSet` of every contact-phase window of ``trials`` at ``stride``; with
+    ``air`` also the windows before the contact phase (:func:`air_end_indices`)."""
     xs, ys, ts, es = [], [], [], []
     for i, trial in enumerate(trials):
-        end = contact_end_indices(trial, config.window, stride)
-        if end.size == 0:
-            continue
-        xs.append(features_at(trial.wrist, end, config))
-        ys.append(trial.reference[end].astype(np.float32))
-        ts.append(np.full(end.size, i, dtype=np.int32))
-        es.append(end)
+        groups = [contact_end_indices(trial, config.window, stride)]
+        if air:
+            groups.insert(0, air_end_indices(trial, config.window, stride))
+        for end in groups:
+            if end.size == 0:
+                continue
+            xs.append(features_at(trial.wrist, end, config))
+            ys.append(trial.reference[end].astype(np.float32))
+            ts.append(np.full(end.size, i, dtype=np.int32))
+            es.append(end)
     if not xs:
         return WindowSet(np.empty((0,) + config.shape, np.float32), np.empty(0, np.float32),
                          np.empty(0, np.int32), np.empty(0, np.int64), [t.name for t in trials])
@@ -323,23 +340,26 @@ def window_set(trials, config, stride):
                      np.concatenate(es), [t.name for t in trials])
 
 
-def _cache_key(mhash, config, stride, names, labels='reference'):
+def _cache_key(mhash, config, stride, names, labels='reference', air=False):
     key = {'manifest': mhash, 'config': config.to_dict(), 'stride': stride,
            'trials': names, 'version': EXTRACTION_VERSION}
     if labels != 'reference':   # reference keys unchanged: existing caches stay valid
         key['labels'] = labels
+    if air:
+        key['air'] = True
     blob = json.dumps(key, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def cached_window_set(data_dir, trials, config, stride, cache=True, labels='reference'):
+def cached_window_set(data_dir, trials, config, stride, cache=True, labels='reference',
+                      air=False):
     """:func:`window_set`, cached as ``DIR/.gfe_cache/windows-<key>.npz`` (key: manifest hash,
     feature config, stride, trial names, label source ``labels``: the trials' ``reference``
-    must hold those labels). An unwritable dataset dir just skips the cache."""
+    must hold those labels, and ``air``). An unwritable dataset dir just skips the cache."""
     if not cache or data_dir is None:
-        return window_set(trials, config, stride)
+        return window_set(trials, config, stride, air)
     names = [t.name for t in trials]
-    key = _cache_key(manifest_hash(data_dir), config, stride, names, labels)
+    key = _cache_key(manifest_hash(data_dir), config, stride, names, labels, air)
     path = Path(data_dir) / CACHE_DIRNAME / f'windows-{key}.npz'
     if path.is_file():
         try:
@@ -347,7 +367,7 @@ def cached_window_set(data_dir, trials, config, stride, cache=True, labels='refe
                 return WindowSet(z['x'], z['y'], z['trial'], z['end'], names)
         except (OSError, ValueError, KeyError):
             pass  # corrupt cache: recompute
-    ws = window_set(trials, config, stride)
+    ws = window_set(trials, config, stride, air)
     try:
         path.parent.mkdir(exist_ok=True)
         tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}.npz')
@@ -542,24 +562,23 @@ def training_extras(est, trials, ws, config, stride):
 
 
 def fused_config(extras, sample_rate_hz=1000.0):
-    """The :class:`FusionConfig` of a fused model from its :func:`training_extras`.
+    """The :class:`FusionConfig` of a fused model from its training facts ``extras``
+    (:func:`training_extras` plus the MS model's ``val_rmse`` and ``label_p1_n``).
 
-    Force range: the training labels'. Contact gate: ``max(0.5, air_level_n + 0.3)``, but at
-    most the 1st percentile of the training labels (and at least :data:`MIN_CONTACT_GATE_N`), so that every trained force level can
-    teach the bias (the network's in-air output, about 1.1 N on Data1, lies above the lowest
-    trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
+    :func:`grinding_force_estimator.fusion.config_from_training` (force range of the training
+    labels, offset deadband from the validation RMSE, tuned steadiness and settling), with the
+    contact gate ``max(0.5, air_level_n + 0.3)``, but at most the 1st percentile of the
+    training labels (and at least :data:`MIN_CONTACT_GATE_N`), so that every trained force
+    level can teach the bias (a contact-only network reads about 1.1 N in the air on Data1,
+    above the lowest trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
     """
-    from grinding_force_estimator.fusion import FusionConfig
+    from grinding_force_estimator.fusion import config_from_training
     threshold = 0.5
     if extras.get('air_level_n') is not None:
         threshold = max(0.5, extras['air_level_n'] + 0.3)
     if extras.get('label_p1_n') is not None:
         threshold = max(MIN_CONTACT_GATE_N, min(threshold, extras['label_p1_n']))
-    lo, hi = extras.get('label_min_n'), extras.get('label_max_n')
-    return FusionConfig(sample_rate_hz=sample_rate_hz, contact_threshold_n=threshold,
-                        steady_band_n=FUSED_STEADY_BAND_N,
-                        force_min_n=-math.inf if lo is None else lo,
-                        force_max_n=math.inf if hi is None else hi)
+    return config_from_training(extras, sample_rate_hz, contact_threshold_n=threshold)
 
 
 def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
@@ -581,7 +600,7 @@ def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
     ws = cached_window_set(data_dir, train_trials, config, stride, cache, labels)
     extras = training_extras(ms_est, train_trials, ws, config, stride)
     extras['label_p1_n'] = float(np.percentile(ws.y, 1)) if len(ws) else None
-    fusion = fused_config(extras, config.sample_rate_hz)
+    fusion = fused_config(dict(extras, val_rmse=base.get('val_rmse')), config.sample_rate_hz)
     fused = make_fused(ms_est, fusion)
     training = dict(base, **extras, kind='fused', ms_kind='cnn_ms', labels=labels,
                     fusion=fusion.to_dict(),
@@ -602,7 +621,7 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
                      batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, stride=DEFAULT_TRAIN_STRIDE,
                      threads=DEFAULT_THREADS, validation=True, cache=True, trials=None,
                      progress=_progress, name=None, pad_mode=DEFAULT_PAD_MODE,
-                     labels='reference', from_model=None):
+                     labels='reference', from_model=None, air_windows=False, air_data=None):
     """Train ``kind`` on the training trials of dataset ``data_dir``; returns
     ``(estimator, training_metadata)``, the metadata being what the model file records.
 
@@ -611,7 +630,13 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
     :func:`tared_sensor_label`). ``kind='fused'`` trains the CNN+MS network exactly as
     'cnn_ms' (or takes the trained cnn_ms model file ``from_model``) and wraps it with
     :func:`fuse`. Raises :class:`InputError` when the data dir is bad or there are no
-    contact-phase windows.
+    contact-phase windows. ``air_windows``: also train on the windows before the contact phase
+    (:func:`air_end_indices`: the tool in the air, the touch-down and the ramp, labelled with
+    the reference force, ~0 N in the air), so that the network reads about 0 N in the air
+    instead of extrapolating; validation and the training facts stay on contact windows.
+    ``air_data``: a dataset of in-air recordings (e.g. ``reproduce.air_dataset``: the tool
+    moving in the air, spindle on) whose every window is added as well (implies
+    ``air_windows``).
     """
     t_start = time.perf_counter()
     if labels not in LABELS:
@@ -630,13 +655,17 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
         else:
             ms_est, _ = train_on_dataset(
                 data_dir, 'cnn_ms', drop_low, epochs, seed, batch_size, lr, stride, threads,
-                validation, cache, trials, progress, name, pad_mode, labels)
+                validation, cache, trials, progress, name, pad_mode, labels,
+                air_windows=air_windows, air_data=air_data)
         fused, training = fuse(ms_est, data_dir, trials, stride, cache, validation,
                                None if from_model is not None else labels, progress)
         training['wall_time_s'] = time.perf_counter() - t_start
         return fused, training
     if from_model is not None:
         raise ConfigError('--from applies to --model fused only')
+    air_windows = bool(air_windows or air_data is not None)
+    if air_windows and (kind == 'lpf' or feature_config_for(kind).representation == 'raw'):
+        raise ConfigError(f'air_windows applies to the spectral models, not {kind!r}')
     config = model_feature_config(kind, drop_low, pad_mode)
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ConfigError(f'stride={stride!r}: must be an integer >= 1')
@@ -652,16 +681,33 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
                        np.zeros(n, np.int32), np.zeros(n, np.int64), [])
     else:
         ws = cached_window_set(data_dir, train_trials, config, stride, cache, labels)
+        wa = cached_window_set(data_dir, train_trials, config, stride, cache, labels,
+                               air=True) if air_windows else ws
     if len(ws) == 0:
         raise InputError(f'data dir {str(data_dir)!r}: no contact-phase windows in the '
                          f'{len(train_trials)} training trials (window {config.window}, '
                          f'stride {stride})')
     wv = cached_window_set(data_dir, val_trials, config, stride, cache, labels) \
         if val_trials and kind != 'lpf' else None
+    air_n = len(wa) - len(ws) if air_windows else 0
+    air_extra = 0
+    if air_data is not None:
+        air_trials = with_labels(load_trials(air_data, split='train'), labels)
+        wd = cached_window_set(air_data, air_trials, config, stride, cache, labels, air=True)
+        if len(wd) == 0:
+            raise InputError(f'air data dir {str(air_data)!r}: no windows in its '
+                             f'{len(air_trials)} training trials')
+        air_extra = len(wd)
+        wa = WindowSet(np.concatenate([wa.x, wd.x]), np.concatenate([wa.y, wd.y]),
+                       np.concatenate([wa.trial, wd.trial + len(wa.names)]),
+                       np.concatenate([wa.end, wd.end]), wa.names + wd.names)
+        air_n += air_extra
     progress(f'[train {name or kind}] {len(ws)} training windows from {len(train_trials)} '
-             f'trials, {len(wv) if wv else 0} validation windows from {len(val_trials)} trials '
+             f'trials{f" + {air_n} before contact / in the air" if air_windows else ""}, '
+             f'{len(wv) if wv else 0} validation windows from {len(val_trials)} trials '
              f'(stride {stride}), features {config.shape}, labels {labels}')
-    est, info = train_arrays(kind, config, ws.x, ws.y, wv.x if wv else None,
+    xt, yt = (wa.x, wa.y) if air_windows else (ws.x, ws.y)
+    est, info = train_arrays(kind, config, xt, yt, wv.x if wv else None,
                              wv.y if wv else None, epochs=epochs, seed=seed,
                              batch_size=batch_size, lr=lr, threads=threads, progress=progress,
                              name=name)
@@ -677,7 +723,11 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
                   else 'wrist force.z, zero-phase 5 Hz low-pass, at the window\'s last sample'),
         'train_trials': [t.name for t in train_trials],
         'val_trials': [t.name for t in val_trials],
-        'train_windows': len(ws), 'val_windows': len(wv) if wv else 0,
+        'train_windows': len(ws) + air_n, 'val_windows': len(wv) if wv else 0,
+        'air_windows': bool(air_windows), 'air_train_windows': air_n,
+        'air_data': None if air_data is None else str(Path(air_data).resolve()),
+        'air_data_sha256': None if air_data is None else manifest_hash(air_data),
+        'air_data_windows': air_extra,
         'train_rmse': info.get('train_rmse'), 'val_rmse': info.get('val_rmse'),
         'parameters': info.get('parameters', 0), 'curve': info.get('curve', []),
         'train_wall_time_s': info['wall_time_s'],

@@ -128,3 +128,54 @@ def test_cli_train_writes_model(dataset, tmp_path, capsys):
                  str(tmp_path / 'y.pt')]) == 2
     assert 'does not exist' in capsys.readouterr().err
     assert not (tmp_path / 'y.pt').exists()
+
+
+def test_air_windows_are_the_grid_before_the_contact_phase_with_reference_labels():
+    trial = T.synthetic_trial(seconds=3.0)
+    air = T.air_end_indices(trial, 512, 16)
+    assert air.size == len(range(511, 1000, 16))       # ends 0.511 .. 0.999 s, contact at 1 s
+    assert np.all(trial.stamps_ns[air] < trial.contact_ns[0])
+    assert np.all((air - 511) % 16 == 0)
+    config = T.model_feature_config('cnn_ms')
+    plain = T.window_set([trial], config, 16)
+    both = T.window_set([trial], config, 16, air=True)
+    assert len(both) == len(plain) + air.size
+    np.testing.assert_array_equal(np.sort(both.end), np.concatenate([air, plain.end]))
+    np.testing.assert_allclose(both.y[:air.size], trial.reference[air])
+    assert np.all(both.y[:air.size] == 0.0)          # in the air the reference reads 0 N
+    with pytest.raises(InputError, match='stride must be >= 1, got 0'):
+        T.air_end_indices(trial, 512, 0)
+
+
+def test_train_with_air_windows_records_them_and_keeps_validation_on_contact(dataset):
+    quiet = dict(epochs=2, cache=False, progress=lambda m: None)
+    _, plain = T.train_on_dataset(dataset, 'cnn_ms', **quiet)
+    est, air = T.train_on_dataset(dataset, 'cnn_ms', air_windows=True, **quiet)
+    assert not plain['air_windows'] and plain['air_train_windows'] == 0
+    assert air['air_windows'] and air['air_train_windows'] > 0
+    assert air['train_windows'] == plain['train_windows'] + air['air_train_windows']
+    assert air['val_windows'] == plain['val_windows']
+    # the training facts (force range of the fused gate) stay those of the contact windows
+    assert air['label_min_n'] == plain['label_min_n']
+    assert air['air_data'] is None and air['air_data_windows'] == 0
+    # an in-air recording dataset adds every one of its windows
+    _, extra = T.train_on_dataset(dataset, 'cnn_ms', air_data=dataset, **quiet)
+    assert extra['air_windows'] and extra['air_data_windows'] > 0
+    assert extra['air_data_sha256'] == T.manifest_hash(dataset)
+    assert extra['air_train_windows'] == air['air_train_windows'] + extra['air_data_windows']
+
+
+@pytest.mark.parametrize('kind', ['cnn', 'lpf'])
+def test_air_windows_are_refused_for_raw_force_models(dataset, kind):
+    with pytest.raises(ConfigError, match=f"air_windows applies to the spectral models, not "
+                                          f"'{kind}'"):
+        T.train_on_dataset(dataset, kind, air_windows=True, epochs=1, cache=False,
+                           progress=lambda m: None)
+
+
+def test_cli_train_air_windows(dataset, tmp_path):
+    from grinding_force_estimator.cli import main
+    out = tmp_path / 'air.pt'
+    assert main(['train', '--data', str(dataset), '--model', 'cnn_ms', '--epochs', '1',
+                 '--air-windows', '--out', str(out)]) == 0
+    assert load_model(out).meta['training']['air_windows'] is True

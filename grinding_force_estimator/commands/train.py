@@ -17,6 +17,8 @@ uniformity. Spectral models use reflection padding (see docs/reproduction.md).
 'fused' trains the CNN+MS network exactly as cnn_ms (or wraps --from FILE) and adds the bias
 observer (low-passed wrist force minus a bias learned from the MS estimate).
 --labels tared-sensor trains without a reference sensor (see docs/calibration.md).
+--air-windows adds the windows before the contact phase (label: the reference force, about
+0 N in the air): the shipped models/cnn_ms.pt is trained so (docs/reproduction.md).
 """
 
 
@@ -45,6 +47,14 @@ def add_arguments(parser):
                         help='label source: the reference sensor (default), or the wrist '
                              'sensor itself, zero-phase 5 Hz low-passed, in trials recorded '
                              'right after taring (docs/calibration.md)')
+    parser.add_argument('--air-windows', action='store_true',
+                        help='also train on the windows before the contact phase (tool in the '
+                             'air, touch-down, ramp; label: the reference force, ~0 N in the '
+                             'air) so that the network reads ~0 N in the air (the demo\'s model)')
+    parser.add_argument('--air-data', metavar='DIR', default=None,
+                        help='a dataset of in-air recordings (tool moving in the air, spindle '
+                             'on) whose every window is added with its reference label (~0 N); '
+                             'implies --air-windows')
     parser.add_argument('--from', dest='from_model', metavar='FILE', default=None,
                         help='--model fused: wrap this trained cnn_ms model file instead of '
                              'training one')
@@ -57,7 +67,8 @@ def run(args):
         args.data, args.model, drop_low=args.drop_low, epochs=args.epochs, seed=args.seed,
         batch_size=args.batch_size, lr=args.lr, stride=args.stride, threads=args.threads,
         validation=not args.no_validation, cache=not args.no_cache, pad_mode=args.pad_mode,
-        labels=args.labels, from_model=args.from_model)
+        labels=args.labels, from_model=args.from_model, air_windows=args.air_windows,
+        air_data=args.air_data)
     path = T.save_trained(est, training, args.out)
     val = training.get('val_rmse')
     train = training.get('train_rmse')
