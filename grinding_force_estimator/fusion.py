@@ -24,6 +24,12 @@ steady samples can no longer set the bias on its own (with the prior of 3 N agai
 ``ms_sigma_n`` 0.3 N the first sample alone would get a gain of about 1). Once learned, the
 gain is small and later openings learn from their first sample.
 
+**In-air learning** (``air_learning_max_n``, for MS models trained with in-air windows, which
+read about 0 N in the air): an MS estimate at most ``air_learning_max_n`` also opens the gate
+(steadiness still required; the force range does not apply): ``y_lp - y_ms`` is the sensor's
+offset in the air as well, and an offset present before the first contact is learned before
+it (a network trained on contact windows only reads about 1 N in the air and must not).
+
 **Offset detection.** The output is ``y_lp - bias`` with the *applied* bias
 ``bias = b_ref + g * (b_raw - b_ref)``, ``b_ref`` the trusted zero (0, or the reading at the
 last :meth:`BiasObserver.tare`) and ``g = clip(|b_raw - b_ref| / d - 1, 0, 1)`` with
@@ -71,6 +77,8 @@ class FusionConfig:
     settle_samples: int = 1
     #: learned deviations from the trusted zero below this are not applied, above 2x in full [N]
     offset_deadband_n: float = 0.0
+    #: also learn while the MS estimate is at most this (in the air; -inf: never) [N]
+    air_learning_max_n: float = -math.inf
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -101,7 +109,7 @@ class FusionConfig:
     def to_dict(self):
         """JSON-serialisable dict (infinite bounds become None)."""
         d = dataclasses.asdict(self)
-        for k in ('force_min_n', 'force_max_n'):
+        for k in ('force_min_n', 'force_max_n', 'air_learning_max_n'):
             if math.isinf(d[k]):
                 d[k] = None
         return d
@@ -118,6 +126,8 @@ class FusionConfig:
             data['force_min_n'] = -math.inf
         if data.get('force_max_n') is None:
             data['force_max_n'] = math.inf
+        if data.get('air_learning_max_n', 0.0) is None:
+            data['air_learning_max_n'] = -math.inf
         return cls(**data)
 
 
@@ -219,9 +229,9 @@ class BiasObserver:
         self.p += self._q
         if y_ms is None:
             self.state = 'warming_up'
-        elif y_ms < self.contact_threshold_n:
+        elif y_ms < self.contact_threshold_n and not y_ms <= c.air_learning_max_n:
             self.state = 'no_contact'
-        elif not c.force_min_n <= y_ms <= c.force_max_n:
+        elif not (c.force_min_n <= y_ms <= c.force_max_n or y_ms <= c.air_learning_max_n):
             self.state = 'out_of_range'
         elif abs(y_lp - y_slow) > c.steady_band_n:
             self.state = 'unsteady'
@@ -255,6 +265,9 @@ class BiasObserver:
 #: sample's MS excursion from setting the bias.
 TUNED_STEADY_BAND_N = 0.45
 TUNED_SETTLE_SAMPLES = 20
+#: In-air learning of an MS model trained with in-air windows (``training.air_windows``): its
+#: estimate at most this means "in the air" [N], where it is as trained as in contact.
+AIR_LEARNING_MAX_N = 0.2
 
 
 def config_from_training(training, sample_rate_hz=1000.0, **overrides):
@@ -262,8 +275,11 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
 
     Force range: ``label_min_n`` .. ``label_max_n`` (unbounded where missing); offset
     deadband: :func:`offset_deadband_from_validation` of ``val_rmse``; steadiness band and
-    settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`. ``overrides``: any
-    other :class:`FusionConfig` field (e.g. ``contact_threshold_n``).
+    settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`; a model trained
+    with in-air windows (``air_windows`` true) also learns in the air
+    (``air_learning_max_n`` = :data:`AIR_LEARNING_MAX_N`): it reads about 0 N there, so
+    ``y_lp - y_ms`` is the sensor's offset as well as in contact. ``overrides``: any other
+    :class:`FusionConfig` field (e.g. ``contact_threshold_n``).
     """
     training = training if isinstance(training, dict) else {}
 
@@ -276,6 +292,8 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
               settle_samples=TUNED_SETTLE_SAMPLES,
               offset_deadband_n=offset_deadband_from_validation(num('val_rmse', None)),
               force_min_n=num('label_min_n', -math.inf),
-              force_max_n=num('label_max_n', math.inf))
+              force_max_n=num('label_max_n', math.inf),
+              air_learning_max_n=AIR_LEARNING_MAX_N if training.get('air_windows') is True
+              else -math.inf)
     kw.update(overrides)
     return FusionConfig(**kw)

@@ -44,6 +44,10 @@ MODEL_TITLES = {'lpf': 'LPF', 'fnn': 'FNN', 'cnn': 'CNN', 'fnn_ms': 'FNN+MS',
 REPORT_MODELS = MAIN_MODELS + ('fused',)
 #: CNN+MS(LC) trained with tared-sensor labels (no reference sensor; issue 8).
 TARED_MODEL = 'cnn_ms_tared'
+#: CNN+MS(LC) trained with the windows before contact and the in-air recordings as well
+#: (:func:`air_dataset`): reads ~0 N in the air. The fused estimator wraps it, and it is the
+#: shipped ``models/cnn_ms.pt`` (the demo's model); ``cnn_ms`` stays the paper's training.
+AIR_MODEL = 'cnn_ms_air'
 #: Force-step trials of the lag test: Data1's sensor model, (trials, duration [s]) per mode.
 LAG_TRIALS = {'full': (3, 12.0), 'quick': (2, 8.0)}
 LAG_PERIOD_S = 2.0
@@ -106,6 +110,8 @@ def model_specs(settings):
             specs[f'cnn_ms_drop{k}'] = {'kind': 'cnn_ms', 'drop_low': k,
                                         'pad_mode': T.DEFAULT_PAD_MODE}
     specs[ZERO_PAD_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': 'constant'}
+    specs[AIR_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE,
+                        'air_data': True}
     for kind in ('fnn_ms', 'fnn', 'lpf'):
         specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
     return specs
@@ -124,7 +130,8 @@ def _train_job(job):
     name, spec, data_dir, settings, out = job['name'], job['spec'], job['data_dir'], \
         job['settings'], job['out']
     log = Path(out).with_suffix('.log')
-    if _reusable(out, spec, data_dir, settings) is None:
+    air = job.get('air_dir') if spec.get('air_data') else None
+    if _reusable(out, spec, data_dir, settings, air) is None:
         log.unlink(missing_ok=True)
 
     count = [0]
@@ -136,7 +143,7 @@ def _train_job(job):
             print(msg, file=sys.stderr, flush=True)
         count[0] += 1
 
-    reused = _reusable(out, spec, data_dir, settings)
+    reused = _reusable(out, spec, data_dir, settings, air)
     if reused is not None:
         print(f'[train {name}] reusing {out} (same data, settings and seed)', file=sys.stderr,
               flush=True)
@@ -145,7 +152,7 @@ def _train_job(job):
         data_dir, spec['kind'], drop_low=spec['drop_low'], pad_mode=spec['pad_mode'],
         epochs=settings['epochs'], seed=settings['seed'], batch_size=settings['batch_size'],
         lr=settings['lr'], stride=settings['train_stride'], threads=1, progress=progress,
-        name=name, labels=spec.get('labels', 'reference'))
+        name=name, labels=spec.get('labels', 'reference'), air_data=air)
     meta['name'] = name
     T.save_trained(est, meta, out)
     return name, {k: meta[k] for k in _SUMMARY_KEYS}
@@ -168,7 +175,7 @@ _SUMMARY_KEYS = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'para
                  'train_wall_time_s', 'wall_time_s', 'epochs', 'drop_low', 'pad_mode', 'kind')
 
 
-def _reusable(out, spec, data_dir, settings):
+def _reusable(out, spec, data_dir, settings, air_dir=None):
     """The training summary of an existing model file trained exactly as asked, else None."""
     from grinding_force_estimator.errors import ModelFileError
     from grinding_force_estimator.models import load_model
@@ -187,6 +194,10 @@ def _reusable(out, spec, data_dir, settings):
     if any(meta.get(k) != v for k, v in want.items()):
         return None
     if meta.get('labels', 'reference') != spec.get('labels', 'reference'):
+        return None
+    if bool(meta.get('air_windows')) != bool(spec.get('air_data')):
+        return None
+    if spec.get('air_data') and meta.get('air_data_sha256') != T.manifest_hash(air_dir):
         return None
     return {k: meta.get(k) for k in _SUMMARY_KEYS}
 
@@ -245,6 +256,103 @@ def simulate_datasets(cache_dir, quick, jobs, progress=_progress):
     return dirs
 
 
+# ----- in-air recordings (the shipped model's extra training data) -----------------------------
+#: In-air recordings: trials, duration [s], seed (distinct from the demo's 0 and 12345).
+AIR_FULL = {'trials': 8, 'duration_s': 15.0, 'seed': 777}
+AIR_QUICK = {'trials': 2, 'duration_s': 6.0, 'seed': 777}
+#: Air-move box above the surface [m] and feed range [m/s].
+AIR_BOX_XY_M, AIR_Z_RANGE_M, AIR_FEED_M_PER_S = 0.015, (0.002, 0.012), (0.002, 0.02)
+
+
+def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=_progress):
+    """Simulate (or reuse) in-air recordings as a dataset at ``out_dir`` (``manifest.json`` +
+    ``train/<trial>/`` bags, the simulator's layout); returns the Path.
+
+    Each trial: per-trial randomised grinder and wrist sensor (Data1's error model), held
+    still 1 s and tared, then random moves 2-12 mm above the workpiece (XY travel, lifts and
+    descents, pauses) at 2-20 mm/s with the spindle running; never in contact (a touch raises
+    :class:`SimulationError`). The contact phase of every trial starts after its end, so all
+    its windows are "before contact" windows (``training.air_end_indices``), labelled with the
+    reference force (0 N). This stands for what a user records on a real robot: its moves in
+    the air with the spindle on (``docs/calibration.md``).
+    """
+    from grinding_force_estimator import bags, letter
+    from grinding_force_estimator.control import ImpedanceController
+    from grinding_force_estimator.errors import SimulationError
+    from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, randomise_params
+    from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
+    out_dir = Path(out_dir)
+    settings = {'kind': 'air', 'trials': trials, 'duration_s': duration_s, 'seed': seed,
+                'box_xy_m': AIR_BOX_XY_M, 'z_range_m': list(AIR_Z_RANGE_M),
+                'feed_m_per_s': list(AIR_FEED_M_PER_S), 'simulator': _lag_key(trials,
+                                                                              duration_s)}
+    mpath = out_dir / 'manifest.json'
+    if mpath.is_file():
+        try:
+            if json.loads(mpath.read_text()).get('settings') == settings:
+                return out_dir
+        except ValueError:
+            pass
+    t0 = time.perf_counter()
+    entries = []
+    n = int(round(duration_s * 1000))
+    for i in range(trials):
+        ss = np.random.SeedSequence([seed, i])
+        s_par, s_sim, s_sen, s_path = (int(x.generate_state(1)[0]) for x in ss.spawn(4))
+        rng = np.random.default_rng(s_path)
+        grinder = randomise_params(GrinderParams(), np.random.default_rng(s_par))
+        sim = GrindingSim(grinder, seed=s_sim,
+                          sensor=FTSensorModel(SensorParams(randomise=True), seed=s_sen))
+        ctrl = ImpedanceController()
+        u = sim.hold_force()
+        s = sim.step(u)
+        ctrl.reset(s.position, u)
+        start = s.position.copy()
+        cmds = [np.repeat(start[None], 1200, axis=0)]
+        here = start.copy()
+        while sum(c.shape[0] for c in cmds) < n:
+            target = here.copy()
+            move = rng.integers(3)
+            if move == 0:        # XY travel at the current height
+                target[:2] = start[:2] + rng.uniform(-AIR_BOX_XY_M, AIR_BOX_XY_M, 2)
+            elif move == 1:      # lift or descent
+                target[2] = rng.uniform(*AIR_Z_RANGE_M)
+            else:                # both
+                target[:2] = start[:2] + rng.uniform(-AIR_BOX_XY_M, AIR_BOX_XY_M, 2)
+                target[2] = rng.uniform(*AIR_Z_RANGE_M)
+            path = letter.sample_path(here, target[None], rng.uniform(*AIR_FEED_M_PER_S))
+            cmds += [path, np.repeat(target[None], int(rng.integers(0, 800)), axis=0)]
+            here = target
+        cmds = np.concatenate(cmds)[:n]
+        stamps = np.empty(n, np.int64)
+        wrist = np.empty((n, 6))
+        ref = np.empty((n, 6))
+        for k in range(n):
+            if k == 1000:
+                sim.tare()
+            s = sim.step(u)
+            u = ctrl.update(s.position, 0.0, cmds[k], 0.0)
+            stamps[k], wrist[k], ref[k] = s.stamp_ns, s.wrist, s.reference
+            if s.reference[2] > 0.01:
+                raise SimulationError(f'air_dataset: trial {i} touched the workpiece')
+        name = f'air_{i:03d}'
+        (out_dir / 'train').mkdir(parents=True, exist_ok=True)
+        after = int(stamps[-1]) + 1
+        meta = {'kind': 'air', 'dataset': 'air', 'seed': s_sim, 'z_command_mm': None,
+                'contact_start_ns': None, 'contact_phase_ns': [after, after],
+                'grinder': {k: v for k, v in grinder.to_dict().items()
+                            if isinstance(v, (int, float))}}
+        bags.write_bag(out_dir / 'train' / name, {
+            bags.TOPIC_WRIST: bags.WrenchSeries(stamps, wrist, bags.FRAME_WRIST),
+            bags.TOPIC_REFERENCE: bags.WrenchSeries(stamps, ref, bags.FRAME_REFERENCE)},
+            metadata=meta, overwrite=True)
+        entries.append({'name': name, 'path': f'train/{name}', 'split': 'train',
+                        'metadata': meta})
+        progress(f'[air] {i + 1}/{trials} in-air trials ({time.perf_counter() - t0:.0f} s)')
+    _write_atomic(mpath, json.dumps({'settings': settings, 'trials': entries}, indent=1))
+    return out_dir
+
+
 # ----- the reproduction -------------------------------------------------------------------------
 def _rounded(x, nd=4):
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
@@ -300,6 +408,8 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     dirs = (simulate or simulate_datasets)(cache, quick, jobs, progress)
     timings['simulate_s'] = time.perf_counter() - t0
     data1 = dirs['data1']
+    air_dir = air_dataset(cache / 'air', **(AIR_QUICK if quick else AIR_FULL),
+                          progress=progress)
 
     # 2. training (features are computed and cached first, in this process)
     t0 = time.perf_counter()
@@ -322,16 +432,16 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
     training = {}
     paths = {name: models_dir / f'{name}.pt' for name in specs}
     job_list = [{'name': n, 'spec': s, 'data_dir': str(data1), 'settings': settings,
-                 'out': str(paths[n])} for n, s in specs.items()]
+                 'out': str(paths[n]), 'air_dir': str(air_dir)} for n, s in specs.items()]
     with _pool(jobs) as pool:
         for name, info in pool.map(_train_job, job_list):
             training[name] = info
             progress(f'[reproduce] trained {name}: train RMSE '
                      f'{_fmt(info["train_rmse"])}, val RMSE {_fmt(info["val_rmse"])} '
                      f'({info["train_wall_time_s"]:.0f} s)')
-    # the fused estimator wraps the trained CNN+MS (no training of its own)
+    # the fused estimator wraps the trained CNN+MS with air windows (no training of its own)
     from grinding_force_estimator.models import load_model
-    fused, fmeta = T.fuse(load_model(paths['cnn_ms']), data1, train_trials,
+    fused, fmeta = T.fuse(load_model(paths[AIR_MODEL]), data1, train_trials,
                           settings['train_stride'], progress=progress)
     paths['fused'] = models_dir / 'fused.pt'
     T.save_trained(fused, fmeta, paths['fused'])
@@ -343,7 +453,8 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
 
     # 3. evaluation: every case, the models it needs
     t0 = time.perf_counter()
-    needed = {case: set(REPORT_MODELS) | set(METHODS.values()) | {ZERO_PAD_MODEL, TARED_MODEL}
+    needed = {case: set(REPORT_MODELS) | set(METHODS.values()) | {ZERO_PAD_MODEL, TARED_MODEL,
+                                                                   AIR_MODEL}
               for case in CASES}
     for case in ABLATION_CASES:
         needed[case] |= {ablation_model(k) for k in ABLATION_K}
@@ -391,6 +502,9 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
                                       results[case][m]['trials'].items()}
                                   for m in REPORT_MODELS} for case in CASES},
         'tared_sensor_labels': tared_table(results),
+        'air_model': {case: {'cnn_ms': _rounded(results[case]['cnn_ms']['overall']['rmse']),
+                             AIR_MODEL: _rounded(results[case][AIR_MODEL]['overall']['rmse'])}
+                      for case in CASES},
         'paper': PAPER,
         'training': training,
         'settings': {**settings, 'jobs': jobs, 'label': 'reference force.z at the last '
@@ -419,7 +533,8 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=_progress, simulate=No
         progress(f'[reproduce] figure lag failed: {type(exc).__name__}: {exc}')
     timings['figures_s'] = time.perf_counter() - t0
     if ship is not None:
-        report['shipped_model'] = ship_model(paths['cnn_ms'], results, dirs, settings, ship)
+        report['shipped_model'] = ship_model(paths[AIR_MODEL], results, dirs, settings, ship,
+                                             AIR_MODEL)
     report['timings'] = {k: round(v, 1) for k, v in timings.items()}
     report['run_time_s'] = round(time.perf_counter() - t_run, 1)
     E.write_json(out_dir / 'report.json', report)
@@ -726,8 +841,9 @@ def tables_markdown(report):
         lines.append(f'| {CASE_TITLES[case]} | ' + ' | '.join(
             _cell(report['rmse'][case].get(m), PAPER['rmse'][case].get(m))
             for m in REPORT_MODELS) + ' |')
-    lines += ['', 'fused: the low-passed wrist force minus a bias learned from CNN+MS (not in '
-              'the paper; no paper value).']
+    lines += ['', 'fused: the low-passed wrist force minus a bias learned from CNN+MS trained '
+              'with in-air windows, applied only past an offset deadband of 4x its validation '
+              'RMSE (not in the paper; no paper value).']
     lines += ['', '## Table: low-band deletion (CNN+MS, k lowest mel bands removed), RMSE [N]',
               '', '| case | ' + ' | '.join('none' if k == 0 else str(k) for k in ABLATION_K)
               + ' |', '|---|' + '---|' * len(ABLATION_K)]
@@ -755,6 +871,15 @@ def tables_markdown(report):
     for case in CASES:
         z = report['zero_padding'][case]
         lines.append(f'| {case}) | {z["cnn_ms_reflect"]:.3f} | {z["cnn_ms_zero_pad"]:.3f} |')
+    am = report.get('air_model')
+    if am:
+        lines += ['', '## CNN+MS(LC) trained with in-air windows (the fused estimator\'s and the '
+                  'shipped model), RMSE [N]', '',
+                  '| case | CNN+MS (contact windows, paper) | CNN+MS + air windows |',
+                  '|---|---|---|']
+        for case in CASES:
+            lines.append(f'| {case}) | {_num(am[case]["cnn_ms"])} | '
+                         f'{_num(am[case][AIR_MODEL])} |')
     ts = report.get('tared_sensor_labels')
     if ts:
         lines += ['', '## Training without a reference sensor (CNN+MS(LC)), RMSE [N]', '',
@@ -787,8 +912,9 @@ def tables_markdown(report):
 
 
 # ----- the shipped model -------------------------------------------------------------------
-def ship_model(model_path, results, dirs, settings, ship_dir):
-    """Copy the CNN+MS(LC) model to ``ship_dir/cnn_ms.pt`` with ``cnn_ms.report.json``."""
+def ship_model(model_path, results, dirs, settings, ship_dir, name='cnn_ms'):
+    """Copy the CNN+MS(LC) model ``name`` of ``results`` (the full run: :data:`AIR_MODEL`) to
+    ``ship_dir/cnn_ms.pt`` with its test metrics ``cnn_ms.report.json``."""
     from grinding_force_estimator.models import load_model
     ship_dir = Path(ship_dir)
     ship_dir.mkdir(parents=True, exist_ok=True)
@@ -804,10 +930,11 @@ def ship_model(model_path, results, dirs, settings, ship_dir):
         'parameters': est.meta['training'].get('parameters'),
         'training': {k: v for k, v in est.meta['training'].items() if k != 'curve'},
         'eval_stride': settings['eval_stride'],
+        'reproduction_model': name,
         'test': {case: {'dataset': CASES[case], 'manifest_sha256': T.manifest_hash(dirs[n]),
                         'settings': T.read_manifest(dirs[n]).get('settings'),
-                        'overall': results[case]['cnn_ms']['overall'],
-                        'trials': results[case]['cnn_ms']['trials']}
+                        'overall': results[case][name]['overall'],
+                        'trials': results[case][name]['trials']}
                  for case, n in CASES.items()},
     }
     E.write_json(ship_dir / 'cnn_ms.report.json', rep)
