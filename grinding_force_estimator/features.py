@@ -25,6 +25,7 @@ Representations (``FeatureConfig.representation``):
 """
 
 import dataclasses
+import functools
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
@@ -329,12 +330,138 @@ def _features(x, config, workers=1):
     if rep == 'raw':
         d = config.raw_decimation
         return x.reshape(x.shape[:-1] + (x.shape[-1] // d, d)).mean(axis=-1)
-    out = _power_spectrogram(x, config, workers) @ _projection(config, x.dtype)
-    out += x.dtype.type(config.log_floor)
-    np.log(out, out=out)
-    if rep == 'mfcc':
-        out = out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(x.dtype, copy=False)
+    lead = x.shape[:-1]
+    x = x.reshape((-1, x.shape[-1]))
+    if config.center:
+        pad = config.frame // 2
+        x = np.pad(x, [(0, 0), (pad, pad)], mode=config.pad_mode)
+    frames = np.lib.stride_tricks.sliding_window_view(x, config.frame, axis=-1)[:, ::config.hop]
+    windowed = (frames * _hann(config.frame, x.dtype)).reshape((-1, config.frame))
+    out = np.empty((windowed.shape[0], _band_projection(config, x.dtype)[2].shape[1]), x.dtype)
+    _log_projected(windowed, config, out)
+    return _finish(out.reshape(lead + (config.n_frames, -1)), config)
+
+
+def _finish(out, config):
+    """MFCC: the DCT of the log mel power; other representations are done after the log."""
+    if config.representation == 'mfcc':
+        return out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(out.dtype, copy=False)
     return out
+
+
+# ----- the spectral core: every feature path goes through _log_projected -------------------
+_NP_FFT_OUT = np.lib.NumpyVersion(np.__version__) >= '2.0.0'
+
+
+def _rfft(frames, out=None):
+    """Real FFT along the last axis, into ``out`` (complex, preallocated) when numpy allows."""
+    if out is not None and _NP_FFT_OUT:
+        return np.fft.rfft(frames, axis=-1, out=out)
+    return scipy.fft.rfft(frames, axis=-1)
+
+
+@lru_cache(maxsize=64)
+def _band_projection(config, dtype):
+    """``(b0, b1, m)``: :func:`_projection` restricted to the FFT bins b0..b1-1 it uses.
+
+    ``m`` ``[shape=(b1 - b0, n_out)]`` maps the power of those bins to the representation before
+    the log (45 kept mel bands over bins 8..94 by default); the other bins have zero weight.
+    """
+    full = _projection(config, dtype)
+    used = np.flatnonzero(np.any(full != 0, axis=1))
+    b0, b1 = int(used[0]), int(used[-1]) + 1
+    m = np.ascontiguousarray(full[b0:b1])
+    m.setflags(write=False)
+    return b0, b1, m
+
+
+#: multiply-adds per matrix product in the batch paths: OpenBLAS runs products of up to 2^18
+#: on the calling thread and spreads larger ones over its own threads, which on a shared
+#: 2-core machine (and under our own worker threads) costs far more CPU than it saves
+_MATMUL_MACS = 1 << 18
+
+
+def _matmul(a, b, out):
+    """``a @ b`` into ``out`` for 2-D ``a`` ``[shape=(rows, k)]``, in row blocks small enough
+    that the BLAS stays on the calling thread (see :data:`_MATMUL_MACS`)."""
+    rows = a.shape[0]
+    step = max(1, _MATMUL_MACS // max(1, a.shape[1] * b.shape[1]))
+    if rows <= step:
+        return np.matmul(a, b, out=out)
+    for r in range(0, rows, step):
+        np.matmul(a[r:r + step], b, out=out[r:r + step])
+    return out
+
+
+class _SpectralWork:
+    """Preallocated buffers and constants of :func:`_log_projected` for up to ``rows`` frames.
+
+    The power buffer carries a trailing column of ones and the projection a last row of
+    ``log_floor``, so the floor is added inside the matrix product. :meth:`run` with exactly
+    ``rows`` frames uses views made once (the per-window path); fewer rows slice the buffers.
+    """
+
+    def __init__(self, config, dtype, rows):
+        dtype = np.dtype(dtype)
+        self.b0, self.b1, m = _band_projection(config, dtype)
+        nb = self.b1 - self.b0
+        self.m = np.vstack([m, np.full((1, m.shape[1]), config.log_floor, dtype)])
+        complex_dtype = np.result_type(dtype, np.complex64)
+        self.rows = rows
+        self.dtype = dtype
+        self.half_power = None if config.power == 2.0 else config.power / 2.0
+        self.spec = np.empty((rows, config.frame // 2 + 1), complex_dtype)
+        self.sq = np.empty((rows, 2 * nb), dtype)
+        self.pw = np.ones((rows, nb + 1), dtype)
+        self._full = self._views(rows)
+
+    def _views(self, rows):
+        spec = self.spec[:rows]
+        sq = self.sq[:rows]
+        return (spec, spec.view(self.dtype)[:, 2 * self.b0:2 * self.b1], sq, sq[:, 0::2],
+                sq[:, 1::2], self.pw[:rows, :-1], self.pw[:rows])
+
+    def calls(self, windowed, out):
+        """The steps of :meth:`run` for fixed ``windowed`` and ``out`` buffers, as partials."""
+        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
+        calls = [functools.partial(np.fft.rfft, windowed, axis=-1, out=spec) if _NP_FFT_OUT
+                 else None,
+                 functools.partial(np.square, real, out=sq),
+                 functools.partial(np.add, even, odd, out=pw)]
+        if calls[0] is None:
+            return None
+        if self.half_power is not None:
+            calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
+        calls += [functools.partial(np.matmul, pw1, self.m, out=out),
+                  functools.partial(np.log, out, out=out)]
+        return calls
+
+    def run(self, windowed, out):
+        """``windowed`` ``[shape=(r, frame)]``, r <= rows -> ``out`` ``[shape=(r, n_out)]``."""
+        rows = windowed.shape[0]
+        spec, real, sq, even, odd, pw, pw1 = (self._full if rows == self.rows
+                                              else self._views(rows))
+        _rfft(windowed, spec)
+        np.square(real, out=sq)
+        np.add(even, odd, out=pw)
+        if self.half_power is not None:
+            pw **= self.half_power
+        _matmul(pw1, self.m, out)
+        np.log(out, out=out)
+        return out
+
+
+def _log_projected(windowed, config, out, work=None):
+    """Log projected power of Hann-windowed frames, the one spectral path of every feature.
+
+    ``windowed`` [N] ``[shape=(rows, frame)]`` -> ``out`` ``[shape=(rows, n_out)]`` (written
+    and returned): ``log(|rfft|^power @ m + log_floor)`` over the bins the projection ``m``
+    uses (see :func:`_band_projection`), with ``|X|^2`` as ``re^2 + im^2``. ``work`` is a
+    :class:`_SpectralWork` with at least ``rows`` rows (allocated when None).
+    """
+    if work is None:
+        work = _SpectralWork(config, windowed.dtype, windowed.shape[0])
+    return work.run(windowed, out)
 
 
 def sliding_windows(signal, config=DEFAULT_CONFIG, stride=1):
@@ -361,7 +488,7 @@ def window_end_indices(n, config=DEFAULT_CONFIG, stride=1):
 
 
 def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtype=np.float32,
-                       workers=2):
+                       workers=2, apply=None):
     """:func:`features` of the windows of :func:`sliding_windows`, computed in chunks.
 
     Returns ``[shape=(m,) + config.shape]`` in ``dtype``; row ``i`` is the window ending at
@@ -369,38 +496,51 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
     chunks of ``chunk`` windows run on ``workers`` threads. Raises :class:`InputError` on a
     non-finite sample.
 
-    With centred zero-padded framing, a frame that lies wholly inside its window is the same
-    frame for every window that contains it, so it is computed once for the whole signal; only
-    the frames that reach into the padding (8 of 17 by default) are computed per window, with
-    the Hann window masked where the padding is. The result equals :func:`features` of each
-    window to rounding (tested).
+    With ``apply`` (a function of one chunk's features ``[shape=(c,) + config.shape]`` that
+    returns ``[shape=(c,) + r]``, called on the worker threads), the result is ``apply`` of
+    every chunk, ``[shape=(m,) + r]``, and the features of the whole signal are never held at
+    once (the estimators run their network this way).
+
+    With centred framing, a frame that lies wholly inside its window is the same frame for
+    every window that contains it, so it is computed once for the whole chunk; only the frames
+    that reach into the padding (8 of 17 by default) are computed per window: with zero
+    padding the Hann window is masked where the padding is, with reflect padding the frame is
+    read from the window's own samples through strided views. The result equals
+    :func:`features` of each window to rounding (tested).
     """
-    signal = np.asarray(signal, dtype=dtype)
+    signal = np.ascontiguousarray(signal, dtype=dtype)
     windows = sliding_windows(signal, config, stride)
     finite = np.isfinite(signal)
     if not finite.all():
         raise InputError(f'signal contains {int(finite.size - finite.sum())} non-finite '
                          'sample(s) (NaN or Inf)')
-    out = np.empty((windows.shape[0],) + config.shape, dtype=dtype)
     shared = config.representation != 'raw' and config.center
+    m = windows.shape[0]
+    out = None if apply is not None else np.empty((m,) + config.shape, dtype=dtype)
+    results = {}
 
     def job(start):
-        stop = min(start + chunk, windows.shape[0])
+        stop = min(start + chunk, m)
         if shared:
-            out[start:stop] = _features_shared(signal, config, start * stride, stop - start,
-                                               stride)
+            f = _features_shared(signal, config, start * stride, stop - start, stride)
         else:
-            out[start:stop] = _features(windows[start:stop], config)
+            f = _features(windows[start:stop], config)
+        if apply is None:
+            out[start:stop] = f
+        else:
+            results[start] = apply(f)
 
-    starts = range(0, windows.shape[0], chunk)
+    starts = range(0, m, chunk)
     if workers > 1 and len(starts) > 1:
-        # numpy and scipy.fft release the GIL: chunks run in parallel threads
+        # numpy and the FFT release the GIL: chunks run in parallel threads
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(job, starts))
     else:
         for start in starts:
             job(start)
-    return out
+    if apply is None:
+        return out
+    return np.concatenate([results[start] for start in starts])
 
 
 def _frame_masks(config):
@@ -420,71 +560,125 @@ def _reflect_offsets(config, k):
     return u
 
 
+@lru_cache(maxsize=64)
+def _edge_segments(config, k):
+    """Frame ``k`` (one that reaches into the padding) as runs of the window's samples.
+
+    Returns ``((j0, j1, u0, step), ...)``: frame samples ``j0..j1-1`` are window samples
+    ``u0, u0 + step, ...`` (step +1 or -1); frame samples in no run are zero padding.
+    """
+    if config.pad_mode == 'constant':
+        lo, hi = _frame_masks(config)[k]
+        return ((lo, hi, lo + k * config.hop - config.frame // 2, 1),)
+    u = _reflect_offsets(config, k)
+    runs, j0 = [], 0
+    while j0 < len(u):
+        step = int(u[j0 + 1] - u[j0]) if j0 + 1 < len(u) else 1
+        j1 = j0 + 1
+        while j1 < len(u) and u[j1] - u[j1 - 1] == step:
+            j1 += 1
+        runs.append((j0, j1, int(u[j0]), step))
+        j0 = j1
+    return tuple(runs)
+
+
+#: frames per block in the batch path: the frame, spectrum and power buffers stay in L2
+_BLOCK_FRAMES = 256
+
+
 def _features_shared(signal, config, s0, count, stride):
-    """Features of ``count`` windows starting at samples ``s0, s0 + stride, ...``."""
+    """Features of ``count`` windows starting at samples ``s0, s0 + stride, ...``.
+
+    ``signal`` [N] ``[shape=(n,)]`` contiguous; returns ``[shape=(count,) + config.shape]``.
+    Interior frames come from a table of every distinct frame the windows share (computed
+    once, already logged); edge frames are gathered per window from strided views, in blocks
+    of about :data:`_BLOCK_FRAMES` frames so the buffers stay in cache.
+    """
     dtype = signal.dtype
     p, h, n = config.frame // 2, config.hop, config.frame
     hann = _hann(n, dtype)
-    proj = _projection(config, dtype)
-    starts = s0 + stride * np.arange(count)
+    width = _band_projection(config, dtype)[2].shape[1]
     masks = _frame_masks(config)
     interior = [k for k, (lo, hi) in enumerate(masks) if lo == 0 and hi == n]
-    # frame k of the window starting at s begins at sample s - p + k h of the signal
-    first, last = starts[0] - p, starts[-1] - p + (config.n_frames - 1) * h
-    lo_pad, hi_pad = max(0, -first), max(0, last + n - signal.shape[0])
-    seg = signal[max(first, 0):min(last + n, signal.shape[0])]
-    if lo_pad or hi_pad:
-        seg = np.concatenate([np.zeros(lo_pad, dtype), seg, np.zeros(hi_pad, dtype)])
-    # seg[j] is signal[first + j]
-    all_frames = np.lib.stride_tricks.sliding_window_view(seg, n)
-    out = np.empty((count, config.n_frames, proj.shape[1]), dtype=dtype)
-
-    def project(frames, window):
-        spec = scipy.fft.rfft(frames * window, axis=-1)
-        power = spec.real ** 2
-        power += spec.imag ** 2
-        if config.power != 2.0:
-            power **= config.power / 2.0
-        return power @ proj
-
+    edges = [k for k, (lo, hi) in enumerate(masks) if not (lo == 0 and hi == n)]
+    out = np.empty((count, config.n_frames, width), dtype=dtype)
+    block = max(1, _BLOCK_FRAMES)
+    work = _SpectralWork(config, dtype, block)
+    windowed = np.empty((block, n), dtype)
     if interior:
+        # frame k of the window starting at s begins at sample s - p + k h (>= s here)
         g = int(np.gcd(stride, h))
-        k0, k1 = interior[0], interior[-1]
-        u0 = starts[0] - p + k0 * h - first
-        u1 = starts[-1] - p + k1 * h - first
-        shared = project(all_frames[u0:u1 + 1:g], hann)
-        ks = np.asarray(interior)
-        idx = ((starts[:, None] - p + ks[None, :] * h - first) - u0) // g
-        out[:, ks] = shared[idx]
-    for k, (lo, hi) in enumerate(masks):
-        if lo == 0 and hi == n:
-            continue
-        if config.pad_mode == 'constant':
-            # the padding is zeros: the frame is the signal's frame with the Hann window
-            # masked where the padding is
-            window = hann.copy()
-            window[:lo] = 0
-            window[hi:] = 0
-            a = starts[0] - p + k * h - first
-            out[:, k] = project(all_frames[a:a + count * stride:stride], window)
-        else:
-            # reflected padding: gather the frame from the window's own samples
-            offsets = _reflect_offsets(config, k)
-            out[:, k] = project(signal[starts[:, None] + offsets[None, :]], hann)
-    out += dtype.type(config.log_floor)
-    np.log(out, out=out)
-    if config.representation == 'mfcc':
-        out = out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(dtype, copy=False)
-    return out
+        first = s0 - p + interior[0] * h
+        last = s0 + (count - 1) * stride - p + interior[-1] * h
+        frames = np.lib.stride_tricks.sliding_window_view(signal[first:last + n], n)[::g]
+        table = np.empty((frames.shape[0], width), dtype)
+        for b in range(0, frames.shape[0], block):
+            rows = min(block, frames.shape[0] - b)
+            np.multiply(frames[b:b + rows], hann, out=windowed[:rows])
+            _log_projected(windowed[:rows], config, table[b:b + rows], work)
+        step = stride // g
+        for k in interior:
+            a = (k - interior[0]) * h // g
+            out[:, k] = table[a:a + (count - 1) * step + 1:step]
+    if edges:
+        per = max(1, block // len(edges))          # windows per block
+        ebuf = np.zeros((per, len(edges), n), dtype)
+        logged = np.empty((per * len(edges), width), dtype)
+        segments = [_edge_segments(config, k) for k in edges]
+        # runs of consecutive edge frames (0..3 and 13..16 by default): copied as slices
+        groups = [[0, 1]]
+        for e in range(1, len(edges)):
+            if edges[e] == edges[e - 1] + 1:
+                groups[-1][1] = e + 1
+            else:
+                groups.append([e, e + 1])
+        # reflected runs read the signal backwards: read them forwards from a reversed copy
+        # of the stretch of signal these windows cover (rev[i] = signal[top - i])
+        top = s0 + (count - 1) * stride + config.window - 1
+        rev = signal[s0:top + 1][::-1].copy()
+        views = {}
+        for b in range(0, count, per):
+            c = min(per, count - b)
+            sb = s0 + b * stride                   # first window's start sample
+            for e, runs in enumerate(segments):
+                for j0, j1, u0, st in runs:
+                    length = j1 - j0
+                    key = (length, st)
+                    if key not in views:
+                        views[key] = np.lib.stride_tricks.sliding_window_view(
+                            signal if st == 1 else rev, length)
+                    v = views[key]
+                    if st == 1:
+                        src = v[sb + u0:sb + u0 + (c - 1) * stride + 1:stride]
+                    else:
+                        # window sample u0 - i of the window starting at sb + q stride
+                        r = top - sb - u0
+                        lo = r - (c - 1) * stride
+                        src = v[lo:r + 1:stride][::-1]
+                    np.multiply(src, hann[j0:j1], out=ebuf[:c, e, j0:j1])
+            rows = c * len(edges)
+            _log_projected(ebuf[:c].reshape(rows, n), config, logged[:rows], work)
+            done = logged[:rows].reshape(c, len(edges), width)
+            for e0, e1 in groups:
+                out[b:b + c, edges[e0]:edges[e0] + e1 - e0] = done[:, e0:e1]
+    return _finish(out, config)
 
 
 class FeaturePlan:
     """Precomputed buffers for the features of one window at a time (the 1 kHz path).
 
     :meth:`compute` gives the same numbers as :func:`features` for one window
-    ``[shape=(window,)]`` but reuses a padded buffer and a strided frame view, so one call
-    costs a copy, one FFT and two small matrix products. Not thread-safe; one plan per stream.
-    The returned array is reused by the next call unless ``copy=True``.
+    ``[shape=(window,)]`` through the same spectral core, but reuses a padded buffer, a strided
+    frame view and the spectral buffers, so one call costs a copy (plus two for reflect
+    padding), the Hann product, one FFT, two elementwise steps, one matrix product and the log.
+    :meth:`compute_stream` is the same for a window that advanced by one sample since the last
+    call: frame ``k`` of the window ending at sample ``i`` is frame ``k + 1`` of the window
+    ending at ``i - hop``, so once the previous ``(interior frames - 1) * hop`` windows were
+    computed (256 by default), only the frames that reach into the padding and the newest
+    interior frame (9 of 17) are computed; the other interior rows come from a ring of the
+    rows computed before (tested equal to :func:`features`).
+    Not thread-safe; one plan per stream. The returned array is reused by the next call unless
+    ``copy=True``.
     """
 
     def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64):
@@ -497,11 +691,89 @@ class FeaturePlan:
         self._windowed = np.empty(self._frames.shape, dtype=self.dtype)
         self._hann = _hann(config.frame, self.dtype)
         if config.representation != 'raw':
-            self._proj = _projection(config, self.dtype)
-        self._floor = self.dtype.type(config.log_floor)
-        if config.representation == 'mfcc':
-            self._dct = np.ascontiguousarray(
-                _dct_matrix(config.n_mels, config.n_mfcc).T.astype(self.dtype))
+            self._work = _SpectralWork(config, self.dtype, self._frames.shape[0])
+            self._out = np.empty((self._frames.shape[0], self._work.m.shape[1]), self.dtype)
+        p, n = self._pad, config.window
+        self._body = self._buf[p:p + n]
+        self._reflect = None
+        if p and config.pad_mode == 'reflect':
+            # (destination, source) views: buf[:p] = buf[2p:p:-1], buf[p + n:] = ...
+            self._reflect = ((self._buf[:p], self._buf[2 * p:p:-1]),
+                             (self._buf[p + n:], self._buf[p + n - 2:n - 2:-1]))
+        # every step after copying the window in, as prebuilt calls (None: numpy < 2.0)
+        self._calls = None
+        if config.representation != 'raw':
+            spectral = self._work.calls(self._windowed, self._out)
+            if spectral is not None:
+                self._calls = [functools.partial(np.copyto, d, s)
+                               for d, s in (self._reflect or ())]
+                self._calls.append(functools.partial(np.multiply, self._frames, self._hann,
+                                                     out=self._windowed))
+                self._calls += spectral
+        self._stream = self._stream_plan() if self._calls is not None else None
+        self.reset()
+
+    def _stream_plan(self):
+        """Buffers and prebuilt calls of :meth:`compute_stream` (None if nothing is shared)."""
+        cfg = self.config
+        masks = _frame_masks(cfg)
+        inner = [k for k, (lo, hi) in enumerate(masks) if lo == 0 and hi == cfg.frame]
+        if len(inner) < 2 or inner != list(range(inner[0], inner[-1] + 1)):
+            return None
+        k0, k1 = inner[0], inner[-1]
+        n_in, h = len(inner), cfg.hop
+        ring_len = n_in * h                    # ring slots: one per window index mod ring_len
+        calc = [k for k in range(len(masks)) if not k0 <= k < k1]     # edges + newest interior
+        runs = []                              # consecutive frames: (first, stop, row in calc)
+        for i, k in enumerate(calc):
+            if runs and runs[-1][1] == k:
+                runs[-1][1] = k + 1
+            else:
+                runs.append([k, k + 1, i])
+        windowed = np.empty((len(calc), cfg.frame), self.dtype)
+        new = np.empty((len(calc), self._out.shape[1]), self.dtype)
+        work = _SpectralWork(cfg, self.dtype, len(calc))
+        calls = [functools.partial(np.copyto, d, s) for d, s in (self._reflect or ())]
+        calls += [functools.partial(np.multiply, self._frames[a:b], self._hann,
+                                    out=windowed[i:i + b - a]) for a, b, i in runs]
+        calls += work.calls(windowed, new)
+        calls += [functools.partial(np.copyto, self._out[a:b], new[i:i + b - a])
+                  for a, b, i in runs]
+        # the ring is written twice (slot and slot + ring_len) so that the rows of the
+        # previous windows are always a strided view: rows start..start + n_in - 2 of the
+        # (2 n_in, hop, width) view at the window's phase
+        ring = np.zeros((2 * ring_len, self._out.shape[1]), self.dtype)
+        pair = ring.reshape(2, ring_len, -1)
+        rows = ring.reshape(2 * n_in, h, -1)
+        slots = []
+        for slot in range(ring_len):
+            start = (slot // h + 1) % n_in
+            slots.append((functools.partial(np.copyto, pair[:, slot], new[calc.index(k1)]),
+                          functools.partial(np.copyto, self._out[k0:k1],
+                                            rows[start:start + n_in - 1, slot % h]),
+                          functools.partial(np.copyto, pair[:, slot], self._out[k1])))
+        return {'calls': calls, 'slots': slots, 'ring_len': ring_len,
+                'need': (n_in - 1) * h, '_keep': (windowed, new, work, ring)}
+
+    def reset(self):
+        """Forget the rows :meth:`compute_stream` keeps (call when the stream restarts)."""
+        self._last_index = None
+        self._run = 0
+
+    def _log_rows(self, window):
+        """Fill ``self._out`` with the log projected rows of one window (before any DCT)."""
+        np.copyto(self._body, window)
+        if self._calls is not None:
+            for call in self._calls:
+                call()
+        else:
+            if self._reflect is not None:
+                (d0, s0), (d1, s1) = self._reflect
+                np.copyto(d0, s0)
+                np.copyto(d1, s1)
+            np.multiply(self._frames, self._hann, out=self._windowed)
+            self._work.run(self._windowed, self._out)
+        return self._out
 
     def compute(self, window, copy=False):
         """Features of one window [N] ``[shape=(window,)]`` -> ``config.shape``.
@@ -513,23 +785,36 @@ class FeaturePlan:
         if cfg.representation == 'raw':
             d = cfg.raw_decimation
             return np.asarray(window, dtype=self.dtype).reshape(-1, d).mean(axis=-1)
-        p, n = self._pad, cfg.window
-        buf = self._buf
-        buf[p:p + n] = window
-        if p and cfg.pad_mode == 'reflect':
-            buf[:p] = buf[2 * p:p:-1]
-            buf[p + n:] = buf[p + n - 2:n - 2:-1]
-        np.multiply(self._frames, self._hann, out=self._windowed)
-        spec = scipy.fft.rfft(self._windowed, axis=-1)
-        power = spec.real ** 2
-        power += spec.imag ** 2
-        if cfg.power != 2.0:
-            power **= cfg.power / 2.0
-        out = power @ self._proj
-        out += self._floor
-        np.log(out, out=out)
+        out = self._log_rows(window)
         if cfg.representation == 'mfcc':
-            out = out @ self._dct
+            out = _finish(out, cfg)
+        return out.copy() if copy else out
+
+    def compute_stream(self, window, index, copy=False):
+        """:meth:`compute` for the window whose newest sample has the integer ``index``.
+
+        Consecutive calls (``index`` one more than the last call's, since :meth:`reset`) reuse
+        the interior rows of earlier windows; any other call computes the whole window.
+        """
+        st = self._stream
+        if st is None:
+            return self.compute(window, copy)
+        last = self._last_index
+        self._run = self._run + 1 if last is not None and index == last + 1 else 1
+        self._last_index = index
+        store, load, store_full = st['slots'][index % st['ring_len']]
+        if self._run > st['need']:
+            np.copyto(self._body, window)
+            for call in st['calls']:
+                call()
+            store()
+            load()
+        else:
+            self._log_rows(window)
+            store_full()
+        out = self._out
+        if self.config.representation == 'mfcc':
+            out = _finish(out, self.config)
         return out.copy() if copy else out
 
 
@@ -548,6 +833,7 @@ class StreamingWindow:
         self._buf = np.zeros(2 * self._n, dtype=dtype)
         self._head = 0      # index where the next sample goes (0..n-1)
         self._count = 0     # samples stored since the last reset (saturates at n)
+        self._pushed = 0    # samples stored since construction (the newest sample's index + 1)
         self._plan = FeaturePlan(config, dtype)
 
     @property
@@ -564,6 +850,7 @@ class StreamingWindow:
         """Forget every sample (the next window needs ``window`` new samples)."""
         self._head = 0
         self._count = 0
+        self._plan.reset()
 
     def push(self, sample):
         """Store one sample [N]; raises :class:`InputError` if it is not finite."""
@@ -574,6 +861,7 @@ class StreamingWindow:
         self._buf[h] = value
         self._buf[h + self._n] = value
         self._head = h + 1 if h + 1 < self._n else 0
+        self._pushed += 1
         if self._count < self._n:
             self._count += 1
 
@@ -586,6 +874,8 @@ class StreamingWindow:
     def features(self, copy=True):
         """:func:`features` of :meth:`window` (through a :class:`FeaturePlan`).
 
-        With ``copy=False`` the returned array is reused by the next call.
+        Called at every sample, it reuses the interior frames of earlier windows (see
+        :meth:`FeaturePlan.compute_stream`). With ``copy=False`` the returned array is reused
+        by the next call.
         """
-        return self._plan.compute(self.window(), copy=copy)
+        return self._plan.compute_stream(self.window(), self._pushed, copy=copy)

@@ -30,6 +30,7 @@ input and label normalisation and the training metadata.
 """
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -369,6 +370,9 @@ def _conv_batch(x, wmat, bias, k, stride):
     return y
 
 
+_ZERO = np.zeros(())     # a 0-d zero: the cheapest second operand of the ReLU's maximum
+
+
 class _SingleRunner:
     """The compiled ops for one window with preallocated buffers (the 1 kHz path).
 
@@ -381,9 +385,10 @@ class _SingleRunner:
     then serves them).
     """
 
-    def __init__(self, plan, in_layout, dtype=np.float64):
+    def __init__(self, plan, in_layout, feature_shape, dtype=np.float64):
         self._plan = plan            # [(kind, arrays...)] from build()
         self._in_layout = in_layout
+        self._feature_shape = tuple(feature_shape)
         self._dtype = dtype
         self._local = threading.local()
 
@@ -451,17 +456,18 @@ class _SingleRunner:
                 return None
         if not plan or plan[-1][0] != 'linear' or not plan[-1][3] or layout[1] != 1:
             return None
-        return cls(plan, in_layout, dtype)
+        return cls(plan, in_layout, feature_shape, dtype)
 
     def _steps(self):
-        """Per thread: the input view to copy into and the list of (function, args)."""
+        """Per thread: the input view to copy into, the calls (partials), the last layer."""
         steps = getattr(self._local, 'steps', None)
         if steps is not None:
             return steps
         lay = self._in_layout
         if lay[0] == 'tm':
             buf = np.ones((lay[1], lay[2] + 1), self._dtype)
-            target = buf[:, :lay[2]]
+            # the features' own shape: (T, C), or (T,) for a raw signal made one channel
+            target = buf[:, :lay[2]] if len(self._feature_shape) == 2 else buf[:, 0]
         else:
             buf = np.ones(lay[1] + 1, self._dtype)
             target = buf[:lay[1]]
@@ -471,13 +477,13 @@ class _SingleRunner:
         for item in self._plan:
             kind = item[0]
             if kind == 'relu':
-                calls.append((np.maximum, (buf, 0.0, buf)))
+                calls.append(functools.partial(np.maximum, buf, _ZERO, out=buf))
             elif kind == 'conv':
                 _, w, t_out, k, stride, width = item
                 cols = np.ndarray((t_out, k * width), self._dtype, buf, 0,
                                   (stride * width * e, e))
                 nxt = np.ones((t_out, w.shape[1] + 1), self._dtype)
-                calls.append((np.matmul, (cols, w, nxt[:, :w.shape[1]])))
+                calls.append(functools.partial(np.matmul, cols, w, out=nxt[:, :w.shape[1]]))
                 buf = nxt
             elif kind == 'linear':
                 _, w, rows, last = item
@@ -486,7 +492,7 @@ class _SingleRunner:
                     final = (vec, w)
                     break
                 nxt = np.ones(w.shape[1] + 1, self._dtype)
-                calls.append((np.matmul, (vec, w, nxt[:w.shape[1]])))
+                calls.append(functools.partial(np.matmul, vec, w, out=nxt[:w.shape[1]]))
                 buf = nxt
         steps = (target, tuple(calls), final)
         self._local.steps = steps
@@ -494,10 +500,13 @@ class _SingleRunner:
 
     def __call__(self, x):
         """Network output ``[shape=(1,)]`` for one window's features ``x`` (feature_shape)."""
-        target, calls, (vec, w) = self._steps()
-        np.copyto(target, x.reshape(target.shape))
-        for fn, args in calls:
-            fn(*args)
+        try:
+            target, calls, (vec, w) = self._local.steps
+        except AttributeError:
+            target, calls, (vec, w) = self._steps()
+        np.copyto(target, x)
+        for call in calls:
+            call()
         return np.matmul(vec, w)
 
 
