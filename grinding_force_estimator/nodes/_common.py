@@ -447,6 +447,38 @@ class RateMeter:
         return rate
 
 
+def set_thread_priority(priority):
+    """Run the calling thread under ``SCHED_FIFO`` at ``priority`` (1-99; 0: leave it alone).
+
+    Like ros2_control's controller manager (``thread_priority``, default 50): a 1 kHz loop on
+    a busy host is otherwise woken late whenever the other processes' threads have the CPU.
+    Returns ``None`` on success (or for 0), else the reason it was not permitted (no
+    CAP_SYS_NICE / rtprio limit, not Linux): the caller logs it and runs at normal priority.
+    """
+    import os
+    if priority == 0:
+        return None
+    if not hasattr(os, 'sched_setscheduler'):
+        return 'SCHED_FIFO is not available on this platform'
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except OSError as exc:
+        return (f'SCHED_FIFO priority {priority} not permitted ({exc.strerror}); give the '
+                'user an rtprio limit (/etc/security/limits.conf) or CAP_SYS_NICE')
+    return None
+
+
+def declare_thread_priority(node, what='the executor thread'):
+    """Declare the read-only ``thread_priority`` parameter (``SCHED_FIFO`` of ``what``,
+    0-99, default 0 = normal scheduling) and return it; :func:`run_node` applies it to the
+    executor thread through ``node.executor_priority``."""
+    value = declare(node, 'thread_priority', 0, f'SCHED_FIFO priority of {what} (0: normal '
+                    'scheduling); not permitted -> a warning and normal scheduling',
+                    read_only=True, int_range=(0, 99))
+    node.executor_priority = value
+    return value
+
+
 EXECUTORS = ('events', 'single_threaded')
 
 
@@ -472,9 +504,14 @@ def make_executor(context=None):
 def run_node(make_node, args=None, name='node'):
     """The Jazzy entry point around ``make_node()``; returns the process exit code.
 
+    The executor thread runs under ``SCHED_FIFO`` at the node's ``executor_priority``
+    attribute (its ``thread_priority`` parameter; 0 or absent: normal scheduling).
+
     Start-up errors (a bad parameter, a missing or corrupt model file) are logged as FATAL
     with the reason and give exit code 1; Ctrl-C / SIGTERM end the spin cleanly (code 0).
     """
+    import gc
+
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
@@ -493,7 +530,18 @@ def run_node(make_node, args=None, name='node'):
         if not rclpy.ok():      # SIGINT/SIGTERM during start-up invalidated the context
             return 0
         raise
+    # Start-up (rclpy, numpy, torch for the model file) leaves ~180,000 objects that the
+    # cyclic GC would traverse on every older-generation collection: measured 166 ms for one
+    # full collection in the estimator, i.e. 166 missed 1 kHz samples. Freezing them moves them
+    # out of the GC's reach (collections then take microseconds); per-message garbage is freed
+    # by reference counting as before.
+    gc.collect()
+    gc.freeze()
     try:
+        priority = getattr(node, 'executor_priority', 0)
+        refused = set_thread_priority(priority)
+        if refused:
+            node.get_logger().warn(f'executor thread at normal priority: {refused}')
         executor = make_executor(node.context)
         executor.add_node(node)
         # spin_once in a loop, not executor.spin(): EventsExecutor.spin() of this rclpy

@@ -35,9 +35,13 @@ import numpy as np
 from grinding_force_estimator.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import GfeError, InputError
-from grinding_force_estimator.nodes._common import (declare, diagnostics_qos,
-                                                    publish_diagnostics, run_node, status)
+from grinding_force_estimator.nodes._common import (declare, declare_thread_priority,
+                                                    diagnostics_qos,
+                                                    publish_diagnostics, run_node,
+                                                    set_thread_priority, status)
 
+#: GIL switch interval of this process [s] (see :func:`main`).
+SWITCH_INTERVAL_S = 2e-4
 NODE_NAME = 'fake_ft_sensor'
 PERIOD_NS = 1_000_000
 
@@ -95,6 +99,8 @@ class FakeFTSensorNode(_node_base()):
         p['publish_depth'] = declare(self, 'publish_depth', 100, 'Queue depth of the published '
                                      'topics [messages]', read_only=True,
                                      int_range=(1, 100000))
+        p['thread_priority'] = declare_thread_priority(
+            self, 'the 1 kHz simulation thread and of the executor thread (they share the GIL)')
         p['hold_until_command'] = declare(
             self, 'hold_until_command', True, 'Hold the carrier against gravity (brakes) until '
             'the first force command arrives; false = drives off, it drops onto the table',
@@ -186,6 +192,9 @@ class FakeFTSensorNode(_node_base()):
 
     # ----- the 1 kHz loop (its own thread)
     def _loop(self):
+        refused = set_thread_priority(self.params['thread_priority'])
+        if refused:
+            self.get_logger().warn(f'simulation thread at normal priority: {refused}')
         period = PERIOD_NS
         max_behind = int(self.params['max_catch_up'] * 1e9)
         next_t = time.monotonic_ns() + period
@@ -297,6 +306,10 @@ class FakeFTSensorNode(_node_base()):
 
 def main(args=None):
     """Console script ``fake_ft_sensor``; returns the exit code."""
+    # The 1 kHz loop thread and the executor thread share the GIL; CPython hands it over only
+    # every switch interval (default 5 ms), i.e. five simulator steps late. 0.2 ms keeps a
+    # step's wake-up within its period.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     return run_node(FakeFTSensorNode, args=args, name=NODE_NAME)
 
 
