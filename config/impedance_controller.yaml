@@ -17,8 +17,11 @@ impedance_controller:
     # Largest pressing force [N]: commands are clamped to it; a measured force above it
     # retracts until it falls below 80 % of it.
     force_limit_n: 30.0
-    # No force message for this long [s] -> stop pushing and retract retract_distance [m].
-    watchdog_timeout: 0.02
+    # Force information older than this [s] -> stop pushing and retract retract_distance [m].
+    watchdog_timeout: 0.015
+    # How the force's age is measured: stamps = robot state stamp - force stamp (both on one
+    # clock; a stall of the whole host is not a fault), wall = time since it arrived.
+    watchdog_clock: stamps
     retract_distance: 0.005
     feed_rate: 0.005                # speed along ~/path [m/s]
     force_command: 0.0              # initial force command [N]

@@ -46,9 +46,10 @@ def _step(session, pubs, k, z=0.0, force=None):
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
     st = JointState(name=['x', 'y', 'z'], position=[0.0, 0.0, z], velocity=[0.0] * 3)
-    st.header.stamp.nanosec = k * 1_000_000 % 1_000_000_000
-    if force is not None:
+    st.header.stamp.sec, st.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
+    if force is not None:       # the sensor sample of the same instant (one clock)
         w = WrenchStamped()
+        w.header.stamp = st.header.stamp
         w.wrench.force.z = force
         pubs['force'].publish(w)
     session.executor.spin_once(timeout_sec=0.0)
@@ -71,12 +72,12 @@ def test_presses_on_force_command_then_watchdog_retracts(session):
     assert len(pressing) >= 90 and node.mode == 'control'
     uz = np.array([m.wrench.force.z for m in pressing])
     assert np.isfinite(uz).all() and uz[-1] < 0        # z up: pressing = downward force
-    # force messages stop: after watchdog_timeout the node retracts (upward command)
-    t0 = time.monotonic()
+    # force messages stop: watchdog_timeout of robot states later the node retracts (upward
+    # command), 0.5 s of states after that
     k = 100
-    while time.monotonic() - t0 < 0.8:
+    for k in range(100, 800):
         _step(session, pubs, k)
-        k += 1
+    k += 1
     session.spin_until(lambda: False, timeout=0.1)
     retract = out.take()
     assert node.mode == 'retract' and node.watchdog_trips >= 1
@@ -87,6 +88,40 @@ def test_presses_on_force_command_then_watchdog_retracts(session):
     for j in range(20):
         _step(session, pubs, k + j, force=0.0)
     assert node.mode == 'control'
+
+
+@pytest.mark.parametrize('clock', ['stamps', 'wall'])
+def test_host_stall_trips_only_the_wall_clock_watchdog(session, clock):
+    """Nothing arrives for 0.2 s (the whole host stalled: no states, no force), then both
+    resume on continuous stamps, the robot's state first: in robot-state stamps that force is
+    one period old, so ``stamps`` rides through; ``wall`` sees a 0.2 s old force, retracts."""
+    node, pubs, out = _setup(session, watchdog_timeout=0.05, watchdog_clock=clock)
+    for k in range(30):
+        _step(session, pubs, k, force=0.0)
+    assert node.mode == 'control'
+    time.sleep(0.2)
+    _step(session, pubs, 30)                     # the robot's state comes first
+    for k in range(31, 40):
+        _step(session, pubs, k, force=0.0)
+    if clock == 'stamps':
+        assert node.watchdog_trips == 0 and node.mode == 'control'
+    else:
+        assert node.watchdog_trips >= 1
+
+
+def test_stamp_watchdog_trips_after_timeout_of_robot_states(session):
+    """The force stops while the robot's states go on: the trip comes at the first state more
+    than ``watchdog_timeout`` after the last force stamp, however fast the states arrive."""
+    node, pubs, out = _setup(session, watchdog_timeout=0.01)
+    for k in range(20):
+        _step(session, pubs, k, force=0.0)
+    assert node.mode == 'control'
+    for k in range(20, 30):                      # 10 ms of states after the force at 19 ms
+        _step(session, pubs, k)
+    assert node.mode == 'control' and node.watchdog_trips == 0
+    for k in range(30, 32):
+        _step(session, pubs, k)
+    assert node.mode == 'retract' and node.watchdog_trips == 1
 
 
 def test_force_limit_and_bad_inputs(session):

@@ -27,9 +27,14 @@ Safety:
 * Force limit: force commands are clamped to ``force_limit_n``; a measured force above it
   latches a RETRACT until it falls below ``0.8 * force_limit_n``. The actuator force is
   clamped to ``actuator_limit_n`` by the controller.
-* Watchdog: when no finite force message arrived for ``watchdog_timeout`` [s] (wall clock),
-  the node stops pushing and retracts: the position command becomes ``retract_distance`` [m]
-  above the z at the trip, the force feedback is switched off (force error 0). Force messages
+* Watchdog: when the last finite force message is older than ``watchdog_timeout`` [s], the
+  node stops pushing and retracts. Age (``watchdog_clock``): ``stamps`` (default) = the robot
+  state's header stamp minus the force message's header stamp, i.e. measured in the robot's
+  own control periods, so that a stall of the whole host (the robot's states stop too) is not
+  a fault, while a dead or stalled estimator trips after ``watchdog_timeout`` of robot states;
+  both streams must be stamped on one clock (the fake sensor: simulated time; a robot: ROS
+  time). ``wall`` = time since the force message arrived (monotonic clock). On a trip the
+  position command becomes ``retract_distance`` [m] above the z at the trip, the force feedback is switched off (force error 0). Force messages
   coming back end the retract (the position command stays where the retract put it; send a
   new target to approach again).
 * Non-finite inputs are ignored and counted; a non-finite command is never published.
@@ -45,11 +50,15 @@ import numpy as np
 from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.nodes._common import (RateMeter, declare, diagnostics_qos,
+from grinding_force_estimator.nodes._common import (RateMeter, declare, declare_thread_priority,
+                                                    diagnostics_qos, drain,
                                                     publish_diagnostics, run_node, status)
 
 NODE_NAME = 'impedance_controller'
 _F64 = struct.Struct('<d')
+#: Clocks of the watchdog's force age (parameter ``watchdog_clock``).
+WATCHDOG_CLOCKS = ('stamps', 'wall')
+_NEVER = 1 << 62
 
 
 class PathFollower:
@@ -126,9 +135,13 @@ class ImpedanceControllerNode(_node_base()):
                                      'commands are clamped to it, a measured force above it '
                                      'retracts [N]', read_only=True,
                                      float_range=(0.1, 1000.0))
-        p['watchdog_timeout'] = declare(self, 'watchdog_timeout', 0.02, 'No force message for '
-                                        'this long -> retract [s]', read_only=True,
+        p['watchdog_timeout'] = declare(self, 'watchdog_timeout', 0.015, 'Force information '
+                                        'older than this -> retract [s]', read_only=True,
                                         float_range=(0.001, 10.0))
+        p['watchdog_clock'] = declare(self, 'watchdog_clock', 'stamps', 'Age of the force: '
+                                      'stamps = robot state stamp - force stamp (one clock), '
+                                      'wall = time since it arrived', read_only=True,
+                                      choices=WATCHDOG_CLOCKS)
         p['retract_distance'] = declare(self, 'retract_distance', 0.005, 'Retract target above '
                                         'the z at the trip [m]', read_only=True,
                                         float_range=(0.0, 0.5))
@@ -139,6 +152,7 @@ class ImpedanceControllerNode(_node_base()):
         p['diagnostics_period'] = declare(self, 'diagnostics_period', 1.0, 'Period of '
                                           '/diagnostics [s]', read_only=True,
                                           float_range=(0.05, 60.0))
+        p['thread_priority'] = declare_thread_priority(self)
         self.params = p
         self.gains = ImpedanceGains(kp=tuple(p['kp']), kd=tuple(p['kd']), kf=tuple(p['kf']),
                                     inertia=tuple(p['inertia']),
@@ -154,6 +168,10 @@ class ImpedanceControllerNode(_node_base()):
         self.follower = None
         self.force = None
         self._force_t = None          # monotonic time of the last finite force [s]
+        self._force_ns = None         # header stamp of the last finite force [ns]
+        self._step_ns = None          # stamp of the state of the current control step [ns]
+        self._timeout_ns = int(round(p['watchdog_timeout'] * 1e9))
+        self._wall_watchdog = p['watchdog_clock'] == 'wall'
         self.mode = 'waiting'         # waiting | control | retract
         self.retract_reason = ''
         self.watchdog_trips = self.limit_trips = self.nonfinite = self.clamped = 0
@@ -174,8 +192,8 @@ class ImpedanceControllerNode(_node_base()):
 
         topic = 'ft_sensor/wrench_filtered' if p['force_source'] == 'estimate' \
             else 'ft_sensor/wrench'
-        # no queue drain here (unlike the estimator): draining states back to back would leave
-        # the force unread meanwhile and make the wall-clock watchdog judge a stale force
+        # each control step first takes the force messages already queued (drain), so that the
+        # watchdog judges the newest force, not one that waits behind the state in the queue
         self._force_sub = self.create_subscription(WrenchStamped, topic, self._on_force,
                                                    qos_profile_sensor_data, raw=True)
         self._state_sub = self.create_subscription(JointState, 'carrier/state',
@@ -198,7 +216,7 @@ class ImpedanceControllerNode(_node_base()):
     def _on_force(self, raw):
         """Raw CDR WrenchStamped (``raw=True``): only force.z [N] is read."""
         try:
-            _, _, off = wrench_header(raw)
+            stamp_ns, _, off = wrench_header(raw)
         except InputError:
             self.malformed += 1
             return
@@ -210,6 +228,7 @@ class ImpedanceControllerNode(_node_base()):
             f = self._raw_lpf.update(f)
         self.force = f
         self._force_t = time.monotonic()
+        self._force_ns = stamp_ns
         self._force_rate.count += 1
 
     def _on_force_command(self, msg):
@@ -250,6 +269,7 @@ class ImpedanceControllerNode(_node_base()):
     def _on_state(self, raw):
         """Raw CDR JointState (``raw=True``): one control step (plus missed ones)."""
         self._state_rate.count += 1
+        drain(self._force_sub, self._on_force)
         try:
             stamp_ns, _, names, position, velocity, _ = decode_joint_state(raw)
         except InputError:
@@ -283,8 +303,10 @@ class ImpedanceControllerNode(_node_base()):
             self.missed_states += steps - 1
             p0 = self._p_last
             for i in range(1, steps):
+                self._step_ns = stamp_ns - (steps - i) * self._period_ns
                 self._control_step(p0 + (pos - p0) * (i / steps), pos)
         self._p_last = pos
+        self._step_ns = stamp_ns
         u = self._control_step(pos, pos)
         if u is None:
             return
@@ -322,9 +344,7 @@ class ImpedanceControllerNode(_node_base()):
         """One control period at ``pos`` [m]; the actuator force [N] (3,) or None."""
         if self.follower is not None:
             self.position_command = self.follower.advance(self.gains.period_s)
-        now = time.monotonic()
-        fresh = self._force_t is not None and \
-            now - self._force_t <= self.params['watchdog_timeout']
+        fresh = self._force_age_ns() <= self._timeout_ns
         if self.mode == 'retract':
             if self.retract_reason == 'force limit' and self.force is not None and \
                     self.force < 0.8 * self.force_limit and fresh:
@@ -350,6 +370,16 @@ class ImpedanceControllerNode(_node_base()):
         self._last_u = u
         return u
 
+    def _force_age_ns(self):
+        """Age [ns] of the last finite force (``watchdog_clock``); a huge value if none, or
+        if its stamp is more than 1 s ahead of the robot's (the clocks disagree)."""
+        if self._force_t is None:
+            return _NEVER
+        if self._wall_watchdog or self._step_ns is None:
+            return int((time.monotonic() - self._force_t) * 1e9)
+        age = self._step_ns - self._force_ns
+        return age if age > -1_000_000_000 else _NEVER
+
     def _start_retract(self, pos, reason):
         self.mode = 'retract'
         self.retract_reason = reason
@@ -365,7 +395,8 @@ class ImpedanceControllerNode(_node_base()):
         self.retract_reason = ''
 
     def _on_diagnostics(self):
-        age = float('inf') if self._force_t is None else time.monotonic() - self._force_t
+        age = self._force_age_ns()
+        age = float('inf') if age == _NEVER else age / 1e9
         values = {'mode': self.mode, 'retract reason': self.retract_reason,
                   'force [N]': float('nan') if self.force is None else self.force,
                   'force command [N]': self.force_command,
