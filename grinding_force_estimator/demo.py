@@ -50,6 +50,12 @@ from grinding_force_estimator.errors import ConfigError, GfeError, ModelFileErro
 
 MS = 1_000_000
 COMMAND_TIMEOUT_S = 0.05      # the simulator zeroes a command older than this (its default)
+#: SCHED_FIFO priorities of the loop's threads (the nodes' ``thread_priority``), as a robot PC
+#: runs its control chain (ros2_control: 50): on two shared cores a normal-priority thread is
+#: woken late whenever another process has the CPU, and a thread preempted while holding the
+#: GIL stalls its process's other thread too. The operator (recording) stays normal. Where
+#: SCHED_FIFO is not permitted, the nodes warn and run normally (the late steps then show it).
+THREAD_PRIORITY = {'fake_ft_sensor': 50, 'impedance_controller': 48, 'force_estimator': 46}
 # lockstep: simulated time stands still while the simulator waits for a command, so a wall-clock
 # stall there is harmless; the wall-clock timeouts only measure host stalls and are relaxed
 LOCKSTEP_TIMEOUT_S = 0.5
@@ -77,9 +83,9 @@ class DemoConfig:
     the constant force command; ``offset_n``: the wrist offset of the offset runs;
     ``settle_s``: left out of the contact phase after each stroke's start; ``tail_s``: recorded
     after the path's end; ``estimator``: 'fused' | 'ms'; ``seed``: simulator and sensor seed
-    (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (no
-    force message for this long -> retract; 50 ms = the simulator's own command timeout, i.e.
-    50 missing 1 ms samples: a stalled estimator, not scheduling jitter);
+    (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (force
+    information older than this in robot-state stamps -> retract; the node's default, 15 ms:
+    a stall of the whole host stops the robot's states as well and is not a fault);
     ``lockstep``: the simulator waits for each command (not real time; for overloaded hosts).
     """
 
@@ -95,7 +101,7 @@ class DemoConfig:
     tail_s: float = 0.3
     estimator: str = 'fused'
     seed: int = 0
-    watchdog_timeout_s: float = 0.05
+    watchdog_timeout_s: float = 0.015
     lockstep: bool = False
     preston_params: preston.PrestonParams = field(default_factory=preston.PrestonParams)
 
@@ -419,11 +425,8 @@ class _Children:
 
     def start(self, name, params, env, log_path):
         cmd = [sys.executable, '-m', f'grinding_force_estimator.nodes.{name}', '--ros-args']
-        # the nodes' executor (read-only parameter `executor`, ignored by nodes without it):
-        # single-threaded; the events executor processed no input in force_estimator
-        # (docs/demo.md). GFE_DEMO_NODE_EXECUTOR=events to try it
-        params = dict(params, executor=os.environ.get('GFE_DEMO_NODE_EXECUTOR',
-                                                      'single_threaded'))
+        # the nodes' executor: GFE_EXECUTOR in the environment (nodes/_common.make_executor,
+        # default the events executor)
         for k, v in params.items():
             cmd += ['-p', f'{k}:={v}']
         log = open(log_path, 'wb')
@@ -766,12 +769,14 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
             'offset_n': float(offset_n), 'offset_at_s': 0.0, 'tare_at_s': TARE_AT_S,
             'hold_until_command': True, 'lockstep': bool(config.lockstep),
             'command_timeout': timeout_cmd,
-            'publish_depth': 1000, 'diagnostics_period': 0.5},
+            'publish_depth': 1000, 'diagnostics_period': 0.5,
+            'thread_priority': THREAD_PRIORITY['fake_ft_sensor']},
             env, logs / f'{name}_fake_ft_sensor.log')
         # the estimator at the same time (its start-up, mostly importing torch, takes seconds)
         children.start('force_estimator', {'model_path': str(model_file),
                                            'invalid_output': 'fallback',
-                                           'diagnostics_period': 0.5, 'input_depth': 1000},
+                                           'diagnostics_period': 0.5, 'input_depth': 1000,
+                                           'thread_priority': THREAD_PRIORITY['force_estimator']},
                        env, logs / f'{name}_force_estimator.log')
         op.wait_for(lambda: len(op.raw['state']) > 100, timeout_s, 'the simulator', children)
         op.wait_for(lambda: len(op.raw['filtered']) > 50, timeout_s, 'the estimator output',
@@ -779,7 +784,8 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
         children.start('impedance_controller', {
             'force_source': 'raw' if feedback == 'conventional' else 'estimate',
             'feed_rate': config.feed_m_per_s, 'force_command': 0.0,
-            'watchdog_timeout': watchdog, 'diagnostics_period': 0.5},
+            'watchdog_timeout': watchdog, 'diagnostics_period': 0.5,
+            'thread_priority': THREAD_PRIORITY['impedance_controller']},
             env, logs / f'{name}_impedance_controller.log')
         op.wait_for(lambda: op.controller_commands() > 50, timeout_s,
                     'the loop to run', children)
@@ -1200,7 +1206,8 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
         notes.append(f'host: {os.cpu_count()} cores, load average at the end '
                      f'{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)')
         extra = {'mode': mode + (' lockstep' if mode == 'ros' and config.lockstep else ''),
-                 'load_average_end': list(load), 'model': model_info, 'wall_time_s': time.monotonic() - t0,
+                 'load_average_end': list(load), 'model': model_info,
+                 'wall_time_s': time.monotonic() - t0,
                  'notes': notes}
         js, md = write_summary(out, config, results, targets, figures, extra)
         _gitignore(out)
