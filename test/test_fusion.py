@@ -219,3 +219,23 @@ def test_stream_equals_batch_with_settling_and_deadband():
     assert np.isfinite(batch['raw_bias']).all()
     codes = set(batch['state'].tolist())
     assert BiasObserver.STATES.index('settling') in codes
+
+
+def test_in_air_learning_only_when_enabled():
+    off = BiasObserver(FusionConfig(force_min_n=0.5, force_max_n=7.0, settle_samples=10))
+    on = BiasObserver(FusionConfig(force_min_n=0.5, force_max_n=7.0, settle_samples=10,
+                                   air_learning_max_n=0.2))
+    for _ in range(200):             # in the air: the wrist reads its 2 N offset, MS ~0 N
+        off.update(2.0, 2.0, 0.03)
+        on.update(2.0, 2.0, 0.03)
+    assert off.state == 'no_contact' and off.bias == 0.0
+    assert on.state == 'learning' and on.bias == pytest.approx(1.97, abs=1e-3)
+    on.update(2.3, 2.3, 0.35)        # between air and contact: no learning
+    assert on.state == 'no_contact'
+    c = FusionConfig(air_learning_max_n=0.2)
+    assert FusionConfig.from_dict(c.to_dict()) == c
+    assert FusionConfig().to_dict()['air_learning_max_n'] is None
+    from grinding_force_estimator import fusion as F
+    assert F.config_from_training({'air_windows': True}).air_learning_max_n == \
+        F.AIR_LEARNING_MAX_N
+    assert F.config_from_training({'air_windows': False}).air_learning_max_n == -math.inf

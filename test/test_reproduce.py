@@ -83,6 +83,13 @@ def test_quick_report_schema_and_files(quick):
                                             rel=1e-2)
     assert r['training']['fused']['air_level_n'] is not None
     assert r['training']['fused']['kind'] == 'fused'
+    # the fused estimator wraps the CNN+MS trained with in-air windows, reported beside cnn_ms
+    assert r['training'][R.AIR_MODEL]['train_windows'] > r['training']['cnn_ms']['train_windows']
+    for case in CASES:
+        assert r['air_model'][case]['cnn_ms'] == r['rmse'][case]['cnn_ms']
+        assert _finite(r['air_model'][case][R.AIR_MODEL])
+    assert 'trained with in-air windows' in tables
+    assert r['training']['fused']['fusion']['air_learning_max_n'] is not None
     assert not list(out.glob('.*tmp*'))   # no partial outputs left behind
 
 
@@ -115,3 +122,18 @@ def test_reproduce_refuses_bad_jobs(tmp_path):
     from grinding_force_estimator.errors import ConfigError
     with pytest.raises(ConfigError, match='jobs=0'):
         R.run(tmp_path / 'x', quick=True, jobs=0)
+
+
+def test_air_dataset_is_in_air_only_labelled_zero_and_reused(tmp_path):
+    from grinding_force_estimator import training as T
+    out = R.air_dataset(tmp_path / 'air', trials=1, duration_s=3.0, seed=5,
+                        progress=lambda m: None)
+    manifest = (out / 'manifest.json').stat().st_mtime_ns
+    (trial,) = T.load_trials(out, split='train')
+    assert T.contact_end_indices(trial, 512, 1).size == 0      # never in contact
+    air = T.air_end_indices(trial, 512, 1)
+    assert air.size == trial.wrist.size - 511                 # every window is an air window
+    assert abs(trial.reference).max() < 0.01                  # label: the reference, 0 N
+    assert trial.wrist[1500:].std() > 0.01                    # the spindle runs, the tool moves
+    assert R.air_dataset(out, trials=1, duration_s=3.0, seed=5) == out
+    assert (out / 'manifest.json').stat().st_mtime_ns == manifest   # same settings: reused
