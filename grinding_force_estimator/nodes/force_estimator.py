@@ -31,7 +31,8 @@ from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,
                                                     WARMUP_MODES,
                                                     ComputeTimer, EstimatorPipeline, RateMeter,
-                                                    declare, diagnostics_qos,
+                                                    declare, declare_thread_priority,
+                                                    diagnostics_qos,
                                                     publish_diagnostics, run_node, status,
                                                     validate_choice)
 
@@ -105,6 +106,7 @@ class ForceEstimatorNode(_node_base()):
         p['saturation_n'] = declare(
             self, 'saturation_n', 1000.0, '|force x, y or z| above this is a saturated '
             'sensor: invalid, fallback + WARN [N]', float_range=(0.1, 1e6))
+        p['thread_priority'] = declare_thread_priority(self)
         self.params = p
 
         path = p['model_path'] or str(shipped_model_path())
