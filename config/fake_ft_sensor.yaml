@@ -18,3 +18,7 @@ fake_ft_sensor:
     publish_spindle: true           # publish ~/spindle_hz
     publish_depth: 100              # queue depth of the published topics
     diagnostics_period: 1.0         # [s]
+    # SCHED_FIFO priority of the node's 1 kHz thread(s), 0-99 (0: normal scheduling, the
+    # default). Like ros2_control's thread_priority (50); needs an rtprio limit or
+    # CAP_SYS_NICE, else the node warns and runs normally. Read-only.
+    thread_priority: 0

@@ -34,3 +34,7 @@ force_estimator:
     # Input / output queue depths [messages]. Read-only.
     input_depth: 50
     output_depth: 100
+    # SCHED_FIFO priority of the node's 1 kHz thread(s), 0-99 (0: normal scheduling, the
+    # default). Like ros2_control's thread_priority (50); needs an rtprio limit or
+    # CAP_SYS_NICE, else the node warns and runs normally. Read-only.
+    thread_priority: 0

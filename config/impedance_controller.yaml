@@ -26,3 +26,7 @@ impedance_controller:
     feed_rate: 0.005                # speed along ~/path [m/s]
     force_command: 0.0              # initial force command [N]
     diagnostics_period: 1.0         # [s]
+    # SCHED_FIFO priority of the node's 1 kHz thread(s), 0-99 (0: normal scheduling, the
+    # default). Like ros2_control's thread_priority (50); needs an rtprio limit or
+    # CAP_SYS_NICE, else the node warns and runs normally. Read-only.
+    thread_priority: 0

@@ -4,7 +4,7 @@ Set-up (all real processes except the robot): this process plays the robot and t
 sensor at 1 kHz from one thread (``ft_sensor/wrench`` force.z = 1 N and ``carrier/state`` at a
 fixed position, stamped with the send time); the real ``force_estimator`` (an ``lpf`` model
 file: its estimate is the 5 Hz low-pass of the input, so the numbers are known) feeds the real
-``impedance_controller`` (config/impedance_controller.yaml: watchdog 20 ms). The force command
+``impedance_controller`` (config/impedance_controller.yaml: watchdog 15 ms in robot-state stamps). The force command
 is 5 N, so while in force control the impedance law's z term is ``kf (f - F) = -0.4 N``
 and, with the robot not moving, the disturbance observer integrates it: the z command steps
 DOWN every period. In the retract there is no force term and ``kp dz = +0.75 N``: the z
@@ -32,10 +32,11 @@ from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
 
 pytestmark = pytest.mark.ros
 
-WATCHDOG_S = 0.02
-#: Allowed reaction beyond the watchdog on this shared 2-core machine (DDS both ways,
-#: a 1 ms state period, scheduling). The measured values go to the log and docs.
-SLACK_S = 0.03
+WATCHDOG_S = 0.015
+#: The issue's target for the reaction [s]. The watchdog ages the force in robot-state stamps,
+#: so the reaction (measured in the same stamps) is the timeout plus at most one state period,
+#: whatever the scheduling of this shared machine. The measured values go to the log and docs.
+TARGET_S = 0.02
 
 
 class Robot:
@@ -235,7 +236,7 @@ def test_estimator_sigkill_watchdog_retracts(loop):
     print(f'SIGKILL: watchdog reaction {reaction * 1e3:.1f} ms (timeout {WATCHDOG_S * 1e3} ms)')
     # lower bound: the last estimates may still be in flight when the controller last heard
     # one, so the reaction measured from stamps can be shorter than the timeout itself
-    assert 0.0 < reaction <= WATCHDOG_S + SLACK_S, reaction
+    assert 0.0 < reaction <= TARGET_S, reaction
     assert all(math.isfinite(m.wrench.force.z) for _, m in after)
 
 
@@ -246,7 +247,7 @@ def test_estimator_sigstop_watchdog_retracts_then_resumes(loop):
     print(f'SIGSTOP: watchdog reaction {reaction * 1e3:.1f} ms (timeout {WATCHDOG_S * 1e3} ms)')
     # lower bound: the last estimates may still be in flight when the controller last heard
     # one, so the reaction measured from stamps can be shorter than the timeout itself
-    assert 0.0 < reaction <= WATCHDOG_S + SLACK_S, reaction
+    assert 0.0 < reaction <= TARGET_S, reaction
     t_cont, t_cont_wall = time.monotonic_ns(), time.time()
     os.kill(proc.pid, signal.SIGCONT)
     s.spin_until(lambda: False, timeout=2.0)
