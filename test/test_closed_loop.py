@@ -152,3 +152,87 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
           f'commands per step {per_step:.3f}, real-time factor {rtf}, late steps '
           f"{kv['late steps']}, loop delay p50 {kv['loop delay p50 [ms]']} max "
           f"{kv['loop delay max [ms]']} ms, wall {t_cmd_end - t_start:.1f} s")
+
+
+def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_limit(tmp_path):
+    """Fault injection in the real loop (MuJoCo simulator, estimator, controller over DDS):
+    pressing 8 N through the estimator's output (an ``lpf`` model, so the feedback is the 5 Hz
+    low-pass of the wrist force), the estimator is SIGKILLed. The controller's watchdog trips,
+    it retracts, and the contact force under the workpiece (reference sensor) never exceeds
+    the force limit (config: 30 N) nor, by more than 1 N, the force before the fault; 1 s later
+    the tool is off the surface. Lockstep: the host's load cannot stall the physics."""
+    import signal
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PointStamped, WrenchStamped
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+    model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    cfg = REPO / 'config'
+    procs = {}
+    s = None
+
+    def logs():
+        return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in procs.items())
+    try:
+        procs['impedance_controller'] = start_node(
+            'grinding_force_estimator.nodes.impedance_controller',
+            ['--params-file', str(cfg / 'impedance_controller.yaml'),
+             '-p', 'force_source:=estimate', '-p', 'diagnostics_period:=0.2'],
+            log_path=tmp_path / 'controller.log')
+        procs['force_estimator'] = start_node(
+            'grinding_force_estimator.nodes.force_estimator',
+            ['--params-file', str(cfg / 'force_estimator.yaml'), '-p', f'model_path:={model}'],
+            log_path=tmp_path / 'estimator.log')
+        s = RosSession('loop_fault_sim_test')
+        ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
+        cmds = Collector(s, WrenchStamped, 'carrier/force_command')
+        diag = Collector(s, DiagnosticArray, '/diagnostics')
+        pub_f = s.node.create_publisher(Float64, 'impedance_controller/force_command',
+                                        QoSProfile(depth=10))
+        pub_t = s.node.create_publisher(PointStamped, 'impedance_controller/target',
+                                        QoSProfile(depth=10))
+        s.spin_in_background()
+        assert s.spin_until(lambda: pub_f.get_subscription_count() > 0
+                            and pub_t.get_subscription_count() > 0, timeout=60), logs()
+        procs['fake_ft_sensor'] = start_node(
+            'grinding_force_estimator.nodes.fake_ft_sensor',
+            ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'lockstep:=true',
+             '-p', 'command_timeout:=0.5'], log_path=tmp_path / 'sim.log')
+        assert s.spin_until(lambda: len(cmds) > 300, timeout=90), (len(cmds), logs())
+        target = PointStamped()     # lift 2 mm and tare the wrist there, in the air
+        target.point.z = 0.002
+        pub_t.publish(target)
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 800, timeout=30), logs()
+        tare = s.node.create_client(Trigger, 'fake_ft_sensor/tare')
+        assert tare.wait_for_service(timeout_sec=10)
+        fut = tare.call_async(Trigger.Request())
+        assert s.spin_until(fut.done, timeout=10) and fut.result().success
+        target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
+        pub_t.publish(target)
+        pub_f.publish(Float64(data=8.0))
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 2500, timeout=60), logs()
+        before = np.array([m.wrench.force.z for m in ref.take()[-500:]])
+        assert before.min() > 5.0, ('no steady contact', before[::50].round(2).tolist())
+        procs['force_estimator'].send_signal(signal.SIGKILL)
+        n0 = len(ref)
+        assert s.spin_until(lambda: len(ref) > n0 + 1500, timeout=60), logs()
+        after = np.array([m.wrench.force.z for m in ref.take()])
+        assert s.spin_until(lambda: (_diag_values(diag, 'impedance_controller') or [{}])[0]
+                            .get('mode') == 'retract', timeout=10), logs()
+        ctrl, _ = _diag_values(diag, 'impedance_controller')
+        u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
+                      for m in cmds.take()])
+    finally:
+        if s is not None:
+            s.close()
+        for p in procs.values():
+            stop_process(p)
+    print(f'estimator killed at {before.mean():.2f} N: reference max {after.max():.2f} N after, '
+          f'last 0.5 s {after[-500:].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]}')
+    assert int(ctrl['watchdog trips']) >= 1 and ctrl['retract reason'] == 'watchdog', ctrl
+    assert after.max() <= min(30.0, before.max() + 1.0), after.max()
+    assert np.abs(after[-500:]).max() < 0.2, after[-500:].round(2)     # off the surface
+    assert np.isfinite(u).all()
