@@ -18,6 +18,9 @@ force_estimator:
     lowpass_cutoff_hz: 5.0
     # A stamp gap (or a jump back) longer than this resets the buffer and warms up again [s].
     max_gap: 0.05
+    # No input for this long on the wall clock (the stream stopped, or this node stalled) also
+    # resets and warms up again, even when the stamps continue (a paused simulator) [s].
+    max_silence: 0.25
     # Period of the /diagnostics status [s].
     diagnostics_period: 1.0
     # Input QoS: 'best_effort' (SensorDataQoS, REP 2003: accepts reliable and best-effort

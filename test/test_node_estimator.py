@@ -71,6 +71,35 @@ def _publish(session, pub, stamps, values, frame='ft_sensor'):
                 session.executor.spin_once(timeout_sec=0.0)
 
 
+def test_stream_silence_with_continuous_stamps_warms_up_again(session, model_file):
+    """The stream stops for longer than max_silence (wall clock) and comes back with stamps
+    that continue where they stopped (a paused simulator): no stamp gap, but the buffer is
+    stale: the node resets, warms up again and counts it on /diagnostics."""
+    import time
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile
+    node = _node(session, model_file, max_silence=1.0)
+    pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
+                                        QoSProfile(depth=5000))
+    assert session.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
+    stamps = np.arange(1200, dtype=np.int64) * 1_000_000 + 1
+    values = np.zeros((1200, 6))
+    values[:, 2] = 5.0
+    _publish(session, pub, stamps[:600], values[:600])
+    assert session.spin_until(lambda: node.pipeline.guard.accepted >= 600, timeout=30)
+    assert node.pipeline.ready and node.silences == 0
+    time.sleep(1.5)
+    _publish(session, pub, stamps[600:601], values[600:601])
+    assert session.spin_until(lambda: node.pipeline.guard.accepted >= 601, timeout=30)
+    assert node.silences == 1 and not node.pipeline.ready
+    assert node.pipeline.guard.gaps == 0        # the stamps alone saw nothing
+    _publish(session, pub, stamps[601:], values[601:])
+    assert session.spin_until(lambda: node.pipeline.ready, timeout=30)
+    assert node.silences == 1
+    _, _, kv = node.diagnostics_values()
+    assert kv['silences (wall-clock gaps)'] == 1
+
+
 def test_non_finite_dropped_counted_and_reported(session, model_file):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped

@@ -85,6 +85,10 @@ class ForceEstimatorNode(_node_base()):
         p['max_gap'] = declare(
             self, 'max_gap', 0.05, 'A stamp gap (or jump back) above this resets the buffer '
             'and warms up again [s]', read_only=True, float_range=(0.001, 10.0))
+        p['max_silence'] = declare(
+            self, 'max_silence', 0.25, 'No input message for this long (wall clock: the stream '
+            'stopped, or this node was stalled) resets the buffer and warms up again, even if '
+            'the stamps continue [s]', read_only=True, float_range=(0.01, 60.0))
         p['diagnostics_period'] = declare(
             self, 'diagnostics_period', 1.0, 'Period of /diagnostics [s]', read_only=True,
             float_range=(0.05, 60.0))
@@ -141,6 +145,9 @@ class ForceEstimatorNode(_node_base()):
         self._ready_logged = None
         self._frame_bytes, self._frame_id = None, None
         self.malformed = 0
+        self.silences = 0
+        self._last_rx_ns = None
+        self._silence_ns = int(p['max_silence'] * 1e9)
         self._last_saturated = 0
         self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
         self.get_logger().info(
@@ -169,6 +176,12 @@ class ForceEstimatorNode(_node_base()):
     def _on_raw(self, raw):
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
+        last, self._last_rx_ns = self._last_rx_ns, t0
+        if last is not None and t0 - last > self._silence_ns:
+            # the stream stopped and came back (stamps alone cannot tell: a paused simulator
+            # continues them): the buffer is stale, warm up again
+            self.silences += 1
+            self.pipeline.reset()
         try:
             stamp_ns, frame, off = wrench_header(raw)
         except InputError:
@@ -203,7 +216,7 @@ class ForceEstimatorNode(_node_base()):
             g = self.pipeline.guard
             self.get_logger().warn(
                 f'input reset (gaps {g.gaps}, jumps back {g.jumps_back}, frame changes '
-                f'{g.frame_changes}): warming up again')
+                f'{g.frame_changes}, silences {self.silences}): warming up again')
 
     # -- parameters changeable at run time: warmup, decimation, passthrough
     def _on_set_parameters(self, params):
@@ -251,6 +264,7 @@ class ForceEstimatorNode(_node_base()):
             'out-of-order inputs (dropped)': g.out_of_order,
             'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
             'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
+            'silences (wall-clock gaps)': self.silences,
             'valid': self.pipeline.valid, 'reason': self.pipeline.reason,
             'dominant frequency [Hz]': self.pipeline.monitor.frequency_hz,
             'invalid outputs': self.pipeline.invalid,
