@@ -203,7 +203,7 @@ class ImpedanceControllerNode(_node_base()):
         self.create_subscription(PointStamped, '~/target', self._on_target, 10)
         self.create_subscription(Path, '~/path', self._on_path, 10)
         self._pub = self.create_publisher(WrenchStamped, 'carrier/force_command',
-                                          QoSProfile(depth=10))
+                                          QoSProfile(depth=100))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
         self.create_timer(p['diagnostics_period'], self._on_diagnostics)
