@@ -600,7 +600,8 @@ def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
     ws = cached_window_set(data_dir, train_trials, config, stride, cache, labels)
     extras = training_extras(ms_est, train_trials, ws, config, stride)
     extras['label_p1_n'] = float(np.percentile(ws.y, 1)) if len(ws) else None
-    fusion = fused_config(dict(extras, val_rmse=base.get('val_rmse')), config.sample_rate_hz)
+    fusion = fused_config(dict(extras, val_rmse=base.get('val_rmse'),
+                               air_windows=base.get('air_windows')), config.sample_rate_hz)
     fused = make_fused(ms_est, fusion)
     training = dict(base, **extras, kind='fused', ms_kind='cnn_ms', labels=labels,
                     fusion=fusion.to_dict(),

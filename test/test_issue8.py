@@ -132,3 +132,16 @@ def test_unknown_labels_are_refused(dataset):
     from grinding_force_estimator.errors import ConfigError
     with pytest.raises(ConfigError, match="labels='worktable'"):
         T.train_on_dataset(dataset, 'cnn_ms', epochs=1, labels='worktable')
+
+
+def test_fused_model_of_an_air_trained_network_learns_in_the_air(dataset, tmp_path):
+    from grinding_force_estimator import fusion as F
+    est, tr = T.train_on_dataset(dataset, 'fused', air_windows=True, epochs=1, cache=False,
+                                 progress=lambda m: None)
+    assert tr['air_windows'] is True
+    assert est.fusion.air_learning_max_n == F.AIR_LEARNING_MAX_N
+    # no validation trials in this tiny dataset: no val RMSE, hence no deadband
+    assert tr['val_rmse'] is None and est.fusion.offset_deadband_n == 0.0
+    plain, _ = T.train_on_dataset(dataset, 'fused', epochs=1, cache=False,
+                                  progress=lambda m: None)
+    assert plain.fusion.air_learning_max_n == -float('inf')
