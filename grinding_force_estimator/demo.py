@@ -49,7 +49,12 @@ from grinding_force_estimator.errors import ConfigError, GfeError, ModelFileErro
     SimulationError
 
 MS = 1_000_000
-COMMAND_TIMEOUT_S = 0.05      # the simulator zeroes a command older than this (its default)
+#: The simulator zeroes a command older than this [s] (a drive disabling). Its node default is
+#: 50 ms; this VM stalls one vCPU for ~100 ms now and then (hypervisor steal, /proc/stat), and
+#: a 50 ms timeout then dropped the carrier's gravity compensation mid-contact (measured: 12 N
+#: spikes at a 3 N command, x commands of +-25 N); holding the last command for 0.2 s rides
+#: through (same run: maximum 3.2 N). The controller's own watchdog is unaffected (15 ms).
+COMMAND_TIMEOUT_S = 0.2
 #: SCHED_FIFO priorities of the loop's threads (the nodes' ``thread_priority``), as a robot PC
 #: runs its control chain (ros2_control: 50): on two shared cores a normal-priority thread is
 #: woken late whenever another process has the CPU, and a thread preempted while holding the
