@@ -1,4 +1,4 @@
-"""20-second soak through the real force_estimator node: no loss, no memory growth.
+"""60-second soak through the real force_estimator node: no loss, no memory growth.
 
 The full version is ``scripts/soak.py`` (10 minutes by default, not in CI).
 """
@@ -19,13 +19,13 @@ def _soak_module():
     return mod
 
 
-def test_soak_20s_no_loss_no_growth(tmp_path):
+def test_soak_60s_no_loss_no_growth(tmp_path):
     from grinding_force_estimator import models
     model = models.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.pt')
-    res = _soak_module().run_soak(20.0, str(model), bucket_s=10.0, settle_s=5.0)
+    res = _soak_module().run_soak(60.0, str(model), bucket_s=10.0, settle_s=10.0)
     print({k: res[k] for k in ('sent', 'received', 'lost')}, res['latency_per_bucket'],
           res['rss_mb'])
     assert res['node_alive_at_end']
-    assert res['sent'] == 21000          # 1 s warm-up + 20 s at 1 kHz
+    assert res['sent'] == 61000          # 1 s warm-up + 60 s at 1 kHz
     assert res['lost'] == 0, res
     assert res['rss_mb']['growth_after_settle'] < 5.0, res['rss_mb']
