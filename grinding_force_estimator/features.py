@@ -353,6 +353,21 @@ def _finish(out, config):
 _NP_FFT_OUT = np.lib.NumpyVersion(np.__version__) >= '2.0.0'
 
 
+def _fft_ufunc(n):
+    """numpy's real-FFT gufunc for even ``n`` (``np.fft.rfft`` without its Python wrapper,
+    about 1.3 us less per call), or None when this numpy has none or it disagrees with
+    ``np.fft.rfft`` on a test frame."""
+    try:
+        from numpy.fft import _pocketfft_umath
+        ufunc = _pocketfft_umath.rfft_n_even
+        x = np.cos(np.arange(2 * n, dtype=np.float64) * 0.7).reshape(2, n)
+        out = np.empty((2, n // 2 + 1), np.complex128)
+        ufunc(x, 1, out=out)
+        return ufunc if np.array_equal(out, np.fft.rfft(x, axis=-1)) else None
+    except Exception:      # private API: any failure means "use np.fft.rfft"
+        return None
+
+
 def _rfft(frames, out=None):
     """Real FFT along the last axis, into ``out`` (complex, preallocated) when numpy allows."""
     if out is not None and _NP_FFT_OUT:
@@ -375,10 +390,11 @@ def _band_projection(config, dtype):
     return b0, b1, m
 
 
-#: multiply-adds per matrix product in the batch paths: OpenBLAS runs products of up to 2^18
-#: on the calling thread and spreads larger ones over its own threads, which on a shared
-#: 2-core machine (and under our own worker threads) costs far more CPU than it saves
-_MATMUL_MACS = 1 << 18
+#: multiply-adds per matrix product in the batch paths. OpenBLAS spreads larger products over
+#: its own threads (measured with OpenBLAS 0.3.31: 0.86 M multiply-adds stay on the calling
+#: thread, 1.0 M do not), which on a shared 2-core machine and next to our own worker
+#: threads costs several times the CPU it saves; half the measured limit leaves a margin
+_MATMUL_MACS = 1 << 19
 
 
 def _matmul(a, b, out):
@@ -424,12 +440,14 @@ class _SpectralWork:
     def calls(self, windowed, out):
         """The steps of :meth:`run` for fixed ``windowed`` and ``out`` buffers, as partials."""
         spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
-        calls = [functools.partial(np.fft.rfft, windowed, axis=-1, out=spec) if _NP_FFT_OUT
-                 else None,
-                 functools.partial(np.square, real, out=sq),
-                 functools.partial(np.add, even, odd, out=pw)]
-        if calls[0] is None:
+        if not _NP_FFT_OUT:
             return None
+        n = windowed.shape[1]
+        ufunc = _fft_ufunc(n) if n % 2 == 0 and windowed.dtype == np.float64 else None
+        fft = (functools.partial(ufunc, windowed, 1, out=spec) if ufunc is not None
+               else functools.partial(np.fft.rfft, windowed, axis=-1, out=spec))
+        calls = [fft, functools.partial(np.square, real, out=sq),
+                 functools.partial(np.add, even, odd, out=pw)]
         if self.half_power is not None:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
         calls += [functools.partial(np.matmul, pw1, self.m, out=out),
@@ -711,6 +729,7 @@ class FeaturePlan:
                                                      out=self._windowed))
                 self._calls += spectral
         self._stream = self._stream_plan() if self._calls is not None else None
+        self._mfcc = config.representation == 'mfcc'
         self.reset()
 
     def _stream_plan(self):
@@ -752,8 +771,8 @@ class FeaturePlan:
                           functools.partial(np.copyto, self._out[k0:k1],
                                             rows[start:start + n_in - 1, slot % h]),
                           functools.partial(np.copyto, pair[:, slot], self._out[k1])))
-        return {'calls': calls, 'slots': slots, 'ring_len': ring_len,
-                'need': (n_in - 1) * h, '_keep': (windowed, new, work, ring)}
+        self._keep = (windowed, new, work, ring)
+        return calls, slots, ring_len, (n_in - 1) * h
 
     def reset(self):
         """Forget the rows :meth:`compute_stream` keeps (call when the stream restarts)."""
@@ -794,18 +813,21 @@ class FeaturePlan:
         """:meth:`compute` for the window whose newest sample has the integer ``index``.
 
         Consecutive calls (``index`` one more than the last call's, since :meth:`reset`) reuse
-        the interior rows of earlier windows; any other call computes the whole window.
+        the interior rows of earlier windows; a gap or a reset starts the count again and
+        computes whole windows until it is long enough.
         """
         st = self._stream
         if st is None:
             return self.compute(window, copy)
+        calls, slots, ring_len, need = st
         last = self._last_index
-        self._run = self._run + 1 if last is not None and index == last + 1 else 1
+        if last is None or index != last:   # a repeated call keeps the run (same rows)
+            self._run = self._run + 1 if last is not None and index == last + 1 else 1
         self._last_index = index
-        store, load, store_full = st['slots'][index % st['ring_len']]
-        if self._run > st['need']:
+        store, load, store_full = slots[index % ring_len]
+        if self._run > need:
             np.copyto(self._body, window)
-            for call in st['calls']:
+            for call in calls:
                 call()
             store()
             load()
@@ -813,7 +835,7 @@ class FeaturePlan:
             self._log_rows(window)
             store_full()
         out = self._out
-        if self.config.representation == 'mfcc':
+        if self._mfcc:
             out = _finish(out, self.config)
         return out.copy() if copy else out
 

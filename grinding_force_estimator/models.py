@@ -486,13 +486,16 @@ class _SingleRunner:
                 calls.append(functools.partial(np.matmul, cols, w, out=nxt[:, :w.shape[1]]))
                 buf = nxt
             elif kind == 'linear':
+                # W^T v with np.dot: the fastest small product here, and its output (a
+                # contiguous prefix of the next ones-padded vector) is allowed
                 _, w, rows, last = item
                 vec = buf if rows is None else buf[:rows].reshape(-1)
+                wt = np.ascontiguousarray(w.T)
                 if last:
-                    final = (vec, w)
+                    final = (wt, vec)
                     break
                 nxt = np.ones(w.shape[1] + 1, self._dtype)
-                calls.append(functools.partial(np.matmul, vec, w, out=nxt[:w.shape[1]]))
+                calls.append(functools.partial(np.dot, wt, vec, out=nxt[:w.shape[1]]))
                 buf = nxt
         steps = (target, tuple(calls), final)
         self._local.steps = steps
@@ -501,13 +504,13 @@ class _SingleRunner:
     def __call__(self, x):
         """Network output ``[shape=(1,)]`` for one window's features ``x`` (feature_shape)."""
         try:
-            target, calls, (vec, w) = self._local.steps
+            target, calls, (wt, vec) = self._local.steps
         except AttributeError:
-            target, calls, (vec, w) = self._steps()
+            target, calls, (wt, vec) = self._steps()
         np.copyto(target, x)
         for call in calls:
             call()
-        return np.matmul(vec, w)
+        return np.dot(wt, vec)
 
 
 # ----- the estimator interface ------------------------------------------------------------

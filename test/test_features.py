@@ -199,3 +199,70 @@ def test_batch_signal_path_equals_per_window(rep, stride, pad_mode):
     slow = F.features(F.sliding_windows(signal, config, stride), config)
     assert fast.shape == slow.shape
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize('kwargs', [{'pad_mode': 'reflect'}, {}, {'center': False},
+                                    {'representation': 'mfcc', 'pad_mode': 'reflect'},
+                                    {'representation': 'stft'}])
+def test_streaming_reuses_interior_frames_only_when_consecutive(kwargs):
+    # the stream reuses interior frames of earlier windows once 256 consecutive windows were
+    # computed; skipped samples, repeated calls and resets must fall back to the whole window
+    config = F.FeatureConfig(**kwargs)
+    signal = RNG.normal(size=2300) + np.linspace(0.0, 3.0, 2300)
+    stream = F.StreamingWindow(config)
+    checked = 0
+    for i, v in enumerate(signal):
+        stream.push(v)
+        if i == 1200:
+            stream.reset()
+        if not stream.full or 1000 <= i < 1040 and i % 3:     # a stretch of skipped calls
+            continue
+        got = stream.features(copy=False)
+        np.testing.assert_allclose(got, F.features(signal[i - 511:i + 1], config), rtol=0,
+                                   atol=1e-12)
+        if i % 97 == 0:                                      # a repeated call
+            np.testing.assert_allclose(stream.features(), got, rtol=0, atol=1e-12)
+        checked += 1
+    assert checked > 1200
+    plan = stream._plan
+    if plan._stream is not None:     # the fast path ran again after the reset (checked above)
+        assert plan._run > plan._stream[3]
+
+
+def test_edge_segments_rebuild_the_reflect_padded_frames():
+    config = F.FeatureConfig(pad_mode='reflect')
+    x = RNG.normal(size=512)
+    padded = np.pad(x, 128, mode='reflect')
+    for k, (lo, hi) in enumerate(F._frame_masks(config)):
+        if lo == 0 and hi == 256:
+            continue
+        frame = np.full(256, np.nan)
+        for j0, j1, u0, step in F._edge_segments(config, k):
+            frame[j0:j1] = x[u0 + step * np.arange(j1 - j0)]
+        np.testing.assert_array_equal(frame, padded[32 * k:32 * k + 256])
+
+
+def test_features_of_signal_apply_runs_per_chunk():
+    signal = RNG.normal(size=3000)
+    config = F.FeatureConfig(pad_mode='reflect')
+    full = F.features_of_signal(signal, config, dtype=np.float64)
+    sizes = []
+
+    def head(f):
+        sizes.append(f.shape[0])
+        return f[:, 8, :3].copy()
+
+    for workers in (1, 2):
+        sizes.clear()
+        got = F.features_of_signal(signal, config, dtype=np.float64, chunk=500,
+                                   workers=workers, apply=head)
+        np.testing.assert_array_equal(got, full[:, 8, :3])
+        assert sorted(sizes) == [489] + [500] * 4
+
+
+def test_matmul_blocks_equal_one_product(monkeypatch):
+    a = RNG.normal(size=(1000, 88))
+    b = RNG.normal(size=(88, 45))
+    monkeypatch.setattr(F, '_MATMUL_MACS', 88 * 45 * 7)      # blocks of 7 rows
+    out = F._matmul(a, b, np.empty((1000, 45)))
+    np.testing.assert_allclose(out, a @ b, rtol=1e-13, atol=1e-12)

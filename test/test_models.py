@@ -227,3 +227,31 @@ def test_unknown_kind_and_estimator_errors():
         est.estimate_windows(np.full((2, 512), np.inf))
     with pytest.raises(InputError, match='fewer than one window'):
         est.estimate_signal(np.ones(10))
+
+
+@pytest.mark.parametrize('kind', WINDOW_KINDS)
+def test_single_window_runner_equals_batch_path(kind):
+    # one window (the node's path) runs through prebuilt calls with biases folded into the
+    # weights; it must give the batch path's numbers, also from two threads at once
+    from concurrent.futures import ThreadPoolExecutor
+    est = _normalised(kind)
+    assert est._ops.single is not None
+    f = features(RNG.normal(2.0, 1.0, (6, 512)), est.feature_config)
+    batch = est.predict_features(f)
+    single = np.array([est.predict_features(f[i:i + 1])[0] for i in range(6)])
+    np.testing.assert_allclose(single, batch, rtol=1e-12, atol=1e-12)
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(lambda i: [est.predict_features(f[j:j + 1])[0]
+                                        for j in range(6) for _ in range(50)], range(2)))
+    for run in runs:
+        np.testing.assert_allclose(np.reshape(run, (6, 50)), np.repeat(batch[:, None], 50, 1),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_estimate_signal_same_for_any_chunk_and_workers():
+    est = _normalised('cnn_ms')
+    signal = RNG.normal(1.0, 0.5, 2500)
+    ref = est.estimate_signal(signal, chunk=512, workers=1)
+    for chunk, workers in ((100, 2), (7, 1), (5000, 2)):
+        np.testing.assert_allclose(est.estimate_signal(signal, chunk=chunk, workers=workers),
+                                   ref, rtol=0, atol=1e-12)
