@@ -63,3 +63,27 @@ def test_shipped_model_reproduces_recorded_rmse(shipped, case, index):
     want = rec['trials'][name]
     assert got['overall']['n'] == want['n']
     assert got['overall']['rmse'] == pytest.approx(want['rmse'], rel=REL_TOL, abs=ABS_TOL)
+
+
+def test_shipped_model_reads_about_zero_in_the_air(shipped):
+    """Trained with in-air windows: held in the air with the spindle running it reads ~0 N
+    (a contact-only network reads about 1.1 N), which the fused contact gate relies on."""
+    import numpy as np
+    from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
+    from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
+    est, report = shipped
+    tr = est.meta['training']
+    assert tr['air_windows'] is True and tr['air_train_windows'] > 1000
+    assert abs(tr['air_level_n']) < 0.2
+    sim = GrindingSim(GrinderParams(start_height_m=0.005), seed=4,
+                      sensor=FTSensorModel(SensorParams(), seed=4))
+    u = sim.hold_force()
+    wrist = []
+    for k in range(2500):
+        if k == 500:
+            sim.tare()
+        s = sim.step(u)
+        assert s.reference[2] < 0.01
+        wrist.append(s.wrist[2])
+    ms = est.estimate_signal(np.asarray(wrist[500:]))
+    assert abs(float(np.median(ms))) < 0.2 and float(np.percentile(ms, 99)) < 0.5
