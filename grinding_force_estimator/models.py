@@ -624,13 +624,14 @@ class Estimator:
         """Estimate [N] for one window ``[shape=(window,)]``."""
         return float(self.estimate_windows(np.asarray(window)[None])[0])
 
-    def estimate_signal(self, signal, chunk=512, workers=2):
+    def estimate_signal(self, signal, chunk=512, workers=1):
         """Per-sample estimates [N] for a 1-D signal, ``[shape=(n - warmup_samples,)]``.
 
         Element ``i`` is the estimate at sample ``i + warmup_samples``. Raises
         :class:`InputError` for non-finite samples or a signal shorter than one window.
         Window models compute features and network together ``chunk`` windows at a time (the
-        chunk's features stay in cache) on ``workers`` threads.
+        chunk's features stay in cache) on ``workers`` threads (one by default: on the shared
+        2-core machine two threads were measured slower, 37x against 52x real time).
         """
         signal = np.asarray(signal, dtype=np.float64)
         if signal.ndim != 1:
