@@ -5,7 +5,8 @@ log-mel features + TDNN in numpy, on one thread, p50/p99 over ``--calls`` calls;
 in the same run, the reference a straightforward implementation would use:
 ``librosa.feature.melspectrogram`` + log + eager PyTorch TDNN on the same window.
 Batch: per-sample estimates (a window ending at every sample) over ``--seconds`` of 1 kHz signal
-with ``Estimator.estimate_signal``, as times real time.
+with ``Estimator.estimate_signal`` on one thread, as times real time. The load average is
+printed with the numbers: the machine is shared and both figures depend on it.
 """
 
 import os
@@ -82,8 +83,9 @@ def run(args):
     tb = np.arange(nb) / cfg.sample_rate_hz
     long_signal = 2.0 + np.sin(2 * np.pi * (150 + 50 * np.sin(tb)) * tb) + \
         0.05 * rng.normal(size=nb)
+    load_before = os.getloadavg()
     t0 = time.perf_counter()
-    estimates = est.estimate_signal(long_signal)
+    estimates = est.estimate_signal(long_signal, workers=1)
     batch_s = time.perf_counter() - t0
 
     per = {'ours': _percentiles(ours), 'reference_librosa_torch': _percentiles(ref)}
@@ -93,7 +95,9 @@ def run(args):
         'speedup_p50': per['reference_librosa_torch']['p50_us'] / per['ours']['p50_us'],
         'speedup_p99': per['reference_librosa_torch']['p99_us'] / per['ours']['p99_us'],
         'batch': {'seconds_of_signal': args.seconds, 'estimates': int(estimates.size),
-                  'wall_s': batch_s, 'x_real_time': args.seconds / batch_s},
+                  'wall_s': batch_s, 'x_real_time': args.seconds / batch_s, 'threads': 1},
+        # the machine is shared: the 1, 5, 15 min load averages when the batch run started
+        'load_average': list(load_before),
     }
     result['targets'] = {
         'speedup_p50_at_least_10x': result['speedup_p50'] >= 10,
@@ -104,8 +108,9 @@ def run(args):
     for name, p in per.items():
         print(f'{name:34s} {p["p50_us"]:10.1f} {p["p99_us"]:10.1f}')
     print(f'speed-up p50 {result["speedup_p50"]:.1f}x, p99 {result["speedup_p99"]:.1f}x')
-    print(f'batch: {args.seconds:.0f} s of signal, {estimates.size} estimates in '
+    print(f'batch (one thread): {args.seconds:.0f} s of signal, {estimates.size} estimates in '
           f'{batch_s:.2f} s = {result["batch"]["x_real_time"]:.1f}x real time')
+    print('load average (1, 5, 15 min): ' + ', '.join(f'{v:.2f}' for v in load_before))
     for k, v in result['targets'].items():
         print(f'  target {k}: {"met" if v else "NOT met"}')
     return result
