@@ -31,13 +31,23 @@ offset in the air as well, and an offset present before the first contact is lea
 it (a network trained on contact windows only reads about 1 N in the air and must not).
 
 **Offset detection.** The output is ``y_lp - bias`` with the *applied* bias
-``bias = b_ref + g * (b_raw - b_ref)``, ``b_ref`` the trusted zero (0, or the reading at the
-last :meth:`BiasObserver.tare`) and ``g = clip(|b_raw - b_ref| / d - 1, 0, 1)`` with
-``d = offset_deadband_n``: a learned deviation below ``d`` is taken for the MS model's own
-per-trial error and not applied (the output stays the tare-accurate low-pass), one above
-``2 d`` is an offset and applied in full; in between the correction grows continuously (no
-jump). ``d = 0`` applies the raw bias always. :func:`offset_deadband_from_validation` derives
-``d`` from the MS model's validation RMSE.
+``bias = b_ref + w * (b_raw - b_ref)``, ``b_ref`` the trusted zero (0, or the reading at the
+last :meth:`BiasObserver.tare`) and ``w`` the weight of an offset *decision* with hysteresis
+(``d = offset_deadband_n``): the decision switches on when the learned deviation
+``|b_raw - b_ref|`` reaches ``2 d`` and off again only when it falls below ``d``. A deviation
+below ``d`` is taken for the MS model's own per-trial error and not applied (the output stays
+the tare-accurate low-pass), one above ``2 d`` is an offset and applied in full; in between
+the previous decision holds. The decision changes only while learning (the gate closes during
+force transients), the first one (at the first, settled update) takes effect at once, and a
+later change of the decision is faded in or out over ``offset_fade_s`` (no jump of the
+estimate). Why a decision and not a graded ramp: the MS model's per-trial error depends on
+the force level (e.g. +0.45 N at 1.5 N and +0.95 N at 4 N in one trial), so in a trial with
+force steps the raw bias wanders between the levels' errors after every step; a ramp
+``clip(|dev| / d - 1, 0, 1) dev`` between ``d`` and ``2 d`` passed that wander on amplified
+(slope up to 3), and the estimate kept moving for seconds after each step (a slower step
+response than the low-pass's). With the decision the applied bias is either the trusted zero
+or the raw bias, never a steep function of it. ``d = 0`` applies the raw bias always.
+:func:`offset_deadband_from_validation` derives ``d`` from the MS model's validation RMSE.
 
 :meth:`BiasObserver.tare` (the node's ``~/tare`` service; call it with the tool in the air and
 the spindle running) sets the bias so that the current low-passed reading is zero force, as an
@@ -79,6 +89,8 @@ class FusionConfig:
     offset_deadband_n: float = 0.0
     #: also learn while the MS estimate is at most this (in the air; -inf: never) [N]
     air_learning_max_n: float = -math.inf
+    #: a change of the offset decision (after the first) fades in/out over this time [s]
+    offset_fade_s: float = 1.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -105,6 +117,9 @@ class FusionConfig:
         if not 0 <= d < math.inf:
             raise ConfigError(f'FusionConfig.offset_deadband_n={d!r}: must be a finite '
                               'number >= 0')
+        if not 0 <= self.offset_fade_s < math.inf:
+            raise ConfigError(f'FusionConfig.offset_fade_s={self.offset_fade_s!r}: must be a '
+                              'finite number >= 0')
 
     def to_dict(self):
         """JSON-serialisable dict (infinite bounds become None)."""
@@ -175,6 +190,9 @@ class BiasObserver:
         self._run = 0           # consecutive gate-open samples
         self._z_sum = 0.0       # sum of z over the current opening's settling samples
         self.learned = False    # True after the first (settled, averaged) update
+        #: the offset decision (module docstring): True = the raw bias is an offset
+        self.offset_detected = False
+        self._w = 0.0           # weight of the raw bias in the applied one (fades to the decision)
         if not hasattr(self, 'air_level_n'):
             #: MS estimate in the air recorded by :meth:`tare` [N] (None: not tared)
             self.air_level_n = None
@@ -198,17 +216,37 @@ class BiasObserver:
 
     @property
     def bias(self):
-        """The applied bias [N]: the raw bias past the offset deadband (module docstring)."""
-        dev = self.raw_bias - self.reference_bias
-        d = self.config.offset_deadband_n
-        if d <= 0.0:
+        """The applied bias [N]: the raw bias weighted by the offset decision (module
+        docstring)."""
+        if self.config.offset_deadband_n <= 0.0:
             return self.raw_bias
-        g = abs(dev) / d - 1.0
-        if g <= 0.0:
+        if self._w <= 0.0:
             return self.reference_bias
-        if g >= 1.0:
+        if self._w >= 1.0:
             return self.raw_bias
-        return self.reference_bias + g * dev
+        return self.reference_bias + self._w * (self.raw_bias - self.reference_bias)
+
+    def _decide(self, first):
+        """The offset decision with hysteresis after a learning step; ``first``: the first
+        update (the decision takes effect at once)."""
+        d = self.config.offset_deadband_n
+        dev = abs(self.raw_bias - self.reference_bias)
+        if not self.offset_detected and dev >= 2.0 * d:
+            self.offset_detected = True
+        elif self.offset_detected and dev < d:
+            self.offset_detected = False
+        if first:
+            self._w = 1.0 if self.offset_detected else 0.0
+
+    def _fade(self):
+        """One sample of fading the applied weight towards the decision."""
+        target = 1.0 if self.offset_detected else 0.0
+        if self._w == target:
+            return
+        c = self.config
+        step = 1.0 if c.offset_fade_s <= 0.0 else 1.0 / (c.offset_fade_s * c.sample_rate_hz)
+        self._w = min(target, self._w + step) if target > self._w else max(target,
+                                                                            self._w - step)
 
     @property
     def contact_threshold_n(self):
@@ -243,7 +281,8 @@ class BiasObserver:
                 self._z_sum += z
                 self.state = 'settling'
             else:
-                if not self.learned:    # the settling samples as one batch of n measurements
+                first = not self.learned
+                if first:               # the settling samples as one batch of n measurements
                     n_eff, z = n, (self._z_sum + z) / n
                     self._z_sum = 0.0
                     self.learned = True
@@ -253,9 +292,12 @@ class BiasObserver:
                 k = self.p * n_eff / (self.p * n_eff + self._r)
                 self.raw_bias += k * (z - self.raw_bias)
                 self.p *= 1.0 - k
+                self._decide(first)
+            self._fade()
             return y_lp - self.bias
         self._run = 0
         self._z_sum = 0.0
+        self._fade()
         return y_lp - self.bias
 
 

@@ -121,17 +121,86 @@ def test_stream_tare():
     assert M.build_estimator('cnn_ms').stream().tare() == 0.0
 
 
-def test_offset_deadband_keeps_a_small_learned_bias_out_and_applies_a_large_one():
-    c = FusionConfig(offset_deadband_n=0.5)
-    obs = BiasObserver(c)
-    for raw, applied in ((0.0, 0.0), (0.4, 0.0), (-0.5, 0.0), (0.75, 0.375), (-1.0, -1.0),
-                         (2.0, 2.0)):
-        obs.raw_bias = raw
-        assert obs.bias == pytest.approx(applied)
-    # measured from the trusted zero (the tare), not from 0
+def _feed(obs, z, n, force=3.0):
+    """``n`` steady samples whose MS estimate is off by ``-z`` (so ``y_lp - y_ms = z``)."""
+    out = []
+    for _ in range(n):
+        out.append(obs.update(force, force, force - z))
+    return np.array(out)
+
+
+def test_offset_decision_has_hysteresis_between_the_deadband_and_twice_it():
+    # fast observer, no fade: the applied bias is the trusted zero or the raw bias
+    obs = BiasObserver(FusionConfig(offset_deadband_n=0.5, bias_tau_s=0.02, offset_fade_s=0.0))
+    _feed(obs, 0.75, 500)              # between d and 2d, never above 2d: not an offset
+    assert obs.raw_bias == pytest.approx(0.75, abs=1e-3)
+    assert obs.bias == 0.0 and not obs.offset_detected   # (the graded ramp applied 0.375)
+    _feed(obs, -1.2, 500)              # past 2d: an offset, applied in full
+    assert obs.offset_detected and obs.bias == obs.raw_bias == pytest.approx(-1.2, abs=1e-3)
+    _feed(obs, -0.75, 500)             # back between d and 2d: the decision holds
+    assert obs.offset_detected and obs.bias == pytest.approx(-0.75, abs=1e-3)
+    _feed(obs, -0.3, 500)              # below d: withdrawn
+    assert not obs.offset_detected and obs.bias == 0.0
+    # measured from the trusted zero (the tare), and a tare resets the decision
+    _feed(obs, 2.0, 500)
+    assert obs.offset_detected
     obs.tare(1.5)
-    obs.raw_bias = 1.8
-    assert obs.bias == 1.5 and obs.update(4.0, 4.0, None) == pytest.approx(2.5)
+    assert not obs.offset_detected and obs.bias == 1.5
+    assert obs.update(4.0, 4.0, None) == pytest.approx(2.5)
+    # no deadband: the raw bias always
+    plain = BiasObserver(FusionConfig(offset_deadband_n=0.0, bias_tau_s=0.02))
+    _feed(plain, 0.3, 500)
+    assert plain.bias == plain.raw_bias == pytest.approx(0.3, abs=1e-3)
+
+
+def test_first_decision_is_immediate_and_later_changes_fade_without_a_jump():
+    c = FusionConfig(offset_deadband_n=0.5, bias_tau_s=0.02, offset_fade_s=0.5)
+    obs = BiasObserver(c)
+    out = _feed(obs, 2.0, 1)                  # the first update: a 2 N offset, at once
+    assert obs.offset_detected and obs.bias == obs.raw_bias == pytest.approx(2.0, abs=0.05)
+    assert out[-1] == pytest.approx(3.0 - obs.raw_bias)
+    later = BiasObserver(c)
+    _feed(later, 0.2, 200)                    # first decision: no offset
+    assert later.bias == 0.0
+    out = _feed(later, 1.5, 1000)             # an offset appears later: faded in over 0.5 s
+    assert later.offset_detected
+    k = int(np.argmax(out < 3.0 - 1e-9))      # first sample with any correction
+    assert np.max(np.abs(np.diff(out[k:]))) < 1.5 / 500 + 0.01   # no jump of the estimate
+    assert out[k + 250] == pytest.approx(3.0 - 0.5 * later.raw_bias, abs=0.02)
+    assert out[-1] == pytest.approx(1.5, abs=1e-3)
+    out = _feed(later, 0.1, 1000)             # gone again: faded out, no jump
+    assert not later.offset_detected and later.bias == 0.0 and out[-1] == 3.0
+    # the withdrawn bias was ~d = 0.5 N when the decision flipped; what moves per sample is
+    # the fast (20 ms) learning, never that 0.5 N at once
+    assert np.max(np.abs(np.diff(out))) < 0.1
+
+
+def test_force_level_dependent_ms_error_in_the_graded_zone_does_not_slow_the_steps():
+    """The measured failure of the graded ramp (docs/reproduction.md, lag): an MS model off by
+    +0.45 N at 1.5 N and +0.95 N at 4 N, no sensor offset, deadband 0.47 N. The raw bias wanders
+    between the two levels' errors after every step; the applied bias must stay put, so the
+    fused step response is the low-pass's."""
+    from grinding_force_estimator.lag import step_response
+    fs, period = 1000, 2000
+    c = FusionConfig(offset_deadband_n=0.465, steady_band_n=0.45, settle_samples=20)
+    level = np.repeat([1.5, 4.0, 1.5, 4.0, 1.5, 4.0], period)
+    ref = M.LowPassFilter(15.0, fs).filter(level)          # the contact force's own rise
+    lp = M.LowPassFilter(c.lpf_cutoff_hz, fs).filter(ref)
+    slow = M.LowPassFilter(c.slow_cutoff_hz, fs).filter(ref)
+    ms_err = np.where(ref > 2.75, 0.95, 0.45)
+    ms = M.LowPassFilter(2.0, fs).filter(ref + ms_err)     # the MS model lags
+    obs = BiasObserver(c)
+    est, bias, raw = np.empty(ref.size), np.empty(ref.size), np.empty(ref.size)
+    for i in range(ref.size):
+        est[i] = obs.update(lp[i], slow[i], ms[i] if i >= 511 else None)
+        bias[i], raw[i] = obs.bias, obs.raw_bias
+    steps = np.arange(period, ref.size, period)
+    after = slice(period, None)
+    assert np.ptp(raw[after]) > 0.1 and np.max(np.abs(raw[after])) > 0.465  # in the zone
+    assert np.all(bias == 0.0)
+    fused, lpf = step_response(ref, est, steps), step_response(ref, lp, steps)
+    assert fused['steps'] == lpf['steps'] == 4
+    assert fused['delay_90_s'] == pytest.approx(lpf['delay_90_s'], abs=1e-9)
 
 
 def test_deadband_leaves_the_lowpass_under_a_per_trial_ms_error_and_removes_an_offset():
@@ -181,6 +250,8 @@ def test_restart_keeps_what_was_learned():
     ({'settle_samples': 2.5}, r'settle_samples=2.5'),
     ({'offset_deadband_n': -0.1}, r'offset_deadband_n=-0.1: must be a finite number >= 0'),
     ({'offset_deadband_n': math.inf}, r'offset_deadband_n=inf'),
+    ({'offset_fade_s': -1.0}, r'offset_fade_s=-1.0: must be a finite number >= 0'),
+    ({'offset_fade_s': math.inf}, r'offset_fade_s=inf'),
 ])
 def test_new_settings_are_validated(kw, match):
     with pytest.raises(ConfigError, match=match):
