@@ -89,8 +89,10 @@ class FusionConfig:
     offset_deadband_n: float = 0.0
     #: also learn while the MS estimate is at most this (in the air; -inf: never) [N]
     air_learning_max_n: float = -math.inf
-    #: a change of the offset decision (after the first) fades in/out over this time [s]
-    offset_fade_s: float = 1.0
+    #: a change of the offset decision (after the first) fades in/out over this time [s]:
+    #: about the 5 Hz low-pass's own settling time (6 time constants, 6 / (2 pi 5 Hz) = 0.19
+    #: s), so the estimate moves no faster than after a real force step of the same size
+    offset_fade_s: float = 0.2
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
