@@ -89,8 +89,10 @@ class DemoConfig:
     ``settle_s``: left out of the contact phase after each stroke's start; ``tail_s``: recorded
     after the path's end; ``estimator``: 'fused' | 'ms'; ``seed``: simulator and sensor seed
     (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (force
-    information older than this in robot-state stamps -> retract; the node's default, 15 ms:
-    a stall of the whole host stops the robot's states as well and is not a fault);
+    information older than this in robot-state stamps -> retract). 0.2 s, not the node's
+    15 ms default: on this VM one vCPU at a time is stalled for ~100 ms by the hypervisor
+    (``host_steal_s`` in the summary), so the estimator on it falls 100 ms behind the robot
+    on the other; with 15 ms that tripped 15 times in one run, and each trip drops the path;
     ``lockstep``: the simulator waits for each command (not real time; for overloaded hosts).
     """
 
@@ -106,7 +108,7 @@ class DemoConfig:
     tail_s: float = 0.3
     estimator: str = 'fused'
     seed: int = 0
-    watchdog_timeout_s: float = 0.015
+    watchdog_timeout_s: float = 0.2
     lockstep: bool = False
     preston_params: preston.PrestonParams = field(default_factory=preston.PrestonParams)
 
@@ -207,9 +209,11 @@ def prepare_model(config, model_path=None, work_dir=None):
     air = air_level(est, config)
     if est.kind == 'cnn_ms':
         base = make_fused(est).fusion
-        # learn the bias only in contact: the MS network never saw the tool in the air (its
-        # training windows are contact-phase ones) and may report a force there. Not the
-        # estimator's ~/tare: that would hand it the offset error for free (see docs/demo.md)
+        # contact gate above the network's in-air level. The shipped network is trained with
+        # in-air windows (it reads ~0 N there), so the observer also learns in the air, from
+        # the spindle's free-running frequency (make_fused takes that from the model file).
+        # No operator ~/tare: the offset is one the wrist's own tare does not remove, and
+        # nobody tares the conventional loop either (docs/demo.md)
         threshold = max(base.contact_threshold_n, air['level_n'] + AIR_GATE_MARGIN_N)
         est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
         work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
@@ -242,8 +246,9 @@ def air_estimate(est, config, clear_m=0.006, seed=12345):
     workpiece (lifts and descents included: the MS network reacts to them):
     ``{'mean_n', 'p99_n', 'max_n'}`` [N] over the path.
 
-    Measured along the path, not with the tool held still: held still, the shipped CNN+MS
-    model reads 1.2 N mean / 1.8 N p99 in the air; moving, up to 4 N (docs/demo.md).
+    Measured along the path, not with the tool held still: a network trained on contact
+    windows only read 1.2 N mean / 1.8 N p99 in the air held still, moving up to 4 N
+    (docs/demo.md); the shipped one, trained with in-air windows, 0.02 N mean, 0.48 N max.
     """
     from grinding_force_estimator.control import ImpedanceController
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
@@ -705,7 +710,19 @@ def _cpu_all(children):
     t = os.times()
     out['operator'] = t.user + t.system
     out['wall'] = time.monotonic()
+    out['steal'] = _steal_s()
     return out
+
+
+def _steal_s():
+    """CPU time the hypervisor took from this VM's vCPUs so far [s] (``/proc/stat`` steal,
+    summed over the vCPUs), or None where it is not available."""
+    try:
+        with open('/proc/stat') as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _loop_report(op, cpu0, children):
@@ -714,7 +731,8 @@ def _loop_report(op, cpu0, children):
     cpu1 = _cpu_all(children)
     wall = cpu1['wall'] - cpu0['wall']
     cpu = ', '.join(f'{k} {(cpu1[k] - cpu0[k]) / wall:.2f}' for k in cpu0
-                    if k != 'wall' and cpu0[k] is not None and cpu1.get(k) is not None)
+                    if k not in ('wall', 'steal') and cpu0[k] is not None
+                    and cpu1.get(k) is not None)
     keys = ('real-time factor', 'late steps', 'skipped wall time [s]', 'loop delay p50 [ms]',
             'loop delay max [ms]')
     last, rtfs = {}, []
@@ -890,8 +908,13 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=_pro
     # CPU per process during the path, as a fraction of one core (the bottleneck analysis)
     wall = (cpu1['wall'] - cpu0['wall'])
     stats['cpu_fraction'] = {k: (cpu1[k] - cpu0[k]) / wall for k in cpu0
-                             if k != 'wall' and cpu0[k] is not None
+                             if k not in ('wall', 'steal') and cpu0[k] is not None
                              and cpu1.get(k) is not None}
+    # vCPU time the hypervisor took during the path [s] (summed over the vCPUs): the cause of
+    # the ~100 ms stalls that no priority inside this VM can prevent
+    stats['host_steal_s'] = (cpu1['steal'] - cpu0['steal']
+                             if cpu0['steal'] is not None and cpu1['steal'] is not None
+                             else None)
     wrist = _fill(res['wrist'])
     estimate = res['filtered'][:, 2]
     if feedback == 'conventional':
@@ -993,8 +1016,8 @@ def summary_table(runs):
     """The Markdown table of the runs (one line each)."""
     head = ('| run | feedback | offset [N] | RMSE [N] | mean err [N] | max err [N] | '
             'feedback RMSE [N] | mean depth [um] | depth std [um] | max depth [um] | RTF | '
-            'late steps |')
-    lines = [head, '|' + '---|' * 12]
+            'late steps | watchdog trips | host steal [s] |')
+    lines = [head, '|' + '---|' * 14]
     for r in runs:
         lines.append(
             f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | {_fmt(r['rmse_n'])} | "
@@ -1002,7 +1025,8 @@ def summary_table(runs):
             f"{_fmt(r['feedback_rmse_n'])} | {_fmt(r['depth_mean_um'], '.1f')} | "
             f"{_fmt(r['depth_std_um'], '.1f')} | {_fmt(r['depth_map_max_um'], '.1f')} | "
             f"{_fmt(r.get('real_time_factor'))} | "
-            f"{_fmt(r.get('late_steps_fraction'), '.2%')} |")
+            f"{_fmt(r.get('late_steps_fraction'), '.2%')} | "
+            f"{_fmt(r.get('watchdog_trips'), 'd')} | {_fmt(r.get('host_steal_s'), '.2f')} |")
     return '\n'.join(lines)
 
 
@@ -1193,7 +1217,9 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, mode=
                      f'{_fmt(res["feedback_rmse_n"])} N, mean depth '
                      f'{_fmt(res["depth_mean_um"], ".1f")} um, RTF '
                      f'{_fmt(res.get("real_time_factor"))}, late steps '
-                     f'{_fmt(res.get("late_steps_fraction"), ".2%")}')
+                     f'{_fmt(res.get("late_steps_fraction"), ".2%")}, host steal '
+                     f'{_fmt(res.get("host_steal_s"), ".2f")} s, watchdog trips '
+                     f'{res.get("watchdog_trips")}')
         figures = [force_figure(out / 'forces.png', config, datas, specs),
                    depth_figure(out / 'depth_maps.png', config, dmaps, specs),
                    profile_figure(out / 'depth_profiles.png', config, dmaps, specs)]
