@@ -145,3 +145,23 @@ def test_fused_model_of_an_air_trained_network_learns_in_the_air(dataset, tmp_pa
     plain, _ = T.train_on_dataset(dataset, 'fused', epochs=1, cache=False,
                                   progress=lambda m: None)
     assert plain.fusion.air_learning_max_n == -float('inf')
+
+
+def test_the_committed_full_run_meets_the_issue8_targets():
+    """results/full/report.json (the committed full run, one consistent regeneration): fused
+    RMSE a) <= 1.2x CNN, b) and c) <= 1.2x CNN+MS, d) <= 1.2x min(CNN, CNN+MS), and the fused
+    90 % delay on the force steps no worse than the 5 Hz low-pass's."""
+    from pathlib import Path
+    report = json.loads((Path(__file__).resolve().parents[1] / 'results' / 'full'
+                         / 'report.json').read_text())
+    assert report['mode'] == 'full'
+    rmse = report['rmse']
+    assert rmse['a']['fused'] <= 1.2 * rmse['a']['cnn']
+    for case in ('b', 'c'):
+        assert rmse[case]['fused'] <= 1.2 * rmse[case]['cnn_ms'], case
+    assert rmse['d']['fused'] <= 1.2 * min(rmse['d']['cnn'], rmse['d']['cnn_ms'])
+    lag = report['lag']
+    assert lag['fused']['steps'] == lag['lpf']['steps'] >= 12
+    assert lag['fused']['delay_90_s'] <= lag['lpf']['delay_90_s']
+    # the report's fused model is the one with the offset decision (hysteresis, fade)
+    assert report['training']['fused']['fusion']['offset_fade_s'] > 0
