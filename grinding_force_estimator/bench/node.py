@@ -1,8 +1,10 @@
 """``gfe bench node``: 1 kHz WrenchStamped through the force_estimator node vs a bare relay.
 
 Three processes per run: a publisher process sends ``--rate`` Hz WrenchStamped (reliable)
-for 1 s of warm-up (not timed) plus ``--duration`` s on ``/ft_sensor/wrench``; the node under test (the force_estimator node,
-or a bare rclpy relay node that republishes every message unchanged) publishes
+for 1 s of warm-up (not timed) plus ``--duration`` s on ``/ft_sensor/wrench``; the node under
+test (the force_estimator node, or a bare rclpy relay node that republishes every message
+unchanged: ``relay`` with message objects and ``rclpy.spin`` as a typical Python filter node,
+``raw_relay`` with raw bytes on the package's executor, for information) publishes
 ``/ft_sensor/wrench_filtered``; this process receives. The send time (CLOCK_MONOTONIC [ns],
 shared by all processes on the machine) travels in ``wrench.torque.z``, which the estimator
 passes through unchanged (``passthrough='raw'``); header stamps are a regular 1 ms sequence
@@ -28,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+#: The nodes measured, in this order: the targets' baseline, the cheapest relay, the estimator.
+KINDS = ('relay', 'raw_relay', 'estimator')
 HELP = '1 kHz WrenchStamped through force_estimator vs a bare relay node'
 TOPIC_IN = '/ft_sensor/wrench'
 TOPIC_OUT = '/ft_sensor/wrench_filtered'
@@ -48,17 +52,27 @@ def _qos():
     return QoSProfile(depth=DEPTH)
 
 
-def relay_main():
-    """A bare relay node: subscribe, republish the same message object."""
+def relay_main(raw=False):
+    """A bare relay node. ``raw=False`` (the targets' baseline): what a typical rclpy filter
+    node does, message objects and ``rclpy.spin``. ``raw=True`` (for information): raw bytes
+    in and out on the executor of the package's nodes (``nodes._common.make_executor``), the
+    cheapest node rclpy allows, so its ratio is what the estimator's own work costs."""
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException
+    from grinding_force_estimator.nodes._common import make_executor
     rclpy.init()
     node = rclpy.create_node('bench_relay')
     pub = node.create_publisher(WrenchStamped, TOPIC_OUT, _qos())
-    node.create_subscription(WrenchStamped, TOPIC_IN, pub.publish, _qos())
+    node.create_subscription(WrenchStamped, TOPIC_IN, pub.publish, _qos(), raw=raw)
     try:
-        rclpy.spin(node)
+        if raw:
+            executor = make_executor(node.context)
+            executor.add_node(node)
+            while node.context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -125,8 +139,9 @@ def _stop(proc):
 
 def _run_one(kind, model_path, duration, rate, session):
     py = sys.executable
-    if kind == 'relay':
-        cmd = [py, '-m', 'grinding_force_estimator.bench.node', 'relay']
+    if kind in ('relay', 'raw_relay'):
+        cmd = [py, '-m', 'grinding_force_estimator.bench.node', 'relay'] + \
+            (['--raw'] if kind == 'raw_relay' else [])
     else:
         cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
                '-p', f'model_path:={model_path}', '-p', 'input_reliability:=reliable',
@@ -214,7 +229,7 @@ def run(args):
     session = {'sub': sub, 'recv': recv, 'sent': sent}
     results = {}
     try:
-        for kind in ('relay', 'estimator'):
+        for kind in KINDS:
             print(f'bench node: {kind}, {args.duration:g} s at {args.rate:g} Hz ...',
                   file=sys.stderr, flush=True)
             results[kind] = _run_one(kind, model_path, args.duration, args.rate, session)
@@ -229,15 +244,19 @@ def run(args):
     r, e = results['relay'], results['estimator']
     p99_ratio = e['latency_p99_ms'] / r['latency_p99_ms']
     cpu_ratio = e['cpu_us_per_msg'] / r['cpu_us_per_msg']
+    raw = results['raw_relay']
     results.update({'duration_s': args.duration, 'rate_hz': args.rate, 'model': model_path,
                     'note': note, 'p99_ratio': p99_ratio, 'cpu_ratio': cpu_ratio,
+                    'p99_ratio_raw_relay': e['latency_p99_ms'] / raw['latency_p99_ms'],
+                    'cpu_ratio_raw_relay': e['cpu_us_per_msg'] / raw['cpu_us_per_msg'],
                     'p99_target_ok': bool(p99_ratio <= 1.5),
                     'cpu_target_ok': bool(cpu_ratio <= 2.0),
-                    'no_loss': bool(r['lost'] == 0 and e['lost'] == 0)})
+                    'no_loss': bool(r['lost'] == 0 and e['lost'] == 0
+                                    and raw['lost'] == 0)})
     results['ok'] = bool(results['no_loss'])
     print(f"{'node':<10} {'sent':>7} {'lost':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
           f"{'CPU us/msg':>11}")
-    for kind in ('relay', 'estimator'):
+    for kind in KINDS:
         x = results[kind]
         print(f"{kind:<10} {x['sent']:>7} {x['lost']:>6} {x['latency_p50_ms']:>8.3f} "
               f"{x['latency_p99_ms']:>8.3f} {x['latency_max_ms']:>8.3f} "
@@ -245,6 +264,8 @@ def run(args):
     print(f'estimator/relay: p99 latency {p99_ratio:.2f}x (target <= 1.5x: '
           f"{'met' if results['p99_target_ok'] else 'NOT met'}), CPU per message "
           f"{cpu_ratio:.2f}x (target <= 2x: {'met' if results['cpu_target_ok'] else 'NOT met'})")
+    print(f"estimator/raw_relay (information): p99 latency {results['p99_ratio_raw_relay']:.2f}x, "
+          f"CPU per message {results['cpu_ratio_raw_relay']:.2f}x")
     if note:
         print(f'note: {note}')
     return results
@@ -253,13 +274,13 @@ def run(args):
 def _main(argv=None):
     p = argparse.ArgumentParser(prog='python -m grinding_force_estimator.bench.node')
     sub = p.add_subparsers(dest='role', required=True)
-    sub.add_parser('relay')
+    sub.add_parser('relay').add_argument('--raw', action='store_true')
     pp = sub.add_parser('publish')
     pp.add_argument('--duration', type=float, default=60.0)
     pp.add_argument('--rate', type=float, default=1000.0)
     a = p.parse_args(argv)
     if a.role == 'relay':
-        return relay_main()
+        return relay_main(raw=a.raw)
     return publish_main(a.duration, a.rate)
 
 
