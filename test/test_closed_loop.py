@@ -30,6 +30,23 @@ def _diag_values(diag, prefix):
     return None
 
 
+def _lift_and_tare(s, pub_t, ref, logs):
+    """Lift the tool 2 mm (carrier at x = y = 0) and tare the wrist there, in the air, as an
+    operator would before grinding; returns the PointStamped target for the next move."""
+    from geometry_msgs.msg import PointStamped
+    from std_srvs.srv import Trigger
+    target = PointStamped()
+    target.point.z = 0.002
+    pub_t.publish(target)
+    n0 = len(ref)
+    assert s.spin_until(lambda: len(ref) > n0 + 800, timeout=30), logs()
+    tare = s.node.create_client(Trigger, 'fake_ft_sensor/tare')
+    assert tare.wait_for_service(timeout_sec=10)
+    fut = tare.call_async(Trigger.Request())
+    assert s.spin_until(fut.done, timeout=10) and fut.result().success
+    return target
+
+
 # Free-running (lockstep False) with raw CDR on every 1 kHz path, on the loaded shared 2-core
 # host: real-time factor ~0.8, ~2400 late steps in 15 s, loop delay p50 1 ms / max 13 ms, 66 %
 # of the steps got their own command, and in 1 of 2 runs the simulator went unstable; so the
@@ -40,7 +57,6 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
-    from std_srvs.srv import Trigger
     # The plumbing of the loop is under test here, so the controller feeds back the raw wrist
     # force (low-passed in the node) while the estimator runs in the loop on the shipped model
     # (or an untrained one). A pure CNN+MS estimate is not a stable feedback signal with the
@@ -92,16 +108,7 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
             log_path=tmp_path / 'sim.log')
         assert s.spin_until(lambda: len(cmds) > 200, timeout=60), \
             (len(cmds), logs())
-        # lift 2 mm and tare the wrist there, in the air (as an operator would before grinding)
-        target = PointStamped()     # the carrier starts at x = y = 0
-        target.point.z = 0.002
-        pub_t.publish(target)
-        n0 = len(ref)
-        assert s.spin_until(lambda: len(ref) > n0 + 800, timeout=20), logs()
-        tare = s.node.create_client(Trigger, 'fake_ft_sensor/tare')
-        assert tare.wait_for_service(timeout_sec=10)
-        fut = tare.call_async(Trigger.Request())
-        assert s.spin_until(fut.done, timeout=10) and fut.result().success
+        target = _lift_and_tare(s, pub_t, ref, logs)
         n0 = len(ref)
         assert s.spin_until(lambda: len(ref) > n0 + 200, timeout=20), logs()
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
@@ -166,7 +173,6 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
-    from std_srvs.srv import Trigger
     model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
     cfg = REPO / 'config'
     procs = {}
@@ -200,15 +206,7 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
             ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'lockstep:=true',
              '-p', 'command_timeout:=0.5'], log_path=tmp_path / 'sim.log')
         assert s.spin_until(lambda: len(cmds) > 300, timeout=90), (len(cmds), logs())
-        target = PointStamped()     # lift 2 mm and tare the wrist there, in the air
-        target.point.z = 0.002
-        pub_t.publish(target)
-        n0 = len(ref)
-        assert s.spin_until(lambda: len(ref) > n0 + 800, timeout=30), logs()
-        tare = s.node.create_client(Trigger, 'fake_ft_sensor/tare')
-        assert tare.wait_for_service(timeout_sec=10)
-        fut = tare.call_async(Trigger.Request())
-        assert s.spin_until(fut.done, timeout=10) and fut.result().success
+        target = _lift_and_tare(s, pub_t, ref, logs)
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
         pub_t.publish(target)
         pub_f.publish(Float64(data=8.0))

@@ -74,7 +74,6 @@ def test_presses_on_force_command_then_watchdog_retracts(session):
     assert np.isfinite(uz).all() and uz[-1] < 0        # z up: pressing = downward force
     # force messages stop: watchdog_timeout of robot states later the node retracts (upward
     # command), 0.5 s of states after that
-    k = 100
     for k in range(100, 800):
         _step(session, pubs, k)
     k += 1
