@@ -282,7 +282,7 @@ class EstimatorPipeline:
         self._rate_update(stamp_ns)
         fz = values[2]
         estimate = self.stream.push(fz)
-        lp = self._lpf_z.update(fz)
+        self._lpf_z.update(fz)
         full = estimate is not None and self.stream.window_full
         reason = self.monitor.update(estimate if full else None, self.stream.last_features,
                                      values[0], values[1])
@@ -299,7 +299,7 @@ class EstimatorPipeline:
         if self.valid:
             out = estimate
         else:
-            fb = lp - (self.stream.observer.bias if self.fused else self.tare_offset_n)
+            fb = self.fallback()
             if reason == 'warming_up':
                 out = fb if self.warmup == 'lowpass' else None
             else:
