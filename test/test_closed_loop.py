@@ -167,7 +167,9 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     low-pass of the wrist force), the estimator is SIGKILLed. The controller's watchdog trips,
     it retracts, and the contact force under the workpiece (reference sensor) never exceeds
     the force limit (config: 30 N) nor, by more than 1 N, the force before the fault; 1 s later
-    the tool is off the surface. Lockstep: the host's load cannot stall the physics."""
+    the tool is off the surface. Lockstep: the host's load cannot stall the physics. The
+    watchdog is 50 ms here so that a scheduling stall of the estimator before the fault does
+    not trip it (the reaction time at the 15 ms default: test_loop_faults.py)."""
     import signal
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -184,7 +186,8 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         procs['impedance_controller'] = start_node(
             'grinding_force_estimator.nodes.impedance_controller',
             ['--params-file', str(cfg / 'impedance_controller.yaml'),
-             '-p', 'force_source:=estimate', '-p', 'diagnostics_period:=0.2'],
+             '-p', 'force_source:=estimate', '-p', 'diagnostics_period:=0.2',
+             '-p', 'watchdog_timeout:=0.05'],
             log_path=tmp_path / 'controller.log')
         procs['force_estimator'] = start_node(
             'grinding_force_estimator.nodes.force_estimator',
@@ -208,12 +211,23 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         assert s.spin_until(lambda: len(cmds) > 300, timeout=90), (len(cmds), logs())
         target = _lift_and_tare(s, pub_t, ref, logs)
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
-        pub_t.publish(target)
-        pub_f.publish(Float64(data=8.0))
-        n0 = len(ref)
-        assert s.spin_until(lambda: len(ref) > n0 + 2500, timeout=60), logs()
-        before = np.array([m.wrench.force.z for m in ref.take()[-500:]])
-        assert before.min() > 5.0, ('no steady contact', before[::50].round(2).tolist())
+        # Steady contact first. A scheduling stall of the estimator on a loaded CI host can trip
+        # the watchdog before the fault (the retract then leaves the tool pressing ~1.7 N at
+        # the raised position command), so: approach, and approach again after such a trip.
+        before, trips = None, 0
+        for _ in range(3):
+            pub_t.publish(target)
+            pub_f.publish(Float64(data=8.0))
+            n0 = len(ref)
+            assert s.spin_until(lambda: len(ref) > n0 + 2500, timeout=60), logs()
+            before = np.array([m.wrench.force.z for m in ref.take()[-500:]])
+            ctrl, _ = _diag_values(diag, 'impedance_controller') or ({}, None)
+            if before.min() > 5.0 and int(ctrl.get('watchdog trips', 0)) == trips:
+                break
+            trips = int(ctrl.get('watchdog trips', 0))
+        else:
+            pytest.fail(f'no steady contact in 3 approaches: last 0.5 s '
+                        f'{before[::50].round(2).tolist()} N, controller {ctrl}\n{logs()}')
         procs['force_estimator'].send_signal(signal.SIGKILL)
         n0 = len(ref)
         assert s.spin_until(lambda: len(ref) > n0 + 1500, timeout=60), logs()
@@ -229,8 +243,9 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         for p in procs.values():
             stop_process(p)
     print(f'estimator killed at {before.mean():.2f} N: reference max {after.max():.2f} N after, '
-          f'last 0.5 s {after[-500:].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]}')
-    assert int(ctrl['watchdog trips']) >= 1 and ctrl['retract reason'] == 'watchdog', ctrl
+          f'last 0.5 s {after[-500:].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]} '
+          f'({trips} before the fault)')
+    assert int(ctrl['watchdog trips']) > trips and ctrl['retract reason'] == 'watchdog', ctrl
     assert after.max() <= min(30.0, before.max() + 1.0), after.max()
     assert np.abs(after[-500:]).max() < 0.2, after[-500:].round(2)     # off the surface
     assert np.isfinite(u).all()
