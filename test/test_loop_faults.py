@@ -251,12 +251,12 @@ def test_estimator_sigstop_watchdog_retracts_then_resumes(loop):
     t_cont, t_cont_wall = time.monotonic_ns(), time.time()
     os.kill(proc.pid, signal.SIGCONT)
     s.spin_until(lambda: False, timeout=2.0)
-    # estimates come back and the controller leaves the retract (its log, wall-clock stamps);
-    # the position command stays at the retract height until a new target (docs/ros.md)
+    # estimates come back and the controller leaves the retract (its log, wall-clock stamps)
+    # for a hold at the retract height until a new target, path or force (docs/ros.md)
     assert any(_stamp(m) > t_cont for _, m in loop['est'].since(t_cont)), loop['logs']()
     log = node_log(loop['procs']['controller'])
     cleared = [float(line.split('[')[2].split(']')[0]) for line in log.splitlines()
-               if 'watchdog cleared: force control resumes' in line]
+               if 'watchdog cleared: holding the retract height' in line]
     assert any(t > t_cont_wall for t in cleared), log[-2000:]
     t, uz = _z_steps(cmds.since(t_cont))
     assert np.isfinite(uz).all() and t.size > 500

@@ -83,10 +83,16 @@ def test_presses_on_force_command_then_watchdog_retracts(session):
     assert node.position_command[2] == pytest.approx(0.005)
     assert retract[-1].wrench.force.z > 0
     assert all(math.isfinite(m.wrench.force.z) for m in retract)
-    # force comes back: control resumes
+    # force comes back: the node holds the retract height; a new target resumes control
     for j in range(20):
         _step(session, pubs, k + j, force=0.0)
-    assert node.mode == 'control'
+    assert node.mode == 'hold' and node.position_command[2] == pytest.approx(0.005)
+    from geometry_msgs.msg import PointStamped
+    pub_t = session.node.create_publisher(PointStamped, 'impedance_controller/target', 10)
+    assert session.spin_until(lambda: pub_t.get_subscription_count() > 0, timeout=10)
+    pub_t.publish(PointStamped())
+    assert session.spin_until(lambda: node.mode == 'control', timeout=10), node.mode
+    assert node.position_command[2] == 0.0
 
 
 @pytest.mark.parametrize('clock', ['stamps', 'wall'])
@@ -139,9 +145,14 @@ def test_force_limit_and_bad_inputs(session):
         _step(session, pubs, k, force=12.0)      # above the limit: retract
     assert node.mode == 'retract' and node.retract_reason == 'force limit'
     assert node.limit_trips == 1
-    for k in range(50, 60):
-        _step(session, pubs, k, force=5.0)       # below 0.8 * limit: resume
-    assert node.mode == 'control'
+    retract_z = node.position_command[2]
+    assert retract_z == pytest.approx(node.params['retract_distance'])
+    for k in range(50, 70):
+        _step(session, pubs, k, force=5.0)       # below 0.8 * limit: hold the retract height
+    assert node.mode == 'hold' and node.retract_reason == ''
+    assert node.position_command[2] == retract_z
+    pubs['fcmd'].publish(Float64(data=8.0))      # a new force command: force control again
+    assert session.spin_until(lambda: node.mode == 'control', timeout=10), node.mode
     session.spin_until(lambda: False, timeout=0.1)
     cmds = out.take()
     assert cmds and all(np.isfinite([m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]).all()

@@ -34,9 +34,12 @@ Safety:
   a fault, while a dead or stalled estimator trips after ``watchdog_timeout`` of robot states;
   both streams must be stamped on one clock (the fake sensor: simulated time; a robot: ROS
   time). ``wall`` = time since the force message arrived (monotonic clock). On a trip the
-  position command becomes ``retract_distance`` [m] above the z at the trip, the force feedback is switched off (force error 0). Force messages
-  coming back end the retract (the position command stays where the retract put it; send a
-  new target to approach again).
+  position command becomes ``retract_distance`` [m] above the z at the trip and the force
+  feedback is switched off (force error 0).
+* After a retract: when the force is fresh again (watchdog) or fell below
+  ``0.8 * force_limit_n`` (force limit), the node HOLDs the retract height in position only
+  (mode ``hold``, a WARN diagnostic): it never comes back down into the part by itself. A new
+  target, path or force command ends the hold and force control resumes.
 * Non-finite inputs are ignored and counted; a non-finite command is never published.
 """
 
@@ -172,7 +175,7 @@ class ImpedanceControllerNode(_node_base()):
         self._step_ns = None          # stamp of the state of the current control step [ns]
         self._timeout_ns = int(round(p['watchdog_timeout'] * 1e9))
         self._wall_watchdog = p['watchdog_clock'] == 'wall'
-        self.mode = 'waiting'         # waiting | control | retract
+        self.mode = 'waiting'         # waiting | control | retract | hold
         self.retract_reason = ''
         self.watchdog_trips = self.limit_trips = self.nonfinite = self.clamped = 0
         self.commands = 0
@@ -243,6 +246,7 @@ class ImpedanceControllerNode(_node_base()):
             self.get_logger().warn(f'force command {v} N clamped to {c} N '
                                    f'(0..force_limit_n={self.force_limit})')
         self.force_command = c
+        self._end_hold('force command')
 
     def _on_target(self, msg):
         p = np.array([msg.point.x, msg.point.y, msg.point.z])
@@ -252,6 +256,7 @@ class ImpedanceControllerNode(_node_base()):
             return
         self.follower = None
         self.position_command = p
+        self._end_hold('target')
 
     def _on_path(self, msg):
         pts = np.array([[q.pose.position.x, q.pose.position.y, q.pose.position.z]
@@ -264,6 +269,7 @@ class ImpedanceControllerNode(_node_base()):
             self.get_logger().warn('path ignored: no robot state yet')
             return
         self.follower = PathFollower(self.position_command, pts, self.params['feed_rate'])
+        self._end_hold('path')
 
     # ----- control step, one per robot state message
     def _on_state(self, raw):
@@ -356,13 +362,13 @@ class ImpedanceControllerNode(_node_base()):
             self.watchdog_trips += 1
         elif self.mode == 'waiting' and fresh:
             self.mode = 'control'
-        if self.mode == 'control' and self.force > self.force_limit:
+        if self.mode in ('control', 'hold') and self.force > self.force_limit:
             self._start_retract(pos_now, 'force limit')
             self.limit_trips += 1
         if self.mode == 'control':
             u = self.controller.update(pos, self.force, self.position_command,
                                        self.force_command)
-        else:   # waiting / retract: hold or retract in position only, no force feedback
+        else:   # waiting / retract / hold: position only, no force feedback
             u = self.controller.update(pos, 0.0, self.position_command, 0.0)
         if not np.isfinite(u).all():
             self.nonfinite += 1
@@ -390,9 +396,15 @@ class ImpedanceControllerNode(_node_base()):
                                 f'{self.position_command[2]:.4f} m')
 
     def _end_retract(self):
-        self.get_logger().warn(f'{self.retract_reason} cleared: force control resumes')
-        self.mode = 'control'
+        self.get_logger().warn(f'{self.retract_reason} cleared: holding the retract height '
+                               'until a new target, path or force command')
+        self.mode = 'hold'
         self.retract_reason = ''
+
+    def _end_hold(self, what):
+        if self.mode == 'hold':
+            self.mode = 'control'
+            self.get_logger().info(f'new {what}: force control resumes')
 
     def _on_diagnostics(self):
         age = self._force_age_ns()
@@ -412,6 +424,8 @@ class ImpedanceControllerNode(_node_base()):
             level, message = 'ERROR', f'retracting: {self.retract_reason}'
         elif self.mode == 'waiting':
             level, message = 'WARN', 'waiting for force and robot state'
+        elif self.mode == 'hold':
+            level, message = 'WARN', 'holding after a retract: send a target, path or force'
         else:
             level, message = 'OK', 'force control'
         publish_diagnostics(self, self._diag_pub, [status(
