@@ -212,8 +212,8 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         target = _lift_and_tare(s, pub_t, ref, logs)
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
         # Steady contact first. A scheduling stall of the estimator on a loaded CI host can trip
-        # the watchdog before the fault (the retract then leaves the tool pressing ~1.7 N at
-        # the raised position command), so: approach, and approach again after such a trip.
+        # the watchdog before the fault (the controller then holds the retract height), so:
+        # approach, and approach again after such a trip.
         before, trips = None, 0
         for _ in range(3):
             pub_t.publish(target)
