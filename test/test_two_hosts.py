@@ -70,7 +70,10 @@ def test_estimates_cross_hosts_at_1khz_without_loss(two_hosts, tmp_path):
         ['ip', 'netns', 'exec', ns_b, sys.executable, '-m',
          'grinding_force_estimator.nodes.force_estimator', '--ros-args',
          '-p', f'model_path:={model}', '-p', 'warmup:=lowpass',
-         '-p', 'input_reliability:=reliable'],
+         '-p', 'input_reliability:=reliable',
+         # lossless set-up as in the soak and replay: queues that ride through a 2 s stall of
+         # either process on a loaded host (the default 50 overflowed under a CPU hog)
+         '-p', 'input_depth:=2000', '-p', 'output_depth:=2000'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(2.0)
