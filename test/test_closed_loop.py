@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator import models
+from grinding_force_estimator.demo import THREAD_PRIORITY as PRIO
 
 from conftest_ros import REPO, Collector, RosSession, node_log, start_node, stop_process
 
@@ -28,6 +29,10 @@ def _diag_values(diag, prefix):
             if st.name.startswith(prefix):
                 return {kv.key: kv.value for kv in st.values}, st
     return None
+
+
+def _stamp_ns(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def _lift_and_tare(s, pub_t, ref, logs):
@@ -167,13 +172,17 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     low-pass of the wrist force), the estimator is SIGKILLed. The controller's watchdog trips,
     it retracts, and the contact force under the workpiece (reference sensor) never exceeds
     the force limit (config: 30 N) nor, by more than 1 N, the force before the fault; 1 s later
-    the tool is off the surface. Lockstep: the host's load cannot stall the physics. The
-    watchdog is 50 ms here so that a scheduling stall of the estimator before the fault does
-    not trip it (the reaction time at the 15 ms default: test_loop_faults.py)."""
+    the tool is off the surface. Lockstep: the host's load cannot stall the physics.
+    As in the demo the nodes run at SCHED_FIFO priorities (when permitted) and the watchdog is
+    0.2 s: on a loaded VM the hypervisor stalls one vCPU, and so the estimator alone, for about
+    0.1 s at a time (measured: 5 s of steal in a 20 s run beside a CPU hog), which tripped 15
+    and 50 ms watchdogs before the fault. The reaction time at the 15 ms default is asserted
+    in test_loop_faults.py."""
     import signal
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from rclpy.qos import QoSProfile
+    from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64
     model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
     cfg = REPO / 'config'
@@ -187,16 +196,19 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
             'grinding_force_estimator.nodes.impedance_controller',
             ['--params-file', str(cfg / 'impedance_controller.yaml'),
              '-p', 'force_source:=estimate', '-p', 'diagnostics_period:=0.2',
-             '-p', 'watchdog_timeout:=0.05'],
+             '-p', 'watchdog_timeout:=0.2',
+             '-p', f'thread_priority:={PRIO["impedance_controller"]}'],
             log_path=tmp_path / 'controller.log')
         procs['force_estimator'] = start_node(
             'grinding_force_estimator.nodes.force_estimator',
-            ['--params-file', str(cfg / 'force_estimator.yaml'), '-p', f'model_path:={model}'],
+            ['--params-file', str(cfg / 'force_estimator.yaml'), '-p', f'model_path:={model}',
+             '-p', f'thread_priority:={PRIO["force_estimator"]}'],
             log_path=tmp_path / 'estimator.log')
         s = RosSession('loop_fault_sim_test')
         ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
         cmds = Collector(s, WrenchStamped, 'carrier/force_command')
         diag = Collector(s, DiagnosticArray, '/diagnostics')
+        est = Collector(s, WrenchStamped, 'ft_sensor/wrench_filtered', raw=True)
         pub_f = s.node.create_publisher(Float64, 'impedance_controller/force_command',
                                         QoSProfile(depth=10))
         pub_t = s.node.create_publisher(PointStamped, 'impedance_controller/target',
@@ -207,7 +219,8 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         procs['fake_ft_sensor'] = start_node(
             'grinding_force_estimator.nodes.fake_ft_sensor',
             ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'lockstep:=true',
-             '-p', 'command_timeout:=0.5'], log_path=tmp_path / 'sim.log')
+             '-p', 'command_timeout:=0.5', '-p', f'thread_priority:={PRIO["fake_ft_sensor"]}'],
+            log_path=tmp_path / 'sim.log')
         assert s.spin_until(lambda: len(cmds) > 300, timeout=90), (len(cmds), logs())
         target = _lift_and_tare(s, pub_t, ref, logs)
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
@@ -229,12 +242,28 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
             pytest.fail(f'no steady contact in 3 approaches: last 0.5 s '
                         f'{before[::50].round(2).tolist()} N, controller {ctrl}\n{logs()}')
         procs['force_estimator'].send_signal(signal.SIGKILL)
-        n0 = len(ref)
-        assert s.spin_until(lambda: len(ref) > n0 + 1500, timeout=60), logs()
-        after = np.array([m.wrench.force.z for m in ref.take()])
+        procs['force_estimator'].wait(timeout=10)
+        # The fault's instant in simulated time is the stamp of the last estimate. This process
+        # may lag behind the FIFO-priority nodes (its queues hold a backlog), so the windows
+        # after the fault are cut by stamps, not by message counts.
+        seen = {'n': -1, 't': 0.0}
+
+        def estimates_stopped():        # no new estimate for 1 s of wall clock
+            if len(est) != seen['n']:
+                seen['n'], seen['t'] = len(est), time.monotonic()
+            return seen['n'] > 0 and time.monotonic() - seen['t'] > 1.0
+        assert s.spin_until(estimates_stopped, timeout=60), logs()
+        t_dead = _stamp_ns(est.take()[-1])
+        assert s.spin_until(lambda: ref.messages and _stamp_ns(deserialize_message(
+            ref.messages[-1], WrenchStamped)) > t_dead + 1_500_000_000, timeout=60), logs()
+        msgs = ref.take()
+        t = np.array([_stamp_ns(m) for m in msgs])
+        after = np.array([m.wrench.force.z for m in msgs])[t > t_dead]
+        t = t[t > t_dead]
         assert s.spin_until(lambda: (_diag_values(diag, 'impedance_controller') or [{}])[0]
                             .get('mode') == 'retract', timeout=10), logs()
         ctrl, _ = _diag_values(diag, 'impedance_controller')
+        ctrl_log = node_log(procs['impedance_controller'])[-2000:]
         u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
                       for m in cmds.take()])
     finally:
@@ -243,9 +272,11 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         for p in procs.values():
             stop_process(p)
     print(f'estimator killed at {before.mean():.2f} N: reference max {after.max():.2f} N after, '
-          f'last 0.5 s {after[-500:].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]} '
+          f'from 1 s after {after[t > t_dead + 1_000_000_000].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]} '
           f'({trips} before the fault)')
     assert int(ctrl['watchdog trips']) > trips and ctrl['retract reason'] == 'watchdog', ctrl
     assert after.max() <= min(30.0, before.max() + 1.0), after.max()
-    assert np.abs(after[-500:]).max() < 0.2, after[-500:].round(2)     # off the surface
+    last = after[t > t_dead + 1_000_000_000]        # from 1 s after the fault: off the surface
+    assert last.size > 400 and np.abs(last).max() < 0.2, (
+        'force every 0.1 s after the fault', after[::100].round(2).tolist(), ctrl, ctrl_log)
     assert np.isfinite(u).all()
