@@ -48,8 +48,9 @@ class WrenchSeries:
     monotonic). ``values``: ``[shape=(n, 6)]`` float64, force x y z [N], torque x y z [Nm];
     non-finite samples are kept as recorded (a real sensor may send NaN: reading must not lose
     or alter data) and counted by :attr:`non_finite_rows`; consumers decide (the estimator and
-    ``gfe replay`` drop and count them, feature extraction refuses them). ``frame_id``: header frame. ``log_ns``: bag receive/log times int64 ``[shape=(n,)]``
-    [ns]; ``None`` means the same as ``stamps_ns``. Invalid input raises InputError.
+    ``gfe replay`` drop and count them, feature extraction refuses them). ``frame_id``: header
+    frame. ``log_ns``: bag receive/log times int64 ``[shape=(n,)]`` [ns]; ``None`` means the
+    same as ``stamps_ns``. Invalid input raises InputError.
     """
 
     stamps_ns: np.ndarray

@@ -273,7 +273,8 @@ def _power_spectrogram(x, config, workers=1):
         pad = config.frame // 2
         widths = [(0, 0)] * (x.ndim - 1) + [(pad, pad)]
         x = np.pad(x, widths, mode=config.pad_mode)
-    frames = np.lib.stride_tricks.sliding_window_view(x, config.frame, axis=-1)[..., ::config.hop, :]
+    frames = np.lib.stride_tricks.sliding_window_view(x, config.frame, axis=-1)
+    frames = frames[..., ::config.hop, :]
     spec = scipy.fft.rfft(frames * _hann(config.frame, x.dtype), axis=-1, workers=workers)
     power = spec.real ** 2
     power += spec.imag ** 2

@@ -272,8 +272,8 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         for p in procs.values():
             stop_process(p)
     print(f'estimator killed at {before.mean():.2f} N: reference max {after.max():.2f} N after, '
-          f'from 1 s after {after[t > t_dead + 1_000_000_000].mean():.3f} N; watchdog trips {ctrl["watchdog trips"]} '
-          f'({trips} before the fault)')
+          f'from 1 s after {after[t > t_dead + 1_000_000_000].mean():.3f} N; watchdog trips '
+          f'{ctrl["watchdog trips"]} ({trips} before the fault)')
     assert int(ctrl['watchdog trips']) > trips and ctrl['retract reason'] == 'watchdog', ctrl
     assert after.max() <= min(30.0, before.max() + 1.0), after.max()
     last = after[t > t_dead + 1_000_000_000]        # from 1 s after the fault: off the surface

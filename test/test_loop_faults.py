@@ -4,11 +4,12 @@ Set-up (all real processes except the robot): this process plays the robot and t
 sensor at 1 kHz from one thread (``ft_sensor/wrench`` force.z = 1 N and ``carrier/state`` at a
 fixed position, stamped with the send time); the real ``force_estimator`` (an ``lpf`` model
 file: its estimate is the 5 Hz low-pass of the input, so the numbers are known) feeds the real
-``impedance_controller`` (config/impedance_controller.yaml: watchdog 15 ms in robot-state stamps). The force command
-is 5 N, so while in force control the impedance law's z term is ``kf (f - F) = -0.4 N``
-and, with the robot not moving, the disturbance observer integrates it: the z command steps
-DOWN every period. In the retract there is no force term and ``kp dz = +0.75 N``: the z
-command steps UP. The first upward step after the estimator stops is the retract.
+``impedance_controller`` (config/impedance_controller.yaml: watchdog 15 ms in robot-state
+stamps). The force command is 5 N, so while in force control the impedance law's z term is
+``kf (f - F) = -0.4 N`` and, with the robot not moving, the disturbance observer integrates
+it: the z command steps DOWN every period. In the retract there is no force term and
+``kp dz = +0.75 N``: the z command steps UP. The first upward step after the estimator stops
+is the retract.
 
 Both streams are stamped with their send time (CLOCK_MONOTONIC): the estimator copies the
 wrench header, the controller stamps each command with the state's stamp. Reaction time =

@@ -80,8 +80,8 @@ def test_estimates_cross_hosts_at_1khz_without_loss(two_hosts, tmp_path):
         assert estimator.poll() is None, estimator.stdout.read()
         count = 3000
         peer = subprocess.run(
-            ['ip', 'netns', 'exec', ns_a, sys.executable, str(ROOT / 'test' / 'helpers' / 'dds_peer.py'),
-             '--count', str(count)],
+            ['ip', 'netns', 'exec', ns_a, sys.executable,
+             str(ROOT / 'test' / 'helpers' / 'dds_peer.py'), '--count', str(count)],
             env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
         lines = [ln for ln in peer.stdout.splitlines() if ln.startswith('{')]
         assert lines, f'peer printed nothing: {peer.stdout}\n{peer.stderr}'
