@@ -47,8 +47,11 @@ def session():
 def _node(session, model_file, **params):
     from rclpy.parameter import Parameter
     from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
+    # max_silence 10 s: pauses of this pytest process between batches must not reset the
+    # window (the silence itself is tested below with max_silence 1 s)
     base = {'model_path': str(model_file), 'input_reliability': 'reliable',
-            'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2}
+            'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2,
+            'max_silence': 10.0}
     base.update(params)
     node = ForceEstimatorNode(context=session.context, parameter_overrides=[
         Parameter(k, value=v) for k, v in base.items()])

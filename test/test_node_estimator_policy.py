@@ -41,8 +41,12 @@ class Rig:
         from rclpy.qos import QoSProfile
         from std_msgs.msg import Bool, Float64
         from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
+        # max_silence 10 s: the node runs in this (big, late-in-the-suite) pytest process,
+        # whose own pauses between two published batches reached the 0.25 s default in a
+        # full run and reset the window mid-test (the silence itself: test_node_estimator.py)
         base = {'model_path': str(model_file), 'input_reliability': 'reliable',
-                'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2}
+                'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2,
+                'max_silence': 10.0}
         base.update(params)
         self.session = session
         self.node = ForceEstimatorNode(context=session.context, parameter_overrides=[
@@ -145,7 +149,8 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     rig.wait_outputs(published)
     # the new window still holds 115 Hz for a while: valid outputs until 250 Hz dominates
     ok_before = len(rig.out)
-    assert 0 < ok_before < 400 and all(decode_bool(b) for b in rig.valid.take_raw())
+    assert 0 < ok_before < 400, (ok_before, rig.node.silences, rig.node.pipeline.reason)
+    assert all(decode_bool(b) for b in rig.valid.take_raw())
     assert rig.node.pipeline.reason == 'spindle_out_of_range'
     assert rig.node.set_parameters([Parameter('invalid_output', value='estimate')])[0].successful
     s3, v3 = _signal(100, 250.0, t0_ns=int(s2[-1]) + 1_000_000)
