@@ -21,3 +21,23 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker('ros') is not None:
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
+
+
+_RERUNS = []
+
+
+def pytest_runtest_logreport(report):
+    """Keep why a rerun attempt failed: the summary names it (a rerun hides the traceback)."""
+    if report.outcome == 'rerun':
+        lines = report.longreprtext.splitlines()
+        errors = [ln for ln in lines if ln.startswith('E ')][:8]
+        _RERUNS.append((report.nodeid, errors + lines[-1:]))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _RERUNS:
+        terminalreporter.section('why the rerun attempts failed')
+        for nodeid, lines in _RERUNS:
+            terminalreporter.write_line(nodeid)
+            for line in lines:
+                terminalreporter.write_line('    ' + line[:300])

@@ -109,7 +109,10 @@ def estimator_node(model_file, tmp_path_factory):
     log = tmp_path_factory.mktemp('node') / 'force_estimator.log'
     proc = start_node('grinding_force_estimator.nodes.force_estimator', [
         '-p', f'model_path:={model_file}', '-p', 'input_reliability:=reliable',
-        '-p', 'input_depth:=5000', '-p', 'output_depth:=5000'], log_path=log)
+        '-p', 'input_depth:=5000', '-p', 'output_depth:=5000',
+        # a pause of this process mid-bag must not reset the window (0.25 s by default); each
+        # test's bag starts 3 s back in stamps, which resets it between tests
+        '-p', 'max_silence:=10.0'], log_path=log)
     yield proc
     code = stop_process(proc)
     assert code == 0, f'node exit code {code}; log:\n{node_log(proc)}'
