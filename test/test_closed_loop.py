@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator import models
+from grinding_force_estimator.conversions import stamp_to_ns
 from grinding_force_estimator.demo import THREAD_PRIORITY as PRIO
 
 from conftest_ros import REPO, Collector, RosSession, node_log, start_node, stop_process
@@ -31,8 +32,43 @@ def _diag_values(diag, prefix):
     return None
 
 
-def _stamp_ns(msg):
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+class _Loop:
+    """The real node processes of one test (each with its config/*.yaml and extra ``-p``
+    overrides) and this process's session with the force-command and target publishers."""
+
+    def __init__(self, tmp_path):
+        self.tmp_path, self.procs, self.s = tmp_path, {}, None
+
+    def start(self, node, *overrides):
+        args = ['--params-file', str(REPO / 'config' / f'{node}.yaml')]
+        for o in overrides:
+            args += ['-p', o]
+        self.procs[node] = start_node(f'grinding_force_estimator.nodes.{node}', args,
+                                      log_path=self.tmp_path / f'{node}.log')
+        return self.procs[node]
+
+    def session(self, name):
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import QoSProfile
+        from std_msgs.msg import Float64
+        self.s = RosSession(name)
+        self.pub_f = self.s.node.create_publisher(
+            Float64, 'impedance_controller/force_command', QoSProfile(depth=10))
+        self.pub_t = self.s.node.create_publisher(
+            PointStamped, 'impedance_controller/target', QoSProfile(depth=10))
+        return self.s
+
+    def matched(self):
+        return self.pub_f.get_subscription_count() > 0 and self.pub_t.get_subscription_count() > 0
+
+    def logs(self):
+        return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in self.procs.items())
+
+    def close(self):
+        """Close the session, stop every node; their exit codes by node name."""
+        if self.s is not None:
+            self.s.close()
+        return {k: stop_process(p) for k, p in self.procs.items()}
 
 
 def _lift_and_tare(s, pub_t, ref, logs):
@@ -59,7 +95,7 @@ def _lift_and_tare(s, pub_t, ref, logs):
 @pytest.mark.parametrize('lockstep', [True], ids=['lockstep'])
 def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PointStamped, WrenchStamped
+    from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
     # The plumbing of the loop is under test here, so the controller feeds back the raw wrist
@@ -69,50 +105,28 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     # estimate feedback is exercised by gfe demo with the fused estimator.
     model = SHIPPED if SHIPPED.is_file() else \
         models.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.pt')
-    source = 'raw'
-    cfg = REPO / 'config'
     t_start = time.monotonic()
-    procs = {}
-    s = None
-
-    def logs():
-        return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in procs.items())
+    loop = _Loop(tmp_path)
+    logs = loop.logs
     try:
         # controller and estimator first: the simulator's carrier drops onto the table while
         # nobody commands it, and it tares the wrist at 0.2 s of simulated time (in the air)
-        procs['impedance_controller'] = start_node(
-            'grinding_force_estimator.nodes.impedance_controller',
-            ['--params-file', str(cfg / 'impedance_controller.yaml'),
-             '-p', f'force_source:={source}', '-p', 'diagnostics_period:=0.5',
-             '-p', 'watchdog_timeout:=1.0'],   # wall clock; lockstep on a loaded host is slow
-            log_path=tmp_path / 'controller.log')
-        procs['force_estimator'] = start_node(
-            'grinding_force_estimator.nodes.force_estimator',
-            ['--params-file', str(cfg / 'force_estimator.yaml'),
-             '-p', f'model_path:={model}', '-p', 'diagnostics_period:=0.5'],
-            log_path=tmp_path / 'estimator.log')
-        s = RosSession('closed_loop_test')
+        loop.start('impedance_controller', 'force_source:=raw', 'diagnostics_period:=0.5',
+                   'watchdog_timeout:=1.0')    # wall clock; lockstep on a loaded host is slow
+        loop.start('force_estimator', f'model_path:={model}', 'diagnostics_period:=0.5')
+        s = loop.session('closed_loop_test')
         ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
         cmds = Collector(s, WrenchStamped, 'carrier/force_command', raw=True)
         filt = s.node.create_subscription(WrenchStamped, 'ft_sensor/wrench_filtered',
                                           lambda m: None, QoSProfile(depth=1))
         diag = Collector(s, DiagnosticArray, '/diagnostics')
-        pub_f = s.node.create_publisher(Float64, 'impedance_controller/force_command',
-                                        QoSProfile(depth=10))
-        pub_t = s.node.create_publisher(PointStamped, 'impedance_controller/target',
-                                        QoSProfile(depth=10))
         s.spin_in_background()
-        assert s.spin_until(lambda: pub_f.get_subscription_count() > 0
-                            and pub_t.get_subscription_count() > 0
-                            and filt.get_publisher_count() > 0, timeout=60), \
-            logs()
-        procs['fake_ft_sensor'] = start_node(
-            'grinding_force_estimator.nodes.fake_ft_sensor',
-            ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'diagnostics_period:=0.5',
-             '-p', f'lockstep:={str(lockstep).lower()}'],
-            log_path=tmp_path / 'sim.log')
-        assert s.spin_until(lambda: len(cmds) > 200, timeout=60), \
-            (len(cmds), logs())
+        assert s.spin_until(lambda: loop.matched() and filt.get_publisher_count() > 0,
+                            timeout=60), logs()
+        loop.start('fake_ft_sensor', 'diagnostics_period:=0.5',
+                   f'lockstep:={str(lockstep).lower()}')
+        assert s.spin_until(lambda: len(cmds) > 200, timeout=60), (len(cmds), logs())
+        pub_f, pub_t = loop.pub_f, loop.pub_t
         target = _lift_and_tare(s, pub_t, ref, logs)
         n0 = len(ref)
         assert s.spin_until(lambda: len(ref) > n0 + 200, timeout=20), logs()
@@ -124,28 +138,23 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
         t_cmd_end = time.monotonic()
         assert s.spin_until(lambda: _diag_values(diag, 'fake_ft_sensor') is not None, 10)
         assert s.spin_until(lambda: False, timeout=0.6) is False
-        for p in procs.values():
+        for p in loop.procs.values():
             assert p.poll() is None, logs()
     finally:
-        if s is not None:
-            s.close()
-        codes = {k: stop_process(p) for k, p in procs.items()}
+        codes = loop.close()
     r = ref.take()
-    stamps = np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in r])
+    stamps = np.array([stamp_to_ns(m.header.stamp) for m in r])
     fz = np.array([m.wrench.force.z for m in r])
     c = cmds.take()
     assert all(code == 0 for code in codes.values()), (codes, logs())
     # every simulated 1 ms step arrived (reliable) and the loop closed on (nearly) each one:
     # the controller runs at 1 kHz of simulated time
     assert np.all(np.diff(stamps) == 1_000_000), np.unique(np.diff(stamps))
-    cs = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in c}
+    cs = {stamp_to_ns(m.header.stamp) for m in c}
     tail = stamps[-2000:]
     per_step = np.isin(tail, list(cs)).mean()
     kv, _ = _diag_values(diag, 'fake_ft_sensor')
     rtf = float(kv['real-time factor'])
-    print(f'closed loop (lockstep {lockstep}): commands per step {per_step:.3f}, real-time '
-          f"factor {rtf}, late steps {kv['late steps']}, skipped {kv['skipped wall time [s]']}"
-          f" s, loop delay p50 {kv['loop delay p50 [ms]']} max {kv['loop delay max [ms]']} ms")
     # lockstep: one command per simulated step; free-running: states lost on a loaded host
     # get no command of their own (the controller catches up on the next one)
     assert per_step > (0.95 if lockstep else 0.5), per_step
@@ -162,8 +171,9 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     assert ctrl['mode'] == 'control', ctrl
     print(f'closed loop (lockstep {lockstep}): reference {last.mean():.2f} N (cmd {FORCE_N}), '
           f'commands per step {per_step:.3f}, real-time factor {rtf}, late steps '
-          f"{kv['late steps']}, loop delay p50 {kv['loop delay p50 [ms]']} max "
-          f"{kv['loop delay max [ms]']} ms, wall {t_cmd_end - t_start:.1f} s")
+          f"{kv['late steps']}, skipped {kv['skipped wall time [s]']} s, loop delay p50 "
+          f"{kv['loop delay p50 [ms]']} max {kv['loop delay max [ms]']} ms, "
+          f'wall {t_cmd_end - t_start:.1f} s')
 
 
 def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_limit(tmp_path):
@@ -180,48 +190,28 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     in test_loop_faults.py."""
     import signal
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PointStamped, WrenchStamped
-    from rclpy.qos import QoSProfile
+    from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64
     model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
-    cfg = REPO / 'config'
-    procs = {}
-    s = None
-
-    def logs():
-        return '\n'.join(f'--- {k}\n{node_log(p)[-3000:]}' for k, p in procs.items())
+    loop = _Loop(tmp_path)
+    logs = loop.logs
     try:
-        procs['impedance_controller'] = start_node(
-            'grinding_force_estimator.nodes.impedance_controller',
-            ['--params-file', str(cfg / 'impedance_controller.yaml'),
-             '-p', 'force_source:=estimate', '-p', 'diagnostics_period:=0.2',
-             '-p', 'watchdog_timeout:=0.2',
-             '-p', f'thread_priority:={PRIO["impedance_controller"]}'],
-            log_path=tmp_path / 'controller.log')
-        procs['force_estimator'] = start_node(
-            'grinding_force_estimator.nodes.force_estimator',
-            ['--params-file', str(cfg / 'force_estimator.yaml'), '-p', f'model_path:={model}',
-             '-p', f'thread_priority:={PRIO["force_estimator"]}'],
-            log_path=tmp_path / 'estimator.log')
-        s = RosSession('loop_fault_sim_test')
+        loop.start('impedance_controller', 'force_source:=estimate', 'diagnostics_period:=0.2',
+                   'watchdog_timeout:=0.2', f'thread_priority:={PRIO["impedance_controller"]}')
+        estimator = loop.start('force_estimator', f'model_path:={model}',
+                               f'thread_priority:={PRIO["force_estimator"]}')
+        s = loop.session('loop_fault_sim_test')
         ref = Collector(s, WrenchStamped, 'worktable/wrench', raw=True)
         cmds = Collector(s, WrenchStamped, 'carrier/force_command')
         diag = Collector(s, DiagnosticArray, '/diagnostics')
         est = Collector(s, WrenchStamped, 'ft_sensor/wrench_filtered', raw=True)
-        pub_f = s.node.create_publisher(Float64, 'impedance_controller/force_command',
-                                        QoSProfile(depth=10))
-        pub_t = s.node.create_publisher(PointStamped, 'impedance_controller/target',
-                                        QoSProfile(depth=10))
         s.spin_in_background()
-        assert s.spin_until(lambda: pub_f.get_subscription_count() > 0
-                            and pub_t.get_subscription_count() > 0, timeout=60), logs()
-        procs['fake_ft_sensor'] = start_node(
-            'grinding_force_estimator.nodes.fake_ft_sensor',
-            ['--params-file', str(cfg / 'fake_ft_sensor.yaml'), '-p', 'lockstep:=true',
-             '-p', 'command_timeout:=0.5', '-p', f'thread_priority:={PRIO["fake_ft_sensor"]}'],
-            log_path=tmp_path / 'sim.log')
+        assert s.spin_until(loop.matched, timeout=60), logs()
+        loop.start('fake_ft_sensor', 'lockstep:=true', 'command_timeout:=0.5',
+                   f'thread_priority:={PRIO["fake_ft_sensor"]}')
         assert s.spin_until(lambda: len(cmds) > 300, timeout=90), (len(cmds), logs())
+        pub_f, pub_t = loop.pub_f, loop.pub_t
         target = _lift_and_tare(s, pub_t, ref, logs)
         target.point.z = 0.0        # the table surface with the force command: F -> F_cmd
         # Steady contact first. A scheduling stall of the estimator on a loaded CI host can trip
@@ -241,8 +231,8 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
         else:
             pytest.fail(f'no steady contact in 3 approaches: last 0.5 s '
                         f'{before[::50].round(2).tolist()} N, controller {ctrl}\n{logs()}')
-        procs['force_estimator'].send_signal(signal.SIGKILL)
-        procs['force_estimator'].wait(timeout=10)
+        estimator.send_signal(signal.SIGKILL)
+        estimator.wait(timeout=10)
         # The fault's instant in simulated time is the stamp of the last estimate. This process
         # may lag behind the FIFO-priority nodes (its queues hold a backlog), so the windows
         # after the fault are cut by stamps, not by message counts.
@@ -253,24 +243,22 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
                 seen['n'], seen['t'] = len(est), time.monotonic()
             return seen['n'] > 0 and time.monotonic() - seen['t'] > 1.0
         assert s.spin_until(estimates_stopped, timeout=60), logs()
-        t_dead = _stamp_ns(est.take()[-1])
-        assert s.spin_until(lambda: ref.messages and _stamp_ns(deserialize_message(
-            ref.messages[-1], WrenchStamped)) > t_dead + 1_500_000_000, timeout=60), logs()
+        t_dead = stamp_to_ns(est.take()[-1].header.stamp)
+        assert s.spin_until(lambda: ref.messages and stamp_to_ns(deserialize_message(
+            ref.messages[-1], WrenchStamped).header.stamp) > t_dead + 1_500_000_000,
+            timeout=60), logs()
         msgs = ref.take()
-        t = np.array([_stamp_ns(m) for m in msgs])
+        t = np.array([stamp_to_ns(m.header.stamp) for m in msgs])
         after = np.array([m.wrench.force.z for m in msgs])[t > t_dead]
         t = t[t > t_dead]
         assert s.spin_until(lambda: (_diag_values(diag, 'impedance_controller') or [{}])[0]
                             .get('mode') == 'retract', timeout=10), logs()
         ctrl, _ = _diag_values(diag, 'impedance_controller')
-        ctrl_log = node_log(procs['impedance_controller'])[-2000:]
+        ctrl_log = node_log(loop.procs['impedance_controller'])[-2000:]
         u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
                       for m in cmds.take()])
     finally:
-        if s is not None:
-            s.close()
-        for p in procs.values():
-            stop_process(p)
+        loop.close()
     print(f'estimator killed at {before.mean():.2f} N: reference max {after.max():.2f} N after, '
           f'from 1 s after {after[t > t_dead + 1_000_000_000].mean():.3f} N; watchdog trips '
           f'{ctrl["watchdog trips"]} ({trips} before the fault)')

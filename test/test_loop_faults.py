@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator import models
+from grinding_force_estimator.conversions import stamp_to_ns
 
 from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
 
@@ -186,7 +187,7 @@ def loop(tmp_path):
 
 
 def _stamp(m):
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    return stamp_to_ns(m.header.stamp)
 
 
 def _z_steps(items):
