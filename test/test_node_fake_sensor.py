@@ -34,19 +34,31 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
         s.spin_in_background()
         assert s.spin_until(lambda: len(wrist) > 0, timeout=90), node_log(proc)
         assert s.spin_until(lambda: cmd.get_subscription_count() > 0, timeout=30)
+        # lift the carrier: +z actuator force a little above the weight of z slide + tool
+        # (7.8 N), briefly (the simulator refuses to leave its 0.5 m workspace)
+        up = WrenchStamped()
+        up.wrench.force.z = 9.5
+
+        def push_up(seconds):
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                cmd.publish(up)
+                time.sleep(0.01)
+
+        def bad_commands():
+            counts = [int(kv.value) for a in diag.messages for st in a.status
+                      for kv in st.values if kv.key == 'bad commands']
+            return counts[-1] if counts else 0
+        # good commands first: this side sees the match before the node's reader does, and
+        # the reader drops what comes before (all 5 big-endian commands were lost that way)
+        push_up(0.3)
         # a big-endian command (raw bytes): refused and counted, never applied
         for _ in range(5):      # best-effort input: one may be lost on a loaded host
             cmd.publish(b'\x00\x00\x00\x00'
                         + encode_wrench(0, 'carrier', [0, 0, 500, 0, 0, 0])[4:])
             time.sleep(0.02)
-        # lift the carrier: +z actuator force a little above the weight of z slide + tool
-        # (7.8 N), briefly (the simulator refuses to leave its 0.5 m workspace)
-        up = WrenchStamped()
-        up.wrench.force.z = 9.5
-        t_end = time.monotonic() + 0.4
-        while time.monotonic() < t_end:
-            cmd.publish(up)
-            time.sleep(0.01)
+        push_up(0.1)
+        assert s.spin_until(lambda: bad_commands() >= 1, timeout=10), node_log(proc)
         assert s.spin_until(lambda: any(st.message.startswith(('simulating', 'behind'))
                                         for a in diag.messages for st in a.status), 30)
         n_sent = len(wrist)
