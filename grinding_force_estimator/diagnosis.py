@@ -6,6 +6,10 @@ The frequency method rests on three assumptions, each checked on every sample:
   with the most energy, averaged over the 17 frames) lies outside the range seen in training
   (plus a margin of ``frequency_margin_hz``). A stalled, over-speeding or different spindle is
   outside the model's experience.
+* ``implausible``: the MS estimate and the low-passed wrist force (minus the tare or learned
+  bias) differ by more than a sensor error can explain (the pipeline's plausibility bound): a
+  pulling force, a load on another axis, a signal whose vibration is not the spindle's. The
+  frequency says one force, the sensor another; neither is trusted.
 * ``no_contact``: the estimate is below ``contact_threshold_n``; in the air the estimate is only
   "about zero", and the low-pass is as good.
 * ``lateral_motion``: the low-passed lateral wrist force ``|(fx, fy)|`` exceeds
@@ -14,7 +18,7 @@ The frequency method rests on three assumptions, each checked on every sample:
 
 ``warming_up`` is reported until the window is full. The first failing check, in the order
 above, is the reason; ``ok`` otherwise. The documented safe fallback (used by the node) is the
-low-passed wrist force minus the learned bias (fused models) or the low-passed force (others).
+low-passed wrist force minus the learned bias (fused models) or the tare offset (others).
 """
 
 import dataclasses
@@ -24,8 +28,10 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.features import band_edges_hz
+from grinding_force_estimator.filters import LowPassFilter
 
-REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'no_contact', 'lateral_motion')
+REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'implausible', 'no_contact',
+           'lateral_motion')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,12 +94,12 @@ class ValidityMonitor:
         self._centres = None
         if feature_config is not None and feature_config.representation == 'ms':
             self._centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
-        self._a = math.exp(-2.0 * math.pi * lateral_cutoff_hz / sample_rate_hz)
+        self._lateral = LowPassFilter(lateral_cutoff_hz, sample_rate_hz)
         self.reset()
 
     def reset(self):
         """Forget the lateral low-pass state and the last result."""
-        self._lateral = None
+        self._lateral.reset()
         self.reason = 'warming_up'
         self.frequency_hz = math.nan
 
@@ -102,16 +108,17 @@ class ValidityMonitor:
         """True when the last :meth:`update` found nothing wrong."""
         return self.reason == 'ok'
 
-    def update(self, estimate_n, feats=None, fx=0.0, fy=0.0):
+    def update(self, estimate_n, feats=None, fx=0.0, fy=0.0, deviation_n=None,
+               plausibility_n=math.inf):
         """Check one sample. ``estimate_n`` [N] (None while warming up); ``feats`` the window's
-        log-mel features (None: frequency check skipped); ``fx``, ``fy`` wrist force [N].
+        log-mel features (None: frequency check skipped); ``fx``, ``fy`` wrist force [N];
+        ``deviation_n`` the disagreement of the MS estimate and the tared low-pass [N] (None:
+        not checked) against ``plausibility_n`` [N].
 
         Returns the reason string (``'ok'`` when valid).
         """
         c = self.config
-        lat = math.hypot(fx, fy)
-        self._lateral = lat if self._lateral is None else \
-            self._a * self._lateral + (1.0 - self._a) * lat
+        lateral = self._lateral.update(math.hypot(fx, fy))
         if estimate_n is None:
             self.reason = 'warming_up'
             return self.reason
@@ -122,9 +129,11 @@ class ValidityMonitor:
                     <= c.spindle_hz_max + c.frequency_margin_hz):
                 self.reason = 'spindle_out_of_range'
                 return self.reason
-        if estimate_n < c.contact_threshold_n:
+        if deviation_n is not None and deviation_n > plausibility_n:
+            self.reason = 'implausible'
+        elif estimate_n < c.contact_threshold_n:
             self.reason = 'no_contact'
-        elif self._lateral > c.lateral_max_n + c.lateral_margin_n:
+        elif lateral > c.lateral_max_n + c.lateral_margin_n:
             self.reason = 'lateral_motion'
         else:
             self.reason = 'ok'

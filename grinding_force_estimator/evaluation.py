@@ -9,15 +9,11 @@ run once over the whole trial from its first sample with ``Estimator.estimate_si
 online node would) and are read at those samples.
 """
 
-import json
-import math
-import os
-from pathlib import Path
-
 import numpy as np
 
-from grinding_force_estimator.errors import GfeError, InputError
-from grinding_force_estimator.models import STATEFUL_KINDS
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.io.atomic import write_json  # noqa: F401 (transitional)
+from grinding_force_estimator.runtime import STATEFUL_KINDS
 from grinding_force_estimator.training import contact_end_indices, features_at
 
 #: Evaluation stride [samples]: every sample of the contact phase.
@@ -96,35 +92,3 @@ def evaluate_trials(estimators, trials, stride=DEFAULT_EVAL_STRIDE, keep_series=
     result = {name: {'overall': metrics(np.concatenate(errs[name]), ref_all),
                      'trials': per_trial[name]} for name in estimators}
     return (result, series) if keep_series else result
-
-
-def write_json(path, data):
-    """Write ``data`` as indented JSON to ``path`` (temporary name, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            tmp.write_text(json.dumps(_jsonable(data), indent=1, sort_keys=False) + '\n')
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-    except OSError as exc:
-        raise GfeError(f'cannot write {str(path)!r}: {exc}') from None
-    return path
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    return x

@@ -1,7 +1,13 @@
 """Features of a force window: the paper's log Mel spectrogram ("MS") and its comparison inputs.
 
-One set of functions serves training, offline replay and the online node, so that they cannot
-disagree. Everything here is numpy; no torch is needed at run time.
+One implementation serves training, offline replay and the online node, so that they cannot
+disagree: every feature is a Hann-windowed frame -> real FFT -> power -> projection (mel
+filterbank, STFT bin selection) -> log, computed by one spectral core (:class:`_Core`), and
+centred framing pads with one padder (:class:`_Padder`, numpy.pad's semantics). Three entry
+points feed it: :func:`features` (any windows), :func:`features_of_signal` (every window of a
+signal: the frames that lie inside a window are shared by its neighbours and computed once)
+and :class:`StreamingWindow` (one sample at a time: only the frames that changed). They agree
+bit for bit (tested). Everything here is numpy; no torch or scipy at run time.
 
 Default settings (the paper's): 1000 Hz input, the last 512 samples, STFT frame 256, hop 32,
 periodic Hann window, centred framing with zero padding (``pad_mode='constant'``, librosa's
@@ -30,9 +36,9 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
-import scipy.fft
 
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.linalg import matmul_rows
 
 REPRESENTATIONS = ('ms', 'stft', 'mfcc', 'raw')
 PAD_MODES = ('constant', 'reflect')
@@ -244,7 +250,9 @@ DEFAULT_CONFIG = FeatureConfig()
 
 
 # ----- validation -------------------------------------------------------------------------
-def _as_windows(x, config):
+def as_windows(x, config):
+    """``x`` as real windows ``[shape=(..., window)]`` (float32 kept, other numbers as
+    float64); raises :class:`InputError` naming a wrong shape, dtype or non-finite sample."""
     x = np.asarray(x)
     if x.dtype not in (np.float32, np.float64):
         if not np.issubdtype(x.dtype, np.number) or np.iscomplexobj(x):
@@ -258,99 +266,48 @@ def _as_windows(x, config):
     return x
 
 
-# ----- public functions -------------------------------------------------------------------
-def power_spectrogram(x, config=DEFAULT_CONFIG):
-    """STFT power ``|X|^power`` of windows ``x`` [N] ``[shape=(..., window)]``.
+# ----- the padder: centred framing ---------------------------------------------------------
+class _Padder:
+    """Pads ``rows`` windows at a time into a preallocated buffer ``[shape=(rows, window + 2
+    pad)]``, with ``pad = frame // 2`` when centred (else 0), exactly as
+    ``numpy.pad(mode=pad_mode)`` (tested): zeros, or the window reflected about its first
+    and last samples. :attr:`frames` is the strided view of every frame ``[shape=(rows,
+    n_frames, frame)]`` over the buffer."""
 
-    Returns ``[shape=(..., n_frames, frame // 2 + 1)]`` [N^power], same dtype as ``x``.
-    """
-    x = _as_windows(x, config)
-    return _power_spectrogram(x, config)
+    def __init__(self, config, dtype, rows):
+        p = config.frame // 2 if config.center else 0
+        n = config.window
+        self.buf = np.zeros((rows, n + 2 * p), dtype)
+        self.body = self.buf[:, p:p + n]
+        self.reflect = ()
+        if p and config.pad_mode == 'reflect':
+            b = self.buf
+            self.reflect = ((b[:, :p], b[:, 2 * p:p:-1]), (b[:, p + n:], b[:, p + n - 2:n - 2:-1]))
+        self.frames = np.lib.stride_tricks.sliding_window_view(
+            self.buf, config.frame, axis=-1)[:, ::config.hop]
 
+    def calls(self):
+        """The reflection copies (after the body was written), as prebuilt calls."""
+        return [functools.partial(np.copyto, d, s) for d, s in self.reflect]
 
-def _power_spectrogram(x, config, workers=1):
-    if config.center:
-        pad = config.frame // 2
-        widths = [(0, 0)] * (x.ndim - 1) + [(pad, pad)]
-        x = np.pad(x, widths, mode=config.pad_mode)
-    frames = np.lib.stride_tricks.sliding_window_view(x, config.frame, axis=-1)
-    frames = frames[..., ::config.hop, :]
-    spec = scipy.fft.rfft(frames * _hann(config.frame, x.dtype), axis=-1, workers=workers)
-    power = spec.real ** 2
-    power += spec.imag ** 2
-    if config.power != 2.0:
-        power **= config.power / 2.0
-    return power
-
-
-@lru_cache(maxsize=64)
-def _projection(config, dtype):
-    """The matrix that maps a power spectrum row to the representation (before the log)."""
-    dtype = np.dtype(dtype)
-    rep = config.representation
-    if rep == 'ms':
-        m = _filterbank(config)[config.kept_bands].T
-    elif rep == 'mfcc':
-        m = _filterbank(config).T
-    else:  # 'stft': a selection of bins
-        m = np.eye(config.frame // 2 + 1)[:, _stft_bins(config)]
-    m = np.ascontiguousarray(m, dtype=dtype)
-    m.setflags(write=False)
-    return m
+    def pad(self, windows):
+        """Write ``windows`` ``[shape=(rows, window)]`` (rows <= capacity) and pad them;
+        returns the padded rows ``[shape=(rows, window + 2 pad)]``."""
+        r = windows.shape[0]
+        np.copyto(self.body[:r], windows)
+        for d, s in self.reflect:
+            np.copyto(d[:r], s[:r])
+        return self.buf[:r]
 
 
-def mel_spectrogram(x, config=DEFAULT_CONFIG):
-    """Power mel spectrogram of windows ``x`` [N] ``[shape=(..., window)]``.
-
-    Returns ``[shape=(..., n_frames, n_mels)]`` = (..., 17, 64) by default [N^2], same dtype as
-    ``x``; equals ``librosa.feature.melspectrogram(y=x, sr=1000, n_fft=256, hop_length=32,
-    n_mels=64, htk=True, center=True, pad_mode='constant', power=2.0, fmin=0, fmax=500,
-    norm=None)`` transposed. Raises :class:`InputError` on a wrong shape or non-finite sample.
-    """
-    x = _as_windows(x, config)
-    return _mel(x, config)
+def _interior(config):
+    """Indices of the frames that lie wholly inside the window (no padding)."""
+    p = config.frame // 2 if config.center else 0
+    return [k for k in range(config.n_frames)
+            if k * config.hop - p >= 0 and k * config.hop - p + config.frame <= config.window]
 
 
-def _mel(x, config, workers=1):
-    fb = _filterbank(config).T.astype(x.dtype, copy=False)
-    return _power_spectrogram(x, config, workers) @ fb
-
-
-def features(x, config=DEFAULT_CONFIG):
-    """The model input for windows ``x`` [N] ``[shape=(..., window)]``.
-
-    Returns ``[shape=(...,) + config.shape]``: (..., 17, 45) for the default log mel ('ms'),
-    or the STFT / MFCC / raw representation (see the module docstring); same dtype as ``x``.
-    Raises :class:`InputError` on a wrong shape or non-finite sample.
-    """
-    return _features(_as_windows(x, config), config)
-
-
-def _features(x, config, workers=1):
-    rep = config.representation
-    if rep == 'raw':
-        d = config.raw_decimation
-        return x.reshape(x.shape[:-1] + (x.shape[-1] // d, d)).mean(axis=-1)
-    lead = x.shape[:-1]
-    x = x.reshape((-1, x.shape[-1]))
-    if config.center:
-        pad = config.frame // 2
-        x = np.pad(x, [(0, 0), (pad, pad)], mode=config.pad_mode)
-    frames = np.lib.stride_tricks.sliding_window_view(x, config.frame, axis=-1)[:, ::config.hop]
-    windowed = (frames * _hann(config.frame, x.dtype)).reshape((-1, config.frame))
-    out = np.empty((windowed.shape[0], _band_projection(config, x.dtype)[2].shape[1]), x.dtype)
-    _log_projected(windowed, config, out)
-    return _finish(out.reshape(lead + (config.n_frames, -1)), config)
-
-
-def _finish(out, config):
-    """MFCC: the DCT of the log mel power; other representations are done after the log."""
-    if config.representation == 'mfcc':
-        return out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(out.dtype, copy=False)
-    return out
-
-
-# ----- the spectral core: every feature path goes through _log_projected -------------------
+# ----- the spectral core: every feature goes through _Core -----------------------------------
 _NP_FFT_OUT = np.lib.NumpyVersion(np.__version__) >= '2.0.0'
 
 
@@ -369,80 +326,68 @@ def _fft_ufunc(n):
         return None
 
 
-def _rfft(frames, out=None):
-    """Real FFT along the last axis, into ``out`` (complex, preallocated) when numpy allows."""
-    if out is not None and _NP_FFT_OUT:
-        return np.fft.rfft(frames, axis=-1, out=out)
-    return scipy.fft.rfft(frames, axis=-1)
-
-
 @lru_cache(maxsize=64)
-def _band_projection(config, dtype):
-    """``(b0, b1, m)``: :func:`_projection` restricted to the FFT bins b0..b1-1 it uses.
-
-    ``m`` ``[shape=(b1 - b0, n_out)]`` maps the power of those bins to the representation before
-    the log (45 kept mel bands over bins 8..94 by default); the other bins have zero weight.
-    """
-    full = _projection(config, dtype)
-    used = np.flatnonzero(np.any(full != 0, axis=1))
+def _projection(config, dtype, what):
+    """``(b0, b1, m)``: the matrix ``m`` ``[shape=(b1 - b0, n_out)]`` mapping the power of FFT
+    bins b0..b1-1 to ``what``: ``'features'`` (the kept mel bands, the STFT bins or all mel
+    bands for MFCC, before the log), ``'mel'`` (all mel bands) or ``'power'`` (every bin).
+    Bins outside b0..b1 have zero weight (45 kept mel bands use bins 8..94 by default)."""
+    dtype = np.dtype(dtype)
+    rep = config.representation
+    if what == 'power':
+        m = np.eye(config.frame // 2 + 1)
+    elif what == 'mel' or rep == 'mfcc':
+        m = _filterbank(config).T
+    elif rep == 'ms':
+        m = _filterbank(config)[config.kept_bands].T
+    else:  # 'stft': a selection of bins
+        m = np.eye(config.frame // 2 + 1)[:, _stft_bins(config)]
+    used = np.flatnonzero(np.any(m != 0, axis=1))
     b0, b1 = int(used[0]), int(used[-1]) + 1
-    m = np.ascontiguousarray(full[b0:b1])
+    m = np.ascontiguousarray(m[b0:b1], dtype=dtype)
     m.setflags(write=False)
     return b0, b1, m
 
 
-#: multiply-adds per matrix product in the batch paths. OpenBLAS spreads larger products over
-#: its own threads (measured with OpenBLAS 0.3.31: 0.86 M multiply-adds stay on the calling
-#: thread, 1.0 M do not), which on a shared 2-core machine and next to our own worker
-#: threads costs several times the CPU it saves; half the measured limit leaves a margin
-_MATMUL_MACS = 1 << 19
+class _Core:
+    """Hann-windowed frames ``[shape=(r, frame)]`` -> ``log(|rfft|^power @ m + log_floor)``
+    ``[shape=(r, n_out)]`` (``what='features'``), or the power projected without the log
+    (``'mel'``, ``'power'``), for up to ``rows`` frames with preallocated buffers.
 
-
-def _matmul(a, b, out):
-    """``a @ b`` into ``out`` for 2-D ``a`` ``[shape=(rows, k)]``, in row blocks small enough
-    that the BLAS stays on the calling thread (see :data:`_MATMUL_MACS`)."""
-    rows = a.shape[0]
-    step = max(1, _MATMUL_MACS // max(1, a.shape[1] * b.shape[1]))
-    if rows <= step:
-        return np.matmul(a, b, out=out)
-    for r in range(0, rows, step):
-        np.matmul(a[r:r + step], b, out=out[r:r + step])
-    return out
-
-
-class _SpectralWork:
-    """Preallocated buffers and constants of :func:`_log_projected` for up to ``rows`` frames.
-
-    The power buffer carries a trailing column of ones and the projection a last row of
-    ``log_floor``, so the floor is added inside the matrix product. :meth:`run` with exactly
-    ``rows`` frames uses views made once (the per-window path); fewer rows slice the buffers.
+    ``|X|^2`` is ``re^2 + im^2`` over the bins the projection uses; for the log the power
+    buffer carries a trailing column of ones and the projection a last row of ``log_floor``,
+    so the floor is added inside the matrix product. :meth:`calls` gives the steps for fixed
+    buffers as prebuilt calls (the 1 kHz path); :meth:`run` serves any r <= rows.
     """
 
-    def __init__(self, config, dtype, rows):
+    def __init__(self, config, dtype, rows, what='features'):
         dtype = np.dtype(dtype)
-        self.b0, self.b1, m = _band_projection(config, dtype)
+        self.b0, self.b1, m = _projection(config, dtype, what)
+        self.log = what == 'features'
         nb = self.b1 - self.b0
-        self.m = np.vstack([m, np.full((1, m.shape[1]), config.log_floor, dtype)])
-        complex_dtype = np.result_type(dtype, np.complex64)
+        if self.log:
+            m = np.vstack([m, np.full((1, m.shape[1]), config.log_floor, dtype)])
+        self.m = m
+        self.n_out = m.shape[1]
         self.rows = rows
         self.dtype = dtype
         self.half_power = None if config.power == 2.0 else config.power / 2.0
-        self.spec = np.empty((rows, config.frame // 2 + 1), complex_dtype)
+        self.spec = np.empty((rows, config.frame // 2 + 1), np.result_type(dtype, np.complex64))
         self.sq = np.empty((rows, 2 * nb), dtype)
-        self.pw = np.ones((rows, nb + 1), dtype)
-        self._full = self._views(rows)
+        self.pw = np.ones((rows, nb + self.log), dtype)
 
     def _views(self, rows):
-        spec = self.spec[:rows]
-        sq = self.sq[:rows]
+        spec, sq = self.spec[:rows], self.sq[:rows]
+        nb = self.b1 - self.b0
         return (spec, spec.view(self.dtype)[:, 2 * self.b0:2 * self.b1], sq, sq[:, 0::2],
-                sq[:, 1::2], self.pw[:rows, :-1], self.pw[:rows])
+                sq[:, 1::2], self.pw[:rows, :nb], self.pw[:rows])
 
     def calls(self, windowed, out):
-        """The steps of :meth:`run` for fixed ``windowed`` and ``out`` buffers, as partials."""
-        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
+        """The steps of :meth:`run` for fixed ``windowed`` and ``out`` buffers, as partials
+        (None when this numpy's FFT cannot write into a buffer)."""
         if not _NP_FFT_OUT:
             return None
+        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
         n = windowed.shape[1]
         ufunc = _fft_ufunc(n) if n % 2 == 0 and windowed.dtype == np.float64 else None
         fft = (functools.partial(ufunc, windowed, 1, out=spec) if ufunc is not None
@@ -451,36 +396,101 @@ class _SpectralWork:
                  functools.partial(np.add, even, odd, out=pw)]
         if self.half_power is not None:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
-        calls += [functools.partial(np.matmul, pw1, self.m, out=out),
-                  functools.partial(np.log, out, out=out)]
+        calls.append(functools.partial(np.matmul, pw1, self.m, out=out))
+        if self.log:
+            calls.append(functools.partial(np.log, out, out=out))
         return calls
 
     def run(self, windowed, out):
         """``windowed`` ``[shape=(r, frame)]``, r <= rows -> ``out`` ``[shape=(r, n_out)]``."""
-        rows = windowed.shape[0]
-        spec, real, sq, even, odd, pw, pw1 = (self._full if rows == self.rows
-                                              else self._views(rows))
-        _rfft(windowed, spec)
+        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
+        if _NP_FFT_OUT:
+            np.fft.rfft(windowed, axis=-1, out=spec)
+        else:
+            spec[...] = np.fft.rfft(windowed, axis=-1)
         np.square(real, out=sq)
         np.add(even, odd, out=pw)
         if self.half_power is not None:
             pw **= self.half_power
-        _matmul(pw1, self.m, out)
-        np.log(out, out=out)
+        matmul_rows(pw1, self.m, out)
+        if self.log:
+            np.log(out, out=out)
         return out
 
 
-def _log_projected(windowed, config, out, work=None):
-    """Log projected power of Hann-windowed frames, the one spectral path of every feature.
+def _finish(out, config):
+    """MFCC: the DCT of the log mel power; other representations are done after the log."""
+    if config.representation == 'mfcc':
+        return out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(out.dtype, copy=False)
+    return out
 
-    ``windowed`` [N] ``[shape=(rows, frame)]`` -> ``out`` ``[shape=(rows, n_out)]`` (written
-    and returned): ``log(|rfft|^power @ m + log_floor)`` over the bins the projection ``m``
-    uses (see :func:`_band_projection`), with ``|X|^2`` as ``re^2 + im^2``. ``work`` is a
-    :class:`_SpectralWork` with at least ``rows`` rows (allocated when None).
+
+#: frames per block in the batch paths: the frame, spectrum and power buffers stay in L2
+_BLOCK_FRAMES = 256
+
+
+def _window_rows(x, config, what='features'):
+    """``_Core`` rows of every frame of windows ``x`` ``[shape=(B, window)]`` ->
+    ``[shape=(B, n_frames, n_out)]`` (before any DCT), in blocks of windows."""
+    b = x.shape[0]
+    per = max(1, _BLOCK_FRAMES // config.n_frames)
+    padder = _Padder(config, x.dtype, min(per, b))
+    core = _Core(config, x.dtype, padder.frames.shape[0] * config.n_frames, what)
+    hann = _hann(config.frame, x.dtype)
+    out = np.empty((b, config.n_frames, core.n_out), x.dtype)
+    windowed = np.empty((padder.buf.shape[0], config.n_frames, config.frame), x.dtype)
+    for s in range(0, b, per):
+        r = min(per, b - s)
+        padder.pad(x[s:s + r])
+        np.multiply(padder.frames[:r], hann, out=windowed[:r])
+        core.run(windowed[:r].reshape(-1, config.frame),
+                 out[s:s + r].reshape(-1, core.n_out))
+    return out
+
+
+# ----- public functions -------------------------------------------------------------------
+def power_spectrogram(x, config=DEFAULT_CONFIG):
+    """STFT power ``|X|^power`` of windows ``x`` [N] ``[shape=(..., window)]``.
+
+    Returns ``[shape=(..., n_frames, frame // 2 + 1)]`` [N^power], same dtype as ``x``.
     """
-    if work is None:
-        work = _SpectralWork(config, windowed.dtype, windowed.shape[0])
-    return work.run(windowed, out)
+    x = as_windows(x, config)
+    rows = _window_rows(x.reshape(-1, config.window), config, 'power')
+    b0, b1, _ = _projection(config, x.dtype, 'power')
+    full = np.zeros(rows.shape[:-1] + (config.frame // 2 + 1,), x.dtype)
+    full[..., b0:b1] = rows
+    return full.reshape(x.shape[:-1] + full.shape[1:])
+
+
+def mel_spectrogram(x, config=DEFAULT_CONFIG):
+    """Power mel spectrogram of windows ``x`` [N] ``[shape=(..., window)]``.
+
+    Returns ``[shape=(..., n_frames, n_mels)]`` = (..., 17, 64) by default [N^2], same dtype as
+    ``x``; equals ``librosa.feature.melspectrogram(y=x, sr=1000, n_fft=256, hop_length=32,
+    n_mels=64, htk=True, center=True, pad_mode='constant', power=2.0, fmin=0, fmax=500,
+    norm=None)`` transposed. Raises :class:`InputError` on a wrong shape or non-finite sample.
+    """
+    x = as_windows(x, config)
+    rows = _window_rows(x.reshape(-1, config.window), config, 'mel')
+    return rows.reshape(x.shape[:-1] + rows.shape[1:])
+
+
+def features(x, config=DEFAULT_CONFIG):
+    """The model input for windows ``x`` [N] ``[shape=(..., window)]``.
+
+    Returns ``[shape=(...,) + config.shape]``: (..., 17, 45) for the default log mel ('ms'),
+    or the STFT / MFCC / raw representation (see the module docstring); same dtype as ``x``.
+    Raises :class:`InputError` on a wrong shape or non-finite sample.
+    """
+    x = as_windows(x, config)
+    lead = x.shape[:-1]
+    x = x.reshape(-1, config.window)
+    if config.representation == 'raw':
+        d = config.raw_decimation
+        out = x.reshape(x.shape[0], -1, d).mean(axis=-1)
+    else:
+        out = _finish(_window_rows(x, config), config)
+    return out.reshape(lead + out.shape[1:])
 
 
 def sliding_windows(signal, config=DEFAULT_CONFIG, stride=1):
@@ -506,6 +516,68 @@ def window_end_indices(n, config=DEFAULT_CONFIG, stride=1):
     return np.arange(config.window - 1, n, stride)
 
 
+def _signal_rows(signal, config, s0, count, stride):
+    """Features (before any DCT) of ``count`` windows of the contiguous ``signal`` starting
+    at samples ``s0, s0 + stride, ...`` ``[shape=(count, n_frames, n_out)]``.
+
+    A frame wholly inside its window is the same frame for every window that contains it: a
+    table of every distinct interior frame of these windows is computed once; the frames that
+    reach into the padding (8 of 17 by default) are computed per window from padded blocks.
+    """
+    dtype = signal.dtype
+    n, h = config.frame, config.hop
+    p = n // 2 if config.center else 0
+    hann = _hann(n, dtype)
+    interior = _interior(config)
+    edges = [k for k in range(config.n_frames) if k not in interior]
+    block = _BLOCK_FRAMES
+    core = _Core(config, dtype, block)
+    out = np.empty((count, config.n_frames, core.n_out), dtype=dtype)
+    windowed = np.empty((block, n), dtype)
+    if interior:
+        # frame k of the window starting at s begins at sample s - p + k h (>= s here)
+        g = int(np.gcd(stride, h))
+        first = s0 - p + interior[0] * h
+        last = s0 + (count - 1) * stride - p + interior[-1] * h
+        frames = np.lib.stride_tricks.sliding_window_view(signal[first:last + n], n)[::g]
+        table = np.empty((frames.shape[0], core.n_out), dtype)
+        for b in range(0, frames.shape[0], block):
+            rows = min(block, frames.shape[0] - b)
+            np.multiply(frames[b:b + rows], hann, out=windowed[:rows])
+            core.run(windowed[:rows], table[b:b + rows])
+        step = stride // g
+        for k in interior:
+            a = (k - interior[0]) * h // g
+            out[:, k] = table[a:a + (count - 1) * step + 1:step]
+    if edges:
+        per = max(1, block // len(edges))          # windows per block
+        padder = _Padder(config, dtype, per)
+        groups = []                                # runs of consecutive edge frames as slices
+        for k in edges:
+            if groups and groups[-1][1] == k:
+                groups[-1][1] = k + 1
+            else:
+                groups.append([k, k + 1])
+        wins = np.lib.stride_tricks.sliding_window_view(signal, config.window)
+        ewin = np.empty((per, len(edges), n), dtype)
+        logged = np.empty((per * len(edges), core.n_out), dtype)
+        for b in range(0, count, per):
+            c = min(per, count - b)
+            sb = s0 + b * stride
+            padder.pad(wins[sb:sb + (c - 1) * stride + 1:stride])
+            e = 0
+            for a, z in groups:
+                np.multiply(padder.frames[:c, a:z], hann, out=ewin[:c, e:e + z - a])
+                e += z - a
+            core.run(ewin[:c].reshape(-1, n), logged[:c * len(edges)])
+            done = logged[:c * len(edges)].reshape(c, len(edges), -1)
+            e = 0
+            for a, z in groups:
+                out[b:b + c, a:z] = done[:, e:e + z - a]
+                e += z - a
+    return out
+
+
 def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtype=np.float32,
                        workers=2, apply=None):
     """:func:`features` of the windows of :func:`sliding_windows`, computed in chunks.
@@ -520,12 +592,9 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
     every chunk, ``[shape=(m,) + r]``, and the features of the whole signal are never held at
     once (the estimators run their network this way).
 
-    With centred framing, a frame that lies wholly inside its window is the same frame for
-    every window that contains it, so it is computed once for the whole chunk; only the frames
-    that reach into the padding (8 of 17 by default) are computed per window: with zero
-    padding the Hann window is masked where the padding is, with reflect padding the frame is
-    read from the window's own samples through strided views. The result equals
-    :func:`features` of each window to rounding (tested).
+    The frames a window shares with its neighbours are computed once per chunk (see
+    :func:`_signal_rows`); the result equals :func:`features` of each window bit for bit
+    (tested).
     """
     signal = np.ascontiguousarray(signal, dtype=dtype)
     windows = sliding_windows(signal, config, stride)
@@ -533,17 +602,17 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
     if not finite.all():
         raise InputError(f'signal contains {int(finite.size - finite.sum())} non-finite '
                          'sample(s) (NaN or Inf)')
-    shared = config.representation != 'raw' and config.center
     m = windows.shape[0]
     out = None if apply is not None else np.empty((m,) + config.shape, dtype=dtype)
     results = {}
 
     def job(start):
         stop = min(start + chunk, m)
-        if shared:
-            f = _features_shared(signal, config, start * stride, stop - start, stride)
+        if config.representation == 'raw':
+            f = features(windows[start:stop], config)
         else:
-            f = _features(windows[start:stop], config)
+            f = _finish(_signal_rows(signal, config, start * stride, stop - start, stride),
+                        config)
         if apply is None:
             out[start:stop] = f
         else:
@@ -562,201 +631,77 @@ def features_of_signal(signal, config=DEFAULT_CONFIG, stride=1, chunk=4096, dtyp
     return np.concatenate([results[start] for start in starts])
 
 
-def _frame_masks(config):
-    """Per frame ``k``: the valid sample range [lo, hi) inside the frame (rest is padding)."""
-    p, h, n, w = config.frame // 2, config.hop, config.frame, config.window
-    return [(max(0, p - k * h), min(n, w + p - k * h)) for k in range(config.n_frames)]
+# ----- the streaming window: the 1 kHz path ------------------------------------------------
+class StreamingWindow:
+    """A ring buffer of the last ``config.window`` samples, fed one sample at a time, and
+    :func:`features` of that window at every sample (the node's path).
 
+    :meth:`push` stores a sample; :meth:`window` returns the last ``window`` samples oldest
+    first without copying (the buffer is written twice so the window is always contiguous);
+    :meth:`features` gives exactly :func:`features` of that window. Non-finite samples are
+    refused with :class:`InputError` and not stored, so they never reach a later window.
 
-@lru_cache(maxsize=64)
-def _reflect_offsets(config, k):
-    """Sample offsets (from the window's start) of frame ``k`` under reflect padding."""
-    p, w = config.frame // 2, config.window
-    u = k * config.hop + np.arange(config.frame) - p      # position relative to the window
-    u = np.where(u < 0, -u, u)                              # numpy 'reflect': x[-i] -> x[i]
-    u = np.where(u >= w, 2 * (w - 1) - u, u)
-    u.setflags(write=False)
-    return u
-
-
-@lru_cache(maxsize=64)
-def _edge_segments(config, k):
-    """Frame ``k`` (one that reaches into the padding) as runs of the window's samples.
-
-    Returns ``((j0, j1, u0, step), ...)``: frame samples ``j0..j1-1`` are window samples
-    ``u0, u0 + step, ...`` (step +1 or -1); frame samples in no run are zero padding.
-    """
-    if config.pad_mode == 'constant':
-        lo, hi = _frame_masks(config)[k]
-        return ((lo, hi, lo + k * config.hop - config.frame // 2, 1),)
-    u = _reflect_offsets(config, k)
-    runs, j0 = [], 0
-    while j0 < len(u):
-        step = int(u[j0 + 1] - u[j0]) if j0 + 1 < len(u) else 1
-        j1 = j0 + 1
-        while j1 < len(u) and u[j1] - u[j1 - 1] == step:
-            j1 += 1
-        runs.append((j0, j1, int(u[j0]), step))
-        j0 = j1
-    return tuple(runs)
-
-
-#: frames per block in the batch path: the frame, spectrum and power buffers stay in L2
-_BLOCK_FRAMES = 256
-
-
-def _features_shared(signal, config, s0, count, stride):
-    """Features of ``count`` windows starting at samples ``s0, s0 + stride, ...``.
-
-    ``signal`` [N] ``[shape=(n,)]`` contiguous; returns ``[shape=(count,) + config.shape]``.
-    Interior frames come from a table of every distinct frame the windows share (computed
-    once, already logged); edge frames are gathered per window from strided views, in blocks
-    of about :data:`_BLOCK_FRAMES` frames so the buffers stay in cache.
-    """
-    dtype = signal.dtype
-    p, h, n = config.frame // 2, config.hop, config.frame
-    hann = _hann(n, dtype)
-    width = _band_projection(config, dtype)[2].shape[1]
-    masks = _frame_masks(config)
-    interior = [k for k, (lo, hi) in enumerate(masks) if lo == 0 and hi == n]
-    edges = [k for k, (lo, hi) in enumerate(masks) if not (lo == 0 and hi == n)]
-    out = np.empty((count, config.n_frames, width), dtype=dtype)
-    block = max(1, _BLOCK_FRAMES)
-    work = _SpectralWork(config, dtype, block)
-    windowed = np.empty((block, n), dtype)
-    if interior:
-        # frame k of the window starting at s begins at sample s - p + k h (>= s here)
-        g = int(np.gcd(stride, h))
-        first = s0 - p + interior[0] * h
-        last = s0 + (count - 1) * stride - p + interior[-1] * h
-        frames = np.lib.stride_tricks.sliding_window_view(signal[first:last + n], n)[::g]
-        table = np.empty((frames.shape[0], width), dtype)
-        for b in range(0, frames.shape[0], block):
-            rows = min(block, frames.shape[0] - b)
-            np.multiply(frames[b:b + rows], hann, out=windowed[:rows])
-            _log_projected(windowed[:rows], config, table[b:b + rows], work)
-        step = stride // g
-        for k in interior:
-            a = (k - interior[0]) * h // g
-            out[:, k] = table[a:a + (count - 1) * step + 1:step]
-    if edges:
-        per = max(1, block // len(edges))          # windows per block
-        ebuf = np.zeros((per, len(edges), n), dtype)
-        logged = np.empty((per * len(edges), width), dtype)
-        segments = [_edge_segments(config, k) for k in edges]
-        # runs of consecutive edge frames (0..3 and 13..16 by default): copied as slices
-        groups = [[0, 1]]
-        for e in range(1, len(edges)):
-            if edges[e] == edges[e - 1] + 1:
-                groups[-1][1] = e + 1
-            else:
-                groups.append([e, e + 1])
-        # reflected runs read the signal backwards: read them forwards from a reversed copy
-        # of the stretch of signal these windows cover (rev[i] = signal[top - i])
-        top = s0 + (count - 1) * stride + config.window - 1
-        rev = signal[s0:top + 1][::-1].copy()
-        views = {}
-        for b in range(0, count, per):
-            c = min(per, count - b)
-            sb = s0 + b * stride                   # first window's start sample
-            for e, runs in enumerate(segments):
-                for j0, j1, u0, st in runs:
-                    length = j1 - j0
-                    key = (length, st)
-                    if key not in views:
-                        views[key] = np.lib.stride_tricks.sliding_window_view(
-                            signal if st == 1 else rev, length)
-                    v = views[key]
-                    if st == 1:
-                        src = v[sb + u0:sb + u0 + (c - 1) * stride + 1:stride]
-                    else:
-                        # window sample u0 - i of the window starting at sb + q stride
-                        r = top - sb - u0
-                        lo = r - (c - 1) * stride
-                        src = v[lo:r + 1:stride][::-1]
-                    np.multiply(src, hann[j0:j1], out=ebuf[:c, e, j0:j1])
-            rows = c * len(edges)
-            _log_projected(ebuf[:c].reshape(rows, n), config, logged[:rows], work)
-            done = logged[:rows].reshape(c, len(edges), width)
-            for e0, e1 in groups:
-                out[b:b + c, edges[e0]:edges[e0] + e1 - e0] = done[:, e0:e1]
-    return _finish(out, config)
-
-
-class FeaturePlan:
-    """Precomputed buffers for the features of one window at a time (the 1 kHz path).
-
-    :meth:`compute` gives the same numbers as :func:`features` for one window
-    ``[shape=(window,)]`` through the same spectral core, but reuses a padded buffer, a strided
-    frame view and the spectral buffers, so one call costs a copy (plus two for reflect
-    padding), the Hann product, one FFT, two elementwise steps, one matrix product and the log.
-    :meth:`compute_stream` is the same for a window that advanced by one sample since the last
-    call: frame ``k`` of the window ending at sample ``i`` is frame ``k + 1`` of the window
-    ending at ``i - hop``, so once the previous ``(interior frames - 1) * hop`` windows were
-    computed (256 by default), only the frames that reach into the padding and the newest
-    interior frame (9 of 17) are computed; the other interior rows come from a ring of the
-    rows computed before (tested equal to :func:`features`).
-    Not thread-safe; one plan per stream. The returned array is reused by the next call unless
-    ``copy=True``.
+    Streaming reuse: frame ``k`` of the window ending at sample ``i`` is frame ``k + 1`` of
+    the window ending at ``i - hop``, so once ``(interior frames - 1) * hop`` consecutive
+    windows were computed (256 by default), only the frames that reach into the padding and
+    the newest interior frame (9 of 17) are computed; the other interior rows come from a
+    ring of the rows computed before. Every step runs as a prebuilt numpy call on fixed
+    buffers (padder, core). Not thread-safe; one per stream.
     """
 
     def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64):
         self.config = config
         self.dtype = np.dtype(dtype)
-        self._pad = config.frame // 2 if config.center else 0
-        self._buf = np.zeros(config.window + 2 * self._pad, dtype=self.dtype)
-        self._frames = np.lib.stride_tricks.sliding_window_view(
-            self._buf, config.frame)[::config.hop]
-        self._windowed = np.empty(self._frames.shape, dtype=self.dtype)
-        self._hann = _hann(config.frame, self.dtype)
-        if config.representation != 'raw':
-            self._work = _SpectralWork(config, self.dtype, self._frames.shape[0])
-            self._out = np.empty((self._frames.shape[0], self._work.m.shape[1]), self.dtype)
-        p, n = self._pad, config.window
-        self._body = self._buf[p:p + n]
-        self._reflect = None
-        if p and config.pad_mode == 'reflect':
-            # (destination, source) views: buf[:p] = buf[2p:p:-1], buf[p + n:] = ...
-            self._reflect = ((self._buf[:p], self._buf[2 * p:p:-1]),
-                             (self._buf[p + n:], self._buf[p + n - 2:n - 2:-1]))
-        # every step after copying the window in, as prebuilt calls (None: numpy < 2.0)
-        self._calls = None
-        if config.representation != 'raw':
-            spectral = self._work.calls(self._windowed, self._out)
-            if spectral is not None:
-                self._calls = [functools.partial(np.copyto, d, s)
-                               for d, s in (self._reflect or ())]
-                self._calls.append(functools.partial(np.multiply, self._frames, self._hann,
-                                                     out=self._windowed))
-                self._calls += spectral
-        self._stream = self._stream_plan() if self._calls is not None else None
-        self._mfcc = config.representation == 'mfcc'
+        self._n = config.window
+        self._buf = np.zeros(2 * self._n, dtype=self.dtype)
+        self._head = 0      # index where the next sample goes (0..n-1)
+        self._count = 0     # samples stored since the last reset (saturates at n)
+        self._pushed = 0    # samples stored since construction (the newest sample's index + 1)
+        self._spectral = config.representation != 'raw'
+        if self._spectral:
+            self._build()
         self.reset()
 
-    def _stream_plan(self):
-        """Buffers and prebuilt calls of :meth:`compute_stream` (None if nothing is shared)."""
+    def _build(self):
         cfg = self.config
-        masks = _frame_masks(cfg)
-        inner = [k for k, (lo, hi) in enumerate(masks) if lo == 0 and hi == cfg.frame]
-        if len(inner) < 2 or inner != list(range(inner[0], inner[-1] + 1)):
-            return None
+        self._padder = _Padder(cfg, self.dtype, 1)
+        self._body = self._padder.body[0]
+        frames = self._padder.frames[0]
+        hann = _hann(cfg.frame, self.dtype)
+        n_frames = cfg.n_frames
+        self._windowed = np.empty((n_frames, cfg.frame), self.dtype)
+        self._core = _Core(cfg, self.dtype, n_frames)
+        self._out = np.empty((n_frames, self._core.n_out), self.dtype)
+        reflect = self._padder.calls()
+        spectral = self._core.calls(self._windowed, self._out)
+        self._full_calls = None
+        if spectral is not None:
+            self._full_calls = reflect + [functools.partial(np.multiply, frames, hann,
+                                                            out=self._windowed)] + spectral
+        self._stream = None
+        inner = _interior(cfg)
+        if spectral is None or len(inner) < 2:
+            return
         k0, k1 = inner[0], inner[-1]
         n_in, h = len(inner), cfg.hop
         ring_len = n_in * h                    # ring slots: one per window index mod ring_len
-        calc = [k for k in range(len(masks)) if not k0 <= k < k1]     # edges + newest interior
+        calc = [k for k in range(n_frames) if not k0 <= k < k1]     # edges + newest interior
         runs = []                              # consecutive frames: (first, stop, row in calc)
         for i, k in enumerate(calc):
             if runs and runs[-1][1] == k:
                 runs[-1][1] = k + 1
             else:
                 runs.append([k, k + 1, i])
-        windowed = np.empty((len(calc), cfg.frame), self.dtype)
-        new = np.empty((len(calc), self._out.shape[1]), self.dtype)
-        work = _SpectralWork(cfg, self.dtype, len(calc))
-        calls = [functools.partial(np.copyto, d, s) for d, s in (self._reflect or ())]
-        calls += [functools.partial(np.multiply, self._frames[a:b], self._hann,
-                                    out=windowed[i:i + b - a]) for a, b, i in runs]
-        calls += work.calls(windowed, new)
+        # at least two rows: BLAS computes a one-row product with another kernel (gemv), whose
+        # rounding differs from the batch path's
+        m = max(2, len(calc))
+        windowed = np.zeros((m, cfg.frame), self.dtype)
+        new = np.empty((m, self._out.shape[1]), self.dtype)
+        core = _Core(cfg, self.dtype, m)
+        calls = list(reflect)
+        calls += [functools.partial(np.multiply, frames[a:b], hann, out=windowed[i:i + b - a])
+                  for a, b, i in runs]
+        calls += core.calls(windowed, new)
         calls += [functools.partial(np.copyto, self._out[a:b], new[i:i + b - a])
                   for a, b, i in runs]
         # the ring is written twice (slot and slot + ring_len) so that the rows of the
@@ -772,92 +717,8 @@ class FeaturePlan:
                           functools.partial(np.copyto, self._out[k0:k1],
                                             rows[start:start + n_in - 1, slot % h]),
                           functools.partial(np.copyto, pair[:, slot], self._out[k1])))
-        self._keep = (windowed, new, work, ring)
-        return calls, slots, ring_len, (n_in - 1) * h
-
-    def reset(self):
-        """Forget the rows :meth:`compute_stream` keeps (call when the stream restarts)."""
-        self._last_index = None
-        self._run = 0
-
-    def _log_rows(self, window):
-        """Fill ``self._out`` with the log projected rows of one window (before any DCT)."""
-        np.copyto(self._body, window)
-        if self._calls is not None:
-            for call in self._calls:
-                call()
-        else:
-            if self._reflect is not None:
-                (d0, s0), (d1, s1) = self._reflect
-                np.copyto(d0, s0)
-                np.copyto(d1, s1)
-            np.multiply(self._frames, self._hann, out=self._windowed)
-            self._work.run(self._windowed, self._out)
-        return self._out
-
-    def compute(self, window, copy=False):
-        """Features of one window [N] ``[shape=(window,)]`` -> ``config.shape``.
-
-        The caller guarantees a finite window of the right length (a
-        :class:`StreamingWindow` does); use :func:`features` for untrusted input.
-        """
-        cfg = self.config
-        if cfg.representation == 'raw':
-            d = cfg.raw_decimation
-            return np.asarray(window, dtype=self.dtype).reshape(-1, d).mean(axis=-1)
-        out = self._log_rows(window)
-        if cfg.representation == 'mfcc':
-            out = _finish(out, cfg)
-        return out.copy() if copy else out
-
-    def compute_stream(self, window, index, copy=False):
-        """:meth:`compute` for the window whose newest sample has the integer ``index``.
-
-        Consecutive calls (``index`` one more than the last call's, since :meth:`reset`) reuse
-        the interior rows of earlier windows; a gap or a reset starts the count again and
-        computes whole windows until it is long enough.
-        """
-        st = self._stream
-        if st is None:
-            return self.compute(window, copy)
-        calls, slots, ring_len, need = st
-        last = self._last_index
-        if last is None or index != last:   # a repeated call keeps the run (same rows)
-            self._run = self._run + 1 if last is not None and index == last + 1 else 1
-        self._last_index = index
-        store, load, store_full = slots[index % ring_len]
-        if self._run > need:
-            np.copyto(self._body, window)
-            for call in calls:
-                call()
-            store()
-            load()
-        else:
-            self._log_rows(window)
-            store_full()
-        out = self._out
-        if self._mfcc:
-            out = _finish(out, self.config)
-        return out.copy() if copy else out
-
-
-class StreamingWindow:
-    """A ring buffer of the last ``config.window`` samples, fed one sample at a time.
-
-    :meth:`push` stores a sample; :meth:`window` returns the last ``window`` samples oldest
-    first without copying (the buffer is written twice so the window is always contiguous);
-    :meth:`features` gives exactly :func:`features` of that window. Non-finite samples are
-    refused with :class:`InputError` and not stored, so they never reach a later window.
-    """
-
-    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64):
-        self.config = config
-        self._n = config.window
-        self._buf = np.zeros(2 * self._n, dtype=dtype)
-        self._head = 0      # index where the next sample goes (0..n-1)
-        self._count = 0     # samples stored since the last reset (saturates at n)
-        self._pushed = 0    # samples stored since construction (the newest sample's index + 1)
-        self._plan = FeaturePlan(config, dtype)
+        self._keep = (windowed, new, core, ring)
+        self._stream = (calls, slots, ring_len, (n_in - 1) * h)
 
     @property
     def full(self):
@@ -873,12 +734,13 @@ class StreamingWindow:
         """Forget every sample (the next window needs ``window`` new samples)."""
         self._head = 0
         self._count = 0
-        self._plan.reset()
+        self._last_index = None
+        self._run = 0
 
     def push(self, sample):
         """Store one sample [N]; raises :class:`InputError` if it is not finite."""
         value = float(sample)
-        if value != value or value in (float('inf'), float('-inf')):
+        if value - value != 0.0:      # NaN or +-Inf
             raise InputError(f'non-finite sample {value!r} refused')
         h = self._head
         self._buf[h] = value
@@ -894,11 +756,45 @@ class StreamingWindow:
             raise InputError(f'window not full yet: {self._count} of {self._n} samples')
         return self._buf[self._head:self._head + self._n]
 
-    def features(self, copy=True):
-        """:func:`features` of :meth:`window` (through a :class:`FeaturePlan`).
+    def _full_window(self):
+        """Every frame of the current window into ``self._out``."""
+        np.copyto(self._body, self.window())
+        if self._full_calls is not None:
+            for call in self._full_calls:
+                call()
+        else:
+            self._padder.pad(self.window()[None])
+            np.multiply(self._padder.frames[0], _hann(self.config.frame, self.dtype),
+                        out=self._windowed)
+            self._core.run(self._windowed, self._out)
 
-        Called at every sample, it reuses the interior frames of earlier windows (see
-        :meth:`FeaturePlan.compute_stream`). With ``copy=False`` the returned array is reused
-        by the next call.
-        """
-        return self._plan.compute_stream(self.window(), self._pushed, copy=copy)
+    def features(self, copy=True):
+        """:func:`features` of :meth:`window`. Called at every sample, it reuses the interior
+        frames of earlier windows (class docstring). With ``copy=False`` the returned array
+        is reused by the next call."""
+        cfg = self.config
+        if not self._spectral:
+            d = cfg.raw_decimation
+            return self.window().reshape(-1, d).mean(axis=-1)
+        st = self._stream
+        if st is None:
+            self._full_window()
+        else:
+            calls, slots, ring_len, need = st
+            index = self._pushed
+            last = self._last_index
+            if last is None or index != last:   # a repeated call keeps the run (same rows)
+                self._run = self._run + 1 if last is not None and index == last + 1 else 1
+            self._last_index = index
+            store, load, store_full = slots[index % ring_len]
+            if self._run > need:
+                np.copyto(self._body, self.window())
+                for call in calls:
+                    call()
+                store()
+                load()
+            else:
+                self._full_window()
+                store_full()
+        out = _finish(self._out, cfg) if cfg.representation == 'mfcc' else self._out
+        return out.copy() if copy else out

@@ -15,8 +15,10 @@ corresponds to ``bias_tau_s``; ``P`` starts at ``initial_sigma_n ** 2``.
 
 **Gate.** Learning needs the MS estimate to say contact (``y_ms >= contact_threshold_n``, or
 above the in-air level recorded by :meth:`BiasObserver.tare` plus ``air_margin_n``), the MS
-estimate within the trained force range, and a steady force: the 5 Hz low-pass and a slower
-0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``. These conditions
+estimate within the trained force range, a steady force (the 5 Hz low-pass and a slower
+0.5 Hz low-pass of the wrist force differ by less than ``steady_band_n``) and a plausible
+disagreement (``|z - b_raw| <= max_deviation_n``: a sensor error, not a pulling force or a
+signal the frequency cannot explain; the node's ``plausibility_n``). These conditions
 must hold for ``settle_samples`` consecutive samples before the first learning (after start,
 :meth:`BiasObserver.reset` or a tare), and those ``settle_samples`` values of ``z`` are then
 applied as one averaged (batch) update: a single MS excursion at a touch-down or in the first
@@ -170,9 +172,14 @@ class BiasObserver:
     """The scalar Kalman filter of the module docstring; one :meth:`update` per sample."""
 
     #: Reasons the gate is closed (reported by :attr:`state`).
-    STATES = ('learning', 'warming_up', 'no_contact', 'out_of_range', 'unsteady', 'settling')
+    STATES = ('learning', 'warming_up', 'no_contact', 'out_of_range', 'unsteady', 'settling',
+              'implausible')
 
-    def __init__(self, config=FusionConfig(), initial_bias_n=0.0):
+    def __init__(self, config=FusionConfig(), initial_bias_n=0.0, max_deviation_n=math.inf):
+        #: the gate also needs ``|y_lp - y_ms - raw_bias| <= max_deviation_n`` [N]: a larger
+        #: disagreement is no sensor error the observer may learn (the pipeline's
+        #: plausibility bound, :attr:`PipelineConfig.plausibility_n`)
+        self.max_deviation_n = float(max_deviation_n)
         self.config = config
         # steady-state gain of a random-walk KF: K ~ sqrt(q / r) for small K
         k_inf = 1.0 / (config.bias_tau_s * config.sample_rate_hz)
@@ -275,6 +282,8 @@ class BiasObserver:
             self.state = 'out_of_range'
         elif abs(y_lp - y_slow) > c.steady_band_n:
             self.state = 'unsteady'
+        elif abs(y_lp - y_ms - self.raw_bias) > self.max_deviation_n:
+            self.state = 'implausible'
         else:
             z = y_lp - y_ms
             self._run += 1

@@ -38,9 +38,10 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, GfeError, InputError
 from grinding_force_estimator.features import features_of_signal
-from grinding_force_estimator.models import (KINDS, Estimator, LowPassFilter, Normalisation,
-                                             build_estimator, count_parameters,
-                                             feature_config_for, make_fused)
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.forward import Normalisation, default_arch
+from grinding_force_estimator.io import topics
+from grinding_force_estimator.runtime import KINDS, Estimator, feature_config_for, make_fused
 
 #: Training stride [samples]: one window every 64 ms of contact phase (neighbours overlap by
 #: 448 of 512 samples). With the full Data1 (70 training trials x 6.4 s of contact: 7,000
@@ -57,8 +58,8 @@ CACHE_DIRNAME = '.gfe_cache'
 #: Bump when the window/label extraction changes, so that stale caches are not reused.
 EXTRACTION_VERSION = 1
 
-TOPIC_WRIST = '/ft_sensor/wrench'
-TOPIC_REFERENCE = '/worktable/wrench'
+TOPIC_WRIST = topics.WRIST
+TOPIC_REFERENCE = topics.REFERENCE
 
 #: Label sources of ``gfe train --labels``: the reference sensor's force.z, or the wrist
 #: sensor's own force.z zero-phase low-passed (trials recorded right after taring; see
@@ -216,7 +217,7 @@ def _entry_fields(entry, path):
 
 def load_trial(bag_dir, name, split, contact_ns, metadata):
     """Read one trial bag into a :class:`Trial` (reference interpolated onto wrist stamps)."""
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     data = bags.read_bag(bag_dir, topics=(TOPIC_WRIST, TOPIC_REFERENCE),
                          require=(TOPIC_WRIST, TOPIC_REFERENCE))
     wrist = data.series[TOPIC_WRIST]
@@ -414,7 +415,7 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
         raise ConfigError(f'unknown model kind {kind!r}; expected one of {KINDS}')
     meta = {'name': name or kind}
     if kind == 'lpf':
-        est = build_estimator('lpf', config, meta=meta)
+        est = Estimator('lpf', config, meta=meta)
         info = {'wall_time_s': time.perf_counter() - t_start, 'parameters': 0}
         if len(y):
             info['train_rmse'] = None
@@ -435,8 +436,10 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
     import torch
     torch.set_num_threads(threads)
     norm = fit_normalisation(x, y, raw=config.representation == 'raw')
-    est0 = build_estimator(kind, config, normalisation=norm, meta=meta, seed=seed)
-    net = est0.network
+    from grinding_force_estimator.network import build_network, count_parameters, weights_of
+    arch = default_arch(kind, config.shape)
+    torch.manual_seed(seed)
+    net = build_network(arch)
     mean = torch.tensor(np.asarray(norm.input_mean, np.float32))
     scale = torch.tensor(1.0 / np.asarray(norm.input_std, np.float32))
     xt = (torch.from_numpy(x) - mean) * scale
@@ -482,7 +485,7 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
             progress(f'[train {label}] epoch {epoch}/{epochs} train RMSE {train_rmse_n:.3f} N'
                      f'{val_txt} ({elapsed:.0f} s, ETA {eta:.0f} s)')
     net.eval()
-    est = Estimator(kind, config, net, norm, meta=dict(est0.meta))
+    est = Estimator(kind, config, weights_of(net), norm, meta=dict(meta), arch=arch)
     info = {'train_rmse': _rmse(est.predict_features(x), y),
             'val_rmse': _rmse(est.predict_features(x_val), y_val) if has_val else None,
             'curve': curve, 'parameters': count_parameters(net),
@@ -547,7 +550,7 @@ def training_extras(est, trials, ws, config, stride):
         lateral.append(lp[inside])
     if lateral and sum(x.size for x in lateral):
         out['lateral_max_n'] = float(np.percentile(np.concatenate(lateral), 99))
-    if ms and getattr(est, 'network', None) is not None:
+    if ms and getattr(est, 'forward', None) is not None:
         air = []
         for t in trials:
             start = t.metadata.get('contact_start_ns') or t.contact_ns[0]
@@ -646,7 +649,7 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
         if trials is None:
             trials = load_trials(data_dir, split='train')
         if from_model is not None:
-            from grinding_force_estimator.models import load_model
+            from grinding_force_estimator.model_file import load_model
             ms_est = load_model(from_model)
             if ms_est.kind != 'cnn_ms':
                 raise ConfigError(f'--from {str(from_model)!r} is a {ms_est.kind!r} model; a '
@@ -780,7 +783,7 @@ def synthetic_trial(name='synthetic', seconds=6.0, force_n=2.0, offset_n=0.0, se
 def write_synthetic_dataset(out_dir, n_train=4, n_test=2, seconds=4.0, offset_n=0.0, seed=0):
     """Write a small dataset of :func:`synthetic_trial` bags (``DIR/manifest.json`` and
     ``DIR/{train,test}/<trial>/``), in the simulator's layout; for tests. Returns the Path."""
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     entries = []

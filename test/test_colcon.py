@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from grinding_force_estimator import models
 
 from conftest_ros import REPO, node_log, start_node, stop_process
 
@@ -44,9 +43,6 @@ def test_colcon_build_layout_and_installed_node(tmp_path):
                 '__pycache__', '*.pyc', '.*'))
         elif p.exists():
             shutil.copy2(p, src / name)
-    (src / 'models').mkdir(exist_ok=True)
-    if not (src / 'models' / 'cnn_ms.pt').exists():      # not trained yet: a test model
-        models.build_estimator('cnn_ms', seed=0).save(src / 'models' / 'cnn_ms.pt')
     env = dict(os.environ, PATH=f'{colcon.parent}{os.pathsep}{os.environ.get("PATH", "")}')
     build = subprocess.run([str(colcon), 'build', '--base-paths', 'src'], cwd=ws, env=env,
                            capture_output=True, text=True, timeout=300)
@@ -60,7 +56,7 @@ def test_colcon_build_layout_and_installed_node(tmp_path):
     assert (share / 'package.xml').is_file()
     assert {p.name for p in (share / 'config').iterdir()} >= {
         'force_estimator.yaml', 'impedance_controller.yaml', 'fake_ft_sensor.yaml'}
-    assert (share / 'models' / 'cnn_ms.pt').is_file()
+    assert {p.name for p in (share / 'models').iterdir()} >= {'fused.npz', 'cnn_ms.npz'}
     assert (share / 'launch' / 'grinding.launch.py').is_file()
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()
     site = next((prefix / 'lib').glob('python3*/site-packages'))
@@ -77,7 +73,7 @@ def test_colcon_build_layout_and_installed_node(tmp_path):
             time.sleep(0.2)
         text = node_log(proc)
         assert proc.poll() is None, text
-        assert f'from {share / "models" / "cnn_ms.pt"}' in text, text
+        assert f'from {share / "models" / "fused.npz"}' in text, text
     finally:
         code = stop_process(proc)
     assert code == 0, node_log(proc)

@@ -1,4 +1,5 @@
-"""Features: librosa reference, shapes, band frequencies, tones, streaming == batch, errors."""
+"""Features: shapes, band frequencies, tones, the padder, batch == stream == per window (bit
+for bit), errors. The librosa comparison is in test_features_librosa.py."""
 
 import numpy as np
 import pytest
@@ -6,45 +7,7 @@ import pytest
 from grinding_force_estimator import features as F
 from grinding_force_estimator.errors import ConfigError, InputError
 
-librosa = pytest.importorskip('librosa')
-
 RNG = np.random.default_rng(1234)
-
-
-def librosa_mel(x, config, pad_mode='constant'):
-    return librosa.feature.melspectrogram(
-        y=x, sr=1000, n_fft=256, hop_length=32, n_mels=64, htk=True, center=True,
-        pad_mode=pad_mode, power=2.0, fmin=0, fmax=500, norm=None, window='hann').T
-
-
-@pytest.mark.parametrize('pad_mode', ['constant', 'reflect'])
-def test_mel_spectrogram_matches_librosa(pad_mode):
-    config = F.FeatureConfig(pad_mode=pad_mode)
-    for _ in range(5):
-        x = RNG.normal(0.0, 1.0, 512) + 3.0 * np.sin(2 * np.pi * 210.0 * np.arange(512) / 1e3)
-        ours = F.mel_spectrogram(x, config)
-        ref = librosa_mel(x, config, pad_mode)
-        assert ours.shape == ref.shape == (17, 64)
-        # librosa builds its filterbank in float32; relative to each band's value
-        np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-6 * ref.max())
-
-
-def test_slaney_norm_matches_librosa():
-    config = F.FeatureConfig(mel_norm='slaney')
-    x = RNG.normal(size=512)
-    ref = librosa.feature.melspectrogram(
-        y=x, sr=1000, n_fft=256, hop_length=32, n_mels=64, htk=True, center=True,
-        pad_mode='constant', power=2.0, fmin=0, fmax=500, norm='slaney').T
-    np.testing.assert_allclose(F.mel_spectrogram(x, config), ref, rtol=1e-6,
-                               atol=1e-6 * ref.max())
-
-
-def test_mfcc_matches_librosa_on_our_log_mel():
-    config = F.FeatureConfig(representation='mfcc')
-    x = RNG.normal(size=512)
-    logmel = np.log(F.mel_spectrogram(x) + config.log_floor)
-    ref = librosa.feature.mfcc(S=logmel.T, n_mfcc=20, dct_type=2, norm='ortho').T
-    np.testing.assert_allclose(F.features(x, config), ref, rtol=1e-9, atol=1e-9)
 
 
 def test_default_shapes_and_dtypes():
@@ -103,7 +66,7 @@ def test_streaming_equals_batch():
             out.append(stream.features())
     out = np.array(out)
     assert out.shape == batch.shape == (1500 - 511, 17, 45)
-    np.testing.assert_allclose(out, batch, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out, batch)
 
 
 def test_streaming_refuses_non_finite_and_recovers():
@@ -135,7 +98,7 @@ def test_features_of_signal_stride_alignment():
     f = F.features_of_signal(signal, stride=10, dtype=np.float64)
     ends = F.window_end_indices(700, stride=10)
     assert len(ends) == f.shape[0]
-    np.testing.assert_allclose(f[3], F.features(signal[ends[3] - 511:ends[3] + 1]), atol=1e-12)
+    np.testing.assert_array_equal(f[3], F.features(signal[ends[3] - 511:ends[3] + 1]))
 
 
 @pytest.mark.parametrize('bad, match', [
@@ -192,13 +155,13 @@ def test_float32_in_float32_out_close_to_float64():
 @pytest.mark.parametrize('rep', ['ms', 'stft', 'mfcc', 'raw'])
 @pytest.mark.parametrize('stride', [1, 7, 32])
 def test_batch_signal_path_equals_per_window(rep, stride, pad_mode):
-    # features_of_signal shares interior frames between windows; it must not change a number
+    # features_of_signal shares interior frames between windows; it must not change a bit
     config = F.FeatureConfig(representation=rep, pad_mode=pad_mode)
     signal = RNG.normal(size=2000) + np.linspace(0.0, 4.0, 2000)
     fast = F.features_of_signal(signal, config, stride=stride, dtype=np.float64, chunk=100)
     slow = F.features(F.sliding_windows(signal, config, stride), config)
     assert fast.shape == slow.shape
-    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(fast, slow)
 
 
 @pytest.mark.parametrize('kwargs', [{'pad_mode': 'reflect'}, {}, {'center': False},
@@ -218,28 +181,33 @@ def test_streaming_reuses_interior_frames_only_when_consecutive(kwargs):
         if not stream.full or 1000 <= i < 1040 and i % 3:     # a stretch of skipped calls
             continue
         got = stream.features(copy=False)
-        np.testing.assert_allclose(got, F.features(signal[i - 511:i + 1], config), rtol=0,
-                                   atol=1e-12)
+        np.testing.assert_array_equal(got, F.features(signal[i - 511:i + 1], config))
         if i % 97 == 0:                                      # a repeated call
-            np.testing.assert_allclose(stream.features(), got, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(stream.features(), got)
         checked += 1
     assert checked > 1200
-    plan = stream._plan
-    if plan._stream is not None:     # the fast path ran again after the reset (checked above)
-        assert plan._run > plan._stream[3]
+    if stream._stream is not None:   # the fast path ran again after the reset (checked above)
+        assert stream._run > stream._stream[3]
 
 
-def test_edge_segments_rebuild_the_reflect_padded_frames():
-    config = F.FeatureConfig(pad_mode='reflect')
-    x = RNG.normal(size=512)
-    padded = np.pad(x, 128, mode='reflect')
-    for k, (lo, hi) in enumerate(F._frame_masks(config)):
-        if lo == 0 and hi == 256:
-            continue
-        frame = np.full(256, np.nan)
-        for j0, j1, u0, step in F._edge_segments(config, k):
-            frame[j0:j1] = x[u0 + step * np.arange(j1 - j0)]
-        np.testing.assert_array_equal(frame, padded[32 * k:32 * k + 256])
+@pytest.mark.parametrize('pad_mode', ['constant', 'reflect'])
+def test_padder_equals_numpy_pad(pad_mode):
+    # the one padding implementation of every feature path must be numpy.pad's (librosa's)
+    config = F.FeatureConfig(pad_mode=pad_mode)
+    x = RNG.normal(size=(3, 512))
+    padder = F._Padder(config, np.float64, 4)
+    np.testing.assert_array_equal(padder.pad(x), np.pad(x, ((0, 0), (128, 128)),
+                                                        mode=pad_mode))
+    np.testing.assert_array_equal(padder.frames[1, 5], padder.buf[1, 160:416])
+
+
+def test_mel_spectrogram_and_power_share_the_feature_core():
+    x = RNG.normal(size=(2, 512))
+    power = F.power_spectrogram(x)
+    mel = F.mel_spectrogram(x)
+    np.testing.assert_allclose(mel, power @ F.mel_filterbank().T, rtol=1e-12)
+    logmel = np.log(mel[..., F.DEFAULT_CONFIG.kept_bands] + F.DEFAULT_CONFIG.log_floor)
+    np.testing.assert_allclose(F.features(x), logmel, rtol=1e-12, atol=1e-12)
 
 
 def test_features_of_signal_apply_runs_per_chunk():
@@ -258,11 +226,3 @@ def test_features_of_signal_apply_runs_per_chunk():
                                    workers=workers, apply=head)
         np.testing.assert_array_equal(got, full[:, 8, :3])
         assert sorted(sizes) == [489] + [500] * 4
-
-
-def test_matmul_blocks_equal_one_product(monkeypatch):
-    a = RNG.normal(size=(1000, 88))
-    b = RNG.normal(size=(88, 45))
-    monkeypatch.setattr(F, '_MATMUL_MACS', 88 * 45 * 7)      # blocks of 7 rows
-    out = F._matmul(a, b, np.empty((1000, 45)))
-    np.testing.assert_allclose(out, a @ b, rtol=1e-13, atol=1e-12)

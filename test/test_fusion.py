@@ -5,7 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models as M
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.forward import Normalisation
+from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.runtime import make_fused
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.fusion import BiasObserver, FusionConfig
 
@@ -71,13 +75,13 @@ def test_config_validation_and_round_trip():
 
 def test_fused_estimator_removes_offset_that_lowpass_keeps():
     # an MS "model" that is exact: a network that outputs the label mean; label mean = 3 N
-    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+    ms = build_estimator('cnn_ms', normalisation=Normalisation([0.0] * 45, [1.0] * 45,
                                                                      3.0, 1e-9))
-    fused = M.make_fused(ms)
+    fused = make_fused(ms)
     t = np.arange(6000) / 1000.0
     wrist = 3.0 + 2.0 + 0.5 * np.sin(2 * np.pi * 200 * t)        # true 3 N, 2 N offset
     est = fused.estimate_signal(wrist)
-    lpf = M.build_estimator('lpf').estimate_signal(wrist)
+    lpf = build_estimator('lpf').estimate_signal(wrist)
     assert abs(lpf[-1] - 5.0) < 0.05
     assert abs(est[-1] - 3.0) < 0.05
     trace = fused.fused_trace(wrist)
@@ -87,11 +91,11 @@ def test_fused_estimator_removes_offset_that_lowpass_keeps():
 
 
 def test_fused_refuses_stateless_window_api():
-    fused = M.make_fused(M.build_estimator('cnn_ms'))
+    fused = make_fused(build_estimator('cnn_ms'))
     with pytest.raises(ConfigError, match='depends on the history'):
         fused.estimate_windows(np.zeros((2, 512)))
     with pytest.raises(ConfigError, match="wraps a cnn_ms model, not 'fnn'"):
-        M.make_fused(M.build_estimator('fnn'))
+        make_fused(build_estimator('fnn'))
 
 
 def test_tare_in_air_sets_bias_and_the_no_contact_level():
@@ -107,10 +111,10 @@ def test_tare_in_air_sets_bias_and_the_no_contact_level():
 
 
 def test_stream_tare():
-    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+    ms = build_estimator('cnn_ms', normalisation=Normalisation([0.0] * 45, [1.0] * 45,
                                                                      0.8, 1e-9))
-    stream = M.make_fused(ms).stream()
-    with pytest.raises(Exception, match='before the first sample'):
+    stream = make_fused(ms).stream()
+    with pytest.raises(InputError, match='cannot tare before the first sample'):
         stream.tare()
     t = np.arange(1000) / 1000.0
     for v in 1.5 + 0.3 * np.sin(2 * np.pi * 300 * t):
@@ -118,7 +122,15 @@ def test_stream_tare():
     assert stream.tare() == pytest.approx(1.5, abs=0.05)
     assert stream.observer.air_level_n == pytest.approx(0.8, abs=1e-6)
     assert stream.push(1.5) == pytest.approx(0.0, abs=0.05)
-    assert M.build_estimator('cnn_ms').stream().tare() == 0.0
+    # a window model's estimate is drift-free: its tare zeroes only the low-pass fallback
+    cnn = build_estimator('cnn_ms')
+    plain, untared = cnn.stream(), cnn.stream()
+    for v in 1.5 + 0.3 * np.sin(2 * np.pi * 300 * t):
+        plain.push(v)
+        untared.push(v)
+    assert plain.tare() == plain.lowpass == plain.tare_offset_n
+    assert plain.fallback() == 0.0 and untared.fallback() == untared.lowpass
+    assert plain.push(1.5) == untared.push(1.5)
 
 
 def _feed(obs, z, n, force=3.0):
@@ -184,11 +196,11 @@ def test_force_level_dependent_ms_error_in_the_graded_zone_does_not_slow_the_ste
     fs, period = 1000, 2000
     c = FusionConfig(offset_deadband_n=0.465, steady_band_n=0.45, settle_samples=20)
     level = np.repeat([1.5, 4.0, 1.5, 4.0, 1.5, 4.0], period)
-    ref = M.LowPassFilter(15.0, fs).filter(level)          # the contact force's own rise
-    lp = M.LowPassFilter(c.lpf_cutoff_hz, fs).filter(ref)
-    slow = M.LowPassFilter(c.slow_cutoff_hz, fs).filter(ref)
+    ref = LowPassFilter(15.0, fs).filter(level)          # the contact force's own rise
+    lp = LowPassFilter(c.lpf_cutoff_hz, fs).filter(ref)
+    slow = LowPassFilter(c.slow_cutoff_hz, fs).filter(ref)
     ms_err = np.where(ref > 2.75, 0.95, 0.45)
-    ms = M.LowPassFilter(2.0, fs).filter(ref + ms_err)     # the MS model lags
+    ms = LowPassFilter(2.0, fs).filter(ref + ms_err)     # the MS model lags
     obs = BiasObserver(c)
     est, bias, raw = np.empty(ref.size), np.empty(ref.size), np.empty(ref.size)
     for i in range(ref.size):
@@ -271,14 +283,14 @@ def test_config_from_training_reads_the_ms_models_facts():
     assert bare.contact_threshold_n == 0.7
     assert F.offset_deadband_from_validation(float('nan')) == 0.0
     # make_fused without a config uses them (the demo's path)
-    ms = M.build_estimator('cnn_ms', meta={'training': {'val_rmse': 0.1}})
-    assert M.make_fused(ms).fusion.offset_deadband_n == pytest.approx(0.4)
+    ms = build_estimator('cnn_ms', meta={'training': {'val_rmse': 0.1}})
+    assert make_fused(ms).fusion.offset_deadband_n == pytest.approx(0.4)
 
 
 def test_stream_equals_batch_with_settling_and_deadband():
-    ms = M.build_estimator('cnn_ms', normalisation=M.Normalisation([0.0] * 45, [1.0] * 45,
+    ms = build_estimator('cnn_ms', normalisation=Normalisation([0.0] * 45, [1.0] * 45,
                                                                      3.0, 0.3))
-    fused = M.make_fused(ms, FusionConfig(settle_samples=30, offset_deadband_n=0.3,
+    fused = make_fused(ms, FusionConfig(settle_samples=30, offset_deadband_n=0.3,
                                           steady_band_n=0.45))
     rng = np.random.default_rng(3)
     t = np.arange(3000) / 1000.0

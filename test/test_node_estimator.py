@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator import model_file as model_file_module
+from grinding_force_estimator.network import build_estimator
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
 
@@ -15,7 +16,7 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
     path = tmp_path_factory.mktemp('model') / 'm.pt'
-    models.build_estimator('cnn_ms', seed=0).save(path)
+    build_estimator('cnn_ms', seed=0).save(path)
     return path
 
 
@@ -90,15 +91,15 @@ def test_stream_silence_with_continuous_stamps_warms_up_again(session, model_fil
     values[:, 2] = 5.0
     _publish(session, pub, stamps[:600], values[:600])
     assert session.spin_until(lambda: node.pipeline.guard.accepted >= 600, timeout=30)
-    assert node.pipeline.ready and node.silences == 0
+    assert node.pipeline.ready and node.pipeline.silences == 0
     time.sleep(1.5)
     _publish(session, pub, stamps[600:601], values[600:601])
     assert session.spin_until(lambda: node.pipeline.guard.accepted >= 601, timeout=30)
-    assert node.silences == 1 and not node.pipeline.ready
+    assert node.pipeline.silences == 1 and not node.pipeline.ready
     assert node.pipeline.guard.gaps == 0        # the stamps alone saw nothing
     _publish(session, pub, stamps[601:], values[601:])
     assert session.spin_until(lambda: node.pipeline.ready, timeout=30)
-    assert node.silences == 1
+    assert node.pipeline.silences == 1
     _, _, kv = node.diagnostics_values()
     assert kv['silences (wall-clock gaps)'] == 1
 
@@ -129,7 +130,7 @@ def test_non_finite_dropped_counted_and_reported(session, model_file):
     got = np.array([m.wrench.force.z for m in msgs])
     assert np.isfinite(got).all()
     assert all(math.isfinite(m.wrench.torque.x) for m in msgs)
-    _, expect = estimate_series(node.estimator, stamps, values)
+    _, expect, _ = estimate_series(node.estimator, stamps, values, config=node.pipeline.config)
     np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
     assert node.pipeline.ready and node.pipeline.guard.nonfinite == 2
 
@@ -150,16 +151,16 @@ def test_non_finite_dropped_counted_and_reported(session, model_file):
 
 def test_default_model_path_and_run_time_parameters(session, model_file, monkeypatch):
     from rclpy.parameter import Parameter
-    monkeypatch.setattr(models, 'shipped_model_path', lambda: model_file)
+    monkeypatch.setattr(model_file_module, 'shipped_model_path', lambda: model_file)
     node = _node(session, model_file, model_path='', warmup='none')
-    assert node.model_path == str(model_file) and node.pipeline.warmup == 'none'
+    assert node.model_path == str(model_file) and node.pipeline.config.warmup == 'none'
     ok = node.set_parameters([Parameter('decimation', value=4),
                               Parameter('passthrough', value='lowpass')])
     assert all(r.successful for r in ok)
-    assert node.pipeline.decimation == 4 and node.pipeline.passthrough == 'lowpass'
+    assert node.pipeline.config.decimation == 4 and node.pipeline.config.passthrough == 'lowpass'
     bad = node.set_parameters([Parameter('warmup', value='maybe')])
     assert not bad[0].successful and 'maybe' in bad[0].reason
-    assert node.pipeline.warmup == 'none'
+    assert node.pipeline.config.warmup == 'none'
     ro = node.set_parameters([Parameter('model_path', value='/x.pt')])
     assert not ro[0].successful and node.get_parameter('model_path').value == ''
     desc = node.describe_parameters(['sample_rate_hz', 'decimation'])

@@ -6,7 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.pipeline import EstimatorPipeline
+from grinding_force_estimator.replay import estimate_series
+from grinding_force_estimator.runtime import make_fused
 
 from conftest_ros import Collector, RosSession
 
@@ -18,10 +22,12 @@ SPINDLE_RANGE = [100.0, 130.0]      # [Hz] the "training" range in the test mode
 @pytest.fixture(scope='module')
 def model_files(tmp_path_factory):
     d = tmp_path_factory.mktemp('models')
-    ms = models.build_estimator('cnn_ms', seed=0)
-    training = {'spindle_hz_range': SPINDLE_RANGE}
-    return {'cnn_ms': ms.save(d / 'ms.pt', training=training),
-            'fused': models.make_fused(ms).save(d / 'fused.pt', training=training)}
+    ms = build_estimator('cnn_ms', seed=0)
+    # untrained networks: the plausibility check (tested in test_pipeline.py) is kept out of
+    # the way with a bound no signal here reaches
+    training = {'spindle_hz_range': SPINDLE_RANGE, 'plausibility_n': 1e6}
+    return {'cnn_ms': ms.save(d / 'ms.npz', training=training),
+            'fused': make_fused(ms).save(d / 'fused.npz', training=training)}
 
 
 @pytest.fixture()
@@ -64,7 +70,7 @@ class Rig:
 
     def publish(self, stamps, values, spin_every=None):
         """Raw CDR messages; ``spin_every=None``: a burst (no spinning while publishing)."""
-        from grinding_force_estimator.cdr import encode_wrench
+        from grinding_force_estimator.io.cdr import encode_wrench
         for i, (s, v) in enumerate(zip(stamps.tolist(), values.tolist())):
             self.pub.publish(encode_wrench(s, 'ft_sensor', v))
             if spin_every and i % spin_every == spin_every - 1:
@@ -94,9 +100,7 @@ def _signal(n, freq_hz, fz=10.0, t0_ns=1_000_000_000, period_ns=1_000_000, seed=
 def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, model_files, kind):
     """Spindle at 250 Hz, outside the trained 100-130 Hz: invalid -> the fallback, ~/valid
     false, reason + dominant frequency on /diagnostics; all equal to the offline pipeline."""
-    from grinding_force_estimator.cdr import decode_bool, decode_wrench
-    from grinding_force_estimator.nodes._common import EstimatorPipeline
-    from grinding_force_estimator.replay import estimate_series
+    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
     rig = Rig(session, model_files[kind])
     n = 900
     stamps, values = _signal(n, 250.0)
@@ -105,9 +109,10 @@ def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, mod
     got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
     flags = [decode_bool(b) for b in rig.valid.take_raw()]
     assert len(got) == len(flags) == n
-    _, expect = estimate_series(rig.node.estimator, stamps, values)
-    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
-    pipe = EstimatorPipeline(rig.node.estimator)
+    config = rig.node.pipeline.config
+    _, expect, _ = estimate_series(rig.node.estimator, stamps, values, config=config)
+    np.testing.assert_array_equal(got, expect[:, 2])
+    pipe = EstimatorPipeline(rig.node.estimator, config)
     reasons = []
     for s, v in zip(stamps.tolist(), values.tolist()):
         pipe.step(s, 'ft_sensor', v)
@@ -117,7 +122,7 @@ def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, mod
     assert 500 <= w <= 530, w
     assert set(reasons[w + 10:]) == {'spindle_out_of_range'} and not any(flags[w + 10:])
     # the fallback is the 5 Hz low-pass (minus the zero bias): smooth, near the 10 N contact
-    fb = models.LowPassFilter(5.0, 1000.0).filter(values[:, 2])
+    fb = LowPassFilter(5.0, 1000.0).filter(values[:, 2])
     np.testing.assert_allclose(got[w + 10:], fb[w + 10:], atol=1e-9)
     assert session.spin_until(lambda: any(kv.get('samples in') == str(n)
                                           for kv, _ in rig.statuses()), timeout=30)
@@ -131,7 +136,7 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     """Fused model, spindle 115 Hz in range and 10 N: valid; then 250 Hz with
     invalid_output 'none' (nothing published) and 'estimate' (the estimate anyway)."""
     from rclpy.parameter import Parameter
-    from grinding_force_estimator.cdr import decode_bool
+    from grinding_force_estimator.io.cdr import decode_bool
     rig = Rig(session, model_files['fused'])
     w = 512         # the MS window: 'warming_up' until it is full
     n = 800
@@ -149,7 +154,7 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     rig.wait_outputs(published)
     # the new window still holds 115 Hz for a while: valid outputs until 250 Hz dominates
     ok_before = len(rig.out)
-    assert 0 < ok_before < 400, (ok_before, rig.node.silences, rig.node.pipeline.reason)
+    assert 0 < ok_before < 400, (ok_before, rig.node.pipeline.silences, rig.node.pipeline.reason)
     assert all(decode_bool(b) for b in rig.valid.take_raw())
     assert rig.node.pipeline.reason == 'spindle_out_of_range'
     assert rig.node.set_parameters([Parameter('invalid_output', value='estimate')])[0].successful
@@ -162,38 +167,50 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
 
 @pytest.mark.parametrize('kind', ['cnn_ms', 'fused'])
 def test_tare_zeroes_the_fallback_and_bias_is_published(session, model_files, kind):
+    """~/tare while the sensor streams: the fallback reads zero and ~/bias publishes the zero;
+    ~/tare with no input, or after the stream stopped, is refused and says why."""
+    import time
     from std_srvs.srv import Trigger
-    from grinding_force_estimator.cdr import decode_wrench
+    from grinding_force_estimator.io.cdr import decode_wrench, encode_wrench
     rig = Rig(session, model_files[kind])
     tare = session.node.create_client(Trigger, 'force_estimator/tare')
     assert tare.wait_for_service(timeout_sec=10)
     fut = tare.call_async(Trigger.Request())
     assert session.spin_until(fut.done, timeout=10)
     assert not fut.result().success and 'no input' in fut.result().message
-    stamps, values = _signal(3000, 250.0, fz=4.0)       # "in the air", reading 4 N
+    stamps, values = _signal(4000, 250.0, fz=4.0)       # "in the air", reading 4 N
     rig.publish(stamps[:2000], values[:2000], spin_every=25)
     rig.wait_outputs(2000)
+    i = 2000                        # keep the sensor streaming while the service is called
     fut = tare.call_async(Trigger.Request())
-    assert session.spin_until(fut.done, timeout=10) and fut.result().success, fut.result()
+    while not fut.done() and i < 3000:
+        rig.pub.publish(encode_wrench(int(stamps[i]), 'ft_sensor', values[i].tolist()))
+        session.executor.spin_once(timeout_sec=0.001)
+        i += 1
+    assert fut.done() and fut.result().success, fut.result()
     assert 'tared' in fut.result().message
     rig.out.take_raw()
-    rig.publish(stamps[2000:], values[2000:], spin_every=25)
-    rig.wait_outputs(1000)
+    rig.publish(stamps[i:], values[i:], spin_every=25)
+    rig.wait_outputs(4000 - i)
     after = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
-    assert np.abs(after).max() < 0.1, after[:20]     # 4 N reading -> ~0 N (the fallback)
+    assert np.abs(after[-500:]).max() < 0.1, after[-20:]     # 4 N reading -> ~0 N
     assert abs(rig.node.pipeline.bias_n - 4.0) < 0.1
     assert session.spin_until(lambda: any(abs(m.data - rig.node.pipeline.bias_n) < 1e-12
                                           for m in rig.bias.messages), timeout=5)
-    kv = [kv for kv, _ in rig.statuses()]
     assert session.spin_until(lambda: any(abs(float(kv['bias [N]']) - 4.0) < 0.1
-                                          for kv, _ in rig.statuses()), timeout=5), kv
+                                          for kv, _ in rig.statuses()), timeout=5)
+    time.sleep(0.3)                 # the stream has stopped: a tare now would be stale
+    zero = rig.node.pipeline.bias_n
+    fut = tare.call_async(Trigger.Request())
+    assert session.spin_until(fut.done, timeout=10)
+    assert not fut.result().success and 'the stream has stopped' in fut.result().message
+    assert rig.node.pipeline.bias_n == zero
 
 
 def test_burst_all_processed_in_order(session, model_files):
     """1500 messages published back to back (reliable input): every one processed, in order,
     equal to the offline replay."""
-    from grinding_force_estimator.cdr import decode_wrench
-    from grinding_force_estimator.replay import estimate_series
+    from grinding_force_estimator.io.cdr import decode_wrench
     rig = Rig(session, model_files['cnn_ms'])
     n = 1500
     stamps, values = _signal(n, 115.0)
@@ -201,8 +218,9 @@ def test_burst_all_processed_in_order(session, model_files):
     rig.wait_outputs(n, timeout=90)
     msgs = [decode_wrench(b) for b in rig.out.take_raw()]
     assert [m[0] for m in msgs] == stamps.tolist()
-    _, expect = estimate_series(rig.node.estimator, stamps, values)
-    np.testing.assert_allclose([m[2][2] for m in msgs], expect[:, 2], atol=1e-9)
+    _, expect, _ = estimate_series(rig.node.estimator, stamps, values,
+                                   config=rig.node.pipeline.config)
+    np.testing.assert_array_equal([m[2][2] for m in msgs], expect[:, 2])
     assert rig.node.pipeline.guard.out_of_order == 0
 
 
@@ -211,8 +229,7 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
                                                            mode):
     """500 Hz or 2 kHz stamps: the fallback (or nothing) and an ERROR until 1 kHz is back."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    from grinding_force_estimator.cdr import decode_bool, decode_wrench
-    from grinding_force_estimator.replay import estimate_series
+    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
     rig = Rig(session, model_files['cnn_ms'], invalid_output=mode)
     s1, v1 = _signal(1200, 115.0, period_ns=period_ns)
     s2, v2 = _signal(1800, 115.0, t0_ns=int(s1[-1]) + 1_000_000)
@@ -227,11 +244,12 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
     assert session.spin_until(lambda: rig.node.pipeline.guard.accepted == 3000, 60)
     assert not rig.node.pipeline.rate_mismatch
     stamps, values = np.concatenate([s1, s2]), np.concatenate([v1, v2])
-    idx, expect = estimate_series(rig.node.estimator, stamps, values, invalid_output=mode)
+    idx, expect, _ = estimate_series(rig.node.estimator, stamps, values,
+                                     config=rig.node.pipeline.config)
     rig.wait_outputs(idx.size, timeout=30)
     msgs = [decode_wrench(b) for b in rig.out.take_raw()]
     assert [m[0] for m in msgs] == stamps[idx].tolist()
-    np.testing.assert_allclose([m[2][2] for m in msgs], expect[:, 2], atol=1e-9)
+    np.testing.assert_array_equal([m[2][2] for m in msgs], expect[:, 2])
     flags = [decode_bool(b) for b in rig.valid.take_raw()]
     in_mismatch = np.isin(stamps[idx], s1[60:])
     assert not any(np.array(flags)[in_mismatch])
@@ -247,9 +265,8 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
 
 def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
     from diagnostic_msgs.msg import DiagnosticStatus
-    from grinding_force_estimator.cdr import decode_bool, decode_wrench
-    from grinding_force_estimator.replay import estimate_series
-    rig = Rig(session, model_files['fused'], saturation_n=50.0)
+    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
+    rig = Rig(session, model_files['fused'], saturation_n=50)    # an integer for a double
     n = 900
     stamps, values = _signal(n, 115.0)
     values[700:720, 2] = 80.0                 # sensor saturated for 20 ms
@@ -258,8 +275,10 @@ def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
     got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
     flags = np.array([decode_bool(b) for b in rig.valid.take_raw()])
     assert not flags[700:720].any() and flags[650:700].all()
-    _, expect = estimate_series(rig.node.estimator, stamps, values, saturation_n=50.0)
-    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+    _, expect, _ = estimate_series(rig.node.estimator, stamps, values,
+                                   config=rig.node.pipeline.config)
+    assert rig.node.pipeline.config.saturation_n == 50.0
+    np.testing.assert_array_equal(got, expect[:, 2])
     assert rig.node.pipeline.saturated == 20
     assert session.spin_until(lambda: any(
         st.level >= DiagnosticStatus.WARN and 'saturated input' in st.message
@@ -283,7 +302,8 @@ def test_parameters_refused_with_reason_via_the_service(session, model_files):
         (p('decimation', type=INT, integer_value=0), 'out of range'),
         (p('decimation', type=STR, string_value='two'), 'Wrong parameter type'),
         (p('saturation_n', type=DBL, double_value=-5.0), 'out of range'),
-        (p('saturation_n', type=STR, string_value='high'), 'Wrong parameter type'),
+        (p('saturation_n', type=STR, string_value='high'), "saturation_n='high': must be a "
+                                                           'number'),
         (p('invalid_output', type=STR, string_value='maybe'), "invalid_output='maybe'"),
         (p('warmup', type=STR, string_value='sometimes'), "warmup='sometimes'"),
         (p('model_path', type=STR, string_value='/x.pt'), 'read-only'),
@@ -292,7 +312,7 @@ def test_parameters_refused_with_reason_via_the_service(session, model_files):
     ]
     req = SetParameters.Request(parameters=[c[0] for c in cases]
                                 + [p('decimation', type=INT, integer_value=3),
-                                   p('saturation_n', type=DBL, double_value=200.0)])
+                                   p('saturation_n', type=INT, integer_value=200)])
     fut = cli.call_async(req)
     assert session.spin_until(fut.done, timeout=10)
     results = fut.result().results
@@ -300,8 +320,9 @@ def test_parameters_refused_with_reason_via_the_service(session, model_files):
     for (prm, why), r in zip(cases, results):
         assert not r.successful and why in r.reason, (prm.name, r.reason)
     assert results[-2].successful and results[-1].successful
-    pipe = rig.node.pipeline
-    assert pipe.decimation == 3 and pipe.saturation_n == 200.0
-    assert pipe.invalid_output == 'fallback' and pipe.warmup == 'lowpass'
+    c = rig.node.pipeline.config
+    assert c.decimation == 3 and c.saturation_n == 200.0       # the integer taken as a double
+    assert rig.node.get_parameter('saturation_n').value == 200.0
+    assert c.invalid_output == 'fallback' and c.warmup == 'lowpass'
     assert rig.node.get_parameter('model_path').value == str(model_files['cnn_ms'])
-    assert not math.isnan(pipe.sample_rate_hz) and pipe.sample_rate_hz == 1000.0
+    assert not math.isnan(c.sample_rate_hz) and c.sample_rate_hz == 1000.0

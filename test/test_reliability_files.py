@@ -8,126 +8,30 @@ checks that the payload never runs (the marker must not exist afterwards).
 """
 
 import os
-import pickle
 import time
 import zipfile
 
-import numpy as np
 import pytest
-import torch
 
-from grinding_force_estimator import bags, models as M
+from bad_models import check_markers_work, make_bad_files
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main as gfe
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.network import build_estimator
 
 from conftest_ros import node_log, start_node, stop_process
-
-
-class _Payload:
-    """Unpickling this calls ``open(marker, 'w')``: creates the marker file."""
-
-    def __init__(self, marker):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (open, (self.marker, 'w'))
-
-
-def _rewrite(good, out, mutate):
-    import json
-    payload = torch.load(good, weights_only=True)
-    meta = json.loads(payload['meta'])
-    mutate(payload, meta)
-    payload['meta'] = json.dumps(meta)
-    torch.save(payload, out)
-    return out
-
-
-def _make_bad_files(d):
-    """{case: (path, marker or None, expected message fragment)} in directory ``d``."""
-    good = M.build_estimator('cnn_ms', seed=0).save(d / 'good.pt')
-    data = good.read_bytes()
-    cases = {}
-    cases['missing'] = (d / 'missing.pt', None, "missing.pt' does not exist")
-    (d / 'truncated.pt').write_bytes(data[:len(data) // 2])
-    cases['truncated'] = (d / 'truncated.pt', None, 'cannot load model file')
-    (d / 'empty.pt').write_bytes(b'')
-    cases['empty'] = (d / 'empty.pt', None, 'cannot load model file')
-    (d / 'garbage.pt').write_bytes(np.random.default_rng(0).bytes(4096))
-    cases['corrupt'] = (d / 'garbage.pt', None, 'cannot load model file')
-    # corrupt inside the zip: the weights record overwritten, the archive still opens
-    inner = bytearray(data)
-    i = data.find(b'data/0')
-    inner[i + 200:i + 400] = b'\xff' * 200
-    (d / 'inner.pt').write_bytes(bytes(inner))
-    cases['corrupt_inside_zip'] = (d / 'inner.pt', None, 'cannot load model file')
-    _rewrite(good, d / 'future.pt', lambda p, m: p.__setitem__('format_version', 99))
-    cases['future_version'] = (d / 'future.pt', None, 'format_version 99')
-
-    def wrong_bands(p, m):
-        m['feature_config']['drop_low'] = 2          # 48 mel bands; weights expect 45
-    _rewrite(good, d / 'bands.pt', wrong_bands)
-    cases['config_does_not_fit'] = (d / 'bands.pt', None, 'does not fit')
-
-    def wrong_weights(p, m):
-        key = sorted(p['state'])[0]
-        p['state'][key] = torch.zeros(3, 3)
-    _rewrite(good, d / 'weights.pt', wrong_weights)
-    cases['weights_do_not_fit'] = (d / 'weights.pt', None, 'does not fit')
-    torch.save({'weights': torch.zeros(3)}, d / 'other.pt')
-    cases['not_a_model'] = (d / 'other.pt', None, 'not a grinding_force_estimator model')
-    # pickle payloads: torch zip format, legacy torch format, a bare pickle
-    for name, save in (
-            ('pickle_zip', lambda obj, p: torch.save(obj, p)),
-            ('pickle_legacy', lambda obj, p: torch.save(obj, p,
-                                                        _use_new_zipfile_serialization=False)),
-            ('pickle_bare', lambda obj, p: p.write_bytes(pickle.dumps(obj)))):
-        marker = d / f'{name}.marker'
-        path = d / f'{name}.pt'
-        save({'format': M.FORMAT, 'format_version': 1, 'meta': '{}',
-              'state': {'x': _Payload(marker)}}, path)
-        cases[name] = (path, marker, 'cannot load model file')
-    assert zipfile.is_zipfile(d / 'pickle_zip.pt')
-    assert not zipfile.is_zipfile(d / 'pickle_legacy.pt')
-    return good, cases
 
 
 @pytest.fixture(scope='module')
 def bad_files(tmp_path_factory):
     d = tmp_path_factory.mktemp('bad_models')
-    good, cases = _make_bad_files(d)
-    # the markers really work: unpickling without weights_only creates them
-    probe = d / 'probe.marker'
-    torch.save({'x': _Payload(probe)}, d / 'probe.pt')
-    torch.load(d / 'probe.pt', weights_only=False)
-    assert probe.exists()
-    return good, cases
+    assert check_markers_work(d)
+    return make_bad_files(d)
 
 
-CASES = ['missing', 'truncated', 'empty', 'corrupt', 'corrupt_inside_zip', 'future_version',
-         'config_does_not_fit', 'weights_do_not_fit', 'not_a_model', 'pickle_zip',
-         'pickle_legacy', 'pickle_bare']
-#: Known bugs in models.load_model (see docs/reliability.md); strict: fixing them flags here.
-KNOWN_BUGS = {}
-
-
-def _cases(names):
-    return [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=KNOWN_BUGS[c]))
-            if c in KNOWN_BUGS else c for c in names]
-
-
-@pytest.mark.parametrize('case', _cases(CASES))
-def test_load_model_refuses(bad_files, case):
-    _, cases = bad_files
-    path, marker, message = cases[case]
-    with pytest.raises(M.ModelFileError, match=message.replace("'", '.')):
-        M.load_model(path)
-    assert marker is None or not marker.exists()
-
-
-#: Start-up through the real entry point: one of each family (each process imports torch).
+#: Start-up through the real entry point: one of each family.
 NODE_CASES = ['missing', 'truncated', 'empty', 'corrupt_inside_zip', 'future_version',
-              'config_does_not_fit', 'pickle_zip', 'pickle_legacy']
+              'config_does_not_fit', 'pickle_npy', 'pickle_zip', 'pickle_legacy']
 
 
 @pytest.fixture(scope='module')
@@ -159,7 +63,7 @@ def node_runs(bad_files, tmp_path_factory):
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('case', _cases(NODE_CASES))
+@pytest.mark.parametrize('case', NODE_CASES)
 def test_node_refuses_bad_model_file_at_start_up(bad_files, node_runs, case):
     _, cases = bad_files
     _, marker, message = cases[case]
@@ -180,7 +84,7 @@ def tiny_dataset(tmp_path_factory):
 
 
 @pytest.mark.parametrize('case', ['truncated', 'future_version', 'config_does_not_fit',
-                                  'pickle_zip', 'pickle_legacy', 'pickle_bare'])
+                                  'pickle_npy', 'pickle_zip', 'pickle_legacy', 'pickle_bare'])
 def test_evaluate_and_replay_refuse_bad_model(bad_files, tiny_dataset, tmp_path, capsys, case):
     _, cases = bad_files
     path, marker, message = cases[case]
@@ -215,46 +119,23 @@ def test_good_model_still_works(bad_files, tiny_dataset, tmp_path):
 
 def test_model_write_failure_leaves_no_model(tiny_dataset, tmp_path, monkeypatch, capsys):
     """A write that fails half way (disk full) leaves nothing at --out that could load."""
-    real_save = torch.save
+    real = zipfile.ZipFile.writestr
 
-    def half_save(obj, f, *a, **k):
-        real_save(obj, f, *a, **k)
-        data = open(f, 'rb').read()
-        open(f, 'wb').write(data[:len(data) // 2])
-        raise OSError(28, 'No space left on device')
-    monkeypatch.setattr(torch, 'save', half_save)
-    out = tmp_path / 'model.pt'
+    def full_disk(self, name, data, *a, **k):
+        if name.endswith('.npy'):
+            raise OSError(28, 'No space left on device')
+        return real(self, name, data, *a, **k)
+    monkeypatch.setattr(zipfile.ZipFile, 'writestr', full_disk)
+    out = tmp_path / 'model.npz'
     code = gfe(['train', '--data', str(tiny_dataset), '--model', 'cnn_ms', '--out', str(out),
                 '--epochs', '1', '--no-cache'])
     err = capsys.readouterr().err
     assert code == 2 and 'cannot write model file' in err, err
-    assert not out.exists()
-
-
-def test_write_failure_cleans_temporary_files(tiny_dataset, tmp_path, monkeypatch, capsys):
-    def failing_save(obj, f, *a, **k):
-        open(f, 'wb').write(b'PK\x03\x04 partial')
-        raise OSError(28, 'No space left on device')
-    monkeypatch.setattr(torch, 'save', failing_save)
-    est = M.build_estimator('cnn_ms', seed=0)
-    out = tmp_path / 'models'
-    out.mkdir()
-    with pytest.raises(OSError):
-        est.save(out / 'model.pt')
-    from grinding_force_estimator import evaluation as E
-    real_write = type(out).write_text
-
-    def half_write(self, text, *a, **k):
-        real_write(self, text[:len(text) // 2], *a, **k)
-        raise OSError(28, 'No space left on device')
-    monkeypatch.setattr(type(out), 'write_text', half_write)
-    with pytest.raises(Exception, match='cannot write'):
-        E.write_json(out / 'metrics.json', {'a': 1})
-    assert not os.listdir(out), f'temporary files left behind: {os.listdir(out)}'
+    assert not out.exists() and os.listdir(tmp_path) == []
 
 
 def test_metrics_write_failure_leaves_no_json(tiny_dataset, tmp_path, monkeypatch, capsys):
-    good = M.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm' / 'good.pt')
+    good = build_estimator('cnn_ms', seed=0).save(tmp_path / 'm' / 'good.npz')
     out_dir = tmp_path / 'out'
     out_dir.mkdir()
     real_write = type(out_dir).write_text
@@ -268,4 +149,4 @@ def test_metrics_write_failure_leaves_no_json(tiny_dataset, tmp_path, monkeypatc
                 str(js), '--stride', '8'])
     err = capsys.readouterr().err
     assert code == 2 and 'cannot write' in err, err
-    assert not js.exists()
+    assert not js.exists() and os.listdir(out_dir) == []

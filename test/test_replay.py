@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 
-from grinding_force_estimator import bags, models
 from grinding_force_estimator.cli import main as gfe
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.replay import estimate_series
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
@@ -27,14 +30,14 @@ def _series(seed=0, t0_ns=10_000_000_000):
 
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp('model') / 'm.pt'
-    models.build_estimator('cnn_ms', seed=0).save(path)
+    path = tmp_path_factory.mktemp('model') / 'm.npz'
+    build_estimator('cnn_ms', seed=0).save(path)
     return path
 
 
 @pytest.fixture(scope='module')
 def estimator(model_file):
-    return models.load_model(model_file)
+    return load_model(model_file)
 
 
 def test_offline_replay_writes_filtered_topic(tmp_path, model_file, estimator):
@@ -50,9 +53,9 @@ def test_offline_replay_writes_filtered_topic(tmp_path, model_file, estimator):
     assert filt.frame_id == 'ft_sensor'
     fz = wrist.values[:, 2]
     w = estimator.warmup_samples
-    np.testing.assert_allclose(filt.values[w:, 2], estimator.estimate_signal(fz), atol=1e-9)
-    warm = models.LowPassFilter(5.0, 1000.0).filter(fz[:w])
-    np.testing.assert_allclose(filt.values[:w, 2], warm, atol=1e-9)
+    np.testing.assert_allclose(filt.values[w:, 2], estimator.estimate_signal(fz), atol=1e-12)
+    warm = LowPassFilter(5.0, 1000.0).filter(fz[:w])
+    np.testing.assert_allclose(filt.values[:w, 2], warm, atol=1e-12)
     np.testing.assert_array_equal(filt.values[:, [0, 1, 3, 4, 5]],
                                   wrist.values[:, [0, 1, 3, 4, 5]])
 
@@ -98,9 +101,9 @@ def test_bare_mcap_from_mcap_ros2_writer_is_replayed(tmp_path, model_file, estim
     data = bags.read_bag(out, require=(bags.TOPIC_FILTERED,))
     assert data.storage == 'mcap-file'
     got = data.series[bags.TOPIC_FILTERED].values[:, 2]
-    idx, expect = estimate_series(estimator, s.stamps_ns, s.values)
+    idx, expect, _ = estimate_series(estimator, s.stamps_ns, s.values)
     assert idx.size == N
-    np.testing.assert_allclose(got, expect[:, 2], atol=1e-9)
+    np.testing.assert_array_equal(got, expect[:, 2])
 
 
 # ----- over DDS ----------------------------------------------------------------------------
@@ -133,7 +136,7 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
     """`gfe replay --publish` into the running node: every sample arrives, = offline."""
     from geometry_msgs.msg import WrenchStamped
     from grinding_force_estimator.conversions import messages_to_arrays
-    from grinding_force_estimator.replay import publish_bag
+    from grinding_force_estimator.nodes.bag_player import publish_bag
     bag = bags.write_bag(tmp_path / 'in', _series(seed=1), storage=storage)
     out = tmp_path / 'offline'
     assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file)]) == 0
@@ -157,4 +160,4 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
     order = np.argsort(stamps, kind='stable')
     np.testing.assert_array_equal(stamps[order], offline.stamps_ns)
     assert {m.header.frame_id for m in msgs} == {'ft_sensor'}
-    np.testing.assert_allclose(values[order], offline.values, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(values[order], offline.values)

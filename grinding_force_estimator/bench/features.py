@@ -34,12 +34,13 @@ def run(args):
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     import torch
     torch.set_num_threads(1)
-    from grinding_force_estimator import models
+    from grinding_force_estimator import model_file
     from grinding_force_estimator.errors import ConfigError
+    from grinding_force_estimator.network import build_estimator, network_of
 
     if args.calls < 100 or args.seconds < 1:
         raise ConfigError(f'--calls={args.calls} (>= 100) / --seconds={args.seconds} (>= 1)')
-    est = models.load_model(args.model) if args.model else models.build_estimator('cnn_ms')
+    est = model_file.load_model(args.model) if args.model else build_estimator('cnn_ms')
     cfg = est.feature_config
     rng = np.random.default_rng(0)
     n = args.calls + cfg.window
@@ -59,7 +60,7 @@ def run(args):
 
     # reference: librosa + eager torch on the same windows
     import librosa
-    net = est.network.eval()
+    net = network_of(est)
     norm = getattr(est, 'normalisation', None)
     mean = torch.tensor(np.asarray(norm.input_mean), dtype=torch.float32) if norm else 0.0
     std = torch.tensor(np.asarray(norm.input_std), dtype=torch.float32) if norm else 1.0

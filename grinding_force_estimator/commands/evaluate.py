@@ -22,7 +22,7 @@ def add_arguments(parser):
 def run(args):
     from pathlib import Path
     from grinding_force_estimator import evaluation as E, training as T
-    from grinding_force_estimator.models import load_model
+    from grinding_force_estimator.model_file import load_model
     est = load_model(args.model)
     trials = T.load_trials(args.data, split=args.split)
     result = E.evaluate_trials({'model': est}, trials, stride=args.stride)['model']

@@ -23,7 +23,7 @@ observer (low-passed wrist force minus a bias learned from the MS estimate).
 
 
 def add_arguments(parser):
-    from grinding_force_estimator.models import KINDS
+    from grinding_force_estimator.runtime import KINDS
     from grinding_force_estimator import training as T
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
     parser.add_argument('--model', required=True, choices=KINDS, help='model kind')

@@ -25,23 +25,22 @@ import struct
 import sys
 import time
 
-from grinding_force_estimator.cdr import (FZ_OFFSET, encode_bool, encode_float64, patch_wrench,
-                                          wrench_header, wrench_values)
-from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.nodes._common import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,
-                                                    WARMUP_MODES,
-                                                    ComputeTimer, EstimatorPipeline, RateMeter,
-                                                    declare, declare_thread_priority,
-                                                    diagnostics_qos,
-                                                    publish_diagnostics, run_node, status,
-                                                    validate_choice)
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.io import topics
+from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_bool, encode_float64,
+                                             patch_wrench, wrench_header, wrench_values)
+from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, declare_settings,
+                                                    diagnostics_qos, publish_diagnostics,
+                                                    run_node, settings_callback, status)
+from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
+from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig
 
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
 _VALID, _INVALID = encode_bool(True), encode_bool(False)
 _DRAIN = 100          # most queued messages taken per executor wake-up
-TOPIC_IN = 'ft_sensor/wrench'
-TOPIC_OUT = 'ft_sensor/wrench_filtered'
+TOPIC_IN = topics.relative(topics.WRIST)
+TOPIC_OUT = topics.relative(topics.FILTERED)
 
 
 def _node_base():
@@ -55,73 +54,25 @@ class ForceEstimatorNode(_node_base()):
     def __init__(self, node_name=NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
         from geometry_msgs.msg import WrenchStamped
-        from rcl_interfaces.msg import SetParametersResult
         from rclpy.qos import (QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
         from diagnostic_msgs.msg import DiagnosticArray
         from std_msgs.msg import Bool, Float64
         from std_srvs.srv import Trigger
-        from grinding_force_estimator.models import load_model, shipped_model_path
-        self._SetParametersResult = SetParametersResult
+        from grinding_force_estimator import settings as S
+        from grinding_force_estimator.model_file import load_model, shipped_model_path
 
-        p = {}
-        p['model_path'] = declare(
-            self, 'model_path', '', 'Model file (gfe train output); empty = the shipped '
-            'CNN+MS model (share/grinding_force_estimator/models/cnn_ms.pt)', read_only=True)
-        p['sample_rate_hz'] = declare(
-            self, 'sample_rate_hz', 1000.0, 'Expected input rate [Hz]; must equal the '
-            "model's sample rate", read_only=True, float_range=(1.0, 100000.0))
-        p['warmup'] = declare(
-            self, 'warmup', 'lowpass', 'Output until the 512-sample buffer is full: lowpass '
-            '= the low-passed force.z, none = publish nothing', choices=WARMUP_MODES)
-        p['decimation'] = declare(
-            self, 'decimation', 1, 'Publish every k-th output (every sample is still '
-            'estimated)', int_range=(1, 1000))
-        p['passthrough'] = declare(
-            self, 'passthrough', 'raw', 'The five other axes: raw = copied, lowpass = '
-            'low-passed at lowpass_cutoff_hz', choices=PASSTHROUGH_MODES)
-        p['lowpass_cutoff_hz'] = declare(
-            self, 'lowpass_cutoff_hz', 5.0, 'Cut-off of the warm-up / pass-through low-pass '
-            '[Hz]', read_only=True, float_range=(0.01, 400.0))
-        p['max_gap'] = declare(
-            self, 'max_gap', 0.05, 'A stamp gap (or jump back) above this resets the buffer '
-            'and warms up again [s]', read_only=True, float_range=(0.001, 10.0))
-        p['max_silence'] = declare(
-            self, 'max_silence', 0.25, 'No input message for this long (wall clock: the stream '
-            'stopped, or this node was stalled) resets the buffer and warms up again, even if '
-            'the stamps continue [s]', read_only=True, float_range=(0.01, 60.0))
-        p['diagnostics_period'] = declare(
-            self, 'diagnostics_period', 1.0, 'Period of /diagnostics [s]', read_only=True,
-            float_range=(0.05, 60.0))
-        p['input_reliability'] = declare(
-            self, 'input_reliability', 'best_effort', 'Input QoS reliability: best_effort '
-            '(SensorDataQoS, REP 2003) or reliable (lossless replay)', read_only=True,
-            choices=('best_effort', 'reliable'))
-        p['input_depth'] = declare(
-            self, 'input_depth', 50, 'Input queue depth [messages]', read_only=True,
-            int_range=(1, 100000))
-        p['output_depth'] = declare(
-            self, 'output_depth', 100, 'Output queue depth [messages]', read_only=True,
-            int_range=(1, 100000))
-        p['invalid_output'] = declare(
-            self, 'invalid_output', 'fallback', 'Output when the self-diagnosis finds the '
-            'estimate invalid (~/valid false): fallback = low-passed force.z minus the learned '
-            'bias (fused) / the tare offset (others), estimate = the model anyway, none = '
-            'publish nothing', choices=INVALID_OUTPUT_MODES)
-        p['saturation_n'] = declare(
-            self, 'saturation_n', 1000.0, '|force x, y or z| above this is a saturated '
-            'sensor: invalid, fallback + WARN [N]', float_range=(0.1, 1e6))
-        p['thread_priority'] = declare_thread_priority(self)
+        self.node_settings = ns = declare_settings(self, EstimatorNodeSettings)
+        config = declare_settings(self, PipelineConfig)
+        self.executor_priority = ns.thread_priority
+        p = dict(S.to_dict(ns), **S.to_dict(config))
         self.params = p
 
-        path = p['model_path'] or str(shipped_model_path())
+        path = ns.model_path or str(shipped_model_path())
         self.estimator = load_model(path)       # ModelFileError stops the node
         self.model_path = path
-        self.pipeline = EstimatorPipeline(
-            self.estimator, p['sample_rate_hz'], warmup=p['warmup'],
-            passthrough=p['passthrough'], decimation=p['decimation'],
-            max_gap_s=p['max_gap'], lowpass_cutoff_hz=p['lowpass_cutoff_hz'],
-            invalid_output=p['invalid_output'], saturation_n=p['saturation_n'])
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.pipeline = EstimatorPipeline(self.estimator, config)
+        self.add_on_set_parameters_callback(settings_callback(
+            (EstimatorNodeSettings, PipelineConfig), self.pipeline.set))
 
         in_qos = QoSProfile(depth=p['input_depth'])
         in_qos.reliability = qos_profile_sensor_data.reliability
@@ -145,9 +96,6 @@ class ForceEstimatorNode(_node_base()):
         self._ready_logged = None
         self._frame_bytes, self._frame_id = None, None
         self.malformed = 0
-        self.silences = 0
-        self._last_rx_ns = None
-        self._silence_ns = int(p['max_silence'] * 1e9)
         self._last_saturated = 0
         self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
         self.get_logger().info(
@@ -176,12 +124,6 @@ class ForceEstimatorNode(_node_base()):
     def _on_raw(self, raw):
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
-        last, self._last_rx_ns = self._last_rx_ns, t0
-        if last is not None and t0 - last > self._silence_ns:
-            # the stream stopped and came back (stamps alone cannot tell: a paused simulator
-            # continues them): the buffer is stale, warm up again
-            self.silences += 1
-            self.pipeline.reset()
         try:
             stamp_ns, frame, off = wrench_header(raw)
         except InputError:
@@ -191,9 +133,9 @@ class ForceEstimatorNode(_node_base()):
             self._frame_bytes, self._frame_id = frame, frame.decode(errors='replace')
         values = wrench_values(raw, off)
         pipe = self.pipeline
-        out = pipe.step(stamp_ns, self._frame_id, values)
+        out = pipe.step(stamp_ns, self._frame_id, values, t0)
         if out is not None:
-            if pipe.passthrough == 'lowpass':
+            if pipe.config.passthrough == 'lowpass':
                 o = pipe.others
                 buf = bytearray(raw)
                 patch_wrench(buf, off, (o[0], o[1], out, o[2], o[3], o[4]))
@@ -216,35 +158,7 @@ class ForceEstimatorNode(_node_base()):
             g = self.pipeline.guard
             self.get_logger().warn(
                 f'input reset (gaps {g.gaps}, jumps back {g.jumps_back}, frame changes '
-                f'{g.frame_changes}, silences {self.silences}): warming up again')
-
-    # -- parameters changeable at run time: warmup, decimation, passthrough
-    def _on_set_parameters(self, params):
-        try:
-            for prm in params:
-                if prm.name == 'warmup':
-                    validate_choice('warmup', prm.value, WARMUP_MODES)
-                elif prm.name == 'invalid_output':
-                    validate_choice('invalid_output', prm.value, INVALID_OUTPUT_MODES)
-                elif prm.name == 'passthrough':
-                    validate_choice('passthrough', prm.value, PASSTHROUGH_MODES)
-                elif prm.name == 'decimation' and not (isinstance(prm.value, int)
-                                                       and prm.value >= 1):
-                    raise ConfigError(f'decimation={prm.value!r}: must be >= 1')
-        except ConfigError as exc:
-            return self._SetParametersResult(successful=False, reason=str(exc))
-        for prm in params:
-            if prm.name == 'warmup':
-                self.pipeline.warmup = prm.value
-            elif prm.name == 'passthrough':
-                self.pipeline.set_passthrough(prm.value)
-            elif prm.name == 'decimation':
-                self.pipeline.decimation = prm.value
-            elif prm.name == 'invalid_output':
-                self.pipeline.invalid_output = prm.value
-            elif prm.name == 'saturation_n':
-                self.pipeline.saturation_n = float(prm.value)
-        return self._SetParametersResult(successful=True)
+                f'{g.frame_changes}, silences {self.pipeline.silences}): warming up again')
 
     # -- diagnostics
     def diagnostics_values(self):
@@ -253,7 +167,7 @@ class ForceEstimatorNode(_node_base()):
         in_rate = self._in_rate.take()
         out_rate = self._out_rate.take()
         n, p50, p99, mx = self._timer.take()
-        period_us = 1e6 / self.pipeline.sample_rate_hz
+        period_us = 1e6 / self.pipeline.config.sample_rate_hz
         values = {
             'model': self.estimator.name, 'model kind': self.estimator.kind,
             'model path': self.model_path, 'warmed up': self.pipeline.ready,
@@ -264,11 +178,11 @@ class ForceEstimatorNode(_node_base()):
             'out-of-order inputs (dropped)': g.out_of_order,
             'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
             'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
-            'silences (wall-clock gaps)': self.silences,
+            'silences (wall-clock gaps)': self.pipeline.silences,
             'valid': self.pipeline.valid, 'reason': self.pipeline.reason,
             'dominant frequency [Hz]': self.pipeline.monitor.frequency_hz,
             'invalid outputs': self.pipeline.invalid,
-            'invalid_output': self.pipeline.invalid_output,
+            'invalid_output': self.pipeline.config.invalid_output,
             'saturated inputs': self.pipeline.saturated,
             'input rate from stamps [Hz]': self.pipeline.stamp_rate_hz,
             'rate mismatch': self.pipeline.rate_mismatch,
@@ -281,13 +195,14 @@ class ForceEstimatorNode(_node_base()):
         else:
             if not self.pipeline.ready:
                 problems.append('warming up')
-            if abs(in_rate - self.pipeline.sample_rate_hz) > 0.2 * self.pipeline.sample_rate_hz:
+            if abs(in_rate - self.pipeline.config.sample_rate_hz) > 0.2 * self.pipeline.config.sample_rate_hz:
                 problems.append(f'input rate {in_rate:.0f} Hz, expected '
-                                f'{self.pipeline.sample_rate_hz:.0f} Hz')
+                                f'{self.pipeline.config.sample_rate_hz:.0f} Hz')
             if g.nonfinite != getattr(self, '_last_nonfinite', 0):
                 problems.append('non-finite input')
             if self.pipeline.saturated != self._last_saturated:
-                problems.append(f'saturated input (|force| > {self.pipeline.saturation_n} N)')
+                problems.append(f'saturated input (|force| > '
+                                f'{self.pipeline.config.saturation_n} N)')
             if self.pipeline.ready and not self.pipeline.valid:
                 problems.append(f'estimate invalid: {self.pipeline.reason}')
             if problems:
@@ -298,9 +213,9 @@ class ForceEstimatorNode(_node_base()):
                                      f'{period_us:.0f} us'] + problems)
         if self.pipeline.rate_mismatch:     # stays until the rate is back, input or not
             level = 'ERROR'
-            what = 'nothing' if self.pipeline.invalid_output == 'none' else 'the fallback'
+            what = 'nothing' if self.pipeline.config.invalid_output == 'none' else 'the fallback'
             message = (f'input rate {self.pipeline.stamp_rate_hz:.0f} Hz (from stamps) is '
-                       f"not the model's {self.pipeline.sample_rate_hz:.0f} Hz: "
+                       f"not the model's {self.pipeline.config.sample_rate_hz:.0f} Hz: "
                        f'publishing {what}; ' + message)
         self._last_nonfinite = g.nonfinite
         self._last_saturated = self.pipeline.saturated
@@ -311,8 +226,8 @@ class ForceEstimatorNode(_node_base()):
 
     def _on_tare(self, request, response):
         try:
-            bias = self.pipeline.tare()
-        except ConfigError as exc:
+            bias = self.pipeline.tare(time.perf_counter_ns())
+        except InputError as exc:
             response.success, response.message = False, str(exc)
             return response
         what = 'bias' if self.pipeline.fused else 'fallback low-pass offset'

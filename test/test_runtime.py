@@ -1,0 +1,86 @@
+"""The estimator at run time: every kind's stream equals its batch path, warm-up, non-finite
+samples, errors, the rate check."""
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.forward import Normalisation
+from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
+                                              feature_config_for, make_fused)
+
+RNG = np.random.default_rng(5)
+
+
+def _any(kind):
+    if kind == 'lpf':
+        return build_estimator('lpf')
+    base = 'cnn_ms' if kind == 'fused' else kind
+    est = build_estimator(base, seed=3)
+    width = est.feature_config.shape[-1] if len(est.feature_config.shape) > 1 else 1
+    est = build_estimator(base, seed=3, normalisation=Normalisation(
+        [0.5] * width, [1.5] * width, 2.5, 1.7))
+    return make_fused(est) if kind == 'fused' else est
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_stream_equals_estimate_signal(kind):
+    est = _any(kind)
+    signal = RNG.normal(1.0, 0.5, 900)
+    stream = est.stream()
+    online = [stream.push(v) for v in signal]
+    assert all(v is None for v in online[:est.warmup_samples])
+    online = np.array(online[est.warmup_samples:], dtype=float)
+    offline = est.estimate_signal(signal)
+    assert offline.shape == (900 - est.warmup_samples,)
+    np.testing.assert_allclose(online, offline, rtol=0, atol=1e-12)
+    if kind not in STATEFUL_KINDS:      # the single-window API agrees too
+        assert est.estimate_window(signal[-512:]) == pytest.approx(offline[-1], abs=1e-12)
+
+
+def test_stream_refuses_non_finite_without_storing():
+    est = _any('cnn_ms')
+    signal = RNG.normal(size=600)
+    stream = est.stream()
+    for v in signal[:560]:
+        stream.push(v)
+    with pytest.raises(InputError, match='non-finite sample nan'):
+        stream.push(np.nan)
+    out = [stream.push(v) for v in signal[560:]]
+    assert out[-1] == pytest.approx(est.estimate_window(signal[-512:]), abs=1e-12)
+
+
+def test_estimate_signal_same_for_any_chunk_and_workers():
+    est = _any('cnn_ms')
+    signal = RNG.normal(1.0, 0.5, 2500)
+    ref = est.estimate_signal(signal, chunk=512, workers=1)
+    for chunk, workers in ((100, 2), (7, 1), (5000, 2)):
+        np.testing.assert_allclose(est.estimate_signal(signal, chunk=chunk, workers=workers),
+                                   ref, rtol=0, atol=1e-12)
+
+
+def test_errors_name_the_problem():
+    with pytest.raises(ConfigError, match="unknown model kind 'xgb'"):
+        feature_config_for('xgb')
+    est = _any('cnn_ms')
+    with pytest.raises(InputError, match='non-finite'):
+        est.estimate_windows(np.full((2, 512), np.inf))
+    with pytest.raises(InputError, match='fewer than one window'):
+        est.estimate_signal(np.ones(10))
+    with pytest.raises(ConfigError, match='depends on the history'):
+        _any('fused').estimate_windows(np.ones((1, 512)))
+    with pytest.raises(ConfigError, match="wraps a cnn_ms model, not 'fnn'"):
+        make_fused(build_estimator('fnn'))
+    with pytest.raises(ConfigError, match='takes force samples, not features'):
+        _any('lpf').predict_features(np.ones((1, 17, 45)))
+
+
+@pytest.mark.parametrize('rate, ok', [(1000.0, True), (1020.0, True), (500.0, False),
+                                      (100.0, False), (float('nan'), False)])
+def test_check_rate_says_what_the_model_needs(rate, ok):
+    good, message = check_rate(_any('cnn_ms'), rate)
+    assert good is ok
+    assert '1000 Hz' in message
+    if not ok:
+        assert 'needs 1000 Hz' in message
