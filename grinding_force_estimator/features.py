@@ -9,13 +9,9 @@ signal: the frames that lie inside a window are shared by its neighbours and com
 and :class:`StreamingWindow` (one sample at a time: only the frames that changed). They agree
 bit for bit (tested). Everything here is numpy; no torch or scipy at run time.
 
-Default settings (the paper's): 1000 Hz input, the last 512 samples, STFT frame 256, hop 32,
-periodic Hann window, centred framing with zero padding (``pad_mode='constant'``, librosa's
-default) giving 1 + 512 // 32 = 17 frames, power spectrum (power 2), 64 HTK-mel bands over
-0..500 Hz with triangles of peak 1 (``mel_norm=None``, librosa ``norm=None``), natural log with
-a floor of ``log_floor``. Bands 1-5 and 51-64 (1-based) are dropped, leaving 45 bands whose
-centre frequencies run from 35.7 Hz (band 6, edges 29.6-41.8 Hz) to 359.6 Hz (band 50, edges
-350.9-368.5 Hz): the paper's "about 40 to 400 Hz". See :func:`band_edges_hz`.
+The settings are a :class:`~grinding_force_estimator.feature_config.FeatureConfig` (the paper's
+by default: 1 kHz, 512 samples, frame 256, hop 32, Hann, 64 HTK mel bands, bands 1-5 and 51-64
+dropped -> 17 x 45).
 
 Representations (``FeatureConfig.representation``):
 
@@ -30,223 +26,22 @@ Representations (``FeatureConfig.representation``):
   ``[shape=(..., 256)]`` [N].
 """
 
-import dataclasses
 import functools
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
 
-from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.feature_config import (
+    DEFAULT_CONFIG, MEL_NORMS, PAD_MODES, REPRESENTATIONS, FeatureConfig, band_edges_hz,
+    dct_matrix, hann_window, hz_to_mel, mel_filterbank, mel_to_hz, stft_bins)
 from grinding_force_estimator.linalg import matmul_rows
 
-REPRESENTATIONS = ('ms', 'stft', 'mfcc', 'raw')
-PAD_MODES = ('constant', 'reflect')
-MEL_NORMS = (None, 'slaney')
-
-
-def hz_to_mel(f):
-    """HTK mel scale: ``2595 log10(1 + f / 700)``. ``f`` [Hz] -> [mel]."""
-    return 2595.0 * np.log10(1.0 + np.asarray(f, dtype=np.float64) / 700.0)
-
-
-def mel_to_hz(m):
-    """Inverse of :func:`hz_to_mel`. ``m`` [mel] -> [Hz]."""
-    return 700.0 * (10.0 ** (np.asarray(m, dtype=np.float64) / 2595.0) - 1.0)
-
-
-# ----- cached constants -------------------------------------------------------------------
-@lru_cache(maxsize=64)
-def _mel_points_hz(n_mels, fmin_hz, fmax_hz):
-    return mel_to_hz(np.linspace(hz_to_mel(fmin_hz), hz_to_mel(fmax_hz), n_mels + 2))
-
-
-def _filterbank(config):
-    return _filterbank_cached(config.sample_rate_hz, config.frame, config.n_mels,
-                              float(config.fmin_hz), float(config.fmax_hz), config.mel_norm)
-
-
-@lru_cache(maxsize=64)
-def _filterbank_cached(sr, n_fft, n_mels, fmin, fmax, norm):
-    fftfreqs = np.fft.rfftfreq(n_fft, 1.0 / sr)
-    hz = _mel_points_hz(n_mels, fmin, fmax)
-    fdiff = np.diff(hz)
-    ramps = hz[:, None] - fftfreqs[None, :]
-    lower = -ramps[:-2] / fdiff[:-1, None]
-    upper = ramps[2:] / fdiff[1:, None]
-    weights = np.maximum(0.0, np.minimum(lower, upper))
-    if norm == 'slaney':
-        weights *= (2.0 / (hz[2:n_mels + 2] - hz[:n_mels]))[:, None]
-    weights.setflags(write=False)
-    return weights
-
-
-def mel_filterbank(config=None):
-    """HTK mel filterbank ``[shape=(n_mels, frame // 2 + 1)]``, as librosa's ``htk=True``."""
-    return _filterbank(config or DEFAULT_CONFIG)
-
-
-def band_edges_hz(config=None):
-    """Lower edge, centre and upper edge of every mel band [Hz] ``[shape=(n_mels, 3)]``."""
-    config = config or DEFAULT_CONFIG
-    hz = _mel_points_hz(config.n_mels, float(config.fmin_hz), float(config.fmax_hz))
-    return np.stack([hz[:-2], hz[1:-1], hz[2:]], axis=1)
-
-
-def _stft_bins(config):
-    edges = band_edges_hz(config)[config.kept_bands]
-    freqs = np.fft.rfftfreq(config.frame, 1.0 / config.sample_rate_hz)
-    return np.flatnonzero((freqs >= edges[0, 0]) & (freqs <= edges[-1, 2]))
-
-
-@lru_cache(maxsize=16)
-def _hann(n, dtype):
-    # Periodic Hann (scipy.signal.get_window('hann', n, fftbins=True)), as librosa uses.
-    w = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)
-    w = w.astype(dtype)
-    w.setflags(write=False)
-    return w
-
-
-@lru_cache(maxsize=16)
-def _dct_matrix(n_in, n_out):
-    # Orthonormal DCT-II, as scipy.fft.dct(type=2, norm='ortho') and librosa.feature.mfcc.
-    k = np.arange(n_out)[:, None]
-    n = np.arange(n_in)[None, :]
-    m = np.cos(np.pi * k * (2 * n + 1) / (2 * n_in)) * np.sqrt(2.0 / n_in)
-    m[0] /= np.sqrt(2.0)
-    m.setflags(write=False)
-    return m
-
-
-@dataclasses.dataclass(frozen=True)
-class FeatureConfig:
-    """Every setting the features need; a model file carries one, so training and serving agree.
-
-    Validates itself on construction and raises :class:`ConfigError` naming the bad value.
-    """
-
-    sample_rate_hz: float = 1000.0   #: input sample rate [Hz]
-    window: int = 512                #: samples per estimate (the last ``window`` samples)
-    frame: int = 256                 #: STFT frame length = FFT size [samples]
-    hop: int = 32                    #: STFT hop [samples]
-    n_mels: int = 64                 #: number of HTK-mel bands over fmin..fmax
-    fmin_hz: float = 0.0             #: lower edge of the mel filterbank [Hz]
-    fmax_hz: float = 500.0           #: upper edge of the mel filterbank [Hz]
-    power: float = 2.0               #: exponent of the STFT magnitude (2: power)
-    center: bool = True              #: centred framing (pad frame // 2 on both sides)
-    pad_mode: str = 'constant'       #: padding for centred framing: 'constant' (zeros), 'reflect'
-    mel_norm: object = None          #: None (triangle peak 1) or 'slaney' (unit area)
-    drop_low: int = 5                #: lowest mel bands dropped (drift lives there)
-    drop_high: int = 14              #: highest mel bands dropped
-    representation: str = 'ms'       #: 'ms', 'stft', 'mfcc' or 'raw'
-    n_mfcc: int = 20                 #: MFCC coefficients kept (representation 'mfcc')
-    raw_decimation: int = 2          #: averaging factor for 'raw' (2: 256 samples at 2 ms)
-    log_floor: float = 1e-10         #: added before the log [N^2]
-
-    def __post_init__(self):
-        def bad(name, why):
-            raise ConfigError(f'FeatureConfig.{name}={getattr(self, name)!r}: {why}')
-
-        for name in ('window', 'frame', 'hop', 'n_mels', 'drop_low', 'drop_high', 'n_mfcc',
-                     'raw_decimation'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                bad(name, 'must be an integer')
-        for name in ('sample_rate_hz', 'fmin_hz', 'fmax_hz', 'power', 'log_floor'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
-                    or not np.isfinite(value):
-                bad(name, 'must be a finite number')
-        if self.sample_rate_hz <= 0:
-            bad('sample_rate_hz', 'must be > 0')
-        if self.frame < 2:
-            bad('frame', 'must be >= 2')
-        if self.window < self.frame:
-            bad('window', f'must be >= frame ({self.frame})')
-        if not 1 <= self.hop <= self.frame:
-            bad('hop', f'must be in 1..frame ({self.frame})')
-        if self.n_mels < 1:
-            bad('n_mels', 'must be >= 1')
-        if self.fmin_hz < 0:
-            bad('fmin_hz', 'must be >= 0')
-        if self.fmax_hz > self.sample_rate_hz / 2:
-            bad('fmax_hz', f'must be <= Nyquist ({self.sample_rate_hz / 2} Hz)')
-        if self.fmax_hz <= self.fmin_hz:
-            bad('fmax_hz', f'must be > fmin_hz ({self.fmin_hz})')
-        if self.power <= 0:
-            bad('power', 'must be > 0')
-        if self.log_floor <= 0:
-            bad('log_floor', 'must be > 0')
-        if self.pad_mode not in PAD_MODES:
-            bad('pad_mode', f'must be one of {PAD_MODES}')
-        if self.mel_norm not in MEL_NORMS:
-            bad('mel_norm', f'must be one of {MEL_NORMS}')
-        if self.representation not in REPRESENTATIONS:
-            bad('representation', f'must be one of {REPRESENTATIONS}')
-        if not isinstance(self.center, bool):
-            bad('center', 'must be a bool')
-        if self.drop_low < 0 or self.drop_high < 0:
-            bad('drop_low' if self.drop_low < 0 else 'drop_high', 'must be >= 0')
-        if self.drop_low + self.drop_high >= self.n_mels:
-            bad('drop_low', f'drop_low + drop_high ({self.drop_low} + {self.drop_high}) leaves '
-                f'no band of n_mels={self.n_mels}')
-        if not 1 <= self.n_mfcc <= self.n_mels:
-            bad('n_mfcc', f'must be in 1..n_mels ({self.n_mels})')
-        if self.raw_decimation < 1 or self.window % self.raw_decimation:
-            bad('raw_decimation', f'must be >= 1 and divide window ({self.window})')
-        if self.center and self.pad_mode == 'reflect' and self.window <= self.frame // 2:
-            bad('window', 'reflect padding needs window > frame // 2')
-        empty = np.flatnonzero(_filterbank(self).max(axis=1) <= 0)
-        if empty.size:
-            bad('n_mels', f'mel bands {[int(i) + 1 for i in empty]} (1-based) contain no FFT '
-                f'bin at frame={self.frame}, sample_rate_hz={self.sample_rate_hz}')
-
-    # ----- derived quantities -------------------------------------------------------------
-    @property
-    def n_frames(self):
-        """STFT frames per window (17 by default)."""
-        if self.center:
-            return 1 + self.window // self.hop
-        return 1 + (self.window - self.frame) // self.hop
-
-    @property
-    def kept_bands(self):
-        """0-based indices of the kept mel bands (5..49 by default)."""
-        return np.arange(self.drop_low, self.n_mels - self.drop_high)
-
-    @property
-    def shape(self):
-        """Shape of :func:`features` for one window, e.g. ``(17, 45)`` or ``(256,)``."""
-        if self.representation == 'raw':
-            return (self.window // self.raw_decimation,)
-        if self.representation == 'ms':
-            return (self.n_frames, len(self.kept_bands))
-        if self.representation == 'mfcc':
-            return (self.n_frames, self.n_mfcc)
-        return (self.n_frames, len(_stft_bins(self)))
-
-    def to_dict(self):
-        """JSON-serialisable dict (the form stored in model files)."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data):
-        """Build from :meth:`to_dict` output; unknown keys raise :class:`ConfigError`."""
-        if not isinstance(data, dict):
-            raise ConfigError(f'feature config must be a dict, got {type(data).__name__}')
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f'unknown feature config keys {unknown}')
-        return cls(**data)
-
-    def replace(self, **changes):
-        """A copy with ``changes`` applied (validated)."""
-        return dataclasses.replace(self, **changes)
-
-
-DEFAULT_CONFIG = FeatureConfig()
+__all__ = ['DEFAULT_CONFIG', 'MEL_NORMS', 'PAD_MODES', 'REPRESENTATIONS', 'FeatureConfig',
+           'StreamingWindow', 'as_windows', 'band_edges_hz', 'features', 'features_of_signal',
+           'hz_to_mel', 'mel_filterbank', 'mel_spectrogram', 'mel_to_hz', 'power_spectrogram',
+           'sliding_windows', 'window_end_indices']
 
 
 # ----- validation -------------------------------------------------------------------------
@@ -337,11 +132,11 @@ def _projection(config, dtype, what):
     if what == 'power':
         m = np.eye(config.frame // 2 + 1)
     elif what == 'mel' or rep == 'mfcc':
-        m = _filterbank(config).T
+        m = mel_filterbank(config).T
     elif rep == 'ms':
-        m = _filterbank(config)[config.kept_bands].T
+        m = mel_filterbank(config)[config.kept_bands].T
     else:  # 'stft': a selection of bins
-        m = np.eye(config.frame // 2 + 1)[:, _stft_bins(config)]
+        m = np.eye(config.frame // 2 + 1)[:, stft_bins(config)]
     used = np.flatnonzero(np.any(m != 0, axis=1))
     b0, b1 = int(used[0]), int(used[-1]) + 1
     m = np.ascontiguousarray(m[b0:b1], dtype=dtype)
@@ -421,7 +216,7 @@ class _Core:
 def _finish(out, config):
     """MFCC: the DCT of the log mel power; other representations are done after the log."""
     if config.representation == 'mfcc':
-        return out @ _dct_matrix(config.n_mels, config.n_mfcc).T.astype(out.dtype, copy=False)
+        return out @ dct_matrix(config.n_mels, config.n_mfcc).T.astype(out.dtype, copy=False)
     return out
 
 
@@ -436,7 +231,7 @@ def _window_rows(x, config, what='features'):
     per = max(1, _BLOCK_FRAMES // config.n_frames)
     padder = _Padder(config, x.dtype, min(per, b))
     core = _Core(config, x.dtype, padder.frames.shape[0] * config.n_frames, what)
-    hann = _hann(config.frame, x.dtype)
+    hann = hann_window(config.frame, x.dtype)
     out = np.empty((b, config.n_frames, core.n_out), x.dtype)
     windowed = np.empty((padder.buf.shape[0], config.n_frames, config.frame), x.dtype)
     for s in range(0, b, per):
@@ -527,7 +322,7 @@ def _signal_rows(signal, config, s0, count, stride):
     dtype = signal.dtype
     n, h = config.frame, config.hop
     p = n // 2 if config.center else 0
-    hann = _hann(n, dtype)
+    hann = hann_window(n, dtype)
     interior = _interior(config)
     edges = [k for k in range(config.n_frames) if k not in interior]
     block = _BLOCK_FRAMES
@@ -667,7 +462,7 @@ class StreamingWindow:
         self._padder = _Padder(cfg, self.dtype, 1)
         self._body = self._padder.body[0]
         frames = self._padder.frames[0]
-        hann = _hann(cfg.frame, self.dtype)
+        hann = hann_window(cfg.frame, self.dtype)
         n_frames = cfg.n_frames
         self._windowed = np.empty((n_frames, cfg.frame), self.dtype)
         self._core = _Core(cfg, self.dtype, n_frames)
@@ -764,7 +559,7 @@ class StreamingWindow:
                 call()
         else:
             self._padder.pad(self.window()[None])
-            np.multiply(self._padder.frames[0], _hann(self.config.frame, self.dtype),
+            np.multiply(self._padder.frames[0], hann_window(self.config.frame, self.dtype),
                         out=self._windowed)
             self._core.run(self._windowed, self._out)
 

@@ -10,7 +10,6 @@ Publishing a bag over ROS (``gfe replay --publish``) lives with the nodes
 (:mod:`grinding_force_estimator.nodes.bag_player`).
 """
 
-import os
 from pathlib import Path
 
 import numpy as np

@@ -140,8 +140,12 @@ def describe(spec):
     extra = []
     if spec.choices:
         extra.append('one of ' + ', '.join(spec.choices))
-    if spec.low is not None or spec.high is not None:
+    if spec.low is not None and spec.high is not None:
         extra.append(f'range [{spec.low}, {spec.high}]')
+    elif spec.low is not None:
+        extra.append(f'>= {spec.low}')
+    elif spec.high is not None:
+        extra.append(f'<= {spec.high}')
     extra.append('read-only' if spec.read_only else 'changeable at run time')
     return f'{spec.description} ({"; ".join(extra)})'
 

@@ -26,13 +26,14 @@ import numpy as np
 from grinding_force_estimator.errors import BagError, InputError
 
 from grinding_force_estimator.io import atomic, cdr, topics
-from grinding_force_estimator.io.topics import (FRAME_REFERENCE, FRAME_WRIST, STRING_TYPE,
-                                                WRENCH_TYPE)
+from grinding_force_estimator.io.topics import STRING_TYPE, WRENCH_TYPE
 
 TOPIC_WRIST = topics.WRIST
 TOPIC_REFERENCE = topics.REFERENCE
 TOPIC_FILTERED = topics.FILTERED
 TOPIC_METADATA = topics.METADATA
+FRAME_WRIST = topics.FRAME_WRIST
+FRAME_REFERENCE = topics.FRAME_REFERENCE
 STORAGES = ('mcap', 'sqlite3')
 
 _NS = 1_000_000_000

@@ -5,7 +5,6 @@ rclpy is imported inside the functions, so that importing this module stays chea
 nodes' logic is pure (:mod:`grinding_force_estimator.pipeline`, ``control``); this is glue.
 """
 
-import math
 import time
 
 import numpy as np

@@ -195,7 +195,8 @@ class ForceEstimatorNode(_node_base()):
         else:
             if not self.pipeline.ready:
                 problems.append('warming up')
-            if abs(in_rate - self.pipeline.config.sample_rate_hz) > 0.2 * self.pipeline.config.sample_rate_hz:
+            fs = self.pipeline.config.sample_rate_hz
+            if abs(in_rate - fs) > 0.2 * fs:
                 problems.append(f'input rate {in_rate:.0f} Hz, expected '
                                 f'{self.pipeline.config.sample_rate_hz:.0f} Hz')
             if g.nonfinite != getattr(self, '_last_nonfinite', 0):

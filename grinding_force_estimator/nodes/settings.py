@@ -34,3 +34,20 @@ class EstimatorNodeSettings:
 
     def __post_init__(self):
         settings.validate(self)
+
+
+YAML_HEADER = """force_estimator node parameters (docs/ros.md). The key '/**' applies them to
+the node under any name and in any namespace (ros2 run ... --ros-args -r __ns:=/cell1 -r
+__node:=fe_left --params-file this.yaml). Generated from the settings dataclasses
+(grinding_force_estimator.pipeline.PipelineConfig, nodes.settings.EstimatorNodeSettings):
+python -m grinding_force_estimator.nodes.settings > config/force_estimator.yaml"""
+
+
+def estimator_yaml():
+    """The commented parameter file of the force_estimator node (config/force_estimator.yaml)."""
+    from grinding_force_estimator.pipeline import PipelineConfig
+    return settings.yaml_text((EstimatorNodeSettings(), PipelineConfig()), header=YAML_HEADER)
+
+
+if __name__ == '__main__':
+    print(estimator_yaml(), end='')
