@@ -52,6 +52,7 @@ import numpy as np
 
 from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
+from grinding_force_estimator.control.path import PathFollower
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.nodes._common import (RateMeter, declare, declare_thread_priority,
                                                     diagnostics_qos, drain,
@@ -62,34 +63,6 @@ _F64 = struct.Struct('<d')
 #: Clocks of the watchdog's force age (parameter ``watchdog_clock``).
 WATCHDOG_CLOCKS = ('stamps', 'wall')
 _NEVER = 1 << 62
-
-
-class PathFollower:
-    """Moves a point along a polyline at a constant speed (pure Python).
-
-    ``start`` (3,) [m], ``points`` (n, 3) [m], ``speed`` [m/s]; :meth:`advance` by ``dt`` [s]
-    returns the new point; :attr:`done` once the last point is reached.
-    """
-
-    def __init__(self, start, points, speed):
-        self.point = np.asarray(start, dtype=float).copy()
-        self.points = [np.asarray(p, dtype=float) for p in points]
-        self.speed = float(speed)
-        self.done = not self.points
-
-    def advance(self, dt):
-        step = self.speed * dt
-        while self.points and step > 0:
-            d = self.points[0] - self.point
-            dist = float(np.linalg.norm(d))
-            if dist <= step:
-                self.point = self.points.pop(0).copy()
-                step -= dist
-            else:
-                self.point = self.point + d * (step / dist)
-                step = 0.0
-        self.done = not self.points
-        return self.point
 
 
 def _node_base():
