@@ -72,6 +72,25 @@ def test_derivative_filter_is_first_order_10hz():
     assert out[15] / v == pytest.approx(1 - math.exp(-16 / 15.9), abs=0.02)
 
 
+def test_reset_restarts_the_velocity_filter_at_rest():
+    """After a reset the filtered velocity starts again from 0 m/s (not from the last value,
+    not from the first raw derivative): the same ramp gives the same velocities."""
+    ctrl = ImpedanceController()
+
+    def ramp(z0):
+        ctrl.reset(np.array([0.0, 0.0, z0]))
+        out = []
+        for k in range(1, 30):
+            ctrl.update(np.array([0.0, 0.0, z0 + 0.02 * k * 1e-3]), 0.0, np.zeros(3), 0.0)
+            out.append(ctrl.velocity[2])
+        return out
+    first = ramp(0.0)
+    assert first[0] == pytest.approx(0.02 * (1 - math.exp(-2 * math.pi * 10.0 * 1e-3)))
+    ctrl.update(np.array([0.0, 0.0, 0.5]), 0.0, np.zeros(3), 0.0)     # a big jump, then reset
+    assert ctrl.velocity[2] > 1.0
+    assert ramp(0.001) == pytest.approx(first, rel=1e-9, abs=1e-15)
+
+
 def test_output_finite_and_clamped():
     ctrl = ImpedanceController(ImpedanceGains(force_limit_n=50.0))
     ctrl.reset(np.zeros(3))

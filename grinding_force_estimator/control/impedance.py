@@ -1,11 +1,12 @@
 """Impedance control with a disturbance observer (DOB) for the grinding carrier, 1 ms.
 
-Pure numpy, no rclpy: the simulator's scenarios, the ROS ``impedance_controller`` node and the
-closed-loop demo all use :class:`ImpedanceController`.
+Pure numpy, no rclpy: the simulator's scenarios, the ROS ``impedance_controller`` node (through
+:class:`~grinding_force_estimator.control.safety.SafetyController`) and the closed-loop demo all
+use :class:`ImpedanceController`.
 
 Control law per axis i of the x, y, z slides (z up, SI units, ``T = period_s``)::
 
-    v_f   = filtered derivative of p (first order, derivative_cutoff_hz)      [m/s]
+    v_f   = LPF_d((p - p_prev) / T), per axis                                  [m/s]
     f_imp = Kp (p_cmd - p) - Kd v_f + Kf (F - F_cmd)                           [N]
     u     = f_imp - d_hat      (clamped to +-force_limit_n)                    [N]
 
@@ -13,7 +14,14 @@ Control law per axis i of the x, y, z slides (z up, SI units, ``T = period_s``):
 force command; Kf is non-zero on z only. The DOB estimates every force the nominal plant
 ``M_n dv/dt = u + d`` does not explain (contact force, gravity, friction, unbalance at low
 frequency) with a first-order low-pass of bandwidth ``dob_cutoff_hz``, in the usual
-pseudo-derivative form ``d_hat = M_n g v - LPF_g(u + M_n g v)``, and cancels it. Inside the DOB
+pseudo-derivative form ``d_hat = M_n g v - LPF_g(u + M_n g v)``, and cancels it.
+
+The two first-order low-passes: ``LPF_d`` (cutoff ``derivative_cutoff_hz``) is the package's one
+:class:`~grinding_force_estimator.models.LowPassFilter`, one per axis, seeded with zero velocity
+(the carrier starts at rest). ``LPF_g`` is the same filter (pole ``exp(-g T)``, ``g = 2 pi
+dob_cutoff_hz``) written as the update ``y += (1 - exp(-g T)) (x - y)`` on the (3,) vector: it
+stays as it is, because ``a y + (1 - a) x`` rounds differently and would change the commands
+(bit for bit) that the simulator's datasets and the reproduction were made with. Inside the DOB
 bandwidth the carrier therefore behaves like the target impedance ``M_d a = f_imp`` with
 ``M_d = M_n = inertia``. Statically ``Kp (p_cmd - p) + Kf (F - F_cmd) = 0``: on z with
 Kp/Kf = 150/0.1 = 1500 N/m one millimetre of position command is 1.5 N of force,
@@ -31,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.models import LowPassFilter
 
 
 def _triple(name, value, minimum=0.0, strict=False):
@@ -107,7 +116,7 @@ class ImpedanceController:
         self._kd = np.array(gains.kd)
         self._kf = np.array(gains.kf)
         self._m = np.array(gains.inertia)
-        self._a_der = math.exp(-2.0 * math.pi * gains.derivative_cutoff_hz * t)
+        self._lpf_v = [LowPassFilter(gains.derivative_cutoff_hz, 1.0 / t) for _ in range(3)]
         self._g = 2.0 * math.pi * gains.dob_cutoff_hz
         self._a_dob = 1.0 - math.exp(-self._g * t)
         self.reset(np.zeros(3))
@@ -122,7 +131,9 @@ class ImpedanceController:
         u0 = np.zeros(3) if actuator_force is None else self._vec('actuator_force',
                                                                   actuator_force)
         self._p_prev = p.copy()
-        self._v_f = np.zeros(3)
+        for f in self._lpf_v:       # at rest: the velocity filter starts from 0 m/s
+            f.reset()
+            f.update(0.0)
         self._u_prev = u0.copy()
         self._lpf = u0.copy()           # LPF(u + M g v) at rest
         self.d_hat = -u0                # last disturbance estimate [N] (3,)
@@ -155,18 +166,19 @@ class ImpedanceController:
         t = self.gains.period_s
         v_raw = (p - self._p_prev) / t
         self._p_prev = p
-        self._v_f = self._a_der * self._v_f + (1.0 - self._a_der) * v_raw
+        lv = self._lpf_v
+        v_f = np.array([lv[0].update(v_raw[0]), lv[1].update(v_raw[1]), lv[2].update(v_raw[2])])
         # disturbance observer: d_hat = M g v - LPF(u_prev + M g v)
         mgv = self._m * self._g * v_raw
         self._lpf += self._a_dob * (self._u_prev + mgv - self._lpf)
         self.d_hat = mgv - self._lpf
         f_err = np.array([0.0, 0.0, f - fc])
-        f_imp = self._kp * (pc - p) - self._kd * self._v_f + self._kf * f_err
+        f_imp = self._kp * (pc - p) - self._kd * v_f + self._kf * f_err
         u = f_imp - self.d_hat
         lim = self.gains.force_limit_n
         u = np.clip(u, -lim, lim)
         if not np.all(np.isfinite(u)):    # cannot happen with finite inputs; never emit NaN
             u = np.zeros(3)
         self._u_prev = u
-        self.velocity = self._v_f.copy()
+        self.velocity = v_f
         return u.copy()
