@@ -1,6 +1,7 @@
-"""ImpedanceController: static force law, derivative filter, DOB, finite output, validation."""
+"""ImpedanceController (force law, filters, DOB, validation), ControllerConfig, PathFollower."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -128,3 +129,111 @@ def test_defaults_are_the_papers():
     assert g.kp == (700.0, 700.0, 150.0) and g.kd == (70.0, 70.0, 120.0)
     assert g.kf == (0.0, 0.0, 0.1) and g.inertia == (1.58, 1.40, 0.80)
     assert g.newton_per_metre_z == pytest.approx(1500.0)
+
+
+# ----- ControllerConfig: the node's parameters, once
+#: The impedance_controller node's parameters as they were declared before they moved into
+#: ControllerConfig: (name, default, float range, read-only, choices). Pinned: a change here is
+#: a change of the node's interface.
+NODE_PARAMETERS = [
+    ('force_source', 'estimate', None, True, ('estimate', 'raw')),
+    ('raw_lowpass_hz', 5.0, (0.1, 400.0), True, None),
+    ('kp', [700.0, 700.0, 150.0], None, True, None),
+    ('kd', [70.0, 70.0, 120.0], None, True, None),
+    ('kf', [0.0, 0.0, 0.1], None, True, None),
+    ('inertia', [1.58, 1.40, 0.80], None, True, None),
+    ('derivative_cutoff_hz', 10.0, (0.1, 400.0), True, None),
+    ('dob_cutoff_hz', 30.0, (0.1, 400.0), True, None),
+    ('period', 0.001, (1e-4, 0.1), True, None),
+    ('actuator_limit_n', 200.0, (0.1, 5000.0), True, None),
+    ('force_limit_n', 30.0, (0.1, 1000.0), True, None),
+    ('watchdog_timeout', 0.015, (0.001, 10.0), True, None),
+    ('watchdog_clock', 'stamps', None, True, ('stamps', 'wall')),
+    ('retract_distance', 0.005, (0.0, 0.5), True, None),
+    ('feed_rate', 0.005, (1e-6, 1.0), False, None),
+    ('force_command', 0.0, (0.0, 1000.0), True, None),
+    ('diagnostics_period', 1.0, (0.05, 60.0), True, None),
+]
+
+
+def test_controller_config_keeps_the_node_parameters():
+    from grinding_force_estimator.control.config import parameter_specs
+    specs = parameter_specs()
+    assert [(s.name, s.default, s.float_range, s.read_only, s.choices) for s in specs] == \
+        NODE_PARAMETERS
+    assert all(s.description for s in specs)
+
+
+def test_controller_config_yaml_is_the_defaults():
+    import yaml
+    from grinding_force_estimator.control.config import parameter_specs
+    text = (Path(__file__).resolve().parent.parent / 'config' /
+            'impedance_controller.yaml').read_text()
+    params = yaml.safe_load(text)['impedance_controller']['ros__parameters']
+    assert params.pop('thread_priority') == 0
+    assert params == {s.name: s.default for s in parameter_specs()}
+
+
+def test_controller_config_gains_and_derived_times():
+    from grinding_force_estimator.control.config import ControllerConfig
+    c = ControllerConfig(kp=[1.0, 2.0, 3.0], period=0.0005, actuator_limit_n=50,
+                         watchdog_timeout=0.0102)
+    g = c.gains()
+    assert g.kp == (1.0, 2.0, 3.0) and g.period_s == 0.0005 and g.force_limit_n == 50.0
+    assert c.kp == (1.0, 2.0, 3.0) and isinstance(c.actuator_limit_n, float)
+    assert (c.period_ns, c.watchdog_timeout_ns, c.max_catch_up_periods) == (500_000,
+                                                                          10_200_000, 20)
+    assert ControllerConfig().max_catch_up_periods == 15
+    assert ControllerConfig().gains() == ImpedanceGains()
+
+
+@pytest.mark.parametrize('kw, match', [
+    ({'watchdog_timeout': 0.0}, r'watchdog_timeout=0.0: must be a finite number in '
+                                r'\[0.001, 10\]'),
+    ({'watchdog_timeout': 0.0009}, r'watchdog_timeout=0.0009: must be'),
+    ({'period': float('nan')}, r'period=nan: must be a finite number in \[0.0001, 0.1\]'),
+    ({'force_limit_n': 2000.0}, r'force_limit_n=2000.0: must be a finite number in '
+                                r'\[0.1, 1000\]'),
+    ({'feed_rate': True}, 'feed_rate=True: must be a finite number'),
+    ({'retract_distance': '5 mm'}, "retract_distance='5 mm': must be a finite number"),
+    ({'watchdog_clock': 'gps'}, r"watchdog_clock='gps': expected one of \('stamps', "
+                                r"'wall'\)"),
+    ({'force_source': 'fused'}, "force_source='fused': expected one of"),
+    ({'kf': (0.0, 0.0, 0.0)}, r'kf\[2\] must be > 0'),
+    ({'inertia': (1.0, 1.0)}, 'inertia must have 3 values'),
+    ({'derivative_cutoff_hz': 300.0, 'period': 0.005},
+     'derivative_cutoff_hz=300.0 must be below the Nyquist frequency 100 Hz'),
+    ({'force_source': 'raw', 'raw_lowpass_hz': 200.0, 'period': 0.005},
+     r'LowPassFilter cutoff_hz=200.0: must be below Nyquist \(100.0 Hz\)'),
+])
+def test_controller_config_refuses_bad_parameters(kw, match):
+    from grinding_force_estimator.control.config import ControllerConfig
+    with pytest.raises(ConfigError, match=match):
+        ControllerConfig(**kw)
+
+
+def test_controller_config_edges_as_rclpy():
+    """rclpy accepts a value within 1e-6 (relative) of a range's edge, and so does the
+    config; the raw low-pass is only checked when the node would build it (force_source
+    raw), as before."""
+    from grinding_force_estimator.control.config import ControllerConfig
+    assert ControllerConfig(watchdog_timeout=0.001 * (1 - 1e-7)).watchdog_timeout < 0.001
+    assert ControllerConfig(retract_distance=0.0, feed_rate=1.0).feed_rate == 1.0
+    ControllerConfig(force_source='estimate', raw_lowpass_hz=200.0, period=0.005)
+
+
+def test_path_follower_moves_at_its_speed_and_refuses_bad_input():
+    from grinding_force_estimator.control import PathFollower
+    f = PathFollower([0, 0, 0], [[0.01, 0, 0], [0.01, 0.01, 0]], speed=0.01)
+    assert f.advance(0.5) == pytest.approx([0.005, 0, 0])
+    p = f.advance(1.0)
+    assert p == pytest.approx([0.01, 0.005, 0]) and not f.done
+    p = f.advance(1.0)
+    assert p == pytest.approx([0.01, 0.01, 0]) and f.done
+    assert PathFollower([1, 2, 3], [], 0.01).done
+    with pytest.raises(ConfigError, match=r'path speed=0.0: must be a finite number > 0'):
+        PathFollower([0, 0, 0], [[1, 0, 0]], 0.0)
+    with pytest.raises(InputError, match='path points must be finite'):
+        PathFollower([0, 0, 0], [[1, 0, float('nan')]], 0.01)
+    with pytest.raises(InputError, match=r'path start must be 3 finite numbers'):
+        PathFollower([0, 0], [[1, 0, 0]], 0.01)

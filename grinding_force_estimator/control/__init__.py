@@ -8,7 +8,10 @@
   logic as a state machine stepped with integer-nanosecond stamps.
 """
 
+from grinding_force_estimator.control.config import ControllerConfig
 from grinding_force_estimator.control.impedance import ImpedanceController, ImpedanceGains
 from grinding_force_estimator.control.path import PathFollower
+from grinding_force_estimator.control.safety import SafetyController
 
-__all__ = ['ImpedanceController', 'ImpedanceGains', 'PathFollower']
+__all__ = ['ControllerConfig', 'ImpedanceController', 'ImpedanceGains', 'PathFollower',
+           'SafetyController']

@@ -12,16 +12,13 @@ from grinding_force_estimator.errors import ConfigError, InputError
 
 
 def as_points(points):
-    """``points`` -> a float array ``[shape=(n, 3)]`` [m] (``n >= 0``); :class:`InputError`
-    if it is not n x 3 or not finite."""
+    """``points`` -> a float array ``[shape=(n, 3)]`` [m] (``n >= 0``, possibly not finite);
+    :class:`InputError` if it is not n x 3 numbers."""
     try:
-        pts = np.array(points, dtype=float).reshape(-1, 3)
+        return np.array(points, dtype=float).reshape(-1, 3)
     except (TypeError, ValueError):
         raise InputError(f'path points must be an (n, 3) array of numbers, got '
                          f'{points!r}') from None
-    if not np.isfinite(pts).all():
-        raise InputError(f'path points must be finite, got {pts.tolist()!r}')
-    return pts
 
 
 class PathFollower:
@@ -39,8 +36,11 @@ class PathFollower:
         if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
                 or not math.isfinite(speed) or speed <= 0:
             raise ConfigError(f'path speed={speed!r}: must be a finite number > 0 [m/s]')
+        pts = as_points(points)
+        if not np.isfinite(pts).all():
+            raise InputError(f'path points must be finite, got {pts.tolist()!r}')
         self.point = start
-        self.points = list(as_points(points))
+        self.points = list(pts)
         self.speed = float(speed)
         self.done = not self.points
 
