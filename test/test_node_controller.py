@@ -1,199 +1,346 @@
-"""impedance_controller node: pushes on a force command, watchdog retract, force limit."""
+"""impedance_controller node: a thin adapter around SafetyController (test_safety.py has the
+logic: modes, watchdog timing, retract, hold, force limit).
+
+Without DDS traffic (the node's callbacks are called with the CDR bytes and messages the
+executor would hand them; deterministic, so no reruns): its parameters are ControllerConfig's,
+every command it publishes is the state machine's for the same inputs, refused inputs are
+counted, each transition is logged. Over DDS (``ros``): the topics reach the state machine and
+the commands come back stamped with their state. A bad gain exits 1 with the reason.
+"""
 
 import math
-import time
+import random
+import types
 
 import numpy as np
 import pytest
 
-from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
+from conftest_ros import RosSession, node_log, start_node, stop_process
+from grinding_force_estimator.cdr import decode_wrench, encode_joint_state, encode_wrench
+from grinding_force_estimator.control.config import ControllerConfig, parameter_specs
+from grinding_force_estimator.control.safety import CONTROL, HOLD, RETRACT, SafetyController
+from grinding_force_estimator.errors import InputError
 
-pytestmark = pytest.mark.ros
+MS = 1_000_000
+T0 = 3_000 * MS
+
+
+class _Node:
+    """An ImpedanceControllerNode in a private context, not spun: its callbacks are called
+    directly; ``published`` collects the CDR of each command; ``clock`` is its monotonic clock
+    [ns] (the node module's ``time`` replaced)."""
+
+    def __init__(self, monkeypatch, **params):
+        import rclpy
+        from rclpy.parameter import Parameter
+        from grinding_force_estimator.nodes import impedance_controller as mod
+        self.clock = 40_000 * MS
+        monkeypatch.setattr(mod, 'time', types.SimpleNamespace(monotonic_ns=lambda: self.clock))
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = mod.ImpedanceControllerNode(context=self.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        self.published = []
+        self.node._pub.publish = self.published.append
+
+    def close(self):
+        import rclpy
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def force(self, fz, stamp_ns, frame='ft_sensor'):
+        self.node._on_force(encode_wrench(stamp_ns, frame, [0.0, 0.0, fz, 0.0, 0.0, 0.0]))
+
+    def state(self, stamp_ns, xyz, vel=(0.0, 0.0, 0.0), order='xyz'):
+        """A JointState with the joints in ``order`` (a missing letter: joint left out)."""
+        idx = ['xyz'.index(c) for c in order]
+        self.node._on_state(encode_joint_state(stamp_ns, '', list(order),
+                                               [xyz[i] for i in idx], [vel[i] for i in idx]))
+
+    def force_command(self, v):
+        from std_msgs.msg import Float64
+        self.node._on_force_command(Float64(data=v))
+
+    def target(self, xyz):
+        from geometry_msgs.msg import PointStamped
+        m = PointStamped()
+        m.point.x, m.point.y, m.point.z = xyz
+        self.node._on_target(m)
+
+    def path(self, points):
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path
+        m = Path()
+        for p in points:
+            q = PoseStamped()
+            q.pose.position.x, q.pose.position.y, q.pose.position.z = p
+            m.poses.append(q)
+        self.node._on_path(m)
+
+    def commands(self):
+        return [decode_wrench(b) for b in self.published]
 
 
 @pytest.fixture()
-def session():
-    s = RosSession('controller_test')
-    yield s
-    s.close()
+def make_node(monkeypatch):
+    made = []
+
+    def make(**params):
+        made.append(_Node(monkeypatch, **params))
+        return made[-1]
+    yield make
+    for n in made:
+        n.close()
 
 
-def _setup(session, **params):
-    from geometry_msgs.msg import WrenchStamped
-    from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
+def test_parameters_are_declared_from_the_controller_config(make_node):
+    node = make_node().node
+    for spec in parameter_specs():
+        assert node.get_parameter(spec.name).value == spec.default, spec.name
+        d = node.describe_parameter(spec.name)
+        assert (d.description, d.read_only) == (spec.description, spec.read_only), spec.name
+        if spec.float_range is None:
+            assert not d.floating_point_range, spec.name
+        else:
+            r = d.floating_point_range[0]
+            assert (r.from_value, r.to_value) == spec.float_range, spec.name
+        if spec.choices:
+            assert d.additional_constraints == 'one of: ' + ', '.join(spec.choices)
+    d = node.describe_parameter('thread_priority')
+    assert d.read_only and node.get_parameter('thread_priority').value == 0
+    assert node.config == ControllerConfig() and node.safety.config is node.config
+
+
+def test_overrides_reach_the_config(make_node):
+    n = make_node(watchdog_clock='wall', feed_rate=0.02, kp=[1.0, 2.0, 3.0],
+                  force_source='raw', force_limit_n=12.0)
+    c = n.node.config
+    assert (c.watchdog_clock, c.feed_rate, c.kp, c.force_source, c.force_limit_n) == \
+        ('wall', 0.02, (1.0, 2.0, 3.0), 'raw', 12.0)
+    assert n.node._force_sub.topic_name == '/ft_sensor/wrench'
+    assert make_node().node._force_sub.topic_name == '/ft_sensor/wrench_filtered'
+
+
+def _events(seed, n=1500):
+    """A seeded mix of everything the node gets: forces (NaN, stale, above the limit, some
+    big-endian), states (lost, gaps, repeated, NaN, a joint missing, joints reordered), force
+    commands, targets and paths (some non-finite). Each event is a tuple."""
+    rng = random.Random(seed)
+    out = [('target', (0.001, 0.0, 0.002)), ('path', [(0.0, 0.0, 0.0)]), ('fcmd', 5.0)]
+    k, clock, z, fz, force_on = 0, 0, 0.0, 2.0, True
+    for _ in range(n):
+        k += 1
+        clock += MS + rng.choice([0, 0, 300_000, -300_000])
+        if rng.random() < 0.005:
+            force_on = not force_on
+        if rng.random() < 0.004:
+            fz = rng.choice([2.0, 5.0, 23.9, 24.0, 31.0, -1.0])
+        if force_on and rng.random() < 0.95:
+            v = fz + rng.gauss(0, 0.3) if rng.random() > 0.01 else rng.choice([math.nan,
+                                                                              math.inf])
+            age = rng.choice([0, 0, 0, 3 * MS])
+            out.append(('force', v, T0 + k * MS - age, clock, rng.random() < 0.005))
+        r = rng.random()
+        if r < 0.003:
+            out.append(('fcmd', rng.choice([3.0, -2.0, 50.0, math.nan, 8.0])))
+        elif r < 0.006:
+            out.append(('target', (rng.gauss(0, 1e-3), rng.gauss(0, 1e-3),
+                                   rng.choice([0.0, -0.001, math.nan]))))
+        elif r < 0.008:
+            pts = [(rng.gauss(0, 1e-3), 0.0, -0.0005) for _ in range(rng.randint(0, 3))]
+            out.append(('path', pts + ([(math.nan, 0.0, 0.0)] if rng.random() < 0.2 else [])))
+        r = rng.random()
+        if r < 0.02:
+            continue                                 # a lost state
+        if r < 0.023:
+            k += rng.randint(16, 40)                 # a gap longer than the watchdog
+        stamp = T0 + k * MS - (MS if rng.random() < 0.005 else 0)
+        z += rng.gauss(0, 2e-6)
+        xyz, vel, order = [0.0, 0.0, z], [0.0, 0.0, 0.0], 'xyz'
+        q = rng.random()
+        if q < 0.004:
+            xyz[0] = math.nan
+        elif q < 0.008:
+            vel[1] = math.inf
+        elif q < 0.01:
+            order = 'xy'
+        elif q < 0.05:
+            order = 'zxy'
+        out.append(('state', stamp, xyz, vel, order, clock))
+    return out
+
+
+@pytest.mark.parametrize('params', [{}, {'watchdog_clock': 'wall'}, {'force_source': 'raw'},
+                                    {'watchdog_timeout': 0.005, 'force_limit_n': 24.0}],
+                         ids=['default', 'wall', 'raw', 'short-watchdog'])
+def test_node_publishes_the_state_machines_commands(make_node, params):
+    """The node fed through its callbacks and a SafetyController fed the values themselves
+    give the same commands, bit for bit, with the same stamps, modes and counters."""
+    n = make_node(**params)
+    ref = SafetyController(ControllerConfig(**params))
+    want, modes, malformed = [], set(), 0
+
+    def refuse(f, *a):
+        try:
+            return f(*a)
+        except InputError:
+            return None
+    for e in _events(seed=len(params)):
+        if e[0] == 'force':
+            _, v, stamp, clock, big_endian = e
+            n.clock = clock
+            if big_endian:
+                raw = encode_wrench(stamp, 'ft_sensor', [0.0, 0.0, v, 0.0, 0.0, 0.0])
+                n.node._on_force(b'\x00\x00\x00\x00' + raw[4:])
+                malformed += 1
+                continue
+            n.force(v, stamp)
+            refuse(ref.on_force, v, stamp, clock)
+        elif e[0] == 'state':
+            _, stamp, xyz, vel, order, clock = e
+            n.clock = clock
+            n.state(stamp, xyz, vel, order)
+            pos = xyz if order != 'xy' else [xyz[0], xyz[1], math.nan]
+            cmd = refuse(ref.step, stamp, pos, vel if order != 'xy' else vel[:2], clock)
+            if cmd is not None:
+                want.append((cmd.stamp_ns, tuple(cmd.force)))
+            modes.add(ref.mode)
+        else:
+            f = {'fcmd': ref.on_force_command, 'target': ref.on_target,
+                 'path': ref.on_path}[e[0]]
+            getattr(n, {'fcmd': 'force_command', 'target': 'target', 'path': 'path'}[e[0]])(e[1])
+            refuse(f, e[1])
+    got = [(stamp, fx[:3]) for stamp, frame, fx in n.commands()]
+    assert len(got) == len(want) > 1000
+    assert got == want
+    assert all(frame == 'carrier' for _, frame, _ in n.commands())
+    s = n.node.safety
+    assert {CONTROL, RETRACT, HOLD} <= modes                      # the sequence saw them all
+    for name in ('mode', 'force', 'force_command', 'nonfinite', 'clamped', 'watchdog_trips',
+                 'limit_trips', 'missed_states', 'state_gaps', 'out_of_order_states'):
+        assert getattr(s, name) == getattr(ref, name), name
+    assert s.watchdog_trips > 0 and s.state_gaps > 0 and s.nonfinite > 0
+    assert n.node.malformed == malformed and n.node.commands == len(want)
+
+
+def test_refused_inputs_are_counted_and_reported(make_node):
+    n = make_node(force_limit_n=10.0)
+    v = n.node.diagnostic_values()
+    assert list(v) == ['mode', 'retract reason', 'force [N]', 'force command [N]',
+                       'force age [s]', 'state rate [Hz]', 'force rate [Hz]', 'commands',
+                       'watchdog trips', 'force limit trips', 'non-finite inputs',
+                       'malformed inputs', 'clamped force commands',
+                       'missed states (caught up)', 'state gaps (filters restarted)',
+                       'out-of-order states']
+    assert v['mode'] == 'waiting' and math.isnan(v['force [N]'])
+    assert v['force age [s]'] == math.inf
+    good = encode_wrench(T0, 'ft_sensor', [0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    n.node._on_force(b'\x00\x00\x00\x00' + good[4:])             # big-endian: malformed
+    n.node._on_state(encode_joint_state(T0, '', ['x', 'y', 'z'], [0.0] * 3, [0.0] * 3)[:30])
+    n.force(math.nan, T0)
+    n.force_command(math.nan)
+    n.force_command(50.0)                                         # clamped to 10 N
+    n.target((0.0, math.inf, 0.0))
+    n.path([(0.0, 0.0, 0.0)])                                     # no state yet: ignored
+    n.state(T0, (0.0, 0.0, math.nan))
+    n.state(T0, (0.0, 0.0, 0.0), order='xz')                      # no y joint
+    assert n.published == []
+    n.force(2.0, T0)
+    n.state(T0, (0.0, 0.0, 0.001), order='zyx')
+    (stamp, frame, fx), = n.commands()
+    assert stamp == T0 and frame == 'carrier' and np.isfinite(fx).all() and fx[3:] == (0,) * 3
+    v = n.node.diagnostic_values()
+    assert (v['malformed inputs'], v['non-finite inputs'], v['clamped force commands']) == \
+        (2, 5, 1)
+    assert (v['mode'], v['force [N]'], v['force command [N]'], v['commands']) == \
+        ('control', 2.0, 10.0, 1)
+    assert v['force age [s]'] == 0.0
+    assert n.node.safety.position_command.tolist() == [0.0, 0.0, 0.001]   # joints by name
+    assert n.node.safety.health() == ('OK', 'force control')
+
+
+def test_each_transition_and_refusal_is_logged(make_node, capfd):
+    """One line per transition at its level (rclpy refuses two severities from one call
+    site, so this also proves the node logs each level from its own line)."""
+    n = make_node()
+    n.force_command(math.nan)
+    n.force_command(-1.0)
+    k = 0
+    for k in range(5):
+        n.force(2.0, T0 + k * MS)
+        n.state(T0 + k * MS, (0.0, 0.0, 0.0))
+    for k in range(5, 25):
+        n.state(T0 + k * MS, (0.0, 0.0, 0.0))
+    n.force(2.0, T0 + 25 * MS)
+    n.state(T0 + 25 * MS, (0.0, 0.0, 0.0))
+    assert n.node.safety.mode == HOLD
+    n.target((0.0, 0.0, 0.0))
+    n.force(40.0, T0 + 26 * MS)
+    n.state(T0 + 26 * MS, (0.0, 0.0, 0.0))
+    n.path([(0.0, 0.0, math.nan)])
+    err = capfd.readouterr().err
+    for level, text in (('WARN', 'ignored non-finite force command nan'),
+                        ('WARN', 'force command -1.0 N clamped to 0.0 N (0..force_limit_n=30.0)'),
+                        ('ERROR', 'watchdog: stop pushing, retracting to z=0.0050 m'),
+                        ('WARN', 'watchdog cleared: holding the retract height until a new '
+                                 'target, path or force command'),
+                        ('INFO', 'new target: force control resumes'),
+                        ('ERROR', 'force limit: stop pushing, retracting to z=0.0050 m'),
+                        ('WARN', 'ignored a path with non-finite points')):
+        assert any(f'[{level}]' in line and line.endswith(text) for line in err.splitlines()), \
+            (level, text, err)
+
+
+@pytest.mark.ros
+def test_topics_reach_the_state_machine_over_dds():
+    """The node spun by an executor: raw CDR force and state, the operator's force command,
+    target and path over their topics; the commands come back stamped with the state."""
+    from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
+    from nav_msgs.msg import Path
     from rclpy.qos import QoSProfile
-    from grinding_force_estimator.nodes.impedance_controller import ImpedanceControllerNode
-    base = {'watchdog_timeout': 0.05}
-    base.update(params)
-    node = ImpedanceControllerNode(context=session.context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in base.items()])
-    session.add_node(node)
-    n = session.node
-    pubs = {'state': n.create_publisher(JointState, 'carrier/state', QoSProfile(depth=100)),
-            'force': n.create_publisher(WrenchStamped, 'ft_sensor/wrench_filtered',
-                                        QoSProfile(depth=100)),
-            'fcmd': n.create_publisher(Float64, 'impedance_controller/force_command', 10)}
-    out = Collector(session, WrenchStamped, 'carrier/force_command')
-    assert session.spin_until(lambda: all(p.get_subscription_count() > 0
-                                          for p in pubs.values())
-                              and out.sub.get_publisher_count() > 0, timeout=30)
-    return node, pubs, out
-
-
-def _step(session, pubs, k, z=0.0, force=None):
-    from geometry_msgs.msg import WrenchStamped
-    from sensor_msgs.msg import JointState
-    st = JointState(name=['x', 'y', 'z'], position=[0.0, 0.0, z], velocity=[0.0] * 3)
-    st.header.stamp.sec, st.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
-    if force is not None:       # the sensor sample of the same instant (one clock)
-        w = WrenchStamped()
-        w.header.stamp = st.header.stamp
-        w.wrench.force.z = force
-        pubs['force'].publish(w)
-    session.executor.spin_once(timeout_sec=0.0)
-    pubs['state'].publish(st)
-    for _ in range(3):
-        session.executor.spin_once(timeout_sec=0.0)
-    time.sleep(0.001)
-
-
-def test_presses_on_force_command_then_watchdog_retracts(session):
-    from std_msgs.msg import Float64
-    node, pubs, out = _setup(session, watchdog_timeout=0.2)   # generous: shared CPU
-    pubs['fcmd'].publish(Float64(data=5.0))
-    session.spin_until(lambda: node.force_command == 5.0, timeout=10)
-    assert node.force_command == 5.0
-    for k in range(100):
-        _step(session, pubs, k, force=0.0)
-    session.spin_until(lambda: len(out) >= 90, timeout=10)
-    pressing = out.take()
-    assert len(pressing) >= 90 and node.mode == 'control'
-    uz = np.array([m.wrench.force.z for m in pressing])
-    assert np.isfinite(uz).all() and uz[-1] < 0        # z up: pressing = downward force
-    # force messages stop: watchdog_timeout of robot states later the node retracts (upward
-    # command), 0.5 s of states after that
-    for k in range(100, 800):
-        _step(session, pubs, k)
-    k += 1
-    session.spin_until(lambda: False, timeout=0.1)
-    retract = out.take()
-    assert node.mode == 'retract' and node.watchdog_trips >= 1
-    assert node.position_command[2] == pytest.approx(0.005)
-    assert retract[-1].wrench.force.z > 0
-    assert all(math.isfinite(m.wrench.force.z) for m in retract)
-    # force comes back: the node holds the retract height; a new target resumes control
-    for j in range(20):
-        _step(session, pubs, k + j, force=0.0)
-    assert node.mode == 'hold' and node.position_command[2] == pytest.approx(0.005)
-    from geometry_msgs.msg import PointStamped
-    pub_t = session.node.create_publisher(PointStamped, 'impedance_controller/target', 10)
-    assert session.spin_until(lambda: pub_t.get_subscription_count() > 0, timeout=10)
-    pub_t.publish(PointStamped())
-    assert session.spin_until(lambda: node.mode == 'control', timeout=10), node.mode
-    assert node.position_command[2] == 0.0
-
-
-@pytest.mark.parametrize('clock', ['stamps', 'wall'])
-def test_host_stall_trips_only_the_wall_clock_watchdog(session, clock):
-    """Nothing arrives for 0.2 s (the whole host stalled: no states, no force), then both
-    resume on continuous stamps, the robot's state first: in robot-state stamps that force is
-    one period old, so ``stamps`` rides through; ``wall`` sees a 0.2 s old force, retracts."""
-    node, pubs, out = _setup(session, watchdog_timeout=0.05, watchdog_clock=clock)
-    for k in range(30):
-        _step(session, pubs, k, force=0.0)
-    assert node.mode == 'control'
-    time.sleep(0.2)
-    _step(session, pubs, 30)                     # the robot's state comes first
-    for k in range(31, 40):
-        _step(session, pubs, k, force=0.0)
-    if clock == 'stamps':
-        assert node.watchdog_trips == 0 and node.mode == 'control'
-    else:
-        assert node.watchdog_trips >= 1
-
-
-def test_stamp_watchdog_trips_after_timeout_of_robot_states(session):
-    """The force stops while the robot's states go on: the trip comes at the first state more
-    than ``watchdog_timeout`` after the last force stamp, however fast the states arrive."""
-    node, pubs, out = _setup(session, watchdog_timeout=0.01)
-    for k in range(20):
-        _step(session, pubs, k, force=0.0)
-    assert node.mode == 'control'
-    for k in range(20, 30):                      # 10 ms of states after the force at 19 ms
-        _step(session, pubs, k)
-    assert node.mode == 'control' and node.watchdog_trips == 0
-    for k in range(30, 32):
-        _step(session, pubs, k)
-    assert node.mode == 'retract' and node.watchdog_trips == 1
-
-
-def test_force_limit_and_bad_inputs(session):
-    from std_msgs.msg import Float64
-    node, pubs, out = _setup(session, force_limit_n=10.0, watchdog_timeout=2.0)
-    pubs['fcmd'].publish(Float64(data=50.0))
-    pubs['fcmd'].publish(Float64(data=math.nan))
-    session.spin_until(lambda: node.clamped == 1 and node.nonfinite == 1, timeout=10)
-    assert node.force_command == 10.0 and node.nonfinite == 1
-    for k in range(30):
-        _step(session, pubs, k, force=2.0)
-    assert node.mode == 'control'
-    _step(session, pubs, 30, force=math.inf)
-    assert node.nonfinite == 2 and node.force == 2.0
-    for k in range(31, 50):
-        _step(session, pubs, k, force=12.0)      # above the limit: retract
-    assert node.mode == 'retract' and node.retract_reason == 'force limit'
-    assert node.limit_trips == 1
-    retract_z = node.position_command[2]
-    assert retract_z == pytest.approx(node.params['retract_distance'])
-    for k in range(50, 70):
-        _step(session, pubs, k, force=5.0)       # below 0.8 * limit: hold the retract height
-    assert node.mode == 'hold' and node.retract_reason == ''
-    assert node.position_command[2] == retract_z
-    pubs['fcmd'].publish(Float64(data=8.0))      # a new force command: force control again
-    assert session.spin_until(lambda: node.mode == 'control', timeout=10), node.mode
-    session.spin_until(lambda: False, timeout=0.1)
-    cmds = out.take()
-    assert cmds and all(np.isfinite([m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]).all()
-                        and abs(m.wrench.force.z) <= 200.0 for m in cmds)
-
-
-def test_raw_inputs_malformed_counted_and_command_stamped_with_state(session):
-    from grinding_force_estimator.cdr import decode_wrench, encode_joint_state, encode_wrench
-    node, pubs, out = _setup(session, watchdog_timeout=2.0)
-    good = encode_wrench(0, 'ft_sensor', [0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    pubs['force'].publish(b'\x00\x00\x00\x00' + good[4:])     # big-endian: refused
-    state = encode_joint_state(0, '', ['x', 'y', 'z'], [0.0] * 3, [0.0] * 3)
-    pubs['state'].publish(state[:30])                          # truncated: refused
-    assert session.spin_until(lambda: node.malformed == 2, timeout=10), node.malformed
-    assert node.force is None and node.commands == 0
-    stamps = [5_000_000_000 + k * 1_000_000 for k in range(20)]
-    for s in stamps:
-        pubs['force'].publish(encode_wrench(s, 'ft_sensor', [0.0, 0.0, 1.5, 0.0, 0.0, 0.0]))
-        pubs['state'].publish(encode_joint_state(s, '', ['z', 'x', 'y'], [0.001, 0.0, 0.0],
-                                                 [0.0] * 3))
-        for _ in range(4):
-            session.executor.spin_once(timeout_sec=0.0)
-        time.sleep(0.001)
-    assert session.spin_until(lambda: len(out) >= 20, timeout=10)
     from rclpy.serialization import serialize_message
-    cmds = [decode_wrench(serialize_message(m)) for m in out.take()]
-    assert [c[0] for c in cmds] == stamps and all(c[1] == 'carrier' for c in cmds)
-    assert node.force == 1.5 and node.malformed == 2
-    assert node.controller is not None and node.position_command[0] == 0.0
-    assert node.position_command[2] == pytest.approx(0.001)    # joints found by name
-
-
-def test_path_follower():
-    from grinding_force_estimator.nodes.impedance_controller import PathFollower
-    f = PathFollower([0, 0, 0], [[0.01, 0, 0], [0.01, 0.01, 0]], speed=0.01)
-    p = f.advance(0.5)
-    assert p == pytest.approx([0.005, 0, 0])
-    p = f.advance(1.0)
-    assert p == pytest.approx([0.01, 0.005, 0]) and not f.done
-    p = f.advance(1.0)
-    assert p == pytest.approx([0.01, 0.01, 0]) and f.done
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from conftest_ros import Collector
+    from grinding_force_estimator.nodes.impedance_controller import ImpedanceControllerNode
+    session = RosSession('controller_test')
+    try:
+        node = ImpedanceControllerNode(context=session.context)
+        session.add_node(node)
+        s = node.safety
+        n = session.node
+        pubs = {'state': n.create_publisher(JointState, 'carrier/state', QoSProfile(depth=100)),
+                'force': n.create_publisher(WrenchStamped, 'ft_sensor/wrench_filtered',
+                                            QoSProfile(depth=100)),
+                'fcmd': n.create_publisher(Float64, 'impedance_controller/force_command', 10),
+                'target': n.create_publisher(PointStamped, 'impedance_controller/target', 10),
+                'path': n.create_publisher(Path, 'impedance_controller/path', 10)}
+        out = Collector(session, WrenchStamped, 'carrier/force_command')
+        assert session.spin_until(lambda: all(p.get_subscription_count() > 0
+                                              for p in pubs.values())
+                                  and out.sub.get_publisher_count() > 0, timeout=30)
+        pubs['fcmd'].publish(Float64(data=4.0))
+        assert session.spin_until(lambda: s.force_command == 4.0, timeout=10)
+        stamps = [5_000_000_000 + k * MS for k in range(20)]
+        for t in stamps:
+            pubs['force'].publish(encode_wrench(t, 'ft_sensor', [0.0, 0.0, 1.5, 0.0, 0.0, 0.0]))
+            pubs['state'].publish(encode_joint_state(t, '', ['z', 'x', 'y'], [0.001, 0.0, 0.0],
+                                                     [0.0] * 3))
+            assert session.spin_until(lambda: s.stamp_ns == t, timeout=10)
+        assert session.spin_until(lambda: len(out.messages) >= 20, timeout=10)
+        cmds = [decode_wrench(serialize_message(m)) for m in out.take()]
+        assert [c[0] for c in cmds] == stamps and all(c[1] == 'carrier' for c in cmds)
+        assert s.force == 1.5 and s.mode == CONTROL and node.commands == 20
+        assert s.position_command.tolist() == [0.0, 0.0, 0.001]      # joints found by name
+        target = PointStamped()
+        target.point.x = 0.002
+        pubs['target'].publish(target)
+        assert session.spin_until(lambda: s.position_command[0] == 0.002, timeout=10)
+        path = Path(poses=[PoseStamped()])
+        pubs['path'].publish(path)
+        assert session.spin_until(lambda: s.follower is not None, timeout=10)
+    finally:
+        session.close()
 
 
 def test_bad_gains_exit_non_zero(tmp_path):
