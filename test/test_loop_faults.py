@@ -1,4 +1,8 @@
-"""Faults in the loop, real nodes over DDS: the estimator dies or stalls, bad inputs.
+"""Faults in the loop, real nodes over DDS: the estimator process dies or stalls.
+
+Only what needs real processes is here: the controller's logic (watchdog timing in stamps,
+retract, hold, force limit, refused non-finite inputs) is tested without DDS in
+test_safety.py, and the node's wiring in test_node_controller.py.
 
 Set-up (all real processes except the robot): this process plays the robot and the wrist
 sensor at 1 kHz from one thread (``ft_sensor/wrench`` force.z = 1 N and ``carrier/state`` at a
@@ -58,7 +62,6 @@ class Robot:
         self.wrench.header.frame_id = 'ft_sensor'
         self.force_z = 1.0
         self.send_wrench = True
-        self.bad_state = None        # a (position, velocity) to send instead, once
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -74,7 +77,6 @@ class Robot:
         period = 1_000_000
         t0 = time.monotonic_ns()
         k = 0
-        sim_ns = 1_000_000_000
         while not self._stop.is_set():
             due = t0 + k * period
             delay = due - time.monotonic_ns()
@@ -88,15 +90,8 @@ class Robot:
                 self.pub_wrench.publish(w)
             st = self.state
             st.header.stamp.sec, st.header.stamp.nanosec = divmod(now, 1_000_000_000)
-            if self.bad_state is not None:
-                st.position, st.velocity = self.bad_state
-                self.pub_state.publish(st)
-                self.bad_state = None
-                st.position, st.velocity = [0.0, 0.0, 0.0], [0.0] * 3
-            else:
-                self.pub_state.publish(st)
+            self.pub_state.publish(st)
             self.sent += 1
-            sim_ns += period
             k += 1
             if time.monotonic_ns() - due > 100 * period:      # far behind: do not burst
                 t0, k = time.monotonic_ns(), 0
@@ -262,32 +257,3 @@ def test_estimator_sigstop_watchdog_retracts_then_resumes(loop):
     assert any(t > t_cont_wall for t in cleared), log[-2000:]
     t, uz = _z_steps(cmds.since(t_cont))
     assert np.isfinite(uz).all() and t.size > 500
-
-
-def test_controller_never_publishes_non_finite(loop):
-    """NaN/Inf force and state messages into the running controller: every command finite."""
-    from geometry_msgs.msg import WrenchStamped
-    from std_msgs.msg import Float64
-    s, robot, cmds = loop['session'], loop['robot'], loop['cmds']
-    t0 = time.monotonic_ns()
-    pub = s.node.create_publisher(WrenchStamped, 'ft_sensor/wrench_filtered', 100)
-    assert s.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
-    bad = [math.nan, math.inf, -math.inf]
-    for i in range(60):
-        v = bad[i % 3]
-        w = WrenchStamped()
-        w.wrench.force.z = v          # straight into the controller's force input
-        pub.publish(w)
-        robot.force_z = v             # and through the estimator (it drops them)
-        loop['fcmd'].publish(Float64(data=v))
-        robot.bad_state = ([0.0, v, 0.0], [0.0, 0.0, v]) if i % 2 else ([v, 0.0, 0.0],
-                                                                          [0.0] * 3)
-        s.spin_until(lambda: False, timeout=0.01)
-    robot.force_z = 1.0
-    s.spin_until(lambda: False, timeout=0.5)
-    items = cmds.since(t0)
-    assert len(items) > 300
-    u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in items])
-    assert np.isfinite(u).all(), u[~np.isfinite(u).all(axis=1)][:5]
-    assert np.abs(u).max() <= 200.0
-    assert loop['procs']['controller'].poll() is None, loop['logs']()
