@@ -5,7 +5,7 @@ import random
 
 import pytest
 
-from grinding_force_estimator import cdr
+from grinding_force_estimator.io import cdr
 from grinding_force_estimator.errors import InputError
 
 pytestmark = pytest.mark.ros      # needs rclpy (the reference serializer), not DDS

@@ -6,12 +6,11 @@ process commands a force and checks the reference force under the workpiece sett
 """
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.conversions import stamp_to_ns
 from grinding_force_estimator.demo import THREAD_PRIORITY as PRIO
 
@@ -104,7 +103,7 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     # paper's gains (it lags by the spindle's 0.18 s and the 512 ms window: docs/demo.md);
     # estimate feedback is exercised by gfe demo with the fused estimator.
     model = SHIPPED if SHIPPED.is_file() else \
-        models.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.pt')
+        build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.npz')
     t_start = time.monotonic()
     loop = _Loop(tmp_path)
     logs = loop.logs
@@ -193,7 +192,7 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64
-    model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    model = build_estimator('lpf').save(tmp_path / 'lpf.npz')
     loop = _Loop(tmp_path)
     logs = loop.logs
     try:

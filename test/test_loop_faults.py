@@ -31,7 +31,7 @@ import time
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.conversions import stamp_to_ns
 
 from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
@@ -132,7 +132,7 @@ def loop(tmp_path):
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
-    model = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    model = build_estimator('lpf').save(tmp_path / 'lpf.npz')
     procs = {}
     procs['controller'] = start_node(
         'grinding_force_estimator.nodes.impedance_controller',

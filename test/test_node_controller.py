@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest_ros import RosSession, node_log, start_node, stop_process
-from grinding_force_estimator.cdr import decode_wrench, encode_joint_state, encode_wrench
+from grinding_force_estimator.io.cdr import decode_wrench, encode_joint_state, encode_wrench
 from grinding_force_estimator.control.config import ControllerConfig, parameter_specs
 from grinding_force_estimator.control.safety import CONTROL, HOLD, RETRACT, SafetyController
 from grinding_force_estimator.errors import InputError

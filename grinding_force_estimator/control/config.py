@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 from grinding_force_estimator.control.impedance import ImpedanceGains
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.models import LowPassFilter
+from grinding_force_estimator.filters import LowPassFilter
 
 #: Where the force feedback comes from (parameter ``force_source``).
 FORCE_SOURCES = ('estimate', 'raw')

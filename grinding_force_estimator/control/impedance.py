@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.models import LowPassFilter
+from grinding_force_estimator.filters import LowPassFilter
 
 
 def _triple(name, value, minimum=0.0, strict=False):

@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from grinding_force_estimator.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
+from grinding_force_estimator.io.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import GfeError, InputError
 from grinding_force_estimator.nodes._common import (declare, declare_thread_priority,

@@ -43,7 +43,7 @@ import struct
 import sys
 import time
 
-from grinding_force_estimator.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
+from grinding_force_estimator.io.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
 from grinding_force_estimator.control.config import (WATCHDOG_CLOCKS, ControllerConfig,
                                                      parameter_specs)
