@@ -276,7 +276,8 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=_progress
     reference force (0 N). This stands for what a user records on a real robot: its moves in
     the air with the spindle on (``docs/calibration.md``).
     """
-    from grinding_force_estimator import bags, letter
+    from grinding_force_estimator import bags
+    from grinding_force_estimator.demo import letter
     from grinding_force_estimator.control import ImpedanceController
     from grinding_force_estimator.errors import SimulationError
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, randomise_params

@@ -54,16 +54,23 @@ def run(args):
     import sys
     import time
 
-    from grinding_force_estimator import demo
+    from grinding_force_estimator.demo.analysis import summary_table
+    from grinding_force_estimator.demo.config import DemoConfig
+    from grinding_force_estimator.demo.offline import OfflineRunner
+    from grinding_force_estimator.demo.session import run_demo
 
     t0 = time.monotonic()
-    cfg = demo.DemoConfig(height_m=args.height * 1e-3, width_m=args.width * 1e-3,
-                          feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
-                          offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
-                          seed=args.seed, lockstep=args.lockstep)
-    doc = demo.run_demo(args.out, cfg, model_path=args.model,
-                        mode='offline' if args.offline else 'ros', bags=not args.no_bags)
-    print(demo.summary_table(doc['runs']))
+    cfg = DemoConfig(height_m=args.height * 1e-3, width_m=args.width * 1e-3,
+                     feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
+                     offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
+                     seed=args.seed, lockstep=args.lockstep)
+    if args.offline:
+        runner = OfflineRunner()
+    else:
+        from grinding_force_estimator.nodes.demo_run import RosRunner
+        runner = RosRunner()
+    doc = run_demo(args.out, cfg, model_path=args.model, runner=runner, bags=not args.no_bags)
+    print(summary_table(doc['runs']))
     print()
     for k, t in doc['targets'].items():
         ok = {True: 'ok', False: 'MISSED', None: 'info'}[t['ok']]

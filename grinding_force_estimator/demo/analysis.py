@@ -1,0 +1,119 @@
+"""The demo's analysis of one run and of the four (pure numpy): the contact phase, the force
+errors and the depth by Preston's law, the acceptance targets and the summary table."""
+
+import math
+
+import numpy as np
+
+from grinding_force_estimator.demo import preston
+from grinding_force_estimator.demo.config import FEEDBACKS
+
+
+def contact_mask(data, config, path=None):
+    """Boolean (n,) mask of the contact phase: the strokes' time windows from the path's
+    start, less ``settle_s`` after each stroke's start."""
+    path = path or config.path()
+    t = (data.stamps_ns - data.path_start_ns) * 1e-9
+    mask = np.zeros(t.shape, dtype=bool)
+    for t0, t1 in path.stroke_windows_s(config.feed_m_per_s):
+        mask |= (t >= t0 + config.settle_s) & (t <= t1)
+    return mask
+
+
+def _err_stats(e, prefix=''):
+    if e.size == 0:
+        return {f'{prefix}rmse_n': None, f'{prefix}mean_error_n': None,
+                f'{prefix}max_error_n': None}
+    return {f'{prefix}rmse_n': float(np.sqrt(np.mean(e ** 2))),
+            f'{prefix}mean_error_n': float(np.mean(e)),
+            f'{prefix}max_error_n': float(np.max(np.abs(e)))}
+
+
+def analyse(data, config, extent_m=None):
+    """Metrics of one run and its depth map: ``(metrics dict, preston.DepthMap)``.
+
+    Force errors over the contact phase [N]: ``rmse_n``/``mean_error_n``/``max_error_n`` of the
+    reference force minus the force command (what was ground), ``feedback_*`` of the fed-back
+    force minus the reference (what the controller believed). The depth map stamps the
+    reference force from the path's start to the end of the recording.
+    """
+    path = config.path()
+    mask = contact_mask(data, config, path)
+    ref = data.reference[:, 2]
+    m = {'contact_samples': int(mask.sum())}
+    m.update(_err_stats(ref[mask] - config.force_command_n))
+    fb = data.feedback[mask]
+    ok = np.isfinite(fb)
+    m.update(_err_stats(fb[ok] - ref[mask][ok], 'feedback_'))
+    m['mean_force_n'] = float(ref[mask].mean()) if mask.any() else None
+    sel = data.stamps_ns >= data.path_start_ns
+    if extent_m is None:
+        xs = np.concatenate([s[:, 0] for s in path.strokes])
+        ys = np.concatenate([s[:, 1] for s in path.strokes])
+        extent_m = (xs.min(), xs.max(), ys.min(), ys.max())
+    dmap = preston.depth_map(data.position[sel, 0:2], ref[sel], data.spindle_hz[sel],
+                             extent_m=extent_m, params=config.preston_params)
+    d = preston.depth_stats(dmap, path.strokes)
+    m.update({f'depth_{k}': v for k, v in d.items()})
+    m['mean_spindle_hz'] = float(data.spindle_hz[mask].mean()) if mask.any() else None
+    m.update(data.stats)
+    for k, v in list(m.items()):
+        if isinstance(v, float) and not math.isfinite(v):
+            m[k] = None
+    return m, dmap
+
+
+def check_targets(runs, config):
+    """The demo's acceptance checks (docs/demo.md) as ``{name: {'value', 'limit', 'ok'}}``."""
+    by = {(r['feedback'], r['offset_n'] != 0): r for r in runs}
+    out = {}
+
+    def ratio(a, b):
+        if a is None or b is None or b == 0:
+            return None
+        return a / b
+    if (('estimated', True) in by) and (('conventional', True) in by):
+        v = ratio(by[('estimated', True)]['rmse_n'], by[('conventional', True)]['rmse_n'])
+        out['offset_rmse_ratio'] = {'value': v, 'limit': '<= 0.35', 'ok': v is not None
+                                    and v <= 0.35}
+    if (('estimated', False) in by) and (('conventional', False) in by):
+        v = ratio(by[('estimated', False)]['rmse_n'], by[('conventional', False)]['rmse_n'])
+        out['no_offset_rmse_ratio'] = {'value': v, 'limit': '<= 1.5', 'ok': v is not None
+                                       and v <= 1.5}
+    for fb in FEEDBACKS:
+        if (fb, True) in by and (fb, False) in by:
+            v = ratio(by[(fb, True)]['depth_mean_um'], by[(fb, False)]['depth_mean_um'])
+            out[f'{fb}_depth_ratio_offset_vs_none'] = {'value': v, 'limit': 'info',
+                                                       'ok': None}
+    rtfs = [r.get('real_time_factor') for r in runs]
+    late = [r.get('late_steps_fraction') for r in runs]
+    if all(v is not None for v in rtfs):
+        out['real_time_factor_min'] = {'value': min(rtfs), 'limit': '>= 0.95',
+                                       'ok': min(rtfs) >= 0.95}
+    if all(v is not None for v in late):
+        out['late_steps_fraction_max'] = {'value': max(late), 'limit': '< 0.01',
+                                          'ok': max(late) < 0.01}
+    return out
+
+
+def fmt(v, spec='.3f'):
+    """``v`` formatted with ``spec``, or '-' for None."""
+    return '-' if v is None else format(v, spec)
+
+
+def summary_table(runs):
+    """The Markdown table of the runs (one line each)."""
+    head = ('| run | feedback | offset [N] | RMSE [N] | mean err [N] | max err [N] | '
+            'feedback RMSE [N] | mean depth [um] | depth std [um] | max depth [um] | RTF | '
+            'late steps | watchdog trips | host steal [s] |')
+    lines = [head, '|' + '---|' * 14]
+    for r in runs:
+        lines.append(
+            f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | {fmt(r['rmse_n'])} | "
+            f"{fmt(r['mean_error_n'], '+.3f')} | {fmt(r['max_error_n'])} | "
+            f"{fmt(r['feedback_rmse_n'])} | {fmt(r['depth_mean_um'], '.1f')} | "
+            f"{fmt(r['depth_std_um'], '.1f')} | {fmt(r['depth_map_max_um'], '.1f')} | "
+            f"{fmt(r.get('real_time_factor'))} | "
+            f"{fmt(r.get('late_steps_fraction'), '.2%')} | "
+            f"{fmt(r.get('watchdog_trips'), 'd')} | {fmt(r.get('host_steal_s'), '.2f')} |")
+    return '\n'.join(lines)

@@ -1,0 +1,148 @@
+"""The demo's scenario: :class:`DemoConfig`, the four run specs, the recording of one run
+(:class:`RunData`) and the loop's fixed settings (pure; no rclpy)."""
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from grinding_force_estimator.demo import letter, preston
+from grinding_force_estimator.errors import ConfigError
+
+#: The simulator zeroes a command older than this [s] (a drive disabling). Its node default is
+#: 50 ms; this VM stalls one vCPU for ~100 ms now and then (hypervisor steal, /proc/stat), and
+#: a 50 ms timeout then dropped the carrier's gravity compensation mid-contact (measured: 12 N
+#: spikes at a 3 N command, x commands of +-25 N); holding the last command for 0.2 s rides
+#: through (same run: maximum 3.2 N). The controller's own watchdog is unaffected (15 ms).
+COMMAND_TIMEOUT_S = 0.2
+#: SCHED_FIFO priorities of the loop's threads (the nodes' ``thread_priority``), as a robot PC
+#: runs its control chain (ros2_control: 50): on two shared cores a normal-priority thread is
+#: woken late whenever another process has the CPU, and a thread preempted while holding the
+#: GIL stalls its process's other thread too. The operator (recording) stays normal. Where
+#: SCHED_FIFO is not permitted, the nodes warn and run normally (the late steps then show it).
+THREAD_PRIORITY = {'fake_ft_sensor': 50, 'impedance_controller': 48, 'force_estimator': 46}
+# lockstep: simulated time stands still while the simulator waits for a command, so a wall-clock
+# stall there is harmless; the wall-clock timeouts only measure host stalls and are relaxed
+LOCKSTEP_TIMEOUT_S = 0.5
+# the wrist sensor's own tare: automatic, at 0.2 s simulated time, with the carrier held in the
+# air by the simulator's brakes (hold_until_command), before the estimator and controller start
+TARE_AT_S = 0.2
+# contact gate of the fused estimator: above the MS network's largest in-air estimate plus this
+AIR_GATE_MARGIN_N = 0.6
+FEEDBACKS = ('conventional', 'estimated')
+ESTIMATORS = ('fused', 'ms')
+
+
+def progress_to_stderr(msg):
+    """The demo's default progress: one line on stderr."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The scenario of every run. Lengths [m], speeds [m/s], forces [N], times [s].
+
+    ``height_m``/``width_m``/``crossbar_frac``: the letter (:func:`letter.letter_a`);
+    ``strokes``: how many of its 3 strokes to grind (tests: 1); ``feed_m_per_s``: path speed
+    (grinding and air moves); ``lift_m``: air height above the surface; ``force_command_n``:
+    the constant force command; ``offset_n``: the wrist offset of the offset runs;
+    ``settle_s``: left out of the contact phase after each stroke's start; ``tail_s``: recorded
+    after the path's end; ``estimator``: 'fused' | 'ms'; ``seed``: simulator and sensor seed
+    (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (force
+    information older than this in robot-state stamps -> retract). 0.2 s, not the node's
+    15 ms default: on this VM one vCPU at a time is stalled for ~100 ms by the hypervisor
+    (``host_steal_s`` in the summary), so the estimator on it falls 100 ms behind the robot
+    on the other; with 15 ms that tripped 15 times in one run, and each trip drops the path;
+    ``lockstep``: the simulator waits for each command (not real time; for overloaded hosts).
+    """
+
+    height_m: float = 0.03
+    width_m: float = 0.02
+    crossbar_frac: float = 0.4
+    strokes: int = 3
+    feed_m_per_s: float = 0.005
+    lift_m: float = 0.005
+    force_command_n: float = 3.0
+    offset_n: float = 2.0
+    settle_s: float = 0.5
+    tail_s: float = 0.3
+    estimator: str = 'fused'
+    seed: int = 0
+    watchdog_timeout_s: float = 0.2
+    lockstep: bool = False
+    preston_params: preston.PrestonParams = field(default_factory=preston.PrestonParams)
+
+    def __post_init__(self):
+        for name in ('height_m', 'width_m', 'feed_m_per_s', 'lift_m', 'force_command_n',
+                     'settle_s', 'tail_s', 'offset_n', 'watchdog_timeout_s'):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f'DemoConfig.{name}={v!r}: must be a finite number')
+        for name in ('height_m', 'width_m', 'feed_m_per_s', 'lift_m', 'force_command_n',
+                     'watchdog_timeout_s'):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f'DemoConfig.{name}={getattr(self, name)!r}: must be > 0')
+        if not 0.0005 <= self.feed_m_per_s <= 0.05:
+            raise ConfigError(f'DemoConfig.feed_m_per_s={self.feed_m_per_s!r}: must be in '
+                              '[0.0005, 0.05] m/s')
+        if not isinstance(self.strokes, int) or not 1 <= self.strokes <= 3:
+            raise ConfigError(f'DemoConfig.strokes={self.strokes!r}: must be 1, 2 or 3')
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f'DemoConfig.estimator={self.estimator!r}: expected one of '
+                              f'{ESTIMATORS}')
+        if not isinstance(self.lockstep, bool):
+            raise ConfigError(f'DemoConfig.lockstep={self.lockstep!r}: must be a bool')
+        if self.settle_s < 0 or self.tail_s < 0:
+            raise ConfigError(f'DemoConfig settle_s={self.settle_s!r}, tail_s={self.tail_s!r}: '
+                              'must be >= 0')
+
+    def path(self):
+        """The :class:`letter.ToolPath` of the scenario."""
+        strokes = letter.letter_a(self.height_m, self.width_m, self.crossbar_frac)
+        return letter.tool_path(strokes[:self.strokes], lift_m=self.lift_m)
+
+    def path_duration_s(self):
+        return self.path().length_m() / self.feed_m_per_s
+
+    def to_dict(self):
+        d = dataclasses.asdict(self)
+        d['preston_params'] = self.preston_params.to_dict()
+        return d
+
+
+def runs_for(config):
+    """The four run specs ``[{'name', 'feedback', 'offset_n'}, ...]``."""
+    out = []
+    for off in (0.0, config.offset_n):
+        for fb in FEEDBACKS:
+            tag = 'no_offset' if off == 0 else f'offset_{off:g}N'
+            out.append({'name': f'{fb}_{tag}', 'feedback': fb, 'offset_n': float(off)})
+    return out
+
+
+@dataclass
+class RunData:
+    """One run's recording at 1 kHz on the simulator's stamps (n samples).
+
+    stamps_ns int64 (n,) [ns]; wrist, reference (n, 6) [N, Nm] (pressing = +force.z);
+    estimate (n,) [N] the force_estimator's output (NaN where none); feedback (n,) [N] the force
+    the controller fed back; position (n, 3) [m]; spindle_hz (n,) [Hz]; path_start_ns: stamp at
+    which the controller started the path; stats: loop statistics (real-time factor, late steps,
+    lost messages, ...); command (n, 3) [N] actuator force commands (NaN where none); series:
+    the recorded wrench series by topic key as received (``bags.WrenchSeries`` with log
+    times; over DDS only, else None).
+    """
+
+    stamps_ns: np.ndarray
+    wrist: np.ndarray
+    reference: np.ndarray
+    estimate: np.ndarray
+    feedback: np.ndarray
+    position: np.ndarray
+    spindle_hz: np.ndarray
+    path_start_ns: int
+    stats: dict
+    command: np.ndarray = None
+    series: dict = None

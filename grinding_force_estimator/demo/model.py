@@ -1,0 +1,121 @@
+"""The model the demo's force_estimator loads: the shipped CNN+MS network, wrapped in the
+fused estimator with a contact gate above the network's in-air level (pure; no rclpy).
+
+:func:`air_estimate` simulates the tool in the air in this process: one of the copies of the
+hold-tare-move simulation episode that are to become one episode runner, kept as it is.
+"""
+
+import dataclasses
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from grinding_force_estimator.demo import letter
+from grinding_force_estimator.demo.config import AIR_GATE_MARGIN_N, DemoConfig
+from grinding_force_estimator.errors import ModelFileError, SimulationError
+
+
+def prepare_model(config, model_path=None, work_dir=None):
+    """The model file the force_estimator node loads, and a description.
+
+    ``model_path`` (default: the shipped ``models/cnn_ms.pt``) must be a CNN+MS model (or a
+    fused one). ``estimator='fused'`` wraps it in the fused estimator and writes that to
+    ``work_dir``. A missing shipped model raises ModelFileError naming the path and the fix.
+    """
+    from grinding_force_estimator.models import load_model, make_fused, shipped_model_path
+    path = Path(model_path) if model_path else Path(shipped_model_path())
+    if not path.is_file():
+        raise ModelFileError(
+            f'model file {str(path)!r} does not exist. The demo needs a trained CNN+MS model: '
+            'wait for the shipped models/cnn_ms.pt, or train one (gfe simulate --dataset data1 '
+            '--out DIR; gfe train --data DIR --model cnn_ms --out FILE) and pass --model FILE')
+    est = load_model(path)
+    if est.kind not in ('cnn_ms', 'fused'):
+        raise ModelFileError(f'model {str(path)!r} is a {est.kind!r} model; the demo needs '
+                             'cnn_ms (or fused)')
+    if config.estimator == 'ms':
+        if est.kind == 'fused':
+            raise ModelFileError(f'estimator=ms needs a cnn_ms model, {str(path)!r} is fused')
+        return path, est, {'model_path': str(path), 'estimator': 'ms', 'kind': est.kind}
+    air = air_level(est, config)
+    if est.kind == 'cnn_ms':
+        base = make_fused(est).fusion
+        # contact gate above the network's in-air level. The shipped network is trained with
+        # in-air windows (it reads ~0 N there), so the observer also learns in the air, from
+        # the spindle's free-running frequency (make_fused takes that from the model file).
+        # No operator ~/tare: the offset is one the wrist's own tare does not remove, and
+        # nobody tares the conventional loop either (docs/demo.md)
+        threshold = max(base.contact_threshold_n, air['level_n'] + AIR_GATE_MARGIN_N)
+        est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
+        work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
+        out = est.save(work_dir / 'fused_demo.pt')
+    else:
+        out = path
+    return Path(out), est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
+                            'fusion': est.fusion.to_dict(), 'air_estimate': air}
+
+
+def air_level(est, config=None):
+    """The MS network's in-air level for the contact gate [N]: ``{'level_n', 'source', ...}``.
+
+    ``meta['training']['air_level_n']`` of the model when the trainer recorded it, else the
+    largest MS estimate of :func:`air_estimate` (in-process simulation: the scenario's own
+    moves, lifted clear of the workpiece).
+    """
+    meta = (getattr(est, 'meta', None) or {}).get('training') or {}
+    v = meta.get('air_level_n') if isinstance(meta, dict) else None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+        return {'level_n': float(v), 'source': "model meta['training']['air_level_n']"}
+    air = air_estimate(est, config or DemoConfig())
+    return dict(air, level_n=air['max_n'],
+                source='in-process simulation of the path 6 mm above the workpiece, maximum')
+
+
+def air_estimate(est, config, clear_m=0.006, seed=12345):
+    """The MS network's estimate with the tool in the air (spindle running, wrist sensor with
+    its errors, tared at 1 s) while it makes the scenario's moves ``clear_m`` above the
+    workpiece (lifts and descents included: the MS network reacts to them):
+    ``{'mean_n', 'p99_n', 'max_n'}`` [N] over the path.
+
+    Measured along the path, not with the tool held still: a network trained on contact
+    windows only read 1.2 N mean / 1.8 N p99 in the air held still, moving up to 4 N
+    (docs/demo.md); the shipped one, trained with in-air windows, 0.02 N mean, 0.48 N max.
+    """
+    from grinding_force_estimator.control import ImpedanceController
+    from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
+    from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
+    sim = GrindingSim(GrinderParams(), seed=seed,
+                      sensor=FTSensorModel(SensorParams(randomise=False), seed=seed))
+    ctrl = ImpedanceController()
+    path = config.path()
+    up = np.array([0.0, 0.0, clear_m])
+    u = sim.hold_force()
+    s = sim.step(u)
+    ctrl.reset(s.position, u)
+    n_lift = 1200
+    cmds = letter.sample_path(path.points[0] + up, path.points[1:] + up, config.feed_m_per_s)
+    n = n_lift + cmds.shape[0]
+    w = np.empty(n)
+    for k in range(n):
+        if k == 1000:
+            sim.tare()
+        p_cmd = path.points[0] + up if k < n_lift else cmds[k - n_lift]
+        s = sim.step(u)
+        u = ctrl.update(s.position, 0.0, p_cmd, 0.0)
+        w[k] = s.wrist[2]
+        if s.reference[2] > 0.01:
+            raise SimulationError('air_estimate: the tool touched the workpiece')
+    sig = w[1000:]
+    ms = np.asarray(est.ms_signal(sig) if est.kind == 'fused' else est.estimate_signal(sig))
+    ms = ms[-(n - n_lift):]                 # the path (after the warm-up of the window)
+    ms = ms[np.isfinite(ms)]
+    return {'mean_n': float(ms.mean()), 'p99_n': float(np.percentile(ms, 99)),
+            'max_n': float(ms.max())}
+
+
+def load(path):
+    """The model file ``path`` loaded (:func:`grinding_force_estimator.models.load_model`)."""
+    from grinding_force_estimator.models import load_model
+    return load_model(path)

@@ -1,0 +1,71 @@
+"""The demo's analysis (demo/analysis.py) on constructed recordings with known errors: the
+contact phase, the force and feedback errors, the acceptance targets and the table."""
+
+import pytest
+
+from grinding_force_estimator.demo.analysis import analyse, check_targets, summary_table
+from grinding_force_estimator.demo.config import DemoConfig
+
+from demo_shared import SHORT, recording
+
+
+def test_contact_mask_is_the_strokes_less_the_settling_time():
+    cfg = DemoConfig(**SHORT)
+    data, mask = recording(cfg, 3.0, 0.0)
+    (t0, t1), = cfg.path().stroke_windows_s(cfg.feed_m_per_s)
+    t = (data.stamps_ns - data.path_start_ns) * 1e-9
+    assert mask.sum() == pytest.approx((t1 - t0 - cfg.settle_s) * 1000, abs=2)
+    assert t[mask].min() >= t0 + cfg.settle_s and t[mask].max() <= t1
+
+
+def test_analyse_measures_the_known_errors():
+    cfg = DemoConfig(**SHORT)
+    data, mask = recording(cfg, cfg.force_command_n - 0.25, 0.5)
+    m, dmap = analyse(data, cfg)
+    assert m['contact_samples'] == mask.sum()
+    assert m['rmse_n'] == pytest.approx(0.25) and m['mean_error_n'] == pytest.approx(-0.25)
+    assert m['max_error_n'] == pytest.approx(0.25)
+    assert m['feedback_mean_error_n'] == pytest.approx(0.5)
+    assert m['mean_force_n'] == pytest.approx(2.75) and m['mean_spindle_hz'] == 250.0
+    assert m['depth_mean_um'] > 0 and dmap.depth_m.max() > 0
+    assert m['mode'] == 'test' and m['real_time_factor'] is None   # non-finite -> None
+    # twice the force at the same speed grinds twice as deep (Preston)
+    deeper, _ = analyse(recording(cfg, 2 * (cfg.force_command_n - 0.25), 0.5)[0], cfg)
+    assert deeper['depth_mean_um'] == pytest.approx(2 * m['depth_mean_um'], rel=1e-6)
+
+
+def _run(fb, off, rmse, depth, rtf=1.0, late=0.0):
+    return {'name': f'{fb}_{off}', 'feedback': fb, 'offset_n': off, 'rmse_n': rmse,
+            'mean_error_n': -rmse, 'max_error_n': 2 * rmse, 'feedback_rmse_n': 0.1,
+            'depth_mean_um': depth, 'depth_std_um': 1.0, 'depth_map_max_um': 2 * depth,
+            'real_time_factor': rtf, 'late_steps_fraction': late}
+
+
+def test_check_targets_ratios_and_verdicts():
+    cfg = DemoConfig()
+    runs = [_run('conventional', 0.0, 0.12, 54.0), _run('estimated', 0.0, 0.15, 53.0),
+            _run('conventional', 2.0, 2.2, 18.0),
+            _run('estimated', 2.0, 0.5, 48.0, rtf=0.97, late=0.02)]
+    t = check_targets(runs, cfg)
+    assert t['offset_rmse_ratio']['value'] == pytest.approx(0.5 / 2.2)
+    assert t['offset_rmse_ratio']['ok'] is True
+    assert t['no_offset_rmse_ratio']['value'] == pytest.approx(0.15 / 0.12)
+    assert t['no_offset_rmse_ratio']['ok'] is True
+    assert t['conventional_depth_ratio_offset_vs_none']['value'] == pytest.approx(18 / 54)
+    assert t['conventional_depth_ratio_offset_vs_none']['ok'] is None      # information
+    assert t['real_time_factor_min'] == {'value': 0.97, 'limit': '>= 0.95', 'ok': True}
+    assert t['late_steps_fraction_max']['value'] == 0.02
+    assert t['late_steps_fraction_max']['ok'] is False
+    runs[3]['rmse_n'] = 1.0                                # 0.45 x conventional: missed
+    assert check_targets(runs, cfg)['offset_rmse_ratio']['ok'] is False
+    runs[0]['real_time_factor'] = None                     # offline: no real-time target
+    assert 'real_time_factor_min' not in check_targets(runs, cfg)
+
+
+def test_summary_table_one_line_per_run():
+    runs = [_run('conventional', 0.0, 0.12, 54.0), _run('estimated', 2.0, 0.5, 48.0)]
+    runs[1]['real_time_factor'] = None
+    lines = summary_table(runs).splitlines()
+    assert len(lines) == 4 and all(ln.count('|') == 15 for ln in lines)
+    assert lines[2].startswith('| conventional_0.0 | conventional | 0 | 0.120 | -0.120 |')
+    assert '| 48.0 |' in lines[3] and '| - |' in lines[3]
