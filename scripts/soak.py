@@ -2,9 +2,9 @@
 """Soak test (not in CI): N minutes of 1 kHz WrenchStamped through the force_estimator node.
 
 Processes: the force_estimator node (``input_reliability:=reliable``, depth 2000), a
-publisher process (``python -m grinding_force_estimator.bench.node publish``: 1 s untimed
-warm-up, then the run; header stamps a clean 1 ms sequence, send time CLOCK_MONOTONIC in
-``torque.z``, which the node passes through), and this process receiving
+publisher process (``python -m grinding_force_estimator.nodes.bench_node publish``: 1 s
+untimed warm-up, then the run; header stamps a clean 1 ms sequence, send time CLOCK_MONOTONIC
+in ``torque.z``, which the node passes through), and this process receiving
 ``ft_sensor/wrench_filtered``. Reported (JSON, ``--json``; a summary on stderr):
 
 * lost messages = sent - received (target 0),
@@ -70,7 +70,7 @@ def run_soak(duration_s, model_path=None, rate=1000.0, bucket_s=60.0, settle_s=1
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile
-    from grinding_force_estimator.bench.node import benchmark_model
+    from grinding_force_estimator.nodes.bench_node import benchmark_model
     model_path, tmp, _ = benchmark_model(model_path)
     py = sys.executable
     recv, sent_t = [], []
@@ -107,8 +107,8 @@ def run_soak(duration_s, model_path=None, rate=1000.0, bucket_s=60.0, settle_s=1
                 raise RuntimeError(f'force_estimator exited: {est.stderr.read().decode()[-2000:]}')
             time.sleep(0.05)
         time.sleep(0.5)
-        pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.bench.node', 'publish',
-                                '--duration', str(duration_s), '--rate', str(rate)],
+        pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.nodes.bench_node',
+                                'publish', '--duration', str(duration_s), '--rate', str(rate)],
                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                start_new_session=True)
         t0 = time.monotonic()

@@ -1,6 +1,7 @@
 """``gfe bench {features,sim,node}``: performance benchmarks (not timed tests).
 
-Each target lives in :mod:`grinding_force_estimator.bench.<target>` with
+Each target lives in a module of :data:`TARGETS` (``bench/features.py``, ``bench/sim.py``;
+the node benchmark imports rclpy, so it is ``nodes/bench_node.py``) with
 ``add_arguments(parser)`` and ``run(args) -> dict``; the result is printed as a table and,
 with ``--json PATH``, written as JSON. Numbers are measured side by side in one run and
 reported as ratios, because this machine is shared and noisy.
@@ -20,14 +21,17 @@ Benchmarks. Targets:
             lost messages, latency p50/p99/max, CPU per message
 Output: a table on stdout; --json PATH writes the numbers."""
 
-TARGETS = ('features', 'sim', 'node')
+#: Target -> the module that implements it.
+TARGETS = {'features': 'grinding_force_estimator.bench.features',
+           'sim': 'grinding_force_estimator.bench.sim',
+           'node': 'grinding_force_estimator.nodes.bench_node'}
 
 
 def add_arguments(parser):
     sub = parser.add_subparsers(dest='target', metavar='TARGET')
     sub.required = True
-    for name in TARGETS:
-        module = importlib.import_module(f'grinding_force_estimator.bench.{name}')
+    for name, module_name in TARGETS.items():
+        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         p.add_argument('--json', metavar='PATH', help='write the results as JSON to PATH')
         module.add_arguments(p)

@@ -13,8 +13,8 @@ publish-to-receive latency p50/p99/max [ms], CPU time of the node process per me
 (/proc/<pid>/stat utime+stime over the run). Targets: estimator p99 <= 1.5x relay p99, CPU per
 message <= 2x relay's.
 
-Also runnable as ``python -m grinding_force_estimator.bench.node {relay,publish}`` (the two
-helper processes).
+Also runnable as ``python -m grinding_force_estimator.nodes.bench_node {relay,publish}`` (the
+two helper processes).
 """
 
 import argparse
@@ -140,7 +140,7 @@ def _stop(proc):
 def _run_one(kind, model_path, duration, rate, session):
     py = sys.executable
     if kind in ('relay', 'raw_relay'):
-        cmd = [py, '-m', 'grinding_force_estimator.bench.node', 'relay'] + \
+        cmd = [py, '-m', 'grinding_force_estimator.nodes.bench_node', 'relay'] + \
             (['--raw'] if kind == 'raw_relay' else [])
     else:
         cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
@@ -160,8 +160,8 @@ def _run_one(kind, model_path, duration, rate, session):
             time.sleep(0.05)
         time.sleep(0.5)
         cpu0 = _cpu_s(node.pid)
-        pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.bench.node', 'publish',
-                                '--duration', str(duration), '--rate', str(rate)],
+        pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.nodes.bench_node',
+                                'publish', '--duration', str(duration), '--rate', str(rate)],
                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         out, _ = pub.communicate(timeout=duration * 3 + 120)
         sent = int(out.strip().splitlines()[-1])
@@ -272,7 +272,7 @@ def run(args):
 
 
 def _main(argv=None):
-    p = argparse.ArgumentParser(prog='python -m grinding_force_estimator.bench.node')
+    p = argparse.ArgumentParser(prog='python -m grinding_force_estimator.nodes.bench_node')
     sub = p.add_subparsers(dest='role', required=True)
     sub.add_parser('relay').add_argument('--raw', action='store_true')
     pp = sub.add_parser('publish')
