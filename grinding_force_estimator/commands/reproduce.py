@@ -29,17 +29,17 @@ def add_arguments(parser):
 
 
 def run(args):
-    from grinding_force_estimator import reproduce
     from grinding_force_estimator.errors import ConfigError
+    from grinding_force_estimator.experiments import ideal, runner
     if args.jobs < 1:
         raise ConfigError(f'--jobs {args.jobs}: must be >= 1')
     if args.ideal_check:
-        r = reproduce.ideal_physics_check(args.out, epochs=args.epochs or 300, jobs=args.jobs)
+        r = ideal.ideal_physics_check(args.out, epochs=args.epochs or 300, jobs=args.jobs)
         print(f'gfe reproduce: {args.out}/ideal_check.json ({r["run_time_s"]:.0f} s)')
         return 0
     settings = {'epochs': args.epochs} if args.epochs is not None else None
-    report = reproduce.run(args.out, quick=args.quick, jobs=args.jobs, ship=args.ship,
-                           settings=settings)
+    report = runner.run(args.out, quick=args.quick, jobs=args.jobs, ship=args.ship,
+                        settings=settings)
     held = sum(p['holds'] for p in report['patterns'].values())
     print(f'gfe reproduce: {args.out}/report.json, tables.md; {held}/{len(report["patterns"])} '
           f'of the paper\'s patterns hold; {report["run_time_s"]:.0f} s')

@@ -1,7 +1,9 @@
-"""The reproduction's figures (matplotlib Agg, PNG): features, estimates, comparisons, hysteresis.
+"""The reproduction's figures (matplotlib Agg, PNG): features, estimates, comparisons,
+hysteresis, lag.
 
-Every function takes what :func:`grinding_force_estimator.reproduce.run` has at hand and writes
-one PNG under a temporary name, renamed when complete; :func:`make_all` returns the file names.
+Every function takes what :func:`grinding_force_estimator.experiments.runner.run` has at hand
+and writes one PNG under a temporary name, renamed when complete; :func:`make_all` returns the
+file names. This module imports the experiments, never the reverse.
 """
 
 import os
@@ -10,6 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator import training as T
+from grinding_force_estimator.experiments.frequency import METHOD_TITLES
+from grinding_force_estimator.experiments.lag import LAG_MODELS
+from grinding_force_estimator.experiments.low_band import ABLATION_CASES, ABLATION_K
+from grinding_force_estimator.experiments.paper import CASE_TITLES, MAIN_MODELS, MODEL_TITLES
 
 DPI = 150
 CASE_SHORT = {'a': 'a) Data1\nplain grinding', 'b': 'b) Data2\n+2 N offset',
@@ -109,7 +115,6 @@ def feature_figure(path, trials, config):
 
 def estimate_figure(path, series, report):
     """Estimate vs reference, one representative test trial per case (rows) and model (cols)."""
-    from grinding_force_estimator.reproduce import CASE_TITLES, MAIN_MODELS, MODEL_TITLES
     plt = _plt()
     cases = [c for c in CASE_TITLES if c in series and series[c]]
     fig, axes = plt.subplots(len(cases), len(MAIN_MODELS), figsize=(13.0, 2.2 * len(cases)),
@@ -169,7 +174,6 @@ def _bars(ax, groups, labels, values, paper=None, log=True):
 
 def frequency_figure(path, report):
     """Bar chart: RMSE of the frequency-analysis methods per case (paper values as ticks)."""
-    from grinding_force_estimator.reproduce import CASE_TITLES, METHOD_TITLES
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8.0, 3.8))
     cases = list(CASE_TITLES)
@@ -186,7 +190,6 @@ def frequency_figure(path, report):
 
 def ablation_figure(path, report):
     """Bar chart: RMSE of CNN+MS vs number of lowest mel bands removed, cases a and c."""
-    from grinding_force_estimator.reproduce import ABLATION_CASES, ABLATION_K
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.2))
     for ax, case in zip(axes, ABLATION_CASES):
@@ -250,9 +253,38 @@ def hysteresis_figure(path, data_dir, summary):
     return _save(fig, path)
 
 
-def make_all(out_dir, report, dirs, series, model_paths, progress):
+def lag_figure(path, series):
+    """Estimates vs reference around the first up-step of the first force-step trial."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    steps = series['steps']
+    k = 1 if len(steps) > 1 else 0
+    a, b = max(0, int(steps[k]) - 500), int(steps[k]) + 1500
+    t = (np.arange(a, b) - int(steps[k])) / 1000.0
+    fig, ax = plt.subplots(figsize=(9.0, 4.5))
+    ax.plot(t, series['reference'][a:b], color='0.6', lw=0.8, label='reference')
+    for name in LAG_MODELS:
+        ax.plot(t, series[name][a:b], lw=1.2 if name in ('fused', 'lpf') else 0.8,
+                label=MODEL_TITLES[name])
+    ax.axvline(0.0, color='k', lw=0.5, ls=':')
+    ax.set_xlabel('time after the force-command step [s]')
+    ax.set_ylabel('force.z [N]')
+    ax.set_title('Force step 1.5 N -> 4 N: estimates vs reference')
+    ax.legend(ncol=4, fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f'.{path.stem}.tmp-{os.getpid()}.png')
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path.name
+
+
+def make_all(out_dir, report, dirs, series, model_paths, progress, lag_series=None):
     """Every figure into ``out_dir``; returns ``{figure: file name}``. A figure that fails is
-    reported on stderr and skipped (the numbers in report.json do not depend on it)."""
+    reported on stderr and skipped (the numbers in report.json do not depend on it).
+    ``lag_series``: the lag experiment's signals (``lag_experiment``), for ``fig_lag.png``."""
     out_dir = Path(out_dir)
     made = {}
     jobs = [
@@ -268,6 +300,8 @@ def make_all(out_dir, report, dirs, series, model_paths, progress):
     if dirs.get('hysteresis') is not None:
         jobs.append(('hysteresis', lambda: hysteresis_figure(
             out_dir / 'fig_hysteresis.png', dirs['hysteresis'], report.get('hysteresis'))))
+    if lag_series is not None:
+        jobs.append(('lag', lambda: lag_figure(out_dir / 'fig_lag.png', lag_series)))
     for name, job in jobs:
         try:
             made[name] = job()

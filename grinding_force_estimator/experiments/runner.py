@@ -1,0 +1,192 @@
+"""``gfe reproduce``: every experiment of the reproduction in order, into ``OUT/report.json``,
+``OUT/tables.md`` and the figures (:func:`run`).
+
+The reproduction is a list of steps (:data:`STEPS`). Each step takes the :class:`Reproduction`
+that the steps before it filled in (datasets, model files, evaluation results, the report so
+far) and either fills in more of it or returns a dict of report entries, which are added in
+the order of the steps. A new experiment is a module of this package and one more step.
+"""
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from grinding_force_estimator import evaluation as E
+from grinding_force_estimator import training as T
+from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \
+    frequency, hysteresis, lag, low_band, paper, ship, tables, tared, train_eval, zero_pad
+from grinding_force_estimator.experiments.common import progress_to_stderr, write_atomic
+
+#: Settings of the full run and the quick run.
+FULL = {'epochs': T.DEFAULT_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 1,
+        'batch_size': T.DEFAULT_BATCH_SIZE, 'lr': T.DEFAULT_LR, 'seed': 0, 'quick': False}
+QUICK = {'epochs': 200, 'train_stride': 32, 'eval_stride': 8, 'batch_size': 256,
+         'lr': T.DEFAULT_LR, 'seed': 0, 'quick': True}
+
+
+@dataclass
+class Reproduction:
+    """What one run of the reproduction has at hand; the steps fill it in.
+
+    ``dirs``: dataset name -> directory; ``air_dir``: the in-air recordings; ``paths``: model
+    name -> model file; ``training``: model name -> training summary; ``results``: case ->
+    ``evaluation.evaluate_trials`` result; ``series``: case -> trial -> signals;
+    ``lag_series``: the lag experiment's signals for its figure; ``report``: the report so
+    far; ``timings``: stage -> seconds.
+    """
+
+    out_dir: Path
+    quick: bool
+    jobs: int
+    settings: dict
+    progress: object
+    ship: object = None
+    simulate: object = None
+    dirs: dict = None
+    air_dir: Path = None
+    train_trials: list = None
+    specs: dict = None
+    paths: dict = None
+    training: dict = None
+    results: dict = None
+    series: dict = None
+    lag_series: dict = None
+    report: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def cache(self):
+        return self.out_dir / 'cache'
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step: ``fn(reproduction) -> dict of report entries or None``; ``timing``: the key
+    of ``report['timings']`` its run time [s] goes to (None: not timed)."""
+
+    name: str
+    fn: object
+    timing: str = None
+
+
+# ----- the steps ----------------------------------------------------------------------------
+def _simulate(r):
+    r.dirs = (r.simulate or datasets.simulate_datasets)(r.cache, r.quick, r.jobs, r.progress)
+
+
+def _air_data(r):
+    r.air_dir = air.air_dataset(r.cache / 'air', **(air.AIR_QUICK if r.quick else air.AIR_FULL),
+                                progress=r.progress)
+
+
+def _train_features(r):
+    r.specs = train_eval.model_specs(r.settings)
+    r.train_trials = T.load_trials(r.dirs['data1'], split='train')
+    train_eval.cache_features(r.dirs['data1'], r.specs, r.settings, r.train_trials)
+
+
+def _train(r):
+    models_dir = r.cache / 'models'
+    r.paths, r.training = train_eval.train_models(r.specs, r.dirs['data1'], r.air_dir,
+                                                  r.train_trials, r.settings, models_dir,
+                                                  r.jobs, r.progress)
+    r.train_trials = None
+
+
+def _evaluate(r):
+    r.results, r.series = train_eval.evaluate_models(r.dirs, r.paths, r.settings, r.jobs,
+                                                     r.progress)
+
+
+def _settings(r):
+    return {
+        'paper': paper.PAPER,
+        'training': r.training,
+        'settings': {**r.settings, 'jobs': r.jobs, 'label': 'reference force.z at the last '
+                     'sample of the window', 'window': 512, 'stft_pad_mode': T.DEFAULT_PAD_MODE,
+                     'datasets': {n: datasets.dataset_summary(d) for n, d in r.dirs.items()}},
+        'seeds': {'training': r.settings['seed'],
+                  'datasets': {n: datasets.dataset_seeds(d) for n, d in r.dirs.items()}},
+    }
+
+
+def _lag(r):
+    result, r.lag_series = lag.lag_experiment(r.cache / 'lag', r.paths, r.quick, r.progress)
+    return {'lag': result}
+
+
+def _figures(r):
+    return {'figures': figures.make_all(r.out_dir, r.report, r.dirs, r.series, r.paths,
+                                        r.progress, lag_series=r.lag_series)}
+
+
+def _ship(r):
+    if r.ship is None:
+        return None
+    return {'shipped_model': ship.ship_model(r.paths[air.AIR_MODEL], r.results, r.dirs,
+                                             r.settings, r.ship, air.AIR_MODEL)}
+
+
+#: The reproduction, in order (the report's entries come in this order).
+STEPS = (
+    Step('datasets', _simulate, 'simulate_s'),
+    Step('in-air recordings', _air_data),
+    Step('training features', _train_features, 'train_features_s'),
+    Step('training', _train, 'train_s'),
+    Step('evaluation', _evaluate, 'evaluate_s'),
+    Step('cases a-d', lambda r: cases.error_tables(r.results)),
+    Step('low-band deletion', lambda r: {'low_band_deletion':
+                                         low_band.low_band_table(r.results)}),
+    Step('frequency methods', lambda r: {'frequency_methods':
+                                         frequency.frequency_table(r.results)}),
+    Step('zero padding', lambda r: {'zero_padding': zero_pad.zero_pad_table(r.results)}),
+    Step('bias and per-trial RMSE', lambda r: cases.bias_tables(r.results)),
+    Step('tared-sensor labels', lambda r: {'tared_sensor_labels':
+                                           tared.tared_table(r.results)}),
+    Step('in-air model', lambda r: {'air_model': air.air_table(r.results)}),
+    Step('settings and seeds', _settings),
+    Step("the paper's claims", lambda r: {'patterns': paper.patterns(r.report)}),
+    Step('friction diagnostic', lambda r: {'friction_diagnostic': friction.friction_diagnostic(
+        r.series, r.dirs)}),
+    Step('hysteresis', lambda r: {'hysteresis': hysteresis.hysteresis_summary(
+        r.dirs.get('hysteresis'), {m: r.paths[m] for m in ('lpf', 'cnn_ms')})},
+        'hysteresis_s'),
+    Step('lag', _lag, 'lag_s'),
+    Step('figures', _figures, 'figures_s'),
+    Step('shipped model', _ship),
+)
+
+
+def run(out_dir, quick=False, jobs=2, ship=None, progress=progress_to_stderr, simulate=None,
+        settings=None, steps=STEPS):
+    """Run the reproduction into ``out_dir``; returns the report dict.
+
+    ``ship``: a directory to write ``cnn_ms.pt`` and ``cnn_ms.report.json`` into (the shipped
+    model), or None. ``simulate``: ``f(cache_dir, quick, jobs, progress) -> {name: Path}``
+    (default :func:`datasets.simulate_datasets`). ``settings`` overrides :data:`FULL` /
+    :data:`QUICK`. ``steps``: the steps to run (default :data:`STEPS`).
+    """
+    t_run = time.perf_counter()
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f'jobs={jobs!r}: must be an integer >= 1')
+    r = Reproduction(out_dir=Path(out_dir), quick=quick, jobs=jobs,
+                     settings=dict(QUICK if quick else FULL, **(settings or {})),
+                     progress=progress, ship=ship, simulate=simulate)
+    (r.cache / 'models').mkdir(parents=True, exist_ok=True)
+    r.report.update({'schema_version': 1, 'mode': 'quick' if quick else 'full'})
+    for step in steps:
+        t0 = time.perf_counter()
+        entries = step.fn(r)
+        if step.timing is not None:
+            r.timings[step.timing] = time.perf_counter() - t0
+        if entries:
+            r.report.update(entries)
+    report = r.report
+    report['timings'] = {k: round(v, 1) for k, v in r.timings.items()}
+    report['run_time_s'] = round(time.perf_counter() - t_run, 1)
+    E.write_json(r.out_dir / 'report.json', report)
+    write_atomic(r.out_dir / 'tables.md', tables.tables_markdown(report))
+    progress(f'[reproduce] wrote {r.out_dir / "report.json"} and {r.out_dir / "tables.md"} '
+             f'({report["run_time_s"]:.0f} s)')
+    return report
