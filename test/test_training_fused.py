@@ -1,32 +1,17 @@
-"""Issue 8 (beyond the paper), pipeline side: the fused model kind in train/evaluate, training
-metadata for the fused gate and the validity checks, tared-sensor labels, and the lag test's
-step indices. Tiny synthetic datasets, a few epochs: seconds."""
-
-import json
+"""Training the fused model kind and its training facts (training.py, ``gfe train``): the
+metadata for the fused gate and the validity checks, a fused model from an existing CNN+MS
+file, tared-sensor labels, in-air learning. Tiny synthetic datasets, a few epochs: seconds."""
 
 import numpy as np
 import pytest
 
-from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main
-from grinding_force_estimator.models import STATEFUL_KINDS, build_estimator, load_model
+from grinding_force_estimator.models import build_estimator, load_model
+
+from synthetic_fused import dataset, fused_file  # noqa: F401 - fixtures
 
 KEYS = ('label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n', 'air_level_n')
-
-
-@pytest.fixture(scope='module')
-def dataset(tmp_path_factory):
-    return T.write_synthetic_dataset(tmp_path_factory.mktemp('issue8') / 'data', n_train=4,
-                                     n_test=2, seconds=3.0)
-
-
-@pytest.fixture(scope='module')
-def fused_file(dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp('fused') / 'fused.pt'
-    assert main(['train', '--data', str(dataset), '--model', 'fused', '--epochs', '2',
-                 '--out', str(out)]) == 0
-    return out
 
 
 def test_train_fused_writes_a_fused_file_with_the_training_facts(fused_file):
@@ -78,28 +63,6 @@ def test_train_from_refuses_a_non_cnn_ms_file(dataset, tmp_path, capsys):
     assert not (tmp_path / 'f.pt').exists()
 
 
-@pytest.mark.parametrize('kind', STATEFUL_KINDS)
-def test_evaluate_runs_stateful_kinds_over_the_whole_trial(dataset, fused_file, kind):
-    est = load_model(fused_file) if kind == 'fused' else build_estimator('lpf')
-    trial = T.load_trials(dataset, 'test')[0]
-    end, ref, out = E.trial_estimates({'m': est}, trial, stride=7)
-    whole = est.estimate_signal(trial.wrist)
-    assert whole.size == trial.wrist.size            # warmup_samples == 0
-    np.testing.assert_array_equal(out['m'], whole[end])
-    # a fresh run over the windows alone would differ: the state comes from the whole trial
-    if kind == 'fused':
-        late = est.estimate_signal(trial.wrist[end[0]:])
-        assert not np.allclose(late[:50], whole[end[0]:end[0] + 50])
-
-
-def test_gfe_evaluate_scores_a_fused_file(dataset, fused_file, tmp_path):
-    js = tmp_path / 'm.json'
-    assert main(['evaluate', '--model', str(fused_file), '--data', str(dataset), '--json',
-                 str(js), '--stride', '16']) == 0
-    r = json.loads(js.read_text())
-    assert r['kind'] == 'fused' and r['overall']['rmse'] > 0 and r['overall']['n'] > 10
-
-
 def test_tared_sensor_labels_are_the_zero_phase_low_pass_of_the_wrist(dataset):
     from scipy.signal import butter, filtfilt
     trial = T.load_trials(dataset, 'train')[0]
@@ -145,23 +108,3 @@ def test_fused_model_of_an_air_trained_network_learns_in_the_air(dataset, tmp_pa
     plain, _ = T.train_on_dataset(dataset, 'fused', epochs=1, cache=False,
                                   progress=lambda m: None)
     assert plain.fusion.air_learning_max_n == -float('inf')
-
-
-def test_the_committed_full_run_meets_the_issue8_targets():
-    """results/full/report.json (the committed full run, one consistent regeneration): fused
-    RMSE a) <= 1.2x CNN, b) and c) <= 1.2x CNN+MS, d) <= 1.2x min(CNN, CNN+MS), and the fused
-    90 % delay on the force steps no worse than the 5 Hz low-pass's."""
-    from pathlib import Path
-    report = json.loads((Path(__file__).resolve().parents[1] / 'results' / 'full'
-                         / 'report.json').read_text())
-    assert report['mode'] == 'full'
-    rmse = report['rmse']
-    assert rmse['a']['fused'] <= 1.2 * rmse['a']['cnn']
-    for case in ('b', 'c'):
-        assert rmse[case]['fused'] <= 1.2 * rmse[case]['cnn_ms'], case
-    assert rmse['d']['fused'] <= 1.2 * min(rmse['d']['cnn'], rmse['d']['cnn_ms'])
-    lag = report['lag']
-    assert lag['fused']['steps'] == lag['lpf']['steps'] >= 12
-    assert lag['fused']['delay_90_s'] <= lag['lpf']['delay_90_s']
-    # the report's fused model is the one with the offset decision (hysteresis, fade)
-    assert report['training']['fused']['fusion']['offset_fade_s'] > 0

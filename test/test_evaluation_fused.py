@@ -1,0 +1,37 @@
+"""Evaluating the stateful model kinds (evaluation.py, ``gfe evaluate``): a fused or low-pass
+model runs over the whole trial, so its state comes from the trial, and is scored at the
+window ends. Tiny synthetic dataset, a fused model of 2 epochs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from grinding_force_estimator import evaluation as E
+from grinding_force_estimator import training as T
+from grinding_force_estimator.cli import main
+from grinding_force_estimator.models import STATEFUL_KINDS, build_estimator, load_model
+
+from synthetic_fused import dataset, fused_file  # noqa: F401 - fixtures
+
+
+@pytest.mark.parametrize('kind', STATEFUL_KINDS)
+def test_evaluate_runs_stateful_kinds_over_the_whole_trial(dataset, fused_file, kind):
+    est = load_model(fused_file) if kind == 'fused' else build_estimator('lpf')
+    trial = T.load_trials(dataset, 'test')[0]
+    end, ref, out = E.trial_estimates({'m': est}, trial, stride=7)
+    whole = est.estimate_signal(trial.wrist)
+    assert whole.size == trial.wrist.size            # warmup_samples == 0
+    np.testing.assert_array_equal(out['m'], whole[end])
+    # a fresh run over the windows alone would differ: the state comes from the whole trial
+    if kind == 'fused':
+        late = est.estimate_signal(trial.wrist[end[0]:])
+        assert not np.allclose(late[:50], whole[end[0]:end[0] + 50])
+
+
+def test_gfe_evaluate_scores_a_fused_file(dataset, fused_file, tmp_path):
+    js = tmp_path / 'm.json'
+    assert main(['evaluate', '--model', str(fused_file), '--data', str(dataset), '--json',
+                 str(js), '--stride', '16']) == 0
+    r = json.loads(js.read_text())
+    assert r['kind'] == 'fused' and r['overall']['rmse'] > 0 and r['overall']['n'] > 10
