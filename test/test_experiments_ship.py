@@ -1,25 +1,30 @@
-"""The shipped model ``models/cnn_ms.pt``: it loads, is the paper's CNN+MS(LC), and reproduces
-the test RMSE recorded in ``models/cnn_ms.report.json`` on freshly simulated trials.
+"""The shipped model ``models/cnn_ms.pt`` and its report ``models/cnn_ms.report.json``, written
+by ``gfe reproduce --ship models`` (experiments/ship.py): the model is the CNN+MS(LC) trained
+with in-air windows, the report is this file's, and the model reproduces the recorded test RMSE
+on freshly simulated trials and ignores a 2 N offset that fools the 5 Hz low-pass.
 
-The trials are re-simulated from the recorded Data1 settings (the simulator is deterministic
-given the settings and per-trial seeds), two test trials of case a) and one of case c), and
-scored on every sample of their contact phase, exactly as ``gfe reproduce`` scored them.
-Tolerance: 2 % of the recorded per-trial RMSE + 0.005 N (room for floating-point differences
-between machines; a changed simulator or feature pipeline shows up as a much larger change,
-and then the shipped model must be regenerated with ``gfe reproduce --out results/full
---ship models``).
+The trials are re-simulated from the recorded settings (the simulator is deterministic given
+the settings and per-trial seeds), two test trials of case a), one of case b) and one of c),
+and scored on every sample of their contact phase, exactly as ``gfe reproduce`` scored them.
+Tolerance against the recorded per-trial RMSE: 0.1 % + 1e-4 N. Measured: identical to the last
+bit on this machine; the network computes in float32 (relative precision 6e-8, about 1e-6
+after its sums), so a changed summation order or a float64 forward pass stays a thousand times
+inside it. A changed simulator, feature pipeline or model fails it, and then the shipped model
+must be regenerated with ``gfe reproduce --out results/full --ship models``.
 """
 
+import hashlib
 import json
 from pathlib import Path
 
 import pytest
 
 from grinding_force_estimator import evaluation as E, training as T
-from grinding_force_estimator.models import load_model, shipped_model_path
+from grinding_force_estimator.experiments.air import AIR_MODEL
+from grinding_force_estimator.models import build_estimator, load_model, shipped_model_path
 
 MODELS = Path(__file__).resolve().parent.parent / 'models'
-REL_TOL, ABS_TOL = 0.02, 0.005
+REL_TOL, ABS_TOL = 1e-3, 1e-4
 
 
 @pytest.fixture(scope='module')
@@ -28,15 +33,20 @@ def shipped():
     return load_model(MODELS / 'cnn_ms.pt'), report
 
 
-def test_shipped_model_is_cnn_ms_lc(shipped):
+def test_shipped_model_is_cnn_ms_lc_and_the_report_is_its_own(shipped):
     est, report = shipped
     assert shipped_model_path().resolve() == (MODELS / 'cnn_ms.pt').resolve()
     assert est.kind == 'cnn_ms' and est.feature_config.shape == (17, 45)
     assert est.feature_config.drop_low == 5 and est.feature_config.pad_mode == 'reflect'
-    assert 4000 < report['parameters'] < 6000
-    assert report['training']['epochs'] == 1000
-    for case in 'abcd':
-        assert report['test'][case]['overall']['rmse'] > 0
+    parameters = sum(p.numel() for p in est.network.parameters())
+    assert 4000 < parameters < 6000
+    tr = est.meta['training']
+    assert tr['epochs'] == 1000 and tr['air_windows'] is True
+    # the report describes this file: its hash, its size, the reproduction's in-air model
+    assert report['sha256'] == hashlib.sha256((MODELS / 'cnn_ms.pt').read_bytes()).hexdigest()
+    assert report['parameters'] == parameters == tr['parameters']
+    assert report['reproduction_model'] == AIR_MODEL and report['kind'] == est.kind
+    assert report['feature_config'] == est.feature_config.to_dict()
 
 
 def _fresh_trial(dataset_settings, name):
@@ -63,6 +73,21 @@ def test_shipped_model_reproduces_recorded_rmse(shipped, case, index):
     want = rec['trials'][name]
     assert got['overall']['n'] == want['n']
     assert got['overall']['rmse'] == pytest.approx(want['rmse'], rel=REL_TOL, abs=ABS_TOL)
+
+
+def test_shipped_model_ignores_the_offset_that_fools_the_low_pass(shipped):
+    """A fresh Data2 trial (2 N software offset after the tare), scored as the reproduction
+    does. Measured on the first two such trials: the shipped model 0.29 and 0.36 N RMSE, the
+    5 Hz low-pass 1.96 and 2.00 N; the limits sit between."""
+    est, report = shipped
+    rec = report['test']['b']
+    name = sorted(rec['trials'])[0]
+    trial = _fresh_trial(rec['settings'], name)
+    assert trial.metadata['offset_n'] == 2.0
+    got = E.evaluate_trials({'m': est, 'lpf': build_estimator('lpf')}, [trial],
+                            stride=report['eval_stride'])
+    assert got['m']['overall']['rmse'] < 0.6, got['m']['overall']
+    assert got['lpf']['overall']['rmse'] > 1.5, got['lpf']['overall']
 
 
 def test_shipped_model_reads_about_zero_in_the_air(shipped):
