@@ -37,15 +37,16 @@ def test_child_env_sets_the_domain_and_localhost_discovery_without_touching_ours
     assert dict(os.environ) == before
 
 
-def test_discovery_range_is_set_only_inside_the_block(monkeypatch):
-    key = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+def test_scoped_environ_sets_the_variables_only_inside_the_block(monkeypatch):
+    key, rmw = 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'
     monkeypatch.setenv(key, 'SUBNET')
-    with demo_operator._discovery_range('LOCALHOST'):
-        assert os.environ[key] == 'LOCALHOST'
-    assert os.environ[key] == 'SUBNET'
+    monkeypatch.delenv(rmw, raising=False)
+    with demo_operator._scoped_environ(**{key: 'LOCALHOST', rmw: 'rmw_x'}):
+        assert os.environ[key] == 'LOCALHOST' and os.environ[rmw] == 'rmw_x'
+    assert os.environ[key] == 'SUBNET' and rmw not in os.environ
     monkeypatch.delenv(key)
     with pytest.raises(RuntimeError, match='inside'):
-        with demo_operator._discovery_range('LOCALHOST'):
+        with demo_operator._scoped_environ(**{key: 'LOCALHOST'}):
             raise RuntimeError('inside')
     assert key not in os.environ
 

@@ -5,8 +5,8 @@ the simulator's 1 kHz stamps (:func:`decode`). Used by :mod:`grinding_force_esti
 demo_run`.
 
 This process's environment is not changed: the domain id goes to ``rclpy.init``; the
-discovery range, which rclpy takes only from the environment, is set only while the context
-initialises (:func:`_discovery_range`).
+discovery range (and the RMW implementation where none is set), which rclpy takes only from
+the environment, are set only while the context initialises (:func:`_scoped_environ`).
 """
 
 import contextlib
@@ -21,22 +21,25 @@ from grinding_force_estimator.errors import SimulationError
 MS = 1_000_000
 #: The discovery range of the demo's processes: this host only.
 DISCOVERY_RANGE = 'LOCALHOST'
+#: The RMW implementation of the demo's processes where ``$RMW_IMPLEMENTATION`` is unset.
+RMW_DEFAULT = 'rmw_fastrtps_cpp'
 
 
 @contextlib.contextmanager
-def _discovery_range(value):
-    """``ROS_AUTOMATIC_DISCOVERY_RANGE=value`` while the block runs, restored afterwards: rcl
-    reads it once, in ``rcl_init``, and rclpy has no parameter for it."""
-    key = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
-    old = os.environ.get(key)
-    os.environ[key] = value
+def _scoped_environ(**values):
+    """The environment variables ``values`` set while the block runs, restored afterwards (rcl
+    reads the discovery range once, in ``rcl_init``, and rclpy has no parameter for it; the
+    RMW implementation is chosen at the process's first use of rmw)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
-        if old is None:
-            os.environ.pop(key, None)
-        else:
-            os.environ[key] = old
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class Operator:
@@ -57,7 +60,9 @@ class Operator:
         self.rclpy = rclpy
         self.context = rclpy.Context()
         self.domain_id = int(domain_id)
-        with _discovery_range(DISCOVERY_RANGE):
+        with _scoped_environ(ROS_AUTOMATIC_DISCOVERY_RANGE=DISCOVERY_RANGE,
+                             RMW_IMPLEMENTATION=os.environ.get('RMW_IMPLEMENTATION',
+                                                               RMW_DEFAULT)):
             rclpy.init(context=self.context, domain_id=self.domain_id)
         self.node = rclpy.create_node('gfe_demo', context=self.context)
         if executor is None:

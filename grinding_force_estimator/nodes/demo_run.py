@@ -29,8 +29,8 @@ import numpy as np
 from grinding_force_estimator.demo.config import COMMAND_TIMEOUT_S, FEEDBACKS, \
     LOCKSTEP_TIMEOUT_S, TARE_AT_S, THREAD_PRIORITY, RunData, progress_to_stderr
 from grinding_force_estimator.errors import ConfigError, SimulationError
-from grinding_force_estimator.nodes.demo_operator import DISCOVERY_RANGE, MS, Operator, \
-    decode, fill
+from grinding_force_estimator.nodes.demo_operator import DISCOVERY_RANGE, MS, RMW_DEFAULT, \
+    Operator, decode, fill
 
 
 def _cpu_s(pid):
@@ -49,7 +49,7 @@ def _child_env(domain_id):
     env = os.environ.copy()
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = DISCOVERY_RANGE
-    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    env.setdefault('RMW_IMPLEMENTATION', RMW_DEFAULT)
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
