@@ -12,7 +12,6 @@ online node would) and are read at those samples.
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.io.atomic import write_json  # noqa: F401 (transitional)
 from grinding_force_estimator.runtime import STATEFUL_KINDS
 from grinding_force_estimator.training import contact_end_indices, features_at
 

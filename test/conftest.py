@@ -7,6 +7,8 @@ discovery limited to this host, so parallel runs never see each other's nodes.
 import os
 import random
 
+import pytest
+
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
@@ -41,3 +43,22 @@ def pytest_terminal_summary(terminalreporter):
             terminalreporter.write_line(nodeid)
             for line in lines:
                 terminalreporter.write_line('    ' + line[:300])
+
+
+# ----- shared fixtures: the fused model kind's training and evaluation tests ------------------
+@pytest.fixture(scope='module')
+def syn_data(tmp_path_factory):
+    """A tiny synthetic dataset (``training.write_synthetic_dataset``)."""
+    from grinding_force_estimator import training as T
+    return T.write_synthetic_dataset(tmp_path_factory.mktemp('synthetic') / 'data', n_train=4,
+                                     n_test=2, seconds=3.0)
+
+
+@pytest.fixture(scope='module')
+def syn_fused(syn_data, tmp_path_factory):
+    """A fused model trained on it with ``gfe train --model fused`` (2 epochs: seconds)."""
+    from grinding_force_estimator.cli import main
+    out = tmp_path_factory.mktemp('fused') / 'fused.npz'
+    assert main(['train', '--data', str(syn_data), '--model', 'fused', '--epochs',
+                 '2', '--out', str(out)]) == 0
+    return out

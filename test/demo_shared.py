@@ -9,14 +9,14 @@ from grinding_force_estimator.demo.config import RunData
 
 from conftest_ros import REPO
 
-SHIPPED = REPO / 'models' / 'cnn_ms.pt'
+SHIPPED = REPO / 'models' / 'cnn_ms.npz'
 #: One short stroke of a small "A": about 2.7 s of simulated time per run.
 SHORT = dict(height_m=0.008, width_m=0.006, strokes=1, lift_m=0.002, settle_s=0.3,
              tail_s=0.2)
 
 
 def shipped_model():
-    """The committed models/cnn_ms.pt (asserted present: the demo runs nothing else)."""
+    """The committed models/cnn_ms.npz (asserted present: the demo runs nothing else)."""
     assert SHIPPED.is_file(), f'{SHIPPED} is missing: the demo needs the shipped model'
     return SHIPPED
 

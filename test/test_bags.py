@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from grinding_force_estimator import bags
-from grinding_force_estimator.bags import (TOPIC_METADATA, TOPIC_REFERENCE, TOPIC_WRIST,
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.io.bags import (TOPIC_METADATA, TOPIC_REFERENCE, TOPIC_WRIST,
                                            WRENCH_TYPE, BagData, WrenchSeries, read_bag,
                                            wrench_fz, write_bag, write_bare_mcap)
 from grinding_force_estimator.errors import BagError, InputError

@@ -19,7 +19,7 @@ from conftest_ros import REPO, Collector, RosSession, node_log, start_node, stop
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 FORCE_N = 3.0
-SHIPPED = REPO / 'models' / 'cnn_ms.pt'
+SHIPPED = REPO / 'models' / 'cnn_ms.npz'
 
 
 def _diag_values(diag, prefix):

@@ -6,7 +6,8 @@ import dataclasses
 
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.runtime import make_fused
 from grinding_force_estimator.demo.config import AIR_GATE_MARGIN_N, DemoConfig
 from grinding_force_estimator.demo.model import air_estimate, air_level, load, prepare_model
 from grinding_force_estimator.errors import ModelFileError, SimulationError
@@ -21,7 +22,7 @@ def test_prepare_model_wraps_the_network_with_the_gate_above_its_air_level(tmp_p
     loaded = load(model_file)
     assert loaded.kind == 'fused'
     assert loaded.fusion.to_dict() == info['fusion']
-    base = models.make_fused(load(shipped_model())).fusion
+    base = make_fused(load(shipped_model())).fusion
     gate = max(base.contact_threshold_n, info['air_estimate']['level_n'] + AIR_GATE_MARGIN_N)
     assert loaded.fusion.contact_threshold_n == pytest.approx(gate)
     # estimator='ms': the network itself, not a wrapper
@@ -33,7 +34,7 @@ def test_prepare_model_refuses_missing_and_wrong_models(tmp_path):
     cfg = DemoConfig(**SHORT)
     with pytest.raises(ModelFileError, match='nope.pt.*does not exist'):
         prepare_model(cfg, tmp_path / 'nope.pt')
-    lpf = models.build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    lpf = build_estimator('lpf').save(tmp_path / 'lpf.npz')
     with pytest.raises(ModelFileError, match="is a 'lpf' model"):
         prepare_model(cfg, lpf)
     fused, _, _ = prepare_model(cfg, shipped_model(), tmp_path)

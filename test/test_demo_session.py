@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from grinding_force_estimator import bags
+from grinding_force_estimator.io import bags
 from grinding_force_estimator.demo.config import DemoConfig
 from grinding_force_estimator.demo.session import run_demo
 
@@ -39,7 +39,7 @@ def test_run_demo_writes_every_run_through_the_runner(tmp_path):
     doc = run_demo(out, cfg, model_path=shipped_model(), runner=runner, progress=said.append,
                    runs=specs)
     assert [c[0] for c in runner.calls] == [s['name'] for s in specs]
-    assert {c[1] for c in runner.calls} == {'fused_demo.pt'} and runner.calls[0][2] == out
+    assert {c[1] for c in runner.calls} == {'fused_demo.npz'} and runner.calls[0][2] == out
     assert [r['name'] for r in doc['runs']] == [s['name'] for s in specs]
     conv, est = doc['runs']
     assert conv['feedback_mean_error_n'] == 2.0 and est['feedback_mean_error_n'] == 0.0

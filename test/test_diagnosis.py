@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.diagnosis import (ValidityConfig, ValidityMonitor,
                                                 dominant_frequency_hz)
 from grinding_force_estimator.errors import ConfigError
@@ -61,7 +61,7 @@ def test_from_training_metadata():
 
 
 def test_stream_exposes_features_for_the_monitor():
-    est = models.build_estimator('cnn_ms')
+    est = build_estimator('cnn_ms')
     stream = est.stream()
     signal = _tone(230.0, n=600)
     for v in signal[:511]:

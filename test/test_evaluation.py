@@ -7,7 +7,8 @@ import pytest
 
 from grinding_force_estimator import evaluation as E, training as T
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.models import LowPassFilter, build_estimator
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.network import build_estimator
 
 
 def test_metrics_values():
@@ -56,7 +57,7 @@ def test_cli_evaluate_json(tmp_path):
     from grinding_force_estimator.cli import main
     ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=1, n_test=2, seconds=2.0,
                                    offset_n=2.0)
-    model = tmp_path / 'lpf.pt'
+    model = tmp_path / 'lpf.npz'
     assert main(['train', '--data', str(ds), '--model', 'lpf', '--out', str(model)]) == 0
     assert main(['evaluate', '--model', str(model), '--data', str(ds), '--json',
                  str(tmp_path / 'r.json'), '--stride', '4']) == 0

@@ -10,15 +10,16 @@ import pytest
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main
-from grinding_force_estimator.models import STATEFUL_KINDS, build_estimator, load_model
+from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.runtime import STATEFUL_KINDS
 
-from synthetic_fused import dataset, fused_file  # noqa: F401 - fixtures
 
 
 @pytest.mark.parametrize('kind', STATEFUL_KINDS)
-def test_evaluate_runs_stateful_kinds_over_the_whole_trial(dataset, fused_file, kind):
-    est = load_model(fused_file) if kind == 'fused' else build_estimator('lpf')
-    trial = T.load_trials(dataset, 'test')[0]
+def test_evaluate_runs_stateful_kinds_over_the_whole_trial(syn_data, syn_fused, kind):
+    est = load_model(syn_fused) if kind == 'fused' else build_estimator('lpf')
+    trial = T.load_trials(syn_data, 'test')[0]
     end, ref, out = E.trial_estimates({'m': est}, trial, stride=7)
     whole = est.estimate_signal(trial.wrist)
     assert whole.size == trial.wrist.size            # warmup_samples == 0
@@ -29,9 +30,9 @@ def test_evaluate_runs_stateful_kinds_over_the_whole_trial(dataset, fused_file, 
         assert not np.allclose(late[:50], whole[end[0]:end[0] + 50])
 
 
-def test_gfe_evaluate_scores_a_fused_file(dataset, fused_file, tmp_path):
+def test_gfe_evaluate_scores_a_fused_file(syn_data, syn_fused, tmp_path):
     js = tmp_path / 'm.json'
-    assert main(['evaluate', '--model', str(fused_file), '--data', str(dataset), '--json',
+    assert main(['evaluate', '--model', str(syn_fused), '--data', str(syn_data), '--json',
                  str(js), '--stride', '16']) == 0
     r = json.loads(js.read_text())
     assert r['kind'] == 'fused' and r['overall']['rmse'] > 0 and r['overall']['n'] > 10

@@ -16,7 +16,7 @@ from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.low_band import ablation_model
 from grinding_force_estimator.experiments.paper import PAPER
 from grinding_force_estimator.experiments.tared import TARED_MODEL
-from grinding_force_estimator.models import load_model
+from grinding_force_estimator.model_file import load_model
 
 CASES = ('a', 'b', 'c', 'd')
 MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'fused')
@@ -39,7 +39,7 @@ def _finite(x):
 
 
 def _model(out, name):
-    return load_model(out / 'cache' / 'models' / f'{name}.pt')
+    return load_model(out / 'cache' / 'models' / f'{name}.npz')
 
 
 @pytest.mark.slow

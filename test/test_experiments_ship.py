@@ -1,4 +1,4 @@
-"""The shipped model ``models/cnn_ms.pt`` and its report ``models/cnn_ms.report.json``, written
+"""The shipped model ``models/cnn_ms.npz`` and its report ``models/cnn_ms.report.json``, written
 by ``gfe reproduce --ship models`` (experiments/ship.py): the model is the CNN+MS(LC) trained
 with in-air windows, the report is this file's, and the model reproduces the recorded test RMSE
 on freshly simulated trials and ignores a 2 N offset that fools the 5 Hz low-pass.
@@ -21,7 +21,9 @@ import pytest
 
 from grinding_force_estimator import evaluation as E, training as T
 from grinding_force_estimator.experiments.air import AIR_MODEL
-from grinding_force_estimator.models import build_estimator, load_model, shipped_model_path
+from grinding_force_estimator.forward import count_parameters
+from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
+from grinding_force_estimator.network import build_estimator
 
 MODELS = Path(__file__).resolve().parent.parent / 'models'
 REL_TOL, ABS_TOL = 1e-3, 1e-4
@@ -30,20 +32,20 @@ REL_TOL, ABS_TOL = 1e-3, 1e-4
 @pytest.fixture(scope='module')
 def shipped():
     report = json.loads((MODELS / 'cnn_ms.report.json').read_text())
-    return load_model(MODELS / 'cnn_ms.pt'), report
+    return load_model(MODELS / 'cnn_ms.npz'), report
 
 
 def test_shipped_model_is_cnn_ms_lc_and_the_report_is_its_own(shipped):
     est, report = shipped
-    assert shipped_model_path().resolve() == (MODELS / 'cnn_ms.pt').resolve()
+    assert shipped_model_path(SHIPPED_MS).resolve() == (MODELS / 'cnn_ms.npz').resolve()
     assert est.kind == 'cnn_ms' and est.feature_config.shape == (17, 45)
     assert est.feature_config.drop_low == 5 and est.feature_config.pad_mode == 'reflect'
-    parameters = sum(p.numel() for p in est.network.parameters())
+    parameters = count_parameters(est.arch)
     assert 4000 < parameters < 6000
     tr = est.meta['training']
     assert tr['epochs'] == 1000 and tr['air_windows'] is True
     # the report describes this file: its hash, its size, the reproduction's in-air model
-    assert report['sha256'] == hashlib.sha256((MODELS / 'cnn_ms.pt').read_bytes()).hexdigest()
+    assert report['sha256'] == hashlib.sha256((MODELS / 'cnn_ms.npz').read_bytes()).hexdigest()
     assert report['parameters'] == parameters == tr['parameters']
     assert report['reproduction_model'] == AIR_MODEL and report['kind'] == est.kind
     assert report['feature_config'] == est.feature_config.to_dict()

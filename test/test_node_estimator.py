@@ -15,7 +15,7 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp('model') / 'm.pt'
+    path = tmp_path_factory.mktemp('model') / 'm.npz'
     build_estimator('cnn_ms', seed=0).save(path)
     return path
 

@@ -16,7 +16,7 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
-    from grinding_force_estimator.cdr import decode_float64, encode_wrench
+    from grinding_force_estimator.io.cdr import decode_float64, encode_wrench
     proc = start_node('grinding_force_estimator.nodes.fake_ft_sensor', [
         '-p', 'offset_n:=50.0', '-p', 'offset_at_s:=1.0', '-p', 'diagnostics_period:=0.5',
         '-p', 'sensor_errors:=false', '-p', 'command_timeout:=1.0',

@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pytest
 
-from grinding_force_estimator import bags
+from grinding_force_estimator.io import bags
 from grinding_force_estimator.demo.config import DemoConfig
 from grinding_force_estimator.demo.session import run_demo
 from grinding_force_estimator.nodes import demo_operator, demo_run

@@ -12,7 +12,8 @@ import shutil
 import numpy as np
 import pytest
 
-from grinding_force_estimator import bags, models as M
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main as gfe
 
@@ -26,7 +27,7 @@ def dataset(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
-    return M.build_estimator('cnn_ms', seed=0).save(tmp_path_factory.mktemp('m') / 'm.pt')
+    return build_estimator('cnn_ms', seed=0).save(tmp_path_factory.mktemp('m') / 'm.npz')
 
 
 def _copy(dataset, tmp_path):

@@ -16,7 +16,7 @@ from grinding_force_estimator.control.safety import (AHEAD_NS, CONTROL, FORCE_LI
                                                      MODES, NEVER_NS, RETRACT, WAITING,
                                                      WATCHDOG, SafetyController)
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.letter import sample_path
+from grinding_force_estimator.demo.letter import sample_path
 
 MS = 1_000_000
 T0 = 7_000 * MS          # stamps start here (any clock; only differences matter)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from grinding_force_estimator import bags
+from grinding_force_estimator.io import bags
 from grinding_force_estimator.cli import main
 from grinding_force_estimator.errors import ConfigError, GfeError
 from grinding_force_estimator.sim import datasets

@@ -9,7 +9,7 @@ import pytest
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.features import features
-from grinding_force_estimator.models import load_model
+from grinding_force_estimator.model_file import load_model
 
 
 @pytest.fixture(scope='module')
@@ -84,7 +84,7 @@ def test_train_on_dataset_metadata_cache_and_file(dataset, tmp_path):
     assert meta['epochs'] == 3 and meta['seed'] == 0 and meta['stride'] == 64
     assert meta['train_windows'] > 0 and np.isfinite(meta['train_rmse'])
     assert list((dataset / T.CACHE_DIRNAME).glob('windows-*.npz'))
-    path = T.save_trained(est, meta, tmp_path / 'm.pt')
+    path = T.save_trained(est, meta, tmp_path / 'm.npz')
     loaded = load_model(path)
     assert loaded.meta['training']['manifest_sha256'] == meta['manifest_sha256']
     ws = T.cached_window_set(dataset, T.load_trials(dataset, 'train'), est.feature_config, 32)
@@ -121,7 +121,7 @@ def test_errors_name_the_bad_value(tmp_path, dataset):
 
 def test_cli_train_writes_model(dataset, tmp_path, capsys):
     from grinding_force_estimator.cli import main
-    out = tmp_path / 'lpf.pt'
+    out = tmp_path / 'lpf.npz'
     assert main(['train', '--data', str(dataset), '--model', 'lpf', '--out', str(out)]) == 0
     assert load_model(out).kind == 'lpf'
     assert main(['train', '--data', str(tmp_path / 'x'), '--model', 'cnn', '--out',

@@ -7,15 +7,15 @@ import pytest
 
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main
-from grinding_force_estimator.models import build_estimator, load_model
+from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.network import build_estimator
 
-from synthetic_fused import dataset, fused_file  # noqa: F401 - fixtures
 
 KEYS = ('label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n', 'air_level_n')
 
 
-def test_train_fused_writes_a_fused_file_with_the_training_facts(fused_file):
-    est = load_model(fused_file)
+def test_train_fused_writes_a_fused_file_with_the_training_facts(syn_fused):
+    est = load_model(syn_fused)
     assert est.kind == 'fused' and est.warmup_samples == 0
     tr = est.meta['training']
     for key in KEYS:
@@ -34,20 +34,20 @@ def test_train_fused_writes_a_fused_file_with_the_training_facts(fused_file):
     assert (vc.spindle_hz_min, vc.spindle_hz_max) == (lo, hi)
 
 
-def test_every_ms_model_records_the_training_facts(dataset, tmp_path):
-    est, tr = T.train_on_dataset(dataset, 'fnn_ms', epochs=1, validation=False, cache=False,
+def test_every_ms_model_records_the_training_facts(syn_data, tmp_path):
+    est, tr = T.train_on_dataset(syn_data, 'fnn_ms', epochs=1, validation=False, cache=False,
                                  progress=lambda m: None)
     assert all(tr.get(k) is not None for k in KEYS if k != 'lateral_max_n'), tr
-    ws = T.window_set(T.load_trials(dataset, 'train'), est.feature_config, 64)
+    ws = T.window_set(T.load_trials(syn_data, 'train'), est.feature_config, 64)
     assert tr['label_max_n'] == pytest.approx(float(ws.y.max()))
 
 
-def test_train_fused_from_an_existing_cnn_ms_file_reuses_its_network(dataset, tmp_path):
-    ms = tmp_path / 'cnn_ms.pt'
-    assert main(['train', '--data', str(dataset), '--model', 'cnn_ms', '--epochs', '1',
+def test_train_fused_from_an_existing_cnn_ms_file_reuses_its_network(syn_data, tmp_path):
+    ms = tmp_path / 'cnn_ms.npz'
+    assert main(['train', '--data', str(syn_data), '--model', 'cnn_ms', '--epochs', '1',
                  '--out', str(ms)]) == 0
     out = tmp_path / 'fused.pt'
-    assert main(['train', '--data', str(dataset), '--model', 'fused', '--from', str(ms),
+    assert main(['train', '--data', str(syn_data), '--model', 'fused', '--from', str(ms),
                  '--out', str(out)]) == 0
     a, b = load_model(ms), load_model(out)
     x = np.random.default_rng(0).normal(size=(3,) + a.feature_config.shape)
@@ -55,17 +55,17 @@ def test_train_fused_from_an_existing_cnn_ms_file_reuses_its_network(dataset, tm
     assert b.meta['training']['from_model'] == str(ms.resolve())
 
 
-def test_train_from_refuses_a_non_cnn_ms_file(dataset, tmp_path, capsys):
+def test_train_from_refuses_a_non_cnn_ms_file(syn_data, tmp_path, capsys):
     lpf = build_estimator('lpf').save(tmp_path / 'lpf.pt')
-    code = main(['train', '--data', str(dataset), '--model', 'fused', '--from', str(lpf),
+    code = main(['train', '--data', str(syn_data), '--model', 'fused', '--from', str(lpf),
                  '--out', str(tmp_path / 'f.pt')])
     assert code == 2 and "'lpf'" in capsys.readouterr().err
     assert not (tmp_path / 'f.pt').exists()
 
 
-def test_tared_sensor_labels_are_the_zero_phase_low_pass_of_the_wrist(dataset):
+def test_tared_sensor_labels_are_the_zero_phase_low_pass_of_the_wrist(syn_data):
     from scipy.signal import butter, filtfilt
-    trial = T.load_trials(dataset, 'train')[0]
+    trial = T.load_trials(syn_data, 'train')[0]
     labelled = T.with_labels([trial], 'tared-sensor')[0]
     b, a = butter(2, 5.0, fs=1000.0)
     np.testing.assert_allclose(labelled.reference, filtfilt(b, a, trial.wrist), atol=1e-12)
@@ -75,36 +75,36 @@ def test_tared_sensor_labels_are_the_zero_phase_low_pass_of_the_wrist(dataset):
     assert T.tared_sensor_label(step)[1000] == pytest.approx(0.5, abs=0.05)
 
 
-def test_train_with_tared_sensor_labels_records_them_and_trains_on_them(dataset, tmp_path):
-    est, tr = T.train_on_dataset(dataset, 'cnn_ms', epochs=1, validation=False,
+def test_train_with_tared_sensor_labels_records_them_and_trains_on_them(syn_data, tmp_path):
+    est, tr = T.train_on_dataset(syn_data, 'cnn_ms', epochs=1, validation=False,
                                  labels='tared-sensor', progress=lambda m: None)
     assert tr['labels'] == 'tared-sensor' and 'wrist' in tr['label']
-    trials = T.with_labels(T.load_trials(dataset, 'train'), 'tared-sensor')
+    trials = T.with_labels(T.load_trials(syn_data, 'train'), 'tared-sensor')
     ws = T.window_set(trials, est.feature_config, 64)
     assert tr['label_max_n'] == pytest.approx(float(ws.y.max()))
     # the feature cache keeps the label sources apart
-    cached = T.cached_window_set(dataset, trials, est.feature_config, 64,
+    cached = T.cached_window_set(syn_data, trials, est.feature_config, 64,
                                  labels='tared-sensor')
-    plain = T.cached_window_set(dataset, T.load_trials(dataset, 'train'), est.feature_config,
+    plain = T.cached_window_set(syn_data, T.load_trials(syn_data, 'train'), est.feature_config,
                                 64)
     np.testing.assert_allclose(cached.y, ws.y)
     assert not np.allclose(cached.y, plain.y, atol=0.05)
 
 
-def test_unknown_labels_are_refused(dataset):
+def test_unknown_labels_are_refused(syn_data):
     from grinding_force_estimator.errors import ConfigError
     with pytest.raises(ConfigError, match="labels='worktable'"):
-        T.train_on_dataset(dataset, 'cnn_ms', epochs=1, labels='worktable')
+        T.train_on_dataset(syn_data, 'cnn_ms', epochs=1, labels='worktable')
 
 
-def test_fused_model_of_an_air_trained_network_learns_in_the_air(dataset, tmp_path):
+def test_fused_model_of_an_air_trained_network_learns_in_the_air(syn_data, tmp_path):
     from grinding_force_estimator import fusion as F
-    est, tr = T.train_on_dataset(dataset, 'fused', air_windows=True, epochs=1, cache=False,
+    est, tr = T.train_on_dataset(syn_data, 'fused', air_windows=True, epochs=1, cache=False,
                                  progress=lambda m: None)
     assert tr['air_windows'] is True
     assert est.fusion.air_learning_max_n == F.AIR_LEARNING_MAX_N
     # no validation trials in this tiny dataset: no val RMSE, hence no deadband
     assert tr['val_rmse'] is None and est.fusion.offset_deadband_n == 0.0
-    plain, _ = T.train_on_dataset(dataset, 'fused', epochs=1, cache=False,
+    plain, _ = T.train_on_dataset(syn_data, 'fused', epochs=1, cache=False,
                                   progress=lambda m: None)
     assert plain.fusion.air_learning_max_n == -float('inf')

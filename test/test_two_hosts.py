@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from grinding_force_estimator import models
+from grinding_force_estimator.network import build_estimator
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -58,7 +58,7 @@ def two_hosts():
 
 def test_estimates_cross_hosts_at_1khz_without_loss(two_hosts, tmp_path):
     ns_a, ns_b, addr_a, addr_b = two_hosts
-    model = models.build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.pt')
+    model = build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.npz')
     env = dict(os.environ)
     env.update({'ROS_DOMAIN_ID': str(random.randint(1, 101)),
                 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',

@@ -8,8 +8,7 @@ reported as ratios, because this machine is shared and noisy.
 """
 
 import importlib
-import json
-import os
+from grinding_force_estimator.io import atomic
 
 HELP = 'benchmark features+model, the simulator or the ROS node'
 DESCRIPTION = """\
@@ -41,9 +40,6 @@ def add_arguments(parser):
 def run(args):
     result = args._bench(args)
     if args.json:
-        tmp = f'{args.json}.tmp'
-        with open(tmp, 'w') as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, args.json)
+        atomic.write_json(args.json, result, indent=2)
         print(f'wrote {args.json}')
     return 0 if result.get('ok', True) else 1

@@ -22,6 +22,7 @@ def add_arguments(parser):
 def run(args):
     from pathlib import Path
     from grinding_force_estimator import evaluation as E, training as T
+    from grinding_force_estimator.io import atomic
     from grinding_force_estimator.model_file import load_model
     est = load_model(args.model)
     trials = T.load_trials(args.data, split=args.split)
@@ -33,7 +34,7 @@ def run(args):
     print(f'{"overall":40s} RMSE {o["rmse"]:.4f} N  MAE {o["mae"]:.4f} N  '
           f'max {o["max_error"]:.4f} N  ({o["n"]} samples)')
     if args.json:
-        E.write_json(args.json, {
+        atomic.write_json(args.json, {
             'model': str(Path(args.model).resolve()), 'kind': est.kind,
             'data_dir': str(Path(args.data).resolve()),
             'manifest_sha256': T.manifest_hash(args.data), 'split': args.split,

@@ -10,7 +10,7 @@ OUT/cache/models/. See docs/reproduction.md for the report schema.
 
 --quick runs the same pipeline on fewer, shorter trials and 60 epochs (a few minutes; its
 numbers are a smoke test, not the paper's experiment). --ship DIR also writes the CNN+MS(LC)
-model as DIR/cnn_ms.pt with its test metrics DIR/cnn_ms.report.json (the package's shipped
+models as DIR/cnn_ms.npz and DIR/fused.npz with their test metrics (the package's shipped
 model is regenerated with --ship models). --ideal-check runs only the physics-or-pipeline
 check (Data1/Data3 without per-trial randomisation, 300 epochs) into OUT/ideal_check.json.
 """
@@ -21,7 +21,7 @@ def add_arguments(parser):
     parser.add_argument('--quick', action='store_true', help='small, fast run of the pipeline')
     parser.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
     parser.add_argument('--ship', metavar='DIR', default=None,
-                        help='also write DIR/cnn_ms.pt and DIR/cnn_ms.report.json')
+                        help='also write DIR/cnn_ms.npz, DIR/fused.npz and their reports')
     parser.add_argument('--epochs', type=int, default=None, help='override the epochs')
     parser.add_argument('--ideal-check', action='store_true',
                         help='only run the physics-or-pipeline check: Data1/Data3 with the '

@@ -18,7 +18,7 @@ uniformity. Spectral models use reflection padding (see docs/reproduction.md).
 observer (low-passed wrist force minus a bias learned from the MS estimate).
 --labels tared-sensor trains without a reference sensor (see docs/calibration.md).
 --air-windows adds the windows before the contact phase (label: the reference force, about
-0 N in the air): the shipped models/cnn_ms.pt is trained so (docs/reproduction.md).
+0 N in the air): the shipped models/cnn_ms.npz is trained so (docs/reproduction.md).
 """
 
 

@@ -1,6 +1,6 @@
 """A point moving along a polyline at a constant speed: the controller's ``~/path`` input.
 
-Pure numpy. :func:`grinding_force_estimator.letter.sample_path` computes the same positions
+Pure numpy. :func:`grinding_force_estimator.demo.letter.sample_path` computes the same positions
 vectorised (one per control period) for the demo's analysis.
 """
 

@@ -1,13 +1,12 @@
 """The demo's figures (matplotlib Agg, PNG): forces against time, the depth maps, the depth
 along the strokes. Each is written under a temporary name and renamed when complete."""
 
-import os
-from pathlib import Path
 
 import numpy as np
 
 from grinding_force_estimator.demo import preston
 from grinding_force_estimator.demo.analysis import fmt
+from grinding_force_estimator.io import atomic
 
 
 def _plt():
@@ -20,13 +19,7 @@ def _plt():
 
 
 def _save(fig, path):
-    import matplotlib.pyplot as plt
-    path = Path(path)
-    tmp = path.with_name(f'.{path.stem}.tmp-{os.getpid()}.png')
-    fig.savefig(tmp, dpi=130, bbox_inches='tight')
-    os.replace(tmp, path)
-    plt.close(fig)
-    return path.name
+    return atomic.save_figure(fig, path, dpi=130, bbox_inches='tight')
 
 
 TITLES = {'conventional': 'conventional (wrist force, 5 Hz low-pass)',

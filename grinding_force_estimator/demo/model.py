@@ -20,16 +20,17 @@ from grinding_force_estimator.errors import ModelFileError, SimulationError
 def prepare_model(config, model_path=None, work_dir=None):
     """The model file the force_estimator node loads, and a description.
 
-    ``model_path`` (default: the shipped ``models/cnn_ms.pt``) must be a CNN+MS model (or a
+    ``model_path`` (default: the shipped ``models/cnn_ms.npz``) must be a CNN+MS model (or a
     fused one). ``estimator='fused'`` wraps it in the fused estimator and writes that to
     ``work_dir``. A missing shipped model raises ModelFileError naming the path and the fix.
     """
-    from grinding_force_estimator.models import load_model, make_fused, shipped_model_path
-    path = Path(model_path) if model_path else Path(shipped_model_path())
+    from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
+    from grinding_force_estimator.runtime import make_fused
+    path = Path(model_path) if model_path else Path(shipped_model_path(SHIPPED_MS))
     if not path.is_file():
         raise ModelFileError(
             f'model file {str(path)!r} does not exist. The demo needs a trained CNN+MS model: '
-            'wait for the shipped models/cnn_ms.pt, or train one (gfe simulate --dataset data1 '
+            'wait for the shipped models/cnn_ms.npz, or train one (gfe simulate --dataset data1 '
             '--out DIR; gfe train --data DIR --model cnn_ms --out FILE) and pass --model FILE')
     est = load_model(path)
     if est.kind not in ('cnn_ms', 'fused'):
@@ -50,7 +51,7 @@ def prepare_model(config, model_path=None, work_dir=None):
         threshold = max(base.contact_threshold_n, air['level_n'] + AIR_GATE_MARGIN_N)
         est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
         work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
-        out = est.save(work_dir / 'fused_demo.pt')
+        out = est.save(work_dir / 'fused_demo.npz')
     else:
         out = path
     return Path(out), est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
@@ -116,6 +117,6 @@ def air_estimate(est, config, clear_m=0.006, seed=12345):
 
 
 def load(path):
-    """The model file ``path`` loaded (:func:`grinding_force_estimator.models.load_model`)."""
-    from grinding_force_estimator.models import load_model
+    """The model file ``path`` loaded (:func:`grinding_force_estimator.model_file.load_model`)."""
+    from grinding_force_estimator.model_file import load_model
     return load_model(path)

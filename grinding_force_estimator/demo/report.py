@@ -2,18 +2,18 @@
 ``summary.md`` (pure; no rclpy)."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from grinding_force_estimator.demo.analysis import fmt, summary_table
+from grinding_force_estimator.io import atomic
 
 
 def write_run_bag(path, data, metadata):
     """The run as a rosbag2 (mcap) directory: the recorded wrenches (with their receive
     times as log times) and the run's metadata; positions/spindle in ``<path>.npz``."""
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     topics = {'wrist': bags.TOPIC_WRIST, 'reference': bags.TOPIC_REFERENCE,
               'filtered': bags.TOPIC_FILTERED, 'command': '/carrier/force_command'}
@@ -32,20 +32,11 @@ def write_run_bag(path, data, metadata):
         series[bags.TOPIC_REFERENCE] = bags.WrenchSeries(data.stamps_ns, data.reference,
                                                          bags.FRAME_REFERENCE)
     bags.write_bag(path, series, metadata=metadata, overwrite=True)
-    npz = Path(str(path) + '.npz')
-    tmp = npz.with_name(f'.{npz.stem}.tmp-{os.getpid()}.npz')
-    np.savez_compressed(tmp, stamps_ns=data.stamps_ns, position=data.position,
-                        spindle_hz=data.spindle_hz, feedback=data.feedback,
-                        estimate=data.estimate, path_start_ns=data.path_start_ns)
-    os.replace(tmp, npz)
+    atomic.save_npz(Path(str(path) + '.npz'), compressed=True, stamps_ns=data.stamps_ns,
+                    position=data.position, spindle_hz=data.spindle_hz,
+                    feedback=data.feedback, estimate=data.estimate,
+                    path_start_ns=data.path_start_ns)
     return path
-
-
-def _atomic_text(path, text):
-    path = Path(path)
-    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def write_summary(out_dir, config, runs, targets, figures, extra):
@@ -55,7 +46,7 @@ def write_summary(out_dir, config, runs, targets, figures, extra):
            'config': config.to_dict(), 'runs': runs, 'targets': targets,
            'figures': figures}
     doc.update(extra)
-    _atomic_text(out_dir / 'summary.json', json.dumps(doc, indent=2, sort_keys=False) + '\n')
+    atomic.write_text(out_dir / 'summary.json', json.dumps(doc, indent=2, sort_keys=False) + '\n')
     lines = ['# gfe demo: grinding the letter "A", conventional vs estimated force feedback',
              '',
              f"Letter {config.height_m * 1000:g} x {config.width_m * 1000:g} mm, "
@@ -72,7 +63,7 @@ def write_summary(out_dir, config, runs, targets, figures, extra):
     lines += ['', '## Figures', ''] + [f'![{f}]({f})' for f in figures]
     if extra.get('notes'):
         lines += ['', '## Notes', ''] + [f'- {n}' for n in extra['notes']]
-    _atomic_text(out_dir / 'summary.md', '\n'.join(lines) + '\n')
+    atomic.write_text(out_dir / 'summary.md', '\n'.join(lines) + '\n')
     return out_dir / 'summary.json', out_dir / 'summary.md'
 
 
@@ -93,5 +84,5 @@ def write_gitignore(out):
     """``out/.gitignore`` keeping the bags and logs out of git (unless it exists)."""
     p = Path(out) / '.gitignore'
     if not p.exists():
-        _atomic_text(p, '# bags, trajectories and node logs of gfe demo runs are not committed\n'
-                        'bags/\nlogs/\n')
+        atomic.write_text(p, '# bags, trajectories and node logs of gfe demo runs are not '
+                          'committed\nbags/\nlogs/\n')

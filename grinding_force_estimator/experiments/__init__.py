@@ -13,8 +13,9 @@ experiment (see ``docs/reproduction.md``):
    (the in-air model), :mod:`.paper` (the paper's numbers and claims), :mod:`.friction`,
    :mod:`.hysteresis`, :mod:`.lag` (force steps);
 4. :mod:`.tables` and :mod:`.figures`: ``OUT/report.json``, ``OUT/tables.md`` and the PNG
-   figures; :mod:`.ship`: with ``ship`` also the shipped model ``models/cnn_ms.pt`` and
-   ``models/cnn_ms.report.json``. :mod:`.ideal` is the separate physics-or-pipeline check.
+   figures; :mod:`.ship`: with ``ship`` also the shipped models ``models/cnn_ms.npz`` and
+   ``models/fused.npz`` with their reports. :mod:`.ideal` is the separate physics-or-pipeline
+   check.
 
 :mod:`.runner` runs them in order (:func:`grinding_force_estimator.experiments.runner.run`).
 ``quick`` runs the same pipeline on fewer, shorter trials and fewer epochs (a smoke test of

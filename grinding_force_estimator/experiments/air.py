@@ -1,6 +1,6 @@
 """The in-air model: CNN+MS(LC) trained with the windows before contact and with in-air
 recordings as well (:func:`air_dataset`), so that it reads ~0 N in the air. The fused estimator
-wraps it, and it is the shipped ``models/cnn_ms.pt`` (the demo's model); ``cnn_ms`` stays the
+wraps it, and it is the shipped ``models/cnn_ms.npz`` (the demo's model); ``cnn_ms`` stays the
 paper's training. :func:`air_table` compares the two on every case.
 
 The trial loop of :func:`air_dataset` is one of the copies of the hold-tare-move simulation
@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.experiments.common import progress_to_stderr, rounded, \
-    simulator_key, write_atomic
+    simulator_key
 from grinding_force_estimator.experiments.paper import CASES
+from grinding_force_estimator.io import atomic
 
 #: CNN+MS(LC) trained with the windows before contact and the in-air recordings as well.
 AIR_MODEL = 'cnn_ms_air'
@@ -41,7 +42,7 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
     reference force (0 N). This stands for what a user records on a real robot: its moves in
     the air with the spindle on (``docs/calibration.md``).
     """
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     from grinding_force_estimator.demo import letter
     from grinding_force_estimator.control import ImpedanceController
     from grinding_force_estimator.errors import SimulationError
@@ -115,7 +116,7 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
         entries.append({'name': name, 'path': f'train/{name}', 'split': 'train',
                         'metadata': meta})
         progress(f'[air] {i + 1}/{trials} in-air trials ({time.perf_counter() - t0:.0f} s)')
-    write_atomic(mpath, json.dumps({'settings': settings, 'trials': entries}, indent=1))
+    atomic.write_text(mpath, json.dumps({'settings': settings, 'trials': entries}, indent=1))
     return out_dir
 
 

@@ -4,7 +4,6 @@ atomic text files, and the cache key of simulated trials."""
 import hashlib
 import json
 import math
-import os
 import sys
 
 
@@ -26,13 +25,6 @@ def num(x):
 def fmt_n(x):
     """A force in a progress line or a table: '0.123 N', '-' for None."""
     return '-' if x is None else f'{x:.3f} N'
-
-
-def write_atomic(path, text):
-    """Write ``text`` to ``path`` under a temporary name, then rename."""
-    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def simulator_key(n, duration, period_s):

@@ -6,7 +6,6 @@ and writes one PNG under a temporary name, renamed when complete; :func:`make_al
 file names. This module imports the experiments, never the reverse.
 """
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ from grinding_force_estimator.experiments.frequency import METHOD_TITLES
 from grinding_force_estimator.experiments.lag import LAG_MODELS
 from grinding_force_estimator.experiments.low_band import ABLATION_CASES, ABLATION_K
 from grinding_force_estimator.experiments.paper import CASE_TITLES, MAIN_MODELS, MODEL_TITLES
+from grinding_force_estimator.io import atomic
 
 DPI = 150
 CASE_SHORT = {'a': 'a) Data1\nplain grinding', 'b': 'b) Data2\n+2 N offset',
@@ -35,13 +35,7 @@ def _plt():
 
 
 def _save(fig, path):
-    path = Path(path)
-    tmp = path.with_name(f'.{path.stem}.tmp-{os.getpid()}.png')
-    fig.savefig(tmp, dpi=DPI, bbox_inches='tight')
-    os.replace(tmp, path)
-    import matplotlib.pyplot as plt
-    plt.close(fig)
-    return path.name
+    return atomic.save_figure(fig, path, dpi=DPI, bbox_inches='tight')
 
 
 def _contact_mean(trial):
@@ -55,7 +49,7 @@ def feature_figure(path, trials, config):
 
     ``trials``: Data1 trials; ``config``: the MS feature config."""
     from grinding_force_estimator.features import band_edges_hz, features
-    from grinding_force_estimator.models import LowPassFilter
+    from grinding_force_estimator.filters import LowPassFilter
     plt = _plt()
     means = np.array([_contact_mean(t) for t in trials])
     picks = []
@@ -213,7 +207,7 @@ def hysteresis_figure(path, data_dir, summary):
     """The hysteresis test: wrist force.z during the pushes of the first trial (full scale and
     zoomed on the rests), and the residual after every release of every trial beside the
     paper's mean."""
-    from grinding_force_estimator.models import LowPassFilter
+    from grinding_force_estimator.filters import LowPassFilter
     plt = _plt()
     manifest = T.read_manifest(data_dir)
     entry = manifest['trials'][0]
@@ -273,12 +267,7 @@ def lag_figure(path, series):
     ax.set_title('Force step 1.5 N -> 4 N: estimates vs reference')
     ax.legend(ncol=4, fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f'.{path.stem}.tmp-{os.getpid()}.png')
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path.name
+    return atomic.save_figure(fig, path, dpi=110)
 
 
 def make_all(out_dir, report, dirs, series, model_paths, progress, lag_series=None):

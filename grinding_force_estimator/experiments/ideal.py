@@ -7,6 +7,7 @@ from pathlib import Path
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.experiments.common import progress_to_stderr, rounded
+from grinding_force_estimator.io import atomic
 
 
 def ideal_physics_check(out_dir, epochs=300, jobs=2, progress=progress_to_stderr):
@@ -33,5 +34,5 @@ def ideal_physics_check(out_dir, epochs=300, jobs=2, progress=progress_to_stderr
         progress(f'[ideal check] {kind}: {rmse[kind]}')
     result = {'settings': kw, 'epochs': epochs, 'eval_stride': 4, 'rmse': rmse,
               'run_time_s': round(time.perf_counter() - t0, 1)}
-    E.write_json(out_dir / 'ideal_check.json', result)
+    atomic.write_json(out_dir / 'ideal_check.json', result)
     return result

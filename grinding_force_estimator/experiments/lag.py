@@ -1,7 +1,6 @@
 """The lag experiment: the step response of every model on force-step trials (1.5 N <-> 4 N),
 relative to the reference sensor (:func:`grinding_force_estimator.lag.step_response`)."""
 
-import os
 import time
 from pathlib import Path
 
@@ -9,6 +8,7 @@ import numpy as np
 
 from grinding_force_estimator.experiments.common import progress_to_stderr, rounded, \
     simulator_key
+from grinding_force_estimator.io import atomic
 
 #: Force-step trials of the lag test: Data1's sensor model, (trials, duration [s]) per mode.
 LAG_TRIALS = {'full': (3, 12.0), 'quick': (2, 8.0)}
@@ -47,13 +47,11 @@ def lag_trials(cache_dir, quick, progress=progress_to_stderr):
                     'steps': steps, 'seed': seed})
         progress(f'[lag] force-step trial {i + 1}/{n} ({time.perf_counter() - t0:.0f} s)')
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tmp = cache_dir / f'.{path.name}.tmp-{os.getpid()}.npz'
     arrays = {}
     for i, t in enumerate(out):
         arrays.update({f'wrist{i}': t['wrist'], f'reference{i}': t['reference'],
                        f'steps{i}': t['steps'], f'seed{i}': np.int64(t['seed'])})
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic.save_npz(path, **arrays)
     return out
 
 
@@ -66,7 +64,7 @@ def lag_experiment(cache_dir, paths, quick, progress=progress_to_stderr):
     signals for :func:`lag_figure`.
     """
     from grinding_force_estimator.lag import step_response
-    from grinding_force_estimator.models import load_model
+    from grinding_force_estimator.model_file import load_model
     trials = lag_trials(cache_dir, quick, progress)
     result = {'trials': len(trials), 'period_s': LAG_PERIOD_S,
               'seeds': [t['seed'] for t in trials]}

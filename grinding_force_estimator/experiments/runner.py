@@ -11,12 +11,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \
     frequency, hysteresis, lag, low_band, paper, ship, tables, tared, train_eval, zero_pad
-from grinding_force_estimator.experiments.common import progress_to_stderr, write_atomic
+from grinding_force_estimator.experiments.common import progress_to_stderr
+from grinding_force_estimator.io import atomic
 
 #: Settings of the full run and the quick run.
 FULL = {'epochs': T.DEFAULT_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 1,
@@ -124,8 +124,8 @@ def _figures(r):
 def _ship(r):
     if r.ship is None:
         return None
-    return {'shipped_model': ship.ship_model(r.paths[air.AIR_MODEL], r.results, r.dirs,
-                                             r.settings, r.ship, air.AIR_MODEL)}
+    return {'shipped_models': ship.ship_model(r.paths, r.results, r.dirs, r.settings, r.ship,
+                                              air.AIR_MODEL)}
 
 
 #: The reproduction, in order (the report's entries come in this order).
@@ -162,8 +162,8 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=progress_to_stderr, si
         settings=None, steps=STEPS):
     """Run the reproduction into ``out_dir``; returns the report dict.
 
-    ``ship``: a directory to write ``cnn_ms.pt`` and ``cnn_ms.report.json`` into (the shipped
-    model), or None. ``simulate``: ``f(cache_dir, quick, jobs, progress) -> {name: Path}``
+    ``ship``: a directory to write ``cnn_ms.npz``, ``fused.npz`` and their reports into (the
+    shipped models), or None. ``simulate``: ``f(cache_dir, quick, jobs, progress) -> {name: Path}``
     (default :func:`datasets.simulate_datasets`). ``settings`` overrides :data:`FULL` /
     :data:`QUICK`. ``steps``: the steps to run (default :data:`STEPS`).
     """
@@ -185,8 +185,8 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=progress_to_stderr, si
     report = r.report
     report['timings'] = {k: round(v, 1) for k, v in r.timings.items()}
     report['run_time_s'] = round(time.perf_counter() - t_run, 1)
-    E.write_json(r.out_dir / 'report.json', report)
-    write_atomic(r.out_dir / 'tables.md', tables.tables_markdown(report))
+    atomic.write_json(r.out_dir / 'report.json', report)
+    atomic.write_text(r.out_dir / 'tables.md', tables.tables_markdown(report))
     progress(f'[reproduce] wrote {r.out_dir / "report.json"} and {r.out_dir / "tables.md"} '
              f'({report["run_time_s"]:.0f} s)')
     return report

@@ -1,33 +1,24 @@
-"""Shipping the model: the CNN+MS(LC) model of a full run copied to ``models/cnn_ms.pt`` with
-its test metrics ``models/cnn_ms.report.json`` (``gfe reproduce --ship DIR``)."""
+"""Shipping the models of a full run (``gfe reproduce --ship DIR``): the CNN+MS(LC) network
+trained with in-air windows as ``DIR/cnn_ms.npz`` and the fused estimator around it as
+``DIR/fused.npz`` (the force_estimator node's default), each with its test metrics
+(``cnn_ms.report.json``, ``fused.report.json``). Both files are format 2 (numpy reads them)."""
 
 import hashlib
-import os
-import shutil
 from pathlib import Path
 
-from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.experiments.paper import CASES
+from grinding_force_estimator.io import atomic
+from grinding_force_estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model
 
 
-def ship_model(model_path, results, dirs, settings, ship_dir, name='cnn_ms'):
-    """Copy the CNN+MS(LC) model ``name`` of ``results`` (the full run: :data:`AIR_MODEL`) to
-    ``ship_dir/cnn_ms.pt`` with its test metrics ``cnn_ms.report.json``."""
-    from grinding_force_estimator.models import load_model
-    ship_dir = Path(ship_dir)
-    ship_dir.mkdir(parents=True, exist_ok=True)
-    est = load_model(model_path)
-    target = ship_dir / 'cnn_ms.pt'
-    tmp = ship_dir / f'.cnn_ms.pt.tmp-{os.getpid()}'
-    shutil.copyfile(model_path, tmp)
-    os.replace(tmp, target)
-    digest = hashlib.sha256(target.read_bytes()).hexdigest()
-    rep = {
-        'model': 'cnn_ms.pt', 'sha256': digest, 'kind': est.kind,
-        'feature_config': est.feature_config.to_dict(),
-        'parameters': est.meta['training'].get('parameters'),
-        'training': {k: v for k, v in est.meta['training'].items() if k != 'curve'},
+def _report(target, est, results, dirs, settings, name):
+    training = est.meta.get('training') or {}
+    return {
+        'model': target.name, 'sha256': hashlib.sha256(target.read_bytes()).hexdigest(),
+        'kind': est.kind, 'feature_config': est.feature_config.to_dict(),
+        'parameters': training.get('parameters'),
+        'training': {k: v for k, v in training.items() if k != 'curve'},
         'eval_stride': settings['eval_stride'],
         'reproduction_model': name,
         'test': {case: {'dataset': CASES[case], 'manifest_sha256': T.manifest_hash(dirs[n]),
@@ -36,5 +27,19 @@ def ship_model(model_path, results, dirs, settings, ship_dir, name='cnn_ms'):
                         'trials': results[case][name]['trials']}
                  for case, n in CASES.items()},
     }
-    E.write_json(ship_dir / 'cnn_ms.report.json', rep)
-    return {'path': str(target), 'sha256': digest}
+
+
+def ship_model(paths, results, dirs, settings, ship_dir, ms_name, fused_name='fused'):
+    """Write the reproduction's models ``paths[ms_name]`` and ``paths[fused_name]`` to
+    ``ship_dir`` as :data:`SHIPPED_MS` and :data:`SHIPPED_DEFAULT` with their reports;
+    returns ``{file name: sha256}``."""
+    ship_dir = Path(ship_dir)
+    ship_dir.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for name, file_name in ((ms_name, SHIPPED_MS), (fused_name, SHIPPED_DEFAULT)):
+        est = load_model(paths[name])
+        target = est.save(ship_dir / file_name)
+        rep = _report(target, est, results, dirs, settings, name)
+        atomic.write_json(target.with_suffix('.report.json'), rep)
+        out[file_name] = rep['sha256']
+    return out

@@ -105,7 +105,7 @@ SUMMARY_KEYS = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'param
 def reusable(out, spec, data_dir, settings, air_dir=None):
     """The training summary of an existing model file trained exactly as asked, else None."""
     from grinding_force_estimator.errors import ModelFileError
-    from grinding_force_estimator.models import load_model
+    from grinding_force_estimator.model_file import load_model
     if not Path(out).is_file():
         return None
     try:
@@ -139,7 +139,7 @@ def pool(jobs):
 
 def _eval_job(job):
     """Worker: evaluate a set of model files on one dataset's test trials."""
-    from grinding_force_estimator.models import load_model
+    from grinding_force_estimator.model_file import load_model
     ests = {name: load_model(path) for name, path in job['models'].items()}
     trials = T.load_trials(job['data_dir'], split='test')
     result, series = E.evaluate_trials(ests, trials, stride=job['stride'], keep_series=True)
@@ -168,7 +168,7 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
     progress(f'[reproduce] training {len(specs)} models on {data1} with {jobs} job(s), '
              f'{settings["epochs"]} epochs')
     training = {}
-    paths = {name: models_dir / f'{name}.pt' for name in specs}
+    paths = {name: models_dir / f'{name}.npz' for name in specs}
     job_list = [{'name': n, 'spec': s, 'data_dir': str(data1), 'settings': settings,
                  'out': str(paths[n]), 'air_dir': str(air_dir)} for n, s in specs.items()]
     with pool(jobs) as workers:
@@ -177,10 +177,10 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
             progress(f'[reproduce] trained {name}: train RMSE '
                      f'{fmt_n(info["train_rmse"])}, val RMSE {fmt_n(info["val_rmse"])} '
                      f'({info["train_wall_time_s"]:.0f} s)')
-    from grinding_force_estimator.models import load_model
+    from grinding_force_estimator.model_file import load_model
     fused, fmeta = T.fuse(load_model(paths[AIR_MODEL]), data1, train_trials,
                           settings['train_stride'], progress=progress)
-    paths['fused'] = models_dir / 'fused.pt'
+    paths['fused'] = models_dir / 'fused.npz'
     T.save_trained(fused, fmeta, paths['fused'])
     training['fused'] = {k: fmeta.get(k) for k in SUMMARY_KEYS + (
         'air_level_n', 'label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n',

@@ -86,3 +86,23 @@ def write_json(path, data, indent=1, sort_keys=False):
     """Write ``data`` as JSON (see :func:`jsonable`) to ``path`` atomically."""
     return write_text(path, json.dumps(jsonable(data), indent=indent, sort_keys=sort_keys)
                       + '\n')
+
+
+def save_figure(fig, path, **savefig):
+    """Save a matplotlib figure as ``path`` (PNG) atomically and close it; returns the name."""
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    try:
+        with replacing(path, suffix=path.suffix) as tmp:
+            fig.savefig(tmp, **savefig)
+    finally:
+        plt.close(fig)
+    return path.name
+
+
+def save_npz(path, compressed=False, **arrays):
+    """``numpy.savez`` (or ``savez_compressed``) to ``path`` atomically; returns the Path."""
+    path = Path(path)
+    with replacing(path, suffix='.npz') as tmp:
+        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+    return path

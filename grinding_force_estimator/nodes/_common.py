@@ -11,10 +11,6 @@ import numpy as np
 
 from grinding_force_estimator import settings as S
 from grinding_force_estimator.errors import ConfigError, GfeError, ModelFileError
-# transitional: the pipeline moved to grinding_force_estimator.pipeline
-from grinding_force_estimator.pipeline import (INVALID_OUTPUT_MODES, PASSTHROUGH_MODES,  # noqa
-                                               REASONS, WARMUP_MODES, EstimatorPipeline,
-                                               InputGuard)
 
 
 def validate_choice(name, value, choices):

@@ -191,15 +191,16 @@ def benchmark_model(model_path=None):
 
     Returns ``(path, tmpdir or None, note)``; keep ``tmpdir`` alive while the node runs.
     """
-    from grinding_force_estimator import models
+    from grinding_force_estimator.model_file import shipped_model_path
+    from grinding_force_estimator.network import build_estimator
     if model_path is not None:
         return str(model_path), None, ''
-    shipped = models.shipped_model_path()
+    shipped = shipped_model_path()
     if shipped.is_file():
         return str(shipped), None, ''
     tmp = tempfile.TemporaryDirectory()
-    path = str(Path(tmp.name) / 'cnn_ms_untrained.pt')
-    models.build_estimator('cnn_ms', seed=0).save(path)
+    path = str(Path(tmp.name) / 'cnn_ms_untrained.npz')
+    build_estimator('cnn_ms', seed=0).save(path)
     return path, tmp, 'shipped model absent: an untrained cnn_ms TDNN (same compute cost)'
 
 

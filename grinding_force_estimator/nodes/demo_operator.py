@@ -199,7 +199,7 @@ class Operator:
 def decode(op, t_from_ns, t_to_ns):
     """The recording as aligned 1 kHz arrays on the state stamps within [t_from, t_to]."""
     from rclpy.serialization import deserialize_message
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     out = {}
     lost = {}
     for key in ('wrist', 'reference', 'filtered', 'command'):

@@ -16,7 +16,7 @@ Topics (relative names, so ``-r`` remapping and namespaces work):
   srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
 
 Per sample the callback gets the raw CDR bytes (``raw=True``), decodes them with
-:mod:`grinding_force_estimator.cdr`, runs :meth:`EstimatorPipeline.step` (input guard, ring
+:mod:`grinding_force_estimator.io.cdr`, runs :meth:`EstimatorPipeline.step` (input guard, ring
 buffer of 512 samples via ``EstimatorStream``, self-diagnosis, fallback, warm-up, decimation)
 and publishes the received bytes with ``force.z`` replaced: no message objects, no logging.
 """

@@ -325,7 +325,7 @@ def trial_plan(settings):
 
 def _run_one(job):
     """Worker: simulate one trial and write its bag under ``root``; returns a manifest entry."""
-    from grinding_force_estimator import bags
+    from grinding_force_estimator.io import bags
     from grinding_force_estimator.sim.scenarios import run_trial
     trial, rel, spec, root, storage = job
     t0 = time.perf_counter()

@@ -334,7 +334,7 @@ class TrialResult:
 
     def series(self):
         """Topic -> ``bags.WrenchSeries`` for :func:`bags.write_bag`."""
-        from grinding_force_estimator import bags
+        from grinding_force_estimator.io import bags
         return {bags.TOPIC_WRIST: bags.WrenchSeries(self.stamps_ns, self.wrist,
                                                     bags.FRAME_WRIST),
                 bags.TOPIC_REFERENCE: bags.WrenchSeries(self.stamps_ns, self.reference,
@@ -403,7 +403,6 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     s = None
     sched = _ContactSchedule(spec, start) if spec.kind == 'profile' else None
     for k in range(n):
-        t = k * 1e-3
         if k == tare_k:
             sim.tare()
         if hyst:
