@@ -15,7 +15,7 @@ Architectures (``arch['type']``):
 
 :class:`Forward` folds the input and label normalisation and the average pools into the
 weighted layers, so a TDNN runs as two convolutions (each one im2col copy and one matrix
-product) and three matrix products, with ReLUs in place. One implementation serves one window
+product, the bias inside it) and three matrix products, with ReLUs in place. One implementation serves one window
 (the 1 kHz node) and batches (training metrics, replay): buffers are preallocated per batch
 size and thread, and every row goes through the same matrix-product kernel, so the per-window
 and the batch results agree (tested).
@@ -286,7 +286,13 @@ class Forward:
         return ws
 
     def _build(self, batch):
-        """``(input buffer, calls, output vector)`` for ``batch`` windows."""
+        """``(input buffer, calls, output vector)`` for ``batch`` windows.
+
+        Activations are contiguous (a matrix product writes fastest into contiguous rows). A
+        conv copies its im2col columns into a buffer whose last column is ones, and its weight
+        matrix carries the bias in the last row, so a conv is one copy and one matrix product;
+        a linear layer is a product and a bias add; a ReLU one in-place maximum.
+        """
         inp = np.empty((batch,) + self.feature_shape)
         x = inp if len(self.feature_shape) == 2 else inp.reshape(batch, -1)
         calls = []
@@ -303,29 +309,33 @@ class Forward:
                 t_out = (t - k) // stride + 1
                 view = np.lib.stride_tricks.as_strided(
                     x, (batch, t_out, k * c), (t * c * e, stride * c * e, e), writeable=False)
-                cols = np.empty((batch * t_out, k * c))
+                cols = np.ones((batch * t_out, k * c + 1))
                 y = np.empty((batch * t_out, w.shape[1]))
-                calls.append(functools.partial(np.copyto, cols.reshape(view.shape), view))
-                calls += self._product(cols, w, b, y)
+                calls.append(functools.partial(
+                    np.copyto, cols[:, :k * c].reshape(view.shape), view))
+                calls += self._product(cols, np.vstack([w, b[None]]), y)
                 x = y.reshape(batch, t_out, w.shape[1])
             elif kind == 'linear':
                 _, w, b = op
                 y = np.empty((batch, w.shape[1]))
-                calls += self._product(x, w, b, y)
+                calls += self._product(x, w, y)
+                calls.append(functools.partial(np.add, y, b, out=y))
                 x = y
         return inp, tuple(calls), x[:, 0]
 
     @staticmethod
-    def _product(a, w, b, y):
-        """Calls computing ``y = a @ w + b`` in row blocks (see :mod:`~.linalg`)."""
+    def _product(a, w, y):
+        """Calls computing ``y = a @ w`` in row blocks (see :mod:`~.linalg`)."""
         step = row_step(a.shape[1], w.shape[1])
-        calls = [functools.partial(np.matmul, a[r:r + step], w, out=y[r:r + step])
-                 for r in range(0, a.shape[0], step)]
-        calls.append(functools.partial(np.add, y, b, out=y))
-        return calls
+        return [functools.partial(np.matmul, a[r:r + step], w, out=y[r:r + step])
+                for r in range(0, a.shape[0], step)]
 
     def __call__(self, feats):
-        inp, calls, out = self._workspace(feats.shape[0])
+        batch = feats.shape[0]
+        last = getattr(self._local, 'last', None)     # the node's path: always one window
+        if last is None or last[0] != batch:
+            last = self._local.last = (batch,) + self._workspace(batch)
+        _, inp, calls, out = last
         np.copyto(inp, feats)
         for call in calls:
             call()
