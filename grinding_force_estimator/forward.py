@@ -15,10 +15,11 @@ Architectures (``arch['type']``):
 
 :class:`Forward` folds the input and label normalisation and the average pools into the
 weighted layers, so a TDNN runs as two convolutions (each one im2col copy and one matrix
-product, the bias inside it) and three matrix products, with ReLUs in place. One implementation serves one window
-(the 1 kHz node) and batches (training metrics, replay): buffers are preallocated per batch
-size and thread, and every row goes through the same matrix-product kernel, so the per-window
-and the batch results agree (tested).
+product, the bias inside it) and three matrix products, with ReLUs in place. One
+implementation serves one window (the 1 kHz node) and batches (training metrics, replay):
+buffers are preallocated per batch size and thread. The BLAS rounds a product of one row
+differently from a product of many, so one window and a batch agree to about 1e-15 N, not
+bit for bit (tested to 1e-12).
 """
 
 import dataclasses

@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.conversions import stamp_to_ns
+from grinding_force_estimator.nodes.conversions import stamp_to_ns
 
 from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
 

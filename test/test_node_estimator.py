@@ -61,7 +61,7 @@ def _node(session, model_file, **params):
 
 
 def _publish(session, pub, stamps, values, frame='ft_sensor'):
-    from grinding_force_estimator.conversions import ns_to_stamp
+    from grinding_force_estimator.nodes.conversions import ns_to_stamp
     from geometry_msgs.msg import WrenchStamped
     for i, (s, v) in enumerate(zip(stamps.tolist(), values.tolist())):
         msg = WrenchStamped()

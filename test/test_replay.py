@@ -135,7 +135,7 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
                                              estimator_node, session):
     """`gfe replay --publish` into the running node: every sample arrives, = offline."""
     from geometry_msgs.msg import WrenchStamped
-    from grinding_force_estimator.conversions import messages_to_arrays
+    from grinding_force_estimator.nodes.conversions import messages_to_arrays
     from grinding_force_estimator.nodes.bag_player import publish_bag
     bag = bags.write_bag(tmp_path / 'in', _series(seed=1), storage=storage)
     out = tmp_path / 'offline'

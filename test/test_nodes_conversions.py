@@ -10,7 +10,7 @@ from grinding_force_estimator.errors import InputError
 
 # ----- conversions -----------------------------------------------------------------------
 def test_wrench_round_trip_and_stamp_ns():
-    from grinding_force_estimator import conversions as cv
+    from grinding_force_estimator.nodes import conversions as cv
     values = np.array([1.5, -2.0, 30.25, 0.1, -0.2, 0.3])
     msg = cv.wrench_stamped(12_345_678_901, values, 'ft_sensor')
     assert msg.header.stamp.sec == 12 and msg.header.stamp.nanosec == 345_678_901
@@ -23,7 +23,7 @@ def test_wrench_round_trip_and_stamp_ns():
 
 
 def test_set_wrench_refuses_non_finite_and_bad_stamps():
-    from grinding_force_estimator import conversions as cv
+    from grinding_force_estimator.nodes import conversions as cv
     with pytest.raises(InputError, match='fz=nan is not finite'):
         cv.wrench_stamped(0, [0, 0, math.nan, 0, 0, 0], 'f')
     with pytest.raises(InputError, match='6 values'):
@@ -34,7 +34,7 @@ def test_set_wrench_refuses_non_finite_and_bad_stamps():
 
 def test_joint_state_xyz():
     from sensor_msgs.msg import JointState
-    from grinding_force_estimator import conversions as cv
+    from grinding_force_estimator.nodes import conversions as cv
     msg = JointState(name=['z', 'x', 'y'], position=[3.0, 1.0, 2.0], velocity=[0.3, 0.1, 0.2])
     pos, vel = cv.joint_state_xyz(msg)
     assert pos.tolist() == [1.0, 2.0, 3.0] and vel.tolist() == [0.1, 0.2, 0.3]
