@@ -14,7 +14,7 @@ import numpy as np
 
 from grinding_force_estimator.demo import letter
 from grinding_force_estimator.demo.config import AIR_GATE_MARGIN_N, DemoConfig
-from grinding_force_estimator.errors import ModelFileError, SimulationError
+from grinding_force_estimator.errors import ModelFileError
 
 
 def prepare_model(config, model_path=None, work_dir=None):
@@ -84,30 +84,20 @@ def air_estimate(est, config, clear_m=0.006, seed=12345):
     windows only read 1.2 N mean / 1.8 N p99 in the air held still, moving up to 4 N
     (docs/demo.md); the shipped one, trained with in-air windows, 0.02 N mean, 0.48 N max.
     """
-    from grinding_force_estimator.control import ImpedanceController
+    from grinding_force_estimator.sim.episode import Episode
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
     from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
-    sim = GrindingSim(GrinderParams(), seed=seed,
-                      sensor=FTSensorModel(SensorParams(randomise=False), seed=seed))
-    ctrl = ImpedanceController()
+    ep = Episode(GrindingSim(GrinderParams(), seed=seed,
+                             sensor=FTSensorModel(SensorParams(randomise=False), seed=seed)),
+                 tare_step=1000, in_air=True, what='air_estimate')
     path = config.path()
     up = np.array([0.0, 0.0, clear_m])
-    u = sim.hold_force()
-    s = sim.step(u)
-    ctrl.reset(s.position, u)
     n_lift = 1200
     cmds = letter.sample_path(path.points[0] + up, path.points[1:] + up, config.feed_m_per_s)
     n = n_lift + cmds.shape[0]
     w = np.empty(n)
     for k in range(n):
-        if k == 1000:
-            sim.tare()
-        p_cmd = path.points[0] + up if k < n_lift else cmds[k - n_lift]
-        s = sim.step(u)
-        u = ctrl.update(s.position, 0.0, p_cmd, 0.0)
-        w[k] = s.wrist[2]
-        if s.reference[2] > 0.01:
-            raise SimulationError('air_estimate: the tool touched the workpiece')
+        w[k] = ep.step(path.points[0] + up if k < n_lift else cmds[k - n_lift]).wrist[2]
     sig = w[1000:]
     ms = np.asarray(est.ms_signal(sig) if est.kind == 'fused' else est.estimate_signal(sig))
     ms = ms[-(n - n_lift):]                 # the path (after the warm-up of the window)

@@ -2,8 +2,8 @@
 :class:`OfflineRunner`, the runner :func:`grinding_force_estimator.demo.session.run_demo` uses
 for ``gfe demo --offline``.
 
-:func:`run_offline` is one of the copies of the hold-tare-approach simulation episode that are
-to become one episode runner, kept as it is.
+:func:`run_offline` runs the one simulation episode (:class:`~grinding_force_estimator.sim
+.episode.Episode`) with the demo's commands and the estimator's pipeline in the feedback.
 """
 
 import numpy as np
@@ -20,29 +20,26 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
 
     ``estimator``: the loaded Estimator (as prepared by :func:`prepare_model`).
     """
-    from grinding_force_estimator.control import ImpedanceController, ImpedanceGains
     from grinding_force_estimator.filters import LowPassFilter
     from grinding_force_estimator.pipeline import EstimatorPipeline
+    from grinding_force_estimator.sim.episode import Episode
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
     from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
 
     if feedback not in FEEDBACKS:
         raise ConfigError(f'feedback={feedback!r}: expected one of {FEEDBACKS}')
-    sensor = FTSensorModel(SensorParams(randomise=False), seed=config.seed)
-    sim = GrindingSim(GrinderParams(), seed=config.seed, sensor=sensor)
-    ctrl = ImpedanceController(ImpedanceGains())
-    pipe = EstimatorPipeline(estimator)
-    lpf = LowPassFilter(5.0, 1000.0)
-    path = config.path()
-    u = sim.hold_force()
-    s = sim.step(u)
-    ctrl.reset(s.position, u)
-    p_start = s.position.copy()
-    lift_cmd = path.points[0].copy()
     # held still at the start height until the sensor's tare at 0.2 s (as the node's brakes and
     # tare_at_s), then the estimator starts (in the ROS loop seconds later) and the tool lifts
     # for 1.5 s
     n_lift, k_tare = 1700, 200
+    sensor = FTSensorModel(SensorParams(randomise=False), seed=config.seed)
+    ep = Episode(GrindingSim(GrinderParams(), seed=config.seed, sensor=sensor),
+                 tare_step=k_tare)
+    pipe = EstimatorPipeline(estimator)
+    lpf = LowPassFilter(5.0, 1000.0)
+    path = config.path()
+    p_start = ep.start
+    lift_cmd = path.points[0].copy()
     commands = letter.sample_path(lift_cmd, path.points[1:], config.feed_m_per_s)
     n_path = commands.shape[0] + int(round(config.tail_s * 1000))
     n = n_lift + n_path
@@ -55,25 +52,24 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
     spin = np.empty(n)
     f_cmd = 0.0
     for k in range(n):
-        if k == k_tare:
-            sim.tare()
         if k < n_lift:
             p_cmd = p_start if k <= k_tare else lift_cmd
         else:
             j = min(k - n_lift, commands.shape[0] - 1)
             p_cmd = commands[j]
             f_cmd = config.force_command_n
-        s = sim.step(u)
-        w = s.wrist.copy()
-        w[2] += offset_n
-        e = pipe.step(s.stamp_ns, 'ft_sensor', tuple(w)) if k > k_tare else None
-        lp = lpf.update(w[2])
-        f = lp if feedback == 'conventional' or e is None else e
-        u = ctrl.update(s.position, f, p_cmd, f_cmd)
-        stamps[k], wrist[k], ref[k], pos[k], spin[k] = (s.stamp_ns, w, s.reference, s.position,
-                                                        s.spindle_hz)
-        est[k] = np.nan if e is None else e
-        fbk[k] = f
+
+        def feedback_force(s, k=k):
+            w = s.wrist.copy()
+            w[2] += offset_n
+            e = pipe.step(s.stamp_ns, 'ft_sensor', tuple(w)) if k > k_tare else None
+            lp = lpf.update(w[2])
+            f = lp if feedback == 'conventional' or e is None else e
+            wrist[k], est[k], fbk[k] = w, np.nan if e is None else e, f
+            return f
+
+        s = ep.step(p_cmd, f_cmd, feedback_force)
+        stamps[k], ref[k], pos[k], spin[k] = s.stamp_ns, s.reference, s.position, s.spindle_hz
         if progress is not None and k % 5000 == 4999:
             progress((k + 1) / 1000, n / 1000)
     return RunData(stamps_ns=stamps, wrist=wrist, reference=ref, estimate=est, feedback=fbk,

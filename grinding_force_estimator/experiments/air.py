@@ -3,8 +3,8 @@ recordings as well (:func:`air_dataset`), so that it reads ~0 N in the air. The 
 wraps it, and it is the shipped ``models/cnn_ms.npz`` (the demo's model); ``cnn_ms`` stays the
 paper's training. :func:`air_table` compares the two on every case.
 
-The trial loop of :func:`air_dataset` is one of the copies of the hold-tare-move simulation
-episode that are to become one episode runner, kept as it is.
+:func:`air_dataset` runs the one simulation episode (:class:`~grinding_force_estimator.sim
+.episode.Episode`) in the air.
 """
 
 import json
@@ -44,8 +44,7 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
     """
     from grinding_force_estimator.io import bags
     from grinding_force_estimator.demo import letter
-    from grinding_force_estimator.control import ImpedanceController
-    from grinding_force_estimator.errors import SimulationError
+    from grinding_force_estimator.sim.episode import Episode
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, randomise_params
     from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
     out_dir = Path(out_dir)
@@ -68,13 +67,10 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
         s_par, s_sim, s_sen, s_path = (int(x.generate_state(1)[0]) for x in ss.spawn(4))
         rng = np.random.default_rng(s_path)
         grinder = randomise_params(GrinderParams(), np.random.default_rng(s_par))
-        sim = GrindingSim(grinder, seed=s_sim,
-                          sensor=FTSensorModel(SensorParams(randomise=True), seed=s_sen))
-        ctrl = ImpedanceController()
-        u = sim.hold_force()
-        s = sim.step(u)
-        ctrl.reset(s.position, u)
-        start = s.position.copy()
+        ep = Episode(GrindingSim(grinder, seed=s_sim, sensor=FTSensorModel(
+            SensorParams(randomise=True), seed=s_sen)), tare_step=1000, in_air=True,
+            what=f'air_dataset trial {i}')
+        start = ep.start
         cmds = [np.repeat(start[None], 1200, axis=0)]
         here = start.copy()
         while sum(c.shape[0] for c in cmds) < n:
@@ -95,13 +91,8 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
         wrist = np.empty((n, 6))
         ref = np.empty((n, 6))
         for k in range(n):
-            if k == 1000:
-                sim.tare()
-            s = sim.step(u)
-            u = ctrl.update(s.position, 0.0, cmds[k], 0.0)
+            s = ep.step(cmds[k])
             stamps[k], wrist[k], ref[k] = s.stamp_ns, s.wrist, s.reference
-            if s.reference[2] > 0.01:
-                raise SimulationError(f'air_dataset: trial {i} touched the workpiece')
         name = f'air_{i:03d}'
         (out_dir / 'train').mkdir(parents=True, exist_ok=True)
         after = int(stamps[-1]) + 1
