@@ -1,4 +1,5 @@
-"""Model files that must be refused, for test_model_file.py and test_reliability_files.py.
+"""Model files that must be refused, and estimators of every kind with normalised inputs, for the
+model-file, runtime and reliability tests.
 
 Format 2 (numpy) files are broken by rewriting their members; format 1 (torch) files are
 written with ``torch.save`` in the layout earlier releases wrote. Pickle payloads create a
@@ -13,8 +14,10 @@ import zipfile
 
 import numpy as np
 
+from grinding_force_estimator.forward import Normalisation
 from grinding_force_estimator.model_file import FORMAT, META_MEMBER
 from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.runtime import make_fused
 
 
 class Payload:
@@ -134,3 +137,28 @@ def check_markers_work(d):
     ok = probe.exists()
     os.remove(probe)
     return ok
+
+
+def any_estimator(kind, seed=2, rng=None):
+    """An untrained estimator of ``kind`` whose normalisation is not the identity (so that
+    folding it into the weights is exercised); fused: around such a cnn_ms."""
+    if kind == 'lpf':
+        return build_estimator('lpf')
+    rng = rng or np.random.default_rng(seed)
+    base = 'cnn_ms' if kind == 'fused' else kind
+    est = build_estimator(base, seed=seed)
+    width = est.feature_config.shape[-1] if len(est.feature_config.shape) > 1 else 1
+    est = build_estimator(base, seed=seed, normalisation=Normalisation(
+        list(rng.normal(0, 1, width)), list(rng.uniform(0.5, 2.0, width)), 2.5, 1.7))
+    return make_fused(est) if kind == 'fused' else est
+
+
+def full_disk(monkeypatch):
+    """Every weights member written from now on fails with ENOSPC (a disk full mid-write)."""
+    real = zipfile.ZipFile.writestr
+
+    def writestr(self, name, data, *a, **k):
+        if name.endswith('.npy'):
+            raise OSError(28, 'No space left on device')
+        return real(self, name, data, *a, **k)
+    monkeypatch.setattr(zipfile.ZipFile, 'writestr', writestr)

@@ -8,26 +8,17 @@ import zipfile
 import numpy as np
 import pytest
 
-from bad_models import check_markers_work, make_bad_files, torch_v1
+from bad_models import any_estimator, check_markers_work, full_disk, make_bad_files, torch_v1
 from grinding_force_estimator import model_file as MF
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.errors import ModelFileError
-from grinding_force_estimator.forward import Normalisation
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import KINDS, make_fused
+from grinding_force_estimator.runtime import KINDS
 
 RNG = np.random.default_rng(11)
 
 
 def _any(kind):
-    if kind == 'lpf':
-        return build_estimator('lpf')
-    base = 'cnn_ms' if kind == 'fused' else kind
-    est = build_estimator(base, seed=2)
-    width = est.feature_config.shape[-1] if len(est.feature_config.shape) > 1 else 1
-    est = build_estimator(base, seed=2, normalisation=Normalisation(
-        list(RNG.normal(0, 1, width)), list(RNG.uniform(0.5, 2.0, width)), 2.5, 1.7))
-    return make_fused(est) if kind == 'fused' else est
+    return any_estimator(kind, rng=RNG)
 
 
 @pytest.mark.parametrize('kind', KINDS)
@@ -110,13 +101,7 @@ def test_a_failed_write_leaves_nothing(tmp_path, monkeypatch):
     est = _any('cnn_ms')
     out = tmp_path / 'models'
     out.mkdir()
-    real = zipfile.ZipFile.writestr
-
-    def full_disk(self, name, data, *a, **k):
-        if name.endswith('.npy'):
-            raise OSError(28, 'No space left on device')
-        return real(self, name, data, *a, **k)
-    monkeypatch.setattr(zipfile.ZipFile, 'writestr', full_disk)
+    full_disk(monkeypatch)
     with pytest.raises(OSError, match='No space left'):
         est.save(out / 'model.npz')
     assert not list(out.iterdir())

@@ -9,11 +9,10 @@ checks that the payload never runs (the marker must not exist afterwards).
 
 import os
 import time
-import zipfile
 
 import pytest
 
-from bad_models import check_markers_work, make_bad_files
+from bad_models import check_markers_work, full_disk, make_bad_files
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags
@@ -119,13 +118,7 @@ def test_good_model_still_works(bad_files, tiny_dataset, tmp_path):
 
 def test_model_write_failure_leaves_no_model(tiny_dataset, tmp_path, monkeypatch, capsys):
     """A write that fails half way (disk full) leaves nothing at --out that could load."""
-    real = zipfile.ZipFile.writestr
-
-    def full_disk(self, name, data, *a, **k):
-        if name.endswith('.npy'):
-            raise OSError(28, 'No space left on device')
-        return real(self, name, data, *a, **k)
-    monkeypatch.setattr(zipfile.ZipFile, 'writestr', full_disk)
+    full_disk(monkeypatch)
     out = tmp_path / 'model.npz'
     code = gfe(['train', '--data', str(tiny_dataset), '--model', 'cnn_ms', '--out', str(out),
                 '--epochs', '1', '--no-cache'])

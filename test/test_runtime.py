@@ -4,8 +4,8 @@ samples, errors, the rate check."""
 import numpy as np
 import pytest
 
+from bad_models import any_estimator
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.forward import Normalisation
 from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
                                               feature_config_for, make_fused)
@@ -14,14 +14,7 @@ RNG = np.random.default_rng(5)
 
 
 def _any(kind):
-    if kind == 'lpf':
-        return build_estimator('lpf')
-    base = 'cnn_ms' if kind == 'fused' else kind
-    est = build_estimator(base, seed=3)
-    width = est.feature_config.shape[-1] if len(est.feature_config.shape) > 1 else 1
-    est = build_estimator(base, seed=3, normalisation=Normalisation(
-        [0.5] * width, [1.5] * width, 2.5, 1.7))
-    return make_fused(est) if kind == 'fused' else est
+    return any_estimator(kind, seed=3)
 
 
 @pytest.mark.parametrize('kind', KINDS)
