@@ -1,8 +1,8 @@
-# force_estimator node parameters (docs/ros.md). The key '/**' applies them to
-# the node under any name and in any namespace (ros2 run ... --ros-args -r __ns:=/cell1 -r
-# __node:=fe_left --params-file this.yaml). Generated from the settings dataclasses
-# (grinding_force_estimator.pipeline.PipelineConfig, nodes.settings.EstimatorNodeSettings):
-# python -m grinding_force_estimator.nodes.settings > config/force_estimator.yaml
+# force_estimator node parameters: the estimator (docs/ros.md). The key '/**' applies them to the
+# node under any name and in any namespace (ros2 run ... --ros-args -r __ns:=/cell1 -r
+# __node:=other_name --params-file this.yaml). Generated from pipeline.PipelineConfig and
+# nodes.settings.EstimatorNodeSettings; a default is changed there, then regenerated:
+# python -m grinding_force_estimator.nodes.settings --write config
 /**:
   ros__parameters:
     # Model file (gfe train output); empty = the shipped fused estimator

@@ -1,32 +1,49 @@
-# impedance_controller node parameters: the paper's gains (x, y, z slides). See docs/ros.md.
-impedance_controller:
+# impedance_controller node parameters: the paper's gains (x, y, z slides) (docs/ros.md). The key
+# '/**' applies them to the node under any name and in any namespace (ros2 run ... --ros-args -r
+# __ns:=/cell1 -r __node:=other_name --params-file this.yaml). Generated from
+# control.config.ControllerConfig and nodes.settings.ControllerNodeSettings; a default is changed
+# there, then regenerated:
+# python -m grinding_force_estimator.nodes.settings --write config
+/**:
   ros__parameters:
-    # 'estimate' = ft_sensor/wrench_filtered (the force_estimator's output);
-    # 'raw' = ft_sensor/wrench low-passed at raw_lowpass_hz (conventional control).
+    # estimate = ft_sensor/wrench_filtered (the estimator), raw = ft_sensor/wrench low-passed in
+    # the node (one of estimate, raw; read-only)
     force_source: 'estimate'
+    # Low-pass of the raw force (force_source raw) [Hz] (range [0.1, 400.0]; read-only)
     raw_lowpass_hz: 5.0
-    # Impedance law f = Kp (p_cmd - p) - Kd v + Kf (F - F_cmd), DOB-compensated.
-    kp: [700.0, 700.0, 150.0]       # stiffness [N/m]
-    kd: [70.0, 70.0, 120.0]         # damping [N s/m]
-    kf: [0.0, 0.0, 0.1]             # force feedback [N/N] (z only); 1.5 N per mm on z
-    inertia: [1.58, 1.40, 0.80]     # target = nominal mass [kg]
-    derivative_cutoff_hz: 10.0      # velocity filter [Hz]
-    dob_cutoff_hz: 30.0             # disturbance observer bandwidth [Hz]
-    period: 0.001                   # control period = robot state period [s]
-    actuator_limit_n: 200.0         # clamp on |actuator force| per axis [N]
-    # Largest pressing force [N]: commands are clamped to it; a measured force above it
-    # retracts until it falls below 80 % of it.
+    # Impedance gain kp for x, y, z [N/m] (3 values; read-only)
+    kp: [700.0, 700.0, 150.0]
+    # Impedance gain kd for x, y, z [N s/m] (3 values; read-only)
+    kd: [70.0, 70.0, 120.0]
+    # Impedance gain kf for x, y, z [N/N] (3 values; read-only)
+    kf: [0.0, 0.0, 0.1]
+    # Impedance gain inertia for x, y, z [kg] (3 values; read-only)
+    inertia: [1.58, 1.4, 0.8]
+    # Velocity filter [Hz] (range [0.1, 400.0]; read-only)
+    derivative_cutoff_hz: 10.0
+    # Disturbance observer bandwidth [Hz] (range [0.1, 400.0]; read-only)
+    dob_cutoff_hz: 30.0
+    # Control period = robot state period [s] (range [0.0001, 0.1]; read-only)
+    period: 0.001
+    # Clamp on |actuator force| per axis [N] (range [0.1, 5000.0]; read-only)
+    actuator_limit_n: 200.0
+    # Largest pressing force: commands are clamped to it, a measured force above it retracts [N]
+    # (range [0.1, 1000.0]; read-only)
     force_limit_n: 30.0
-    # Force information older than this [s] -> stop pushing and retract retract_distance [m].
+    # Force information older than this -> retract [s] (range [0.001, 10.0]; read-only)
     watchdog_timeout: 0.015
-    # How the force's age is measured: stamps = robot state stamp - force stamp (both on one
-    # clock; a stall of the whole host is not a fault), wall = time since it arrived.
-    watchdog_clock: stamps
+    # Age of the force: stamps = robot state stamp - force stamp (one clock), wall = time since it
+    # arrived (one of stamps, wall; read-only)
+    watchdog_clock: 'stamps'
+    # Retract target above the z at the trip [m] (range [0.0, 0.5]; read-only)
     retract_distance: 0.005
-    feed_rate: 0.005                # speed along ~/path [m/s]
-    force_command: 0.0              # initial force command [N]
-    diagnostics_period: 1.0         # [s]
-    # SCHED_FIFO priority of the node's 1 kHz thread(s), 0-99 (0: normal scheduling, the
-    # default). Like ros2_control's thread_priority (50); needs an rtprio limit or
-    # CAP_SYS_NICE, else the node warns and runs normally. Read-only.
+    # Speed along ~/path [m/s] (range [1e-06, 1.0]; changeable at run time)
+    feed_rate: 0.005
+    # Initial force command [N] (range [0.0, 1000.0]; read-only)
+    force_command: 0.0
+    # Period of /diagnostics [s] (range [0.05, 60.0]; read-only)
+    diagnostics_period: 1.0
+    # SCHED_FIFO priority of the node's executor thread, 0-99 (0: normal scheduling). Like
+    # ros2_control's thread_priority (50); needs an rtprio limit or CAP_SYS_NICE, else the node
+    # warns and runs normally (range [0, 99]; read-only)
     thread_priority: 0

@@ -156,22 +156,34 @@ NODE_PARAMETERS = [
 ]
 
 
+def _node_parameters():
+    from grinding_force_estimator import settings
+    from grinding_force_estimator.control.config import ControllerConfig
+    out = []
+    for name, default, spec in settings.specs(ControllerConfig):
+        rng = (spec.low, spec.high) if spec.low is not None else None
+        out.append((name, list(default) if isinstance(default, tuple) else default, rng,
+                    spec.read_only, spec.choices))
+    return out
+
+
 def test_controller_config_keeps_the_node_parameters():
-    from grinding_force_estimator.control.config import parameter_specs
-    specs = parameter_specs()
-    assert [(s.name, s.default, s.float_range, s.read_only, s.choices) for s in specs] == \
-        NODE_PARAMETERS
-    assert all(s.description for s in specs)
+    from grinding_force_estimator import settings
+    from grinding_force_estimator.control.config import ControllerConfig
+    assert _node_parameters() == NODE_PARAMETERS
+    specs = settings.specs(ControllerConfig)
+    assert all(spec.description and spec.node for _, _, spec in specs)
+    assert {name: spec.length for name, _, spec in specs if spec.kind is tuple} == \
+        {'kp': 3, 'kd': 3, 'kf': 3, 'inertia': 3}
 
 
 def test_controller_config_yaml_is_the_defaults():
     import yaml
-    from grinding_force_estimator.control.config import parameter_specs
     text = (Path(__file__).resolve().parent.parent / 'config' /
             'impedance_controller.yaml').read_text()
-    params = yaml.safe_load(text)['impedance_controller']['ros__parameters']
+    params = yaml.safe_load(text)['/**']['ros__parameters']
     assert params.pop('thread_priority') == 0
-    assert params == {s.name: s.default for s in parameter_specs()}
+    assert params == {name: default for name, default, *_ in NODE_PARAMETERS}
 
 
 def test_controller_config_gains_and_derived_times():
@@ -188,19 +200,19 @@ def test_controller_config_gains_and_derived_times():
 
 
 @pytest.mark.parametrize('kw, match', [
-    ({'watchdog_timeout': 0.0}, r'watchdog_timeout=0.0: must be a finite number in '
-                                r'\[0.001, 10\]'),
-    ({'watchdog_timeout': 0.0009}, r'watchdog_timeout=0.0009: must be'),
-    ({'period': float('nan')}, r'period=nan: must be a finite number in \[0.0001, 0.1\]'),
-    ({'force_limit_n': 2000.0}, r'force_limit_n=2000.0: must be a finite number in '
-                                r'\[0.1, 1000\]'),
-    ({'feed_rate': True}, 'feed_rate=True: must be a finite number'),
-    ({'retract_distance': '5 mm'}, "retract_distance='5 mm': must be a finite number"),
+    ({'watchdog_timeout': 0.0}, r'ControllerConfig.watchdog_timeout=0.0: must be >= 0.001'),
+    ({'watchdog_timeout': 0.0009}, r'watchdog_timeout=0.0009: must be >= 0.001'),
+    ({'period': float('nan')}, r'period=nan: must be a finite number'),
+    ({'force_limit_n': 2000.0}, r'force_limit_n=2000.0: must be <= 1000.0'),
+    ({'feed_rate': True}, 'feed_rate=True: must be a number'),
+    ({'retract_distance': '5 mm'}, "retract_distance='5 mm': must be a number"),
     ({'watchdog_clock': 'gps'}, r"watchdog_clock='gps': expected one of \('stamps', "
                                 r"'wall'\)"),
     ({'force_source': 'fused'}, "force_source='fused': expected one of"),
     ({'kf': (0.0, 0.0, 0.0)}, r'kf\[2\] must be > 0'),
-    ({'inertia': (1.0, 1.0)}, 'inertia must have 3 values'),
+    ({'inertia': (1.0, 1.0)}, r'inertia=\(1.0, 1.0\): must have 3 values'),
+    ({'kp': (1.0, 'x', 3.0)}, r"kp\[1\]='x': must be a number"),
+    ({'kd': 5.0}, r'kd=5.0: must be a list of numbers'),
     ({'derivative_cutoff_hz': 300.0, 'period': 0.005},
      'derivative_cutoff_hz=300.0 must be below the Nyquist frequency 100 Hz'),
     ({'force_source': 'raw', 'raw_lowpass_hz': 200.0, 'period': 0.005},

@@ -17,7 +17,8 @@ import pytest
 
 from conftest_ros import RosSession, node_log, start_node, stop_process
 from grinding_force_estimator.io.cdr import decode_wrench, encode_joint_state, encode_wrench
-from grinding_force_estimator.control.config import ControllerConfig, parameter_specs
+from grinding_force_estimator import settings
+from grinding_force_estimator.control.config import ControllerConfig
 from grinding_force_estimator.control.safety import CONTROL, HOLD, RETRACT, SafetyController
 from grinding_force_estimator.errors import InputError
 
@@ -94,16 +95,21 @@ def make_node(monkeypatch):
 
 
 def test_parameters_are_declared_from_the_controller_config(make_node):
+    from rcl_interfaces.msg import ParameterType
     node = make_node().node
-    for spec in parameter_specs():
-        assert node.get_parameter(spec.name).value == spec.default, spec.name
-        d = node.describe_parameter(spec.name)
-        assert (d.description, d.read_only) == (spec.description, spec.read_only), spec.name
-        if spec.float_range is None:
-            assert not d.floating_point_range, spec.name
+    for name, default, spec in settings.specs(ControllerConfig):
+        value = node.get_parameter(name).value
+        assert (list(value) if spec.kind is tuple else value) == \
+            (list(default) if spec.kind is tuple else default), name
+        d = node.describe_parameter(name)
+        assert (d.description, d.read_only) == (settings.describe(spec), spec.read_only), name
+        if spec.kind is tuple:
+            assert d.type == ParameterType.PARAMETER_DOUBLE_ARRAY, name
+        if spec.low is None:
+            assert not d.floating_point_range, name
         else:
             r = d.floating_point_range[0]
-            assert (r.from_value, r.to_value) == spec.float_range, spec.name
+            assert (r.from_value, r.to_value) == (spec.low, spec.high), name
         if spec.choices:
             assert d.additional_constraints == 'one of: ' + ', '.join(spec.choices)
     d = node.describe_parameter('thread_priority')
@@ -119,6 +125,29 @@ def test_overrides_reach_the_config(make_node):
         ('wall', 0.02, (1.0, 2.0, 3.0), 'raw', 12.0)
     assert n.node._force_sub.topic_name == '/ft_sensor/wrench'
     assert make_node().node._force_sub.topic_name == '/ft_sensor/wrench_filtered'
+
+
+def test_integers_are_taken_for_doubles_at_start_up_and_at_run_time(make_node):
+    """``-p watchdog_timeout:=1`` or ``kp: [700, 700, 150]`` in a YAML file (rclpy gives
+    integers) start the node with doubles; ``ros2 param set ... feed_rate 1`` too, and the state
+    machine follows the new feed rate; a wrong type or range is refused with the reason."""
+    from rclpy.parameter import Parameter
+    n = make_node(watchdog_timeout=1, kp=[700, 700, 150], period=0.001)
+    node = n.node
+    for name in ('watchdog_timeout', 'kp'):
+        p = node.get_parameter(name)
+        assert p.type_ in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY), (name, p.type_)
+    assert node.config.watchdog_timeout == 1.0 and node.config.kp == (700.0, 700.0, 150.0)
+    r = node.set_parameters([Parameter('feed_rate', value=1)])[0]
+    assert r.successful, r.reason
+    assert node.get_parameter('feed_rate').type_ == Parameter.Type.DOUBLE
+    assert node.config.feed_rate == 1.0 and node.safety.config.feed_rate == 1.0
+    refused = node.set_parameters([Parameter('feed_rate', value='fast'),
+                                   Parameter('feed_rate', value=2.0),
+                                   Parameter('force_limit_n', value=10.0)])
+    assert ['Wrong parameter type' in refused[0].reason, 'out of range' in refused[1].reason,
+            'read-only' in refused[2].reason] == [True] * 3, [r.reason for r in refused]
+    assert node.safety.config.feed_rate == 1.0
 
 
 def _events(seed, n=1500):

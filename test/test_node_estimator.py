@@ -192,3 +192,18 @@ def test_node_log_says_warming_up_and_ready(tmp_path, model_file):
     log = node_log(proc)
     assert code == 0, log
     assert log.count('warming up') == 1 and log.count('estimator ready') == 1, log
+
+
+def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session, model_file):
+    """``-p sample_rate_hz:=1000 -p max_gap:=1 -p saturation_n:=50`` (rclpy gives integers):
+    every one is declared and stored as a double, the read-only ones too (``ros2 param get``
+    and ``describe`` show DOUBLE), and the pipeline gets the values."""
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+    node = _node(session, model_file, sample_rate_hz=1000, max_gap=1, saturation_n=50)
+    for name, value in (('sample_rate_hz', 1000.0), ('max_gap', 1.0), ('saturation_n', 50.0)):
+        p = node.get_parameter(name)
+        assert (p.type_, p.value) == (Parameter.Type.DOUBLE, value), name
+        assert node.describe_parameter(name).type == ParameterType.PARAMETER_DOUBLE, name
+    c = node.pipeline.config
+    assert (c.sample_rate_hz, c.max_gap, c.saturation_n) == (1000.0, 1.0, 50.0)

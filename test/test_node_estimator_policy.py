@@ -302,8 +302,7 @@ def test_parameters_refused_with_reason_via_the_service(session, model_files):
         (p('decimation', type=INT, integer_value=0), 'out of range'),
         (p('decimation', type=STR, string_value='two'), 'Wrong parameter type'),
         (p('saturation_n', type=DBL, double_value=-5.0), 'out of range'),
-        (p('saturation_n', type=STR, string_value='high'), "saturation_n='high': must be a "
-                                                           'number'),
+        (p('saturation_n', type=STR, string_value='high'), 'Wrong parameter type'),
         (p('invalid_output', type=STR, string_value='maybe'), "invalid_output='maybe'"),
         (p('warmup', type=STR, string_value='sometimes'), "warmup='sometimes'"),
         (p('model_path', type=STR, string_value='/x.pt'), 'read-only'),

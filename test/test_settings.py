@@ -10,6 +10,7 @@ import yaml
 
 from grinding_force_estimator import settings as S
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.nodes import settings as NS
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings, estimator_yaml
 from grinding_force_estimator.pipeline import PipelineConfig
 
@@ -23,6 +24,7 @@ class Demo:
     mode: str = S.setting('a', 'A mode', choices=('a', 'b'), read_only=True)
     flag: bool = S.setting(False, 'A flag', node=False)
     limit: float = S.setting(math.inf, 'A limit [N]', allow_inf=True)
+    gains: tuple = S.setting([1, 2, 3], 'Gains per axis [N/m]', low=0.0, length=3)
 
     def __post_init__(self):
         S.validate(self)
@@ -36,6 +38,12 @@ class Demo:
     ({'mode': 'c'}, r"Demo.mode='c': expected one of \('a', 'b'\)"),
     ({'flag': 1}, r'Demo.flag=1: must be true or false'),
     ({'gain': math.nan}, r'Demo.gain=nan: must be a finite number'),
+    ({'gain': 10.0 * (1 + 1e-5)}, r'Demo.gain=10.0001: must be <= 10.0'),
+    ({'gains': (1.0, 2.0)}, r'Demo.gains=\(1.0, 2.0\): must have 3 values'),
+    ({'gains': (1.0, -2.0, 3.0)}, r'Demo.gains\[1\]=-2.0: must be >= 0.0'),
+    ({'gains': (1.0, math.inf, 3.0)}, r'Demo.gains\[1\]=inf: must be a finite number'),
+    ({'gains': 'abc'}, r"Demo.gains='abc': must be a list of numbers"),
+    ({'gains': (1.0, True, 3.0)}, r'Demo.gains\[1\]=True: must be a number'),
 ])
 def test_bad_values_are_refused_naming_the_value(kwargs, match):
     with pytest.raises(ConfigError, match=match):
@@ -43,21 +51,34 @@ def test_bad_values_are_refused_naming_the_value(kwargs, match):
 
 
 def test_values_are_coerced_and_round_trip():
-    d = Demo(gain=2, count=4.0)
+    d = Demo(gain=2, count=4.0, gains=[4, 5, 6.5])
     assert d.gain == 2.0 and isinstance(d.gain, float) and d.count == 4
+    assert d.gains == (4.0, 5.0, 6.5) and all(isinstance(v, float) for v in d.gains)
+    assert Demo().gains == (1.0, 2.0, 3.0)
     assert S.to_dict(d) == {'gain': 2.0, 'count': 4, 'mode': 'a', 'flag': False,
-                            'limit': None}
+                            'limit': None, 'gains': [4.0, 5.0, 6.5]}
     assert S.from_mapping(Demo, {'gain': 3.0}).gain == 3.0
     with pytest.raises(ConfigError, match=r"unknown settings \['bogus'\]"):
         S.from_mapping(Demo, {'bogus': 1})
 
 
+def test_float_ranges_admit_rclpys_tolerance_at_their_edges():
+    """rclpy accepts a double within 1e-6 (relative) of a range's edge; the settings do too,
+    so a value rclpy took is never refused afterwards. Integers have exact ranges."""
+    assert Demo(gain=10.0 * (1 + 1e-7)).gain > 10.0
+    with pytest.raises(ConfigError, match=r'gains\[0\]=-1e-09: must be >= 0.0'):
+        Demo(gains=(-1e-9, 0.0, 1.0))      # relative: no tolerance at a zero edge
+    with pytest.raises(ConfigError, match='must be >= 1'):
+        Demo(count=0)
+
+
 def test_cli_options_come_from_the_fields():
     parser = argparse.ArgumentParser()
     S.add_options(parser, Demo)
-    args = parser.parse_args(['--gain', '4', '--mode', 'b', '--flag'])
+    args = parser.parse_args(['--gain', '4', '--mode', 'b', '--flag', '--gains', '1', '2',
+                              '3'])
     d = S.options_of(args, Demo)
-    assert (d.gain, d.mode, d.flag, d.count) == (4.0, 'b', True, 3)
+    assert (d.gain, d.mode, d.flag, d.count, d.gains) == (4.0, 'b', True, 3, (1.0, 2.0, 3.0))
     assert 'A gain [-] (default 1.5)' in parser.format_help()
     with pytest.raises(SystemExit):
         parser.parse_args(['--mode', 'z'])
@@ -66,8 +87,10 @@ def test_cli_options_come_from_the_fields():
 def test_yaml_lists_every_node_setting_with_its_description():
     text = S.yaml_text((Demo(),))
     data = yaml.safe_load(text)['/**']['ros__parameters']
-    assert data == {'gain': 1.5, 'count': 3, 'mode': 'a', 'limit': math.inf}
+    assert data == {'gain': 1.5, 'count': 3, 'mode': 'a', 'limit': math.inf,
+                    'gains': [1.0, 2.0, 3.0]}
     assert '# A mode (one of a, b; read-only)' in text
+    assert '# Gains per axis [N/m] (3 values; >= 0.0; changeable at run time)' in text
     assert '# A gain [-] (range [0.0, 10.0]; changeable at run time)' in text
 
 
@@ -84,3 +107,30 @@ def test_the_shipped_estimator_yaml_is_the_generated_one():
                       {n for n, _, _ in S.specs(PipelineConfig)}})
     EstimatorNodeSettings(**{k: v for k, v in params.items()
                              if k in {n for n, _, _ in S.specs(EstimatorNodeSettings)}})
+
+
+@pytest.mark.parametrize('node', NS.NODES)
+def test_each_shipped_parameter_file_is_the_generated_one(node):
+    """config/<node>.yaml is the text generated from the node's settings dataclasses, keyed
+    '/**' (any node name, any namespace), every node setting once, each value accepted by its
+    dataclass."""
+    path = REPO / 'config' / f'{node}.yaml'
+    assert path.read_text() == NS.node_yaml(node), \
+        'regenerate: python -m grinding_force_estimator.nodes.settings --write config'
+    data = yaml.safe_load(path.read_text())
+    assert list(data) == ['/**']
+    params = data['/**']['ros__parameters']
+    groups = NS.node_groups(node)
+    assert list(params) == [n for g in groups for n, _, spec in S.specs(g) if spec.node]
+    for g in groups:
+        names = {n for n, _, _ in S.specs(g)}
+        assert type(g)(**{k: v for k, v in params.items() if k in names}) == g
+    assert max(len(line) for line in path.read_text().splitlines()) <= 99
+
+
+def test_the_generator_writes_every_file(tmp_path, capsys):
+    assert NS.main(['--write', str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f'{n}.yaml' for n in NS.NODES)
+    assert (tmp_path / 'fake_ft_sensor.yaml').read_text() == NS.node_yaml('fake_ft_sensor')
+    assert NS.main(['impedance_controller']) == 0
+    assert capsys.readouterr().out == NS.node_yaml('impedance_controller')

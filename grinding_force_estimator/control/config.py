@@ -1,22 +1,24 @@
 """ControllerConfig: every parameter of the ``impedance_controller`` node, once (pure Python).
 
-Each field carries its ROS parameter's default, its range or choices, its description and its
-read-only flag in ``dataclasses.field(metadata=...)``; the node declares its parameters from
-these fields (:func:`parameter_specs`) and builds the config from the values it got, and
-``config/impedance_controller.yaml`` is checked against them in the tests. The gains' defaults
-are :class:`~grinding_force_estimator.control.impedance.ImpedanceGains`' (one place).
+Each field is a :func:`grinding_force_estimator.settings.setting`: its ROS parameter's default,
+range or choices, description and read-only flag, like every other settings dataclass of the
+package; the node declares its parameters from these fields
+(:func:`grinding_force_estimator.nodes._common.declare_settings`) and builds the config from the
+values it got, and ``config/impedance_controller.yaml`` is generated from them
+(:mod:`grinding_force_estimator.nodes.settings`). The gains' defaults are
+:class:`~grinding_force_estimator.control.impedance.ImpedanceGains`' (one place).
 
-Not here: ``thread_priority``, which every node declares through the shared
-``nodes._common.declare_thread_priority``.
+Not here: ``thread_priority``, a setting of the node
+(:class:`grinding_force_estimator.nodes.settings.ControllerNodeSettings`).
 """
 
-import math
-from dataclasses import dataclass, field, fields
-from typing import NamedTuple
+import functools
+from dataclasses import dataclass
 
+from grinding_force_estimator import settings
 from grinding_force_estimator.control.impedance import ImpedanceGains
-from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.settings import setting
 
 #: Where the force feedback comes from (parameter ``force_source``).
 FORCE_SOURCES = ('estimate', 'raw')
@@ -27,24 +29,14 @@ _GAINS = ImpedanceGains()
 _AXES_UNITS = {'kp': 'N/m', 'kd': 'N s/m', 'kf': 'N/N', 'inertia': 'kg'}
 
 
-#: rclpy accepts a value this close (relative) to a range's edge; so does the config.
-RANGE_REL_TOL = 1e-6
-
-
-def _in_range(value, lo, hi):
-    return lo <= value <= hi or math.isclose(value, lo, rel_tol=RANGE_REL_TOL) \
-        or math.isclose(value, hi, rel_tol=RANGE_REL_TOL)
-
-
-def _param(default, description, float_range=None, choices=None, read_only=True):
-    return field(default=default, metadata={
-        'description': description, 'float_range': float_range, 'choices': choices,
-        'read_only': read_only})
+#: The settings field helper with the controller's defaults: read-only unless said otherwise,
+#: no ``gfe`` option.
+_param = functools.partial(setting, read_only=True, cli=False)
 
 
 def _gain(name):
     return _param(getattr(_GAINS, name),
-                  f'Impedance gain {name} for x, y, z [{_AXES_UNITS[name]}]')
+                  f'Impedance gain {name} for x, y, z [{_AXES_UNITS[name]}]', length=3)
 
 
 @dataclass(frozen=True)
@@ -53,62 +45,48 @@ class ControllerConfig:
 
     Times are in seconds here because they are ROS parameters; the state machine converts them
     to integer nanoseconds (:attr:`period_ns`, :attr:`watchdog_timeout_ns`). Refuses a value
-    outside its range (edges with rclpy's tolerance, :data:`RANGE_REL_TOL`) or choices, and
-    gains that :class:`ImpedanceGains` refuses, with a :class:`ConfigError` that names the
-    parameter and the value.
+    outside its range (edges with rclpy's tolerance, :data:`settings.RANGE_REL_TOL`) or
+    choices, and gains that :class:`ImpedanceGains` refuses, with a :class:`ConfigError` that
+    names the parameter and the value.
     """
 
     force_source: str = _param(
         'estimate', 'estimate = ft_sensor/wrench_filtered (the estimator), raw = '
         'ft_sensor/wrench low-passed in the node', choices=FORCE_SOURCES)
     raw_lowpass_hz: float = _param(5.0, 'Low-pass of the raw force (force_source raw) [Hz]',
-                                   float_range=(0.1, 400.0))
+                                   low=0.1, high=400.0)
     kp: tuple = _gain('kp')
     kd: tuple = _gain('kd')
     kf: tuple = _gain('kf')
     inertia: tuple = _gain('inertia')
     derivative_cutoff_hz: float = _param(_GAINS.derivative_cutoff_hz, 'Velocity filter [Hz]',
-                                         float_range=(0.1, 400.0))
+                                         low=0.1, high=400.0)
     dob_cutoff_hz: float = _param(_GAINS.dob_cutoff_hz, 'Disturbance observer bandwidth [Hz]',
-                                  float_range=(0.1, 400.0))
+                                  low=0.1, high=400.0)
     period: float = _param(_GAINS.period_s, 'Control period = robot state period [s]',
-                           float_range=(1e-4, 0.1))
+                           low=1e-4, high=0.1)
     actuator_limit_n: float = _param(_GAINS.force_limit_n,
-                                     'Clamp on |actuator force| per axis [N]',
-                                     float_range=(0.1, 5000.0))
+                                     'Clamp on |actuator force| per axis [N]', low=0.1,
+                                     high=5000.0)
     force_limit_n: float = _param(30.0, 'Largest pressing force: commands are clamped to it, '
-                                  'a measured force above it retracts [N]',
-                                  float_range=(0.1, 1000.0))
+                                  'a measured force above it retracts [N]', low=0.1,
+                                  high=1000.0)
     watchdog_timeout: float = _param(0.015, 'Force information older than this -> retract '
-                                     '[s]', float_range=(0.001, 10.0))
+                                     '[s]', low=0.001, high=10.0)
     watchdog_clock: str = _param(
         'stamps', 'Age of the force: stamps = robot state stamp - force stamp (one clock), '
         'wall = time since it arrived', choices=WATCHDOG_CLOCKS)
     retract_distance: float = _param(0.005, 'Retract target above the z at the trip [m]',
-                                     float_range=(0.0, 0.5))
-    feed_rate: float = _param(0.005, 'Speed along ~/path [m/s]', float_range=(1e-6, 1.0),
+                                     low=0.0, high=0.5)
+    feed_rate: float = _param(0.005, 'Speed along ~/path [m/s]', low=1e-6, high=1.0,
                               read_only=False)
-    force_command: float = _param(0.0, 'Initial force command [N]', float_range=(0.0, 1000.0))
-    diagnostics_period: float = _param(1.0, 'Period of /diagnostics [s]',
-                                       float_range=(0.05, 60.0))
+    force_command: float = _param(0.0, 'Initial force command [N]', low=0.0, high=1000.0)
+    diagnostics_period: float = _param(1.0, 'Period of /diagnostics [s]', low=0.05,
+                                       high=60.0)
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            meta = f.metadata
-            if meta['choices'] is not None:
-                if value not in meta['choices']:
-                    raise ConfigError(f'{f.name}={value!r}: expected one of {meta["choices"]}')
-            elif meta['float_range'] is not None:
-                lo, hi = meta['float_range']
-                if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                        or not math.isfinite(value) or not _in_range(value, lo, hi):
-                    raise ConfigError(f'{f.name}={value!r}: must be a finite number in '
-                                      f'[{lo:g}, {hi:g}]')
-                object.__setattr__(self, f.name, float(value))
-        gains = self.gains()     # validates kp, kd, kf, inertia and the cutoffs against period
-        for name in _AXES_UNITS:
-            object.__setattr__(self, name, getattr(gains, name))
+        settings.validate(self)
+        self.gains()     # validates kp, kd, kf, inertia and the cutoffs against the period
         if self.force_source == 'raw':      # the node only builds this filter for raw force
             LowPassFilter(self.raw_lowpass_hz, 1.0 / self.period)
 
@@ -135,25 +113,3 @@ class ControllerConfig:
         """Most control periods one robot state may catch up (``watchdog_timeout / period``,
         at least 1); a longer gap restarts the law's filters instead."""
         return max(1, int(self.watchdog_timeout / self.period))
-
-
-class ParameterSpec(NamedTuple):
-    """One ROS parameter as the node declares it (``default`` a list for a tuple field)."""
-
-    name: str
-    default: object
-    description: str
-    read_only: bool
-    float_range: tuple
-    choices: tuple
-
-
-def parameter_specs(config_type=ControllerConfig):
-    """The ROS parameters of ``config_type``'s fields, in field order."""
-    out = []
-    for f in fields(config_type):
-        default = list(f.default) if isinstance(f.default, tuple) else f.default
-        m = f.metadata
-        out.append(ParameterSpec(f.name, default, m['description'], m['read_only'],
-                                 m['float_range'], m['choices']))
-    return out

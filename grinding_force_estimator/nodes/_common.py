@@ -60,40 +60,12 @@ class ComputeTimer:
 
 
 # ----- rclpy helpers ------------------------------------------------------------------------
-def declare(node, name, default, description, read_only=False, int_range=None,
-            float_range=None, choices=None):
-    """Declare one parameter with a :class:`ParameterDescriptor`; return its value.
-
-    ``int_range``/``float_range``: ``(low, high)`` enforced by rclpy (an override outside
-    raises at declaration); ``choices`` are listed in ``additional_constraints`` and checked
-    here (:class:`ConfigError`).
-    """
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-    kwargs = {'description': description, 'read_only': read_only}
-    if int_range is not None:
-        kwargs['integer_range'] = [IntegerRange(from_value=int_range[0],
-                                                to_value=int_range[1], step=1)]
-    if float_range is not None:
-        kwargs['floating_point_range'] = [FloatingPointRange(
-            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
-    if choices is not None:
-        kwargs['additional_constraints'] = 'one of: ' + ', '.join(choices)
-    value = node.declare_parameter(name, default, ParameterDescriptor(**kwargs)).value
-    if choices is not None:
-        validate_choice(name, value, choices)
-    return value
-
-
 def _descriptor(spec):
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     d = ParameterDescriptor(description=S.describe(spec), read_only=spec.read_only)
-    if spec.kind is float:
-        # integers are accepted for doubles (``-p saturation_n:=50``): the type follows the
-        # value, the settings check coerces and validates it (see declare_settings)
-        d.dynamic_typing = True
-        if spec.low is not None and spec.high is not None:
-            d.floating_point_range = [FloatingPointRange(
-                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    if spec.kind is float and spec.low is not None and spec.high is not None:
+        d.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
     elif spec.kind is int and spec.low is not None and spec.high is not None:
         d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
                                         step=1)]
@@ -102,45 +74,64 @@ def _descriptor(spec):
     return d
 
 
-def declare_settings(node, cls):
+def _as_double(param):
+    """``param`` (an rclpy Parameter) with an integer value, or an integer array, as the double
+    or double array of the same value; any other parameter unchanged."""
+    from rclpy.parameter import Parameter
+    t = param.type_
+    if t == Parameter.Type.INTEGER:
+        return Parameter(param.name, value=float(param.value))
+    if t == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(param.name, value=[float(v) for v in param.value])
+    return param
+
+
+def declare_settings(node, cls, apply=None):
     """Declare one parameter per node setting of the settings dataclass ``cls`` (default,
     description, range, choices, read-only flag from its fields) and return ``cls`` built from
     their values. Raises :class:`ConfigError` naming a bad value (the node then stops with a
     FATAL message).
 
-    A double parameter also accepts an integer (at start-up and with ``ros2 param set``): it
-    is stored as a double. :func:`settings_callback` validates run-time changes.
+    Double (and double-array) parameters also accept integers, at start-up (``-p
+    saturation_n:=50``, ``kp: [700, 700, 150]`` in a YAML file) and at run time (``ros2 param
+    set ... saturation_n 50``): the value is stored as a double, so ``ros2 param get``
+    shows the type the parameter is declared with (read-only ones too). Run-time changes are
+    checked against the fields (:func:`settings_callback`) and handed to ``apply(name,
+    value)`` when given.
     """
-    from rclpy.parameter import Parameter
+    doubles = {name for name, _, spec in S.specs(cls) if spec.node and spec.kind in (float,
+                                                                                   tuple)}
+    # rclpy takes a declared parameter's value from the overrides (command line, YAML files,
+    # parameter_overrides); an integer there would make a double parameter's declaration fail
+    # ("expected DOUBLE got INTEGER"), so it becomes a double before the declaration
+    overrides = getattr(node, '_parameter_overrides', None)
+    if isinstance(overrides, dict):
+        for name in doubles & set(overrides):
+            overrides[name] = _as_double(overrides[name])
     values = {}
-    floats = set()
     for name, default, spec in S.specs(cls):
         if not spec.node:
             continue
-        value = node.declare_parameter(name, default, _descriptor(spec)).value
-        if spec.kind is float:
-            floats.add(name)
-            if isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-                node.set_parameters([Parameter(name, value=value)])
-        values[name] = value
-    known = getattr(node, '_gfe_float_parameters', None)
+        if spec.kind is tuple:
+            default = list(default)
+        values[name] = node.declare_parameter(name, default, _descriptor(spec)).value
+    known = getattr(node, '_gfe_double_parameters', None)
     if known is None:
-        known = node._gfe_float_parameters = set()
+        known = node._gfe_double_parameters = set()
 
         def as_double(params):       # ros2 param set NAME 50 on a double parameter
-            return [Parameter(p.name, value=float(p.value))
-                    if p.name in known and p.type_ == Parameter.Type.INTEGER else p
-                    for p in params]
+            return [_as_double(p) if p.name in known else p for p in params]
         node.add_pre_set_parameters_callback(as_double)
-    known |= floats
+    known |= doubles
+    node.add_on_set_parameters_callback(settings_callback((cls,), apply))
     return cls(**values)
 
 
-def settings_callback(classes, apply):
+def settings_callback(classes, apply=None):
     """An on-set-parameters callback for the settings of ``classes``: every changed value is
     checked against its field (:func:`grinding_force_estimator.settings.check`), then
-    ``apply(name, value)`` is called for each; a refusal names the value."""
+    ``apply(name, value)`` is called for each (when given); a refusal names the value.
+    Parameters of other classes pass untouched."""
     from rcl_interfaces.msg import SetParametersResult
     fields = {name: spec for cls in classes for name, _, spec in S.specs(cls) if spec.node}
 
@@ -151,11 +142,9 @@ def settings_callback(classes, apply):
                 spec = fields.get(prm.name)
                 if spec is not None:
                     checked.append((prm.name, S.check(prm.name, prm.value, spec)))
-        except ConfigError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        try:
-            for name, value in checked:
-                apply(name, value)
+            if apply is not None:
+                for name, value in checked:
+                    apply(name, value)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -229,17 +218,6 @@ def set_thread_priority(priority):
         return (f'SCHED_FIFO priority {priority} not permitted ({exc.strerror}); give the '
                 'user an rtprio limit (/etc/security/limits.conf) or CAP_SYS_NICE')
     return None
-
-
-def declare_thread_priority(node, what='the executor thread'):
-    """Declare the read-only ``thread_priority`` parameter (``SCHED_FIFO`` of ``what``,
-    0-99, default 0 = normal scheduling) and return it; :func:`run_node` applies it to the
-    executor thread through ``node.executor_priority``."""
-    value = declare(node, 'thread_priority', 0, f'SCHED_FIFO priority of {what} (0: normal '
-                    'scheduling); not permitted -> a warning and normal scheduling',
-                    read_only=True, int_range=(0, 99))
-    node.executor_priority = value
-    return value
 
 
 EXECUTORS = ('events', 'single_threaded')

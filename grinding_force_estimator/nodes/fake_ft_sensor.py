@@ -35,10 +35,11 @@ import numpy as np
 from grinding_force_estimator.io.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import GfeError, InputError
-from grinding_force_estimator.nodes._common import (declare, declare_thread_priority,
-                                                    diagnostics_qos,
+from grinding_force_estimator import settings as S
+from grinding_force_estimator.nodes._common import (declare_settings, diagnostics_qos,
                                                     publish_diagnostics, run_node,
                                                     set_thread_priority, status)
+from grinding_force_estimator.nodes.settings import FakeSensorSettings
 
 #: GIL switch interval of this process [s] (see :func:`main`).
 SWITCH_INTERVAL_S = 2e-4
@@ -66,53 +67,11 @@ class FakeFTSensorNode(_node_base()):
                                                           randomise_params)
         from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams
 
-        p = {}
-        p['seed'] = declare(self, 'seed', 0, 'Seed of the simulator and the sensor model',
-                            read_only=True, int_range=(0, 2 ** 31 - 1))
-        p['randomise'] = declare(self, 'randomise', False, 'Randomise the grinder (friction, '
-                                 'motor, unbalance) and the sensor draws from the seed',
-                                 read_only=True)
-        p['sensor_errors'] = declare(self, 'sensor_errors', True, 'Apply the F/T error model '
-                                     '(hysteresis, drift, noise, ...) to the wrist',
-                                     read_only=True)
-        p['offset_n'] = declare(self, 'offset_n', 0.0, 'Offset added to the wrist force.z from '
-                                'offset_at_s on [N]', float_range=(-1000.0, 1000.0))
-        p['offset_at_s'] = declare(self, 'offset_at_s', 0.0, 'Simulated time the offset '
-                                   'appears [s]', float_range=(0.0, 1e6))
-        p['drift_rate_n_per_s'] = declare(self, 'drift_rate_n_per_s', 0.0, 'Linear drift of '
-                                          'the wrist force.z [N/s]', read_only=True,
-                                          float_range=(-100.0, 100.0))
-        p['tare_weight_n'] = declare(self, 'tare_weight_n', 0.0, 'Weight present at tare '
-                                     '(reads low by it afterwards) [N]', read_only=True,
-                                     float_range=(-1000.0, 1000.0))
-        p['tare_at_s'] = declare(self, 'tare_at_s', 0.2, 'Automatic tare in air at this '
-                                 'simulated time [s] (< 0.016: none)', read_only=True,
-                                 float_range=(0.0, 1e6))
-        p['command_timeout'] = declare(self, 'command_timeout', 0.05, 'A force command older '
-                                       'than this is replaced by zero force [s]',
-                                       float_range=(0.001, 10.0))
-        p['max_catch_up'] = declare(self, 'max_catch_up', 0.05, 'Behind by more than this, '
-                                    'stop catching up (skip wall time) [s]', read_only=True,
-                                    float_range=(0.002, 10.0))
-        p['publish_spindle'] = declare(self, 'publish_spindle', True, 'Publish ~/spindle_hz',
-                                       read_only=True)
-        p['publish_depth'] = declare(self, 'publish_depth', 100, 'Queue depth of the published '
-                                     'topics [messages]', read_only=True,
-                                     int_range=(1, 100000))
-        p['thread_priority'] = declare_thread_priority(
-            self, 'the 1 kHz simulation thread and of the executor thread (they share the GIL)')
-        p['hold_until_command'] = declare(
-            self, 'hold_until_command', True, 'Hold the carrier against gravity (brakes) until '
-            'the first force command arrives; false = drives off, it drops onto the table',
-            read_only=True)
-        p['lockstep'] = declare(self, 'lockstep', False, 'After publishing a state, wait '
-                                '(at most command_timeout) for the force command stamped with '
-                                'it before the next step: the loop delay is one step whatever '
-                                'the host load; slower than real time when the loop is slow',
-                                read_only=True)
-        p['diagnostics_period'] = declare(self, 'diagnostics_period', 1.0, 'Period of '
-                                          '/diagnostics [s]', read_only=True,
-                                          float_range=(0.05, 60.0))
+        self.settings = declare_settings(self, FakeSensorSettings,
+                                         apply=self._set_parameter)
+        self.executor_priority = self.settings.thread_priority
+        # a plain dict: the 1 kHz loop reads it every step, run-time changes replace entries
+        p = S.to_dict(self.settings)
         self.params = p
         rng = np.random.default_rng(p['seed'])
         grinder = GrinderParams()
@@ -160,6 +119,11 @@ class FakeFTSensorNode(_node_base()):
         self.get_logger().info(
             f'simulating the grinder at 1 kHz (seed {p["seed"]}, sensor errors '
             f'{p["sensor_errors"]}, offset {p["offset_n"]} N at {p["offset_at_s"]} s)')
+
+    def _set_parameter(self, name, value):
+        """A run-time parameter change (checked): ``offset_n``, ``offset_at_s`` and
+        ``command_timeout`` take effect from the next simulation step."""
+        self.params = dict(self.params, **{name: value})
 
     # ----- callbacks (executor thread)
     def _on_command(self, raw):

@@ -31,7 +31,7 @@ from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_bool, encode_floa
                                              patch_wrench, wrench_header, wrench_values)
 from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, declare_settings,
                                                     diagnostics_qos, publish_diagnostics,
-                                                    run_node, settings_callback, status)
+                                                    run_node, status)
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
 from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig
 
@@ -62,7 +62,8 @@ class ForceEstimatorNode(_node_base()):
         from grinding_force_estimator.model_file import load_model, shipped_model_path
 
         self.node_settings = ns = declare_settings(self, EstimatorNodeSettings)
-        config = declare_settings(self, PipelineConfig)
+        config = declare_settings(self, PipelineConfig,
+                                  apply=lambda name, value: self.pipeline.set(name, value))
         self.executor_priority = ns.thread_priority
         p = dict(S.to_dict(ns), **S.to_dict(config))
         self.params = p
@@ -71,8 +72,6 @@ class ForceEstimatorNode(_node_base()):
         self.estimator = load_model(path)       # ModelFileError stops the node
         self.model_path = path
         self.pipeline = EstimatorPipeline(self.estimator, config)
-        self.add_on_set_parameters_callback(settings_callback(
-            (EstimatorNodeSettings, PipelineConfig), self.pipeline.set))
 
         in_qos = QoSProfile(depth=p['input_depth'])
         in_qos.reliability = qos_profile_sensor_data.reliability

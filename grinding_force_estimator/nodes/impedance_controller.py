@@ -39,20 +39,21 @@ force command. Force commands are clamped to ``[0, force_limit_n]``; the actuato
 published. Each transition is logged (retract ERROR, cleared WARN, resume INFO).
 """
 
+import dataclasses
 import struct
 import sys
 import time
 
 from grinding_force_estimator.io.cdr import (FZ_OFFSET, WrenchEncoder, decode_joint_state,
                                           wrench_header)
-from grinding_force_estimator.control.config import (WATCHDOG_CLOCKS, ControllerConfig,
-                                                     parameter_specs)
+from grinding_force_estimator.control.config import WATCHDOG_CLOCKS, ControllerConfig
 from grinding_force_estimator.control.path import PathFollower
 from grinding_force_estimator.control.safety import NEVER_NS, SafetyController
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.nodes._common import (RateMeter, declare, declare_thread_priority,
+from grinding_force_estimator.nodes._common import (RateMeter, declare_settings,
                                                     diagnostics_qos, drain,
                                                     publish_diagnostics, run_node, status)
+from grinding_force_estimator.nodes.settings import ControllerNodeSettings
 
 NODE_NAME = 'impedance_controller'
 _F64 = struct.Struct('<d')
@@ -77,15 +78,8 @@ class ImpedanceControllerNode(_node_base()):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
 
-        p = {}
-        for spec in parameter_specs(ControllerConfig):
-            p[spec.name] = declare(self, spec.name, spec.default, spec.description,
-                                   read_only=spec.read_only, float_range=spec.float_range,
-                                   choices=spec.choices)
-        p['thread_priority'] = declare_thread_priority(self)
-        self.params = p
-        self.config = ControllerConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                                          for k, v in p.items() if k != 'thread_priority'})
+        self.config = declare_settings(self, ControllerConfig, apply=self._set_parameter)
+        self.executor_priority = declare_settings(self, ControllerNodeSettings).thread_priority
         self.safety = SafetyController(self.config)
         self.commands = self.malformed = 0
         self._state_names, self._state_idx = None, None
@@ -115,6 +109,12 @@ class ImpedanceControllerNode(_node_base()):
             f'force from {self._force_sub.topic_name}; control step on each carrier/state; '
             f'gains kp={g.kp} kd={g.kd} kf={g.kf}; '
             f'watchdog {g.watchdog_timeout} s, force limit {g.force_limit_n} N')
+
+    def _set_parameter(self, name, value):
+        """A run-time parameter change (already checked): ``feed_rate``, the only one, is read
+        by the state machine when a path arrives."""
+        self.config = dataclasses.replace(self.config, **{name: value})
+        self.safety.config = self.config
 
     # ----- inputs
     def _on_force(self, raw):
