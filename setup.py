@@ -35,6 +35,8 @@ setup(
         'console_scripts': [
             'gfe = grinding_force_estimator.cli:main',
             'force_estimator = grinding_force_estimator.nodes.force_estimator:main',
+            'force_estimator_managed = '
+            'grinding_force_estimator.nodes.force_estimator_managed:main',
             'impedance_controller = grinding_force_estimator.nodes.impedance_controller:main',
             'fake_ft_sensor = grinding_force_estimator.nodes.fake_ft_sensor:main',
         ],

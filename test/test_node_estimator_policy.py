@@ -1,4 +1,4 @@
-"""force_estimator over DDS: self-diagnosis (~/valid, fallback), ~/tare, ~/bias, bursts, input
+"""force_estimator over DDS: self-diagnosis (~/validity, fallback), ~/tare, ~/bias, bursts, input
 rate mismatch, saturation and parameter refusal via the SetParameters service."""
 
 import math
@@ -45,7 +45,7 @@ class Rig:
         from geometry_msgs.msg import WrenchStamped
         from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile
-        from std_msgs.msg import Bool, Float64
+        from std_msgs.msg import Float64
         from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
         # max_silence 10 s: the node runs in this (big, late-in-the-suite) pytest process,
         # whose own pauses between two published batches reached the 0.25 s default in a
@@ -59,7 +59,7 @@ class Rig:
             Parameter(k, value=v) for k, v in base.items()])
         session.add_node(self.node)
         self.out = Collector(session, WrenchStamped, 'ft_sensor/wrench_filtered', raw=True)
-        self.valid = Collector(session, Bool, 'force_estimator/valid', raw=True)
+        self.valid = Collector(session, DiagnosticArray, 'force_estimator/validity', raw=True)
         self.bias = Collector(session, Float64, 'force_estimator/bias')
         self.diag = Collector(session, DiagnosticArray, '/diagnostics')
         self.pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
@@ -81,6 +81,21 @@ class Rig:
         assert self.session.spin_until(lambda: len(self.out) >= n and len(self.valid) >= n,
                                        timeout=timeout), (len(self.out), len(self.valid), n)
 
+    def validity(self):
+        """The ~/validity messages so far: ``(stamp_ns, frame_id, level, reason, status name,
+        hardware_id)`` each (deserialised by rclpy, not by the package's code)."""
+        out = []
+        for arr in self.valid.take():
+            (st,) = arr.status
+            out.append((arr.header.stamp.sec * 1_000_000_000 + arr.header.stamp.nanosec,
+                        arr.header.frame_id, st.level, st.message, st.name, st.hardware_id))
+        return out
+
+    def flags(self):
+        """Whether each ~/validity so far says the output is the estimate (level OK)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+        return [v[2] == DiagnosticStatus.OK for v in self.validity()]
+
     def statuses(self):
         for arr in self.diag.messages:
             for st in arr.status:
@@ -98,17 +113,23 @@ def _signal(n, freq_hz, fz=10.0, t0_ns=1_000_000_000, period_ns=1_000_000, seed=
 
 @pytest.mark.parametrize('kind', ['cnn_ms', 'fused'])
 def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, model_files, kind):
-    """Spindle at 250 Hz, outside the trained 100-130 Hz: invalid -> the fallback, ~/valid
-    false, reason + dominant frequency on /diagnostics; all equal to the offline pipeline."""
-    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
+    """Spindle at 250 Hz, outside the trained 100-130 Hz: invalid -> the fallback, ~/validity
+    WARN with the reason, reason + dominant frequency on /diagnostics; all equal to the offline
+    pipeline. Each ~/validity carries the header of its input sample (stamp, frame_id)."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from grinding_force_estimator.io.cdr import decode_wrench
     rig = Rig(session, model_files[kind])
     n = 900
     stamps, values = _signal(n, 250.0)
     rig.publish(stamps, values, spin_every=25)
     rig.wait_outputs(n)
     got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
-    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    validity = rig.validity()
+    flags = [v[2] == DiagnosticStatus.OK for v in validity]
     assert len(got) == len(flags) == n
+    assert [v[0] for v in validity] == stamps.tolist()
+    assert {v[1:2] + v[4:] for v in validity} == {
+        ('ft_sensor', '/force_estimator: estimate validity', 'ft_sensor')}
     config = rig.node.pipeline.config
     _, expect, _ = estimate_series(rig.node.estimator, stamps, values, config=config)
     np.testing.assert_array_equal(got, expect[:, 2])
@@ -118,6 +139,7 @@ def test_valid_flag_reason_and_fallback_follow_the_offline_pipeline(session, mod
         pipe.step(s, 'ft_sensor', v)
         reasons.append(pipe.reason)
     assert flags == [r == 'ok' for r in reasons]
+    assert [v[3] for v in validity] == reasons
     w = reasons.index('spindle_out_of_range')
     assert 500 <= w <= 530, w
     assert set(reasons[w + 10:]) == {'spindle_out_of_range'} and not any(flags[w + 10:])
@@ -136,14 +158,13 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     """Fused model, spindle 115 Hz in range and 10 N: valid; then 250 Hz with
     invalid_output 'none' (nothing published) and 'estimate' (the estimate anyway)."""
     from rclpy.parameter import Parameter
-    from grinding_force_estimator.io.cdr import decode_bool
     rig = Rig(session, model_files['fused'])
     w = 512         # the MS window: 'warming_up' until it is full
     n = 800
     stamps, values = _signal(n, 115.0)
     rig.publish(stamps, values, spin_every=25)
     rig.wait_outputs(n)
-    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    flags = rig.flags()
     rig.out.take_raw()
     assert not any(flags[:w - 1]) and all(flags[w + 10:]), flags[w - 5:w + 20]
     assert rig.node.set_parameters([Parameter('invalid_output', value='none')])[0].successful
@@ -155,14 +176,14 @@ def test_in_range_spindle_is_valid_and_invalid_output_modes(session, model_files
     # the new window still holds 115 Hz for a while: valid outputs until 250 Hz dominates
     ok_before = len(rig.out)
     assert 0 < ok_before < 400, (ok_before, rig.node.pipeline.silences, rig.node.pipeline.reason)
-    assert all(decode_bool(b) for b in rig.valid.take_raw())
+    assert all(rig.flags())
     assert rig.node.pipeline.reason == 'spindle_out_of_range'
     assert rig.node.set_parameters([Parameter('invalid_output', value='estimate')])[0].successful
     s3, v3 = _signal(100, 250.0, t0_ns=int(s2[-1]) + 1_000_000)
     rig.out.take_raw()
     rig.publish(s3, v3, spin_every=25)
     assert session.spin_until(lambda: len(rig.out) >= 100 and len(rig.valid) >= 100, 30)
-    assert not any(decode_bool(b) for b in rig.valid.take_raw())
+    assert not any(rig.flags())
 
 
 @pytest.mark.parametrize('kind', ['cnn_ms', 'fused'])
@@ -229,7 +250,7 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
                                                            mode):
     """500 Hz or 2 kHz stamps: the fallback (or nothing) and an ERROR until 1 kHz is back."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
+    from grinding_force_estimator.io.cdr import decode_wrench
     rig = Rig(session, model_files['cnn_ms'], invalid_output=mode)
     s1, v1 = _signal(1200, 115.0, period_ns=period_ns)
     s2, v2 = _signal(1800, 115.0, t0_ns=int(s1[-1]) + 1_000_000)
@@ -250,7 +271,7 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
     msgs = [decode_wrench(b) for b in rig.out.take_raw()]
     assert [m[0] for m in msgs] == stamps[idx].tolist()
     np.testing.assert_array_equal([m[2][2] for m in msgs], expect[:, 2])
-    flags = [decode_bool(b) for b in rig.valid.take_raw()]
+    flags = rig.flags()
     in_mismatch = np.isin(stamps[idx], s1[60:])
     assert not any(np.array(flags)[in_mismatch])
     if mode == 'none':      # nothing once the mismatch was detected (after ~50 intervals)
@@ -265,7 +286,7 @@ def test_input_rate_mismatch_fallback_or_nothing_and_error(session, model_files,
 
 def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
     from diagnostic_msgs.msg import DiagnosticStatus
-    from grinding_force_estimator.io.cdr import decode_bool, decode_wrench
+    from grinding_force_estimator.io.cdr import decode_wrench
     rig = Rig(session, model_files['fused'], saturation_n=50)    # an integer for a double
     n = 900
     stamps, values = _signal(n, 115.0)
@@ -273,7 +294,7 @@ def test_saturated_input_is_invalid_fallback_and_warns(session, model_files):
     rig.publish(stamps, values, spin_every=25)
     rig.wait_outputs(n)
     got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
-    flags = np.array([decode_bool(b) for b in rig.valid.take_raw()])
+    flags = np.array(rig.flags())
     assert not flags[700:720].any() and flags[650:700].all()
     _, expect, _ = estimate_series(rig.node.estimator, stamps, values,
                                    config=rig.node.pipeline.config)

@@ -3,22 +3,32 @@
 ``ros2 run grinding_force_estimator force_estimator --ros-args --params-file
 config/force_estimator.yaml``
 
-Topics (relative names, so ``-r`` remapping and namespaces work):
+Topics (relative names, so ``-r`` remapping and namespaces work; the start-up log and the
+diagnostics name them as resolved):
 
 * sub ``ft_sensor/wrench`` geometry_msgs/WrenchStamped, SensorDataQoS (best effort, accepts
   reliable and best-effort publishers; ``input_reliability:=reliable`` for lossless replay).
 * pub ``ft_sensor/wrench_filtered`` geometry_msgs/WrenchStamped, reliable, depth
   ``output_depth``: the input header unchanged, ``force.z`` replaced by the estimate [N],
   the other five axes passed through (``passthrough:=raw``) or low-passed (``lowpass``).
-* pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s.
-
-* pub ``~/valid`` std_msgs/Bool with each output; ``~/bias`` std_msgs/Float64 at 10 Hz;
-  srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
+* pub ``~/validity`` diagnostic_msgs/DiagnosticArray, reliable, depth ``output_depth``, one per
+  output: the input's header (stamp and frame_id, so it matches its wrench by stamp) and one
+  status: level OK when the output is the model's estimate, WARN otherwise, ``message`` the
+  reason (:data:`~grinding_force_estimator.pipeline.REASONS`: ``ok``, ``warming_up``, ...),
+  ``name`` ``<node>: estimate validity``, ``hardware_id`` the input's frame_id.
+* pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s, one
+  status named ``<fully qualified node name>: force estimation``, ``hardware_id`` the sensor
+  (the input's frame_id).
+* pub ``~/bias`` std_msgs/Float64 at 10 Hz; srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
 
 Per sample the callback gets the raw CDR bytes (``raw=True``), decodes them with
 :mod:`grinding_force_estimator.io.cdr`, runs :meth:`EstimatorPipeline.step` (input guard, ring
 buffer of 512 samples via ``EstimatorStream``, self-diagnosis, fallback, warm-up, decimation)
-and publishes the received bytes with ``force.z`` replaced: no message objects, no logging.
+and publishes the received bytes with ``force.z`` replaced, and the validity as the received
+header plus a prepared status: no message objects, no logging.
+
+:class:`EstimatorParts` holds all of it; :class:`ForceEstimatorNode` starts it at once (the
+default), :mod:`grinding_force_estimator.nodes.force_estimator_managed` as a lifecycle node.
 """
 
 import struct
@@ -27,20 +37,43 @@ import time
 
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.io import topics
-from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_bool, encode_float64,
-                                             patch_wrench, wrench_header, wrench_values)
+from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_float64, patch_wrench,
+                                             wrench_header, wrench_values)
 from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, declare_settings,
                                                     diagnostics_qos, publish_diagnostics,
                                                     run_node, status)
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
-from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig
+from grinding_force_estimator.pipeline import REASONS, EstimatorPipeline, PipelineConfig
 
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
-_VALID, _INVALID = encode_bool(True), encode_bool(False)
 _DRAIN = 100          # most queued messages taken per executor wake-up
 TOPIC_IN = topics.relative(topics.WRIST)
 TOPIC_OUT = topics.relative(topics.FILTERED)
+TOPIC_VALIDITY = '~/validity'
+#: Byte offset of a DiagnosticArray's status sequence after a header with an empty frame_id
+#: (4 encapsulation + 8 stamp + 4 length + 1 NUL, aligned to 4).
+_EMPTY_HEADER_END = 20
+
+
+def validity_bodies(status_name, hardware_id):
+    """``{reason: bytes}``: the CDR of a DiagnosticArray after its header, one status (level
+    OK for ``'ok'``, else WARN; ``message`` the reason), for every reason of the pipeline.
+
+    Serialised once by rclpy; a message is then the input's header bytes, padded to 4, plus
+    one of these (every field after the header is at most 4-aligned, so the body does not
+    depend on the header's length).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.serialization import serialize_message
+    out = {}
+    for reason in REASONS:
+        arr = DiagnosticArray()
+        arr.status = [DiagnosticStatus(
+            level=DiagnosticStatus.OK if reason == 'ok' else DiagnosticStatus.WARN,
+            name=status_name, message=reason, hardware_id=hardware_id)]
+        out[reason] = bytes(serialize_message(arr))[_EMPTY_HEADER_END:]
+    return out
 
 
 def _node_base():
@@ -48,59 +81,119 @@ def _node_base():
     return Node
 
 
-class ForceEstimatorNode(_node_base()):
-    """The estimator as an rclpy node (see the module docstring)."""
+class EstimatorParts:
+    """The force_estimator node's parameters, model, pipeline, topics and callbacks, on an
+    rclpy node (this is mixed into :class:`ForceEstimatorNode` and the managed node).
 
-    def __init__(self, node_name=NODE_NAME, **kwargs):
-        super().__init__(node_name, **kwargs)
+    ``_declare()`` in the constructor; ``_configure()`` loads the model and creates the
+    publishers, service and timers (``lifecycle=True``: the outputs as lifecycle publishers);
+    ``_subscribe()``/``_unsubscribe()`` start and stop the input; ``_release()`` destroys
+    everything ``_configure()`` made.
+    """
+
+    pipeline = None
+    estimator = None
+    _sub = None
+
+    def _declare(self):
+        self.node_settings = declare_settings(self, EstimatorNodeSettings)
+        declare_settings(self, PipelineConfig, apply=self._set_parameter)
+        self.executor_priority = self.node_settings.thread_priority
+        self._entities = []
+
+    def _set_parameter(self, name, value):
+        if self.pipeline is not None:   # unconfigured: _configure() reads the parameters
+            self.pipeline.set(name, value)
+
+    def _configure(self, lifecycle=False):
+        """Load the model (:class:`ModelFileError` when it cannot), build the pipeline from the
+        current parameters and create the outputs, the tare service and the timers."""
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.qos import (QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+        from rclpy.qos import QoSProfile
         from diagnostic_msgs.msg import DiagnosticArray
-        from std_msgs.msg import Bool, Float64
+        from std_msgs.msg import Float64
         from std_srvs.srv import Trigger
         from grinding_force_estimator import settings as S
         from grinding_force_estimator.model_file import load_model, shipped_model_path
 
-        self.node_settings = ns = declare_settings(self, EstimatorNodeSettings)
-        config = declare_settings(self, PipelineConfig,
-                                  apply=lambda name, value: self.pipeline.set(name, value))
-        self.executor_priority = ns.thread_priority
-        p = dict(S.to_dict(ns), **S.to_dict(config))
-        self.params = p
-
+        ns = self.node_settings
+        config = PipelineConfig(**{name: self.get_parameter(name).value
+                                   for name, _, spec in S.specs(PipelineConfig) if spec.node})
         path = ns.model_path or str(shipped_model_path())
-        self.estimator = load_model(path)       # ModelFileError stops the node
-        self.model_path = path
-        self.pipeline = EstimatorPipeline(self.estimator, config)
+        estimator = load_model(path)       # ModelFileError stops the node
+        pipeline = EstimatorPipeline(estimator, config)
+        self.estimator, self.model_path, self.pipeline = estimator, path, pipeline
+        self.params = dict(S.to_dict(ns), **S.to_dict(config))
+        self.fqn = self.get_fully_qualified_name()
+        self._status_name = f'{self.fqn}: force estimation'
 
-        in_qos = QoSProfile(depth=p['input_depth'])
-        in_qos.reliability = qos_profile_sensor_data.reliability
-        in_qos.durability = qos_profile_sensor_data.durability
-        if p['input_reliability'] == 'reliable':
-            in_qos.reliability = ReliabilityPolicy.RELIABLE
-        self._pub = self.create_publisher(WrenchStamped, TOPIC_OUT,
-                                          QoSProfile(depth=p['output_depth']))
-        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
-                                             raw=True)
-        self._valid_pub = self.create_publisher(Bool, '~/valid',
-                                                QoSProfile(depth=p['output_depth']))
-        self._bias_pub = self.create_publisher(Float64, '~/bias', QoSProfile(depth=10))
-        self.create_timer(0.1, self._on_bias_timer)
-        self.create_service(Trigger, '~/tare', self._on_tare)
+        out_qos = QoSProfile(depth=ns.output_depth)
+        if lifecycle:       # publish only while active
+            create, destroy = self.create_lifecycle_publisher, self.destroy_lifecycle_publisher
+        else:
+            create, destroy = self.create_publisher, self.destroy_publisher
+        self._pub = create(WrenchStamped, TOPIC_OUT, out_qos)
+        self._validity_pub = create(DiagnosticArray, TOPIC_VALIDITY, out_qos)
+        self._bias_pub = create(Float64, '~/bias', QoSProfile(depth=10))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
+        # (destroy function, entity): what _release() frees
+        self._entities = [
+            (destroy, self._pub), (destroy, self._validity_pub), (destroy, self._bias_pub),
+            (self.destroy_publisher, self._diag_pub),
+            (self.destroy_timer, self.create_timer(0.1, self._on_bias_timer)),
+            (self.destroy_service, self.create_service(Trigger, '~/tare', self._on_tare)),
+            (self.destroy_timer, self.create_timer(ns.diagnostics_period,
+                                                   self._on_diagnostics))]
         self._timer = ComputeTimer()
+        self._step_timer = ComputeTimer()
         self._in_rate = RateMeter()
         self._out_rate = RateMeter()
         self._ready_logged = None
-        self._frame_bytes, self._frame_id = None, None
+        self._frame_bytes, self._frame_id = None, ''
+        self._validity_bodies = validity_bodies(f'{self.fqn}: estimate validity', '')
+        self._header_end = _EMPTY_HEADER_END
         self.malformed = 0
-        self._last_saturated = 0
-        self._diag_timer = self.create_timer(p['diagnostics_period'], self._on_diagnostics)
+        self._last_saturated = self._last_nonfinite = 0
+
+    def _input_topic(self):
+        """The input topic as resolved (remapping, namespace): the subscription's name when
+        subscribed, else the name it would get."""
+        if self._sub is not None:
+            return self._sub.topic_name
+        return self.resolve_topic_name(TOPIC_IN)
+
+    def _subscribe(self):
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        ns = self.node_settings
+        in_qos = QoSProfile(depth=ns.input_depth)
+        in_qos.reliability = qos_profile_sensor_data.reliability
+        in_qos.durability = qos_profile_sensor_data.durability
+        if ns.input_reliability == 'reliable':
+            in_qos.reliability = ReliabilityPolicy.RELIABLE
+        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
+                                             raw=True)
+
+    def _log_started(self):
+        e, p = self.estimator, self.params
         self.get_logger().info(
-            f'model {self.estimator.name!r} ({self.estimator.kind}) from {path}; '
-            f'{TOPIC_IN} -> {TOPIC_OUT}; warming up '
-            f'({self.estimator.warmup_samples} samples, warmup={p["warmup"]})')
+            f'{self.fqn}: model {e.name!r} ({e.kind}) from {self.model_path}; '
+            f'{self._input_topic()} -> {self._pub.topic_name}, validity on '
+            f'{self._validity_pub.topic_name}; warming up ({e.warmup_samples} samples, '
+            f'warmup={p["warmup"]})')
+
+    def _unsubscribe(self):
+        if self._sub is not None:
+            self.destroy_subscription(self._sub)
+            self._sub = None
+
+    def _release(self):
+        self._unsubscribe()
+        for destroy, entity in self._entities:
+            destroy(entity)
+        self._entities = []
+        self.pipeline = self.estimator = None
 
     # -- per message: keep short
     def _on_wrench(self, raw):
@@ -128,11 +221,13 @@ class ForceEstimatorNode(_node_base()):
         except InputError:
             self.malformed += 1
             return
-        if frame != self._frame_bytes:          # decode the frame_id once per change
-            self._frame_bytes, self._frame_id = frame, frame.decode(errors='replace')
+        if frame != self._frame_bytes:          # once per change of the sensor
+            self._new_frame(frame)
         values = wrench_values(raw, off)
         pipe = self.pipeline
+        t1 = time.perf_counter_ns()
         out = pipe.step(stamp_ns, self._frame_id, values, t0)
+        self._step_timer.add(time.perf_counter_ns() - t1)
         if out is not None:
             if pipe.config.passthrough == 'lowpass':
                 o = pipe.others
@@ -142,11 +237,19 @@ class ForceEstimatorNode(_node_base()):
             else:   # the input bytes with force.z replaced
                 self._pub.publish(raw[:off + FZ_OFFSET] + _F64.pack(out)
                                   + raw[off + FZ_OFFSET + 8:])
-            self._valid_pub.publish(_VALID if pipe.valid else _INVALID)
+            # the input's header (padding to 4 included) + the status of this reason
+            self._validity_pub.publish(raw[:self._header_end]
+                                       + self._validity_bodies[pipe.reason])
             self._out_rate.count += 1
         if pipe.ready is not self._ready_logged:
             self._log_ready(pipe.ready)
         self._timer.add(time.perf_counter_ns() - t0)
+
+    def _new_frame(self, frame):
+        self._frame_bytes, self._frame_id = frame, frame.decode(errors='replace')
+        self._header_end = (16 + len(frame) + 1 + 3) // 4 * 4
+        self._validity_bodies = validity_bodies(f'{self.fqn}: estimate validity',
+                                                self._frame_id)
 
     def _log_ready(self, ready):
         # Runs only on a warm-up <-> ready transition, not per message.
@@ -162,63 +265,66 @@ class ForceEstimatorNode(_node_base()):
     # -- diagnostics
     def diagnostics_values(self):
         """The /diagnostics key-values and level; also resets the per-period statistics."""
-        g = self.pipeline.guard
+        pipe = self.pipeline
+        g = pipe.guard
         in_rate = self._in_rate.take()
         out_rate = self._out_rate.take()
         n, p50, p99, mx = self._timer.take()
-        period_us = 1e6 / self.pipeline.config.sample_rate_hz
+        _, step50, step99, _ = self._step_timer.take()
+        fs = pipe.config.sample_rate_hz
+        period_us = 1e6 / fs
         values = {
+            'node': self.fqn, 'input topic': self._input_topic(),
+            'output topic': self._pub.topic_name,
+            'validity topic': self._validity_pub.topic_name, 'sensor frame': self._frame_id,
             'model': self.estimator.name, 'model kind': self.estimator.kind,
-            'model path': self.model_path, 'warmed up': self.pipeline.ready,
+            'model path': self.model_path, 'warmed up': pipe.ready,
             'input rate [Hz]': in_rate, 'output rate [Hz]': out_rate,
             'compute p50 [us]': p50, 'compute p99 [us]': p99, 'compute max [us]': mx,
+            'pipeline step p50 [us]': step50, 'pipeline step p99 [us]': step99,
             'samples in': self._in_rate.count, 'samples out': self._out_rate.count,
             'non-finite inputs': g.nonfinite, 'malformed inputs': self.malformed,
             'out-of-order inputs (dropped)': g.out_of_order,
             'missing samples (stamp gaps)': g.missing, 'resets': g.resets, 'gaps': g.gaps,
             'jumps back': g.jumps_back, 'frame changes': g.frame_changes,
-            'silences (wall-clock gaps)': self.pipeline.silences,
-            'valid': self.pipeline.valid, 'reason': self.pipeline.reason,
-            'dominant frequency [Hz]': self.pipeline.monitor.frequency_hz,
-            'invalid outputs': self.pipeline.invalid,
-            'invalid_output': self.pipeline.config.invalid_output,
-            'saturated inputs': self.pipeline.saturated,
-            'input rate from stamps [Hz]': self.pipeline.stamp_rate_hz,
-            'rate mismatch': self.pipeline.rate_mismatch,
-            'bias [N]': self.pipeline.bias_n,
+            'silences (wall-clock gaps)': pipe.silences,
+            'valid': pipe.valid, 'reason': pipe.reason,
+            'dominant frequency [Hz]': pipe.monitor.frequency_hz,
+            'invalid outputs': pipe.invalid,
+            'invalid_output': pipe.config.invalid_output,
+            'saturated inputs': pipe.saturated,
+            'input rate from stamps [Hz]': pipe.stamp_rate_hz,
+            'rate mismatch': pipe.rate_mismatch,
+            'bias [N]': pipe.bias_n,
         }
         level, message = 'OK', 'estimating'
         problems = []
         if n == 0:
-            level, message = 'WARN', f'no input on {self._sub.topic_name}'
+            level, message = 'WARN', f'no input on {self._input_topic()}'
         else:
-            if not self.pipeline.ready:
+            if not pipe.ready:
                 problems.append('warming up')
-            fs = self.pipeline.config.sample_rate_hz
             if abs(in_rate - fs) > 0.2 * fs:
-                problems.append(f'input rate {in_rate:.0f} Hz, expected '
-                                f'{self.pipeline.config.sample_rate_hz:.0f} Hz')
-            if g.nonfinite != getattr(self, '_last_nonfinite', 0):
+                problems.append(f'input rate {in_rate:.0f} Hz, expected {fs:.0f} Hz')
+            if g.nonfinite != self._last_nonfinite:
                 problems.append('non-finite input')
-            if self.pipeline.saturated != self._last_saturated:
-                problems.append(f'saturated input (|force| > '
-                                f'{self.pipeline.config.saturation_n} N)')
-            if self.pipeline.ready and not self.pipeline.valid:
-                problems.append(f'estimate invalid: {self.pipeline.reason}')
+            if pipe.saturated != self._last_saturated:
+                problems.append(f'saturated input (|force| > {pipe.config.saturation_n} N)')
+            if pipe.ready and not pipe.valid:
+                problems.append(f'estimate invalid: {pipe.reason}')
             if problems:
                 level, message = 'WARN', '; '.join(problems)
             if p99 > period_us:     # the other problems stay in the message
                 level = 'ERROR'
                 message = '; '.join([f'compute p99 {p99:.0f} us exceeds the sample period '
                                      f'{period_us:.0f} us'] + problems)
-        if self.pipeline.rate_mismatch:     # stays until the rate is back, input or not
+        if pipe.rate_mismatch:     # stays until the rate is back, input or not
             level = 'ERROR'
-            what = 'nothing' if self.pipeline.config.invalid_output == 'none' else 'the fallback'
-            message = (f'input rate {self.pipeline.stamp_rate_hz:.0f} Hz (from stamps) is '
-                       f"not the model's {self.pipeline.config.sample_rate_hz:.0f} Hz: "
-                       f'publishing {what}; ' + message)
+            what = 'nothing' if pipe.config.invalid_output == 'none' else 'the fallback'
+            message = (f'input rate {pipe.stamp_rate_hz:.0f} Hz (from stamps) is '
+                       f"not the model's {fs:.0f} Hz: publishing {what}; " + message)
         self._last_nonfinite = g.nonfinite
-        self._last_saturated = self.pipeline.saturated
+        self._last_saturated = pipe.saturated
         return level, message, values
 
     def _on_bias_timer(self):
@@ -239,8 +345,18 @@ class ForceEstimatorNode(_node_base()):
     def _on_diagnostics(self):
         level, message, values = self.diagnostics_values()
         publish_diagnostics(self, self._diag_pub, [status(
-            f'{self.get_name()}: force estimation', self.estimator.name, level, message,
-            values)])
+            self._status_name, self._frame_id, level, message, values)])
+
+
+class ForceEstimatorNode(EstimatorParts, _node_base()):
+    """The estimator as an rclpy node, estimating from the start (see the module docstring)."""
+
+    def __init__(self, node_name=NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._declare()
+        self._configure()
+        self._subscribe()
+        self._log_started()
 
 
 def main(args=None):
