@@ -1,8 +1,10 @@
 """Setup for the grinding_force_estimator ament_python package.
 
-rclpy and the ROS message packages are deliberately NOT in install_requires: on a robot PC
-they come from the ROS 2 Jazzy apt packages (see package.xml); in development and CI they
-come from requirements-dev.txt.
+install_requires is what the run-time nodes need from pip: numpy. rclpy and the ROS message
+packages are deliberately NOT in it: on a robot PC they come from the ROS 2 Jazzy apt packages
+(package.xml, rosdep); in development and CI from requirements-dev.txt. The simulator's and the
+tools' Python libraries are extras (``pip install .[sim,tools]``; rosdep: GFE_SIM=1 /
+GFE_TOOLS=1, see docs/ros.md).
 """
 
 from glob import glob
@@ -23,8 +25,11 @@ setup(
         (f'share/{PACKAGE}/models', glob('models/*')),
         (f'share/{PACKAGE}/launch', glob('launch/*.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'torch',
-                      'mujoco', 'rosbags', 'mcap', 'mcap-ros2-support'],
+    install_requires=['numpy'],
+    extras_require={
+        'sim': ['mujoco', 'scipy'],
+        'tools': ['torch', 'scipy', 'matplotlib', 'rosbags', 'mcap', 'mcap-ros2-support'],
+    },
     zip_safe=True,
     maintainer='grinding_force_estimator maintainers',
     maintainer_email='maintainers@grinding-force-estimator.invalid',

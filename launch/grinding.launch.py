@@ -1,53 +1,56 @@
-"""Closed loop on one PC: fake_ft_sensor (simulated robot + F/T) -> force_estimator ->
-impedance_controller -> back to the simulator.
+"""The closed loop in simulation on one PC: fake_ft_sensor (the simulated grinder, robot and
+F/T sensor) -> force_estimator -> impedance_controller -> back to the simulator.
 
-    ros2 launch grinding_force_estimator grinding.launch.py [force_source:=raw]
-        [model_path:=/path/model.pt] [use_sim:=false] [lockstep:=true]
-        [invalid_output:=fallback|estimate|none]
+    ros2 launch grinding_force_estimator grinding.launch.py [namespace:=sim1]
+        [force_source:=raw] [model_path:=/path/model.npz] [lockstep:=true]
 
-With ``use_sim:=false`` the simulator is not started: a real F/T driver publishes
-``/ft_sensor/wrench`` and the robot publishes ``/carrier/state`` / takes
-``/carrier/force_command`` (remap to your driver's topics here).
+Simulation only: the impedance controller needs the simulator's ``carrier/state`` and drives
+its ``carrier/force_command``. For a real cell start the estimator alone
+(``force_estimator.launch.py``). The estimator is that launch file, included with its default
+parameter file.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch.actions import DeclareLaunchArgument, GroupAction, IncludeLaunchDescription
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, ThisLaunchFileDir
+from launch_ros.actions import Node, PushRosNamespace
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
 
 PACKAGE = 'grinding_force_estimator'
 
 
+def _config(name):
+    return PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', name])
+
+
 def generate_launch_description():
-    config = os.path.join(get_package_share_directory(PACKAGE), 'config')
-    model_path = LaunchConfiguration('model_path')
-    force_source = LaunchConfiguration('force_source')
+    arg = LaunchConfiguration
     return LaunchDescription([
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of the three nodes'),
         DeclareLaunchArgument('model_path', default_value='',
-                              description="model file; '' = the shipped cnn_ms.pt"),
+                              description="model file; '' = the shipped fused estimator"),
         DeclareLaunchArgument('force_source', default_value='estimate',
                               description='controller force input: estimate | raw'),
-        DeclareLaunchArgument('use_sim', default_value='true',
-                              description='start fake_ft_sensor (the simulated grinder)'),
         DeclareLaunchArgument('lockstep', default_value='false',
-                              description='simulator waits for each step\'s command'),
-        DeclareLaunchArgument('invalid_output', default_value='fallback',
-                              description='estimator output when invalid: fallback | '
-                              'estimate | none'),
-        Node(package=PACKAGE, executable='fake_ft_sensor', name='fake_ft_sensor',
-             parameters=[os.path.join(config, 'fake_ft_sensor.yaml'),
-                         {'lockstep': LaunchConfiguration('lockstep')}],
-             condition=IfCondition(LaunchConfiguration('use_sim')), output='screen'),
-        Node(package=PACKAGE, executable='force_estimator', name='force_estimator',
-             parameters=[os.path.join(config, 'force_estimator.yaml'),
-                         {'model_path': model_path,
-                          'invalid_output': LaunchConfiguration('invalid_output')}],
-             output='screen'),
-        Node(package=PACKAGE, executable='impedance_controller', name='impedance_controller',
-             parameters=[os.path.join(config, 'impedance_controller.yaml'),
-                         {'force_source': force_source}], output='screen'),
+                              description="simulator waits for each step's command"),
+        GroupAction([
+            PushRosNamespace(arg('namespace')),
+            Node(package=PACKAGE, executable='fake_ft_sensor', name='fake_ft_sensor',
+                 parameters=[_config('fake_ft_sensor.yaml'),
+                             {'lockstep': ParameterValue(arg('lockstep'), value_type=bool)}],
+                 output='screen'),
+            IncludeLaunchDescription(
+                PythonLaunchDescriptionSource(
+                    PathJoinSubstitution([ThisLaunchFileDir(), 'force_estimator.launch.py'])),
+                launch_arguments={'model_path': arg('model_path')}.items()),
+            Node(package=PACKAGE, executable='impedance_controller',
+                 name='impedance_controller',
+                 parameters=[_config('impedance_controller.yaml'),
+                             {'force_source': ParameterValue(arg('force_source'),
+                                                             value_type=str)}],
+                 output='screen'),
+        ]),
     ])

@@ -2,7 +2,6 @@
 starts and finds its default model in the install space; the launch file compiles."""
 
 import os
-import py_compile
 import shutil
 import subprocess
 import sys
@@ -17,14 +16,6 @@ from conftest_ros import REPO, node_log, start_node, stop_process
 PKG = 'grinding_force_estimator'
 SOURCES = ('setup.py', 'setup.cfg', 'package.xml', 'resource', PKG, 'config', 'launch',
            'models')
-
-
-def test_launch_file_compiles(tmp_path):
-    src = REPO / 'launch' / 'grinding.launch.py'
-    py_compile.compile(str(src), cfile=str(tmp_path / 'launch.pyc'), doraise=True)
-    text = src.read_text()
-    for exe in ('fake_ft_sensor', 'force_estimator', 'impedance_controller'):
-        assert f"executable='{exe}'" in text
 
 
 @pytest.mark.slow

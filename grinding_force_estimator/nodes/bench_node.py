@@ -13,6 +13,16 @@ publish-to-receive latency p50/p99/max [ms], CPU time of the node process per me
 (/proc/<pid>/stat utime+stime over the run). Targets: estimator p99 <= 1.5x relay p99, CPU per
 message <= 2x relay's.
 
+The estimator also reports, from its own ``/diagnostics`` during the timed part, its compute
+time per message (``compute p50 [us]``: decoding, ``EstimatorPipeline.step``, publishing the
+output and its validity, bookkeeping) beside the time of ``EstimatorPipeline.step`` alone in
+the same callbacks (``pipeline step p50 [us]``): the node's overhead around the pipeline, both
+measured in one run under the same load (target: compute <= 2x step). For information the
+step is also timed back to back in this process on the same samples (a hot loop: caches warm,
+no DDS in between, so it reads lower than the step inside a 1 kHz callback). Plus the node's
+resident memory at the end of the run and its start-up time (process start to its output
+publisher being discovered).
+
 Also runnable as ``python -m grinding_force_estimator.nodes.bench_node {relay,publish}`` (the
 two helper processes).
 """
@@ -44,6 +54,9 @@ def add_arguments(parser):
     parser.add_argument('--rate', type=float, default=1000.0, help='messages/s (default 1000)')
     parser.add_argument('--model', default=None,
                         help='model file (default: the shipped one, else an untrained TDNN)')
+    parser.add_argument('--nodes', nargs='+', choices=KINDS, default=list(KINDS),
+                        help='the nodes to run (default all; the ratios need relay and '
+                        'estimator)')
 
 
 # ----- helper processes ----------------------------------------------------------------------
@@ -146,10 +159,12 @@ def _run_one(kind, model_path, duration, rate, session):
         cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
                '-p', f'model_path:={model_path}', '-p', 'input_reliability:=reliable',
                '-p', f'input_depth:={DEPTH}', '-p', f'output_depth:={DEPTH}']
+    t_start = time.monotonic()
     node = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     recv_t, sent_t = session['recv'], session['sent']
     recv_t.clear()
     sent_t.clear()
+    session['diag'].clear()
     pub = None
     try:
         sub = session['sub']
@@ -158,6 +173,7 @@ def _run_one(kind, model_path, duration, rate, session):
             if node.poll() is not None:
                 raise RuntimeError(f'{kind} node exited: {node.stderr.read().decode()[-2000:]}')
             time.sleep(0.05)
+        startup_s = time.monotonic() - t_start
         time.sleep(0.5)
         cpu0 = _cpu_s(node.pid)
         pub = subprocess.Popen([py, '-m', 'grinding_force_estimator.nodes.bench_node',
@@ -169,6 +185,7 @@ def _run_one(kind, model_path, duration, rate, session):
         while len(recv_t) < sent and time.monotonic() < deadline:
             time.sleep(0.05)
         cpu1 = _cpu_s(node.pid)
+        rss_mb = _rss_mb(node.pid)
     finally:
         if pub is not None:
             _stop(pub)
@@ -178,11 +195,61 @@ def _run_one(kind, model_path, duration, rate, session):
     n = len(recv)
     timed = send > 0                      # the warm-up second carries send time 0
     lat_ms = (recv[timed] - send[timed]) / 1e6
-    return {'sent': sent, 'received': n, 'lost': sent - n,
-            'latency_p50_ms': float(np.percentile(lat_ms, 50)) if lat_ms.size else math.nan,
-            'latency_p99_ms': float(np.percentile(lat_ms, 99)) if lat_ms.size else math.nan,
-            'latency_max_ms': float(lat_ms.max()) if lat_ms.size else math.nan,
-            'cpu_us_per_msg': (cpu1 - cpu0) / max(n, 1) * 1e6}
+    out = {'sent': sent, 'received': n, 'lost': sent - n,
+           'latency_p50_ms': float(np.percentile(lat_ms, 50)) if lat_ms.size else math.nan,
+           'latency_p99_ms': float(np.percentile(lat_ms, 99)) if lat_ms.size else math.nan,
+           'latency_max_ms': float(lat_ms.max()) if lat_ms.size else math.nan,
+           'cpu_us_per_msg': (cpu1 - cpu0) / max(n, 1) * 1e6, 'rss_mb': rss_mb,
+           'startup_s': startup_s}
+    if kind == 'estimator':
+        out.update(_compute_times(session['diag'], rate))
+    return out
+
+
+def _rss_mb(pid):
+    """Resident memory of process ``pid`` [MiB] (VmRSS of /proc/<pid>/status)."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def _compute_times(statuses, rate):
+    """The estimator's per-period compute and step p50 [us] from its /diagnostics (the periods
+    with traffic: input rate above half ``rate``), their medians and the ratio."""
+    compute, step = [], []
+    for kv in statuses:
+        try:
+            if float(kv.get('input rate [Hz]', 'nan')) > 0.5 * rate:
+                c, s = float(kv['compute p50 [us]']), float(kv['pipeline step p50 [us]'])
+            else:
+                continue
+        except (KeyError, ValueError):
+            continue
+        if math.isfinite(c) and math.isfinite(s):
+            compute.append(c)
+            step.append(s)
+    c50 = float(np.median(compute)) if compute else math.nan
+    s50 = float(np.median(step)) if step else math.nan
+    return {'compute_p50_us': c50, 'step_p50_us': s50, 'compute_periods': len(compute),
+            'compute_over_step': c50 / s50 if s50 > 0 else math.nan}
+
+
+def hot_step_p50_us(model_path, n=3000):
+    """``EstimatorPipeline.step`` p50 [us] back to back in this process, on the samples the
+    publisher sends (for information: warm caches, no callbacks in between)."""
+    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.pipeline import EstimatorPipeline
+    pipe = EstimatorPipeline(load_model(model_path))
+    times = []
+    for i in range(n):
+        x = i * 1e-3
+        v = (0.0, 0.0, 20.0 + 5.0 * math.sin(0.8 * x) + 0.8 * math.sin(2 * math.pi * 250 * x),
+             0.0, 0.0, 0.0)
+        t0 = time.perf_counter_ns()
+        pipe.step(1_000_000_000 + i * 1_000_000, 'ft_sensor', v, t0)
+        times.append(time.perf_counter_ns() - t0)
+    return float(np.percentile(times[600:], 50)) / 1e3
 
 
 def benchmark_model(model_path=None):
@@ -215,9 +282,19 @@ def run(args):
         recv.append(time.monotonic_ns())
         sent.append(struct.unpack_from('<d', raw, len(raw) - 8)[0])
 
+    diag = []
+
+    def on_diag(arr):
+        for st in arr.status:
+            if st.name.endswith(': force estimation'):
+                diag.append({kv.key: kv.value for kv in st.values})
+
     rclpy.init()
     node = rclpy.create_node('bench_receiver')
     sub = node.create_subscription(WrenchStamped, TOPIC_OUT, on_msg, _qos(), raw=True)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from grinding_force_estimator.nodes._common import diagnostics_qos
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, diagnostics_qos())
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     stop = threading.Event()
@@ -227,10 +304,11 @@ def run(args):
             ex.spin_once(timeout_sec=0.05)
     th = threading.Thread(target=spin, daemon=True)
     th.start()
-    session = {'sub': sub, 'recv': recv, 'sent': sent}
+    session = {'sub': sub, 'recv': recv, 'sent': sent, 'diag': diag}
     results = {}
+    kinds = [k for k in KINDS if k in args.nodes]
     try:
-        for kind in KINDS:
+        for kind in kinds:
             print(f'bench node: {kind}, {args.duration:g} s at {args.rate:g} Hz ...',
                   file=sys.stderr, flush=True)
             results[kind] = _run_one(kind, model_path, args.duration, args.rate, session)
@@ -242,31 +320,45 @@ def run(args):
         rclpy.try_shutdown()
         if tmp is not None:
             tmp.cleanup()
-    r, e = results['relay'], results['estimator']
-    p99_ratio = e['latency_p99_ms'] / r['latency_p99_ms']
-    cpu_ratio = e['cpu_us_per_msg'] / r['cpu_us_per_msg']
-    raw = results['raw_relay']
     results.update({'duration_s': args.duration, 'rate_hz': args.rate, 'model': model_path,
-                    'note': note, 'p99_ratio': p99_ratio, 'cpu_ratio': cpu_ratio,
-                    'p99_ratio_raw_relay': e['latency_p99_ms'] / raw['latency_p99_ms'],
-                    'cpu_ratio_raw_relay': e['cpu_us_per_msg'] / raw['cpu_us_per_msg'],
-                    'p99_target_ok': bool(p99_ratio <= 1.5),
-                    'cpu_target_ok': bool(cpu_ratio <= 2.0),
-                    'no_loss': bool(r['lost'] == 0 and e['lost'] == 0
-                                    and raw['lost'] == 0)})
-    results['ok'] = bool(results['no_loss'])
+                    'note': note})
     print(f"{'node':<10} {'sent':>7} {'lost':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
-          f"{'CPU us/msg':>11}")
-    for kind in KINDS:
+          f"{'CPU us/msg':>11} {'RSS MiB':>8} {'start s':>8}")
+    for kind in kinds:
         x = results[kind]
         print(f"{kind:<10} {x['sent']:>7} {x['lost']:>6} {x['latency_p50_ms']:>8.3f} "
               f"{x['latency_p99_ms']:>8.3f} {x['latency_max_ms']:>8.3f} "
-              f"{x['cpu_us_per_msg']:>11.1f}")
-    print(f'estimator/relay: p99 latency {p99_ratio:.2f}x (target <= 1.5x: '
-          f"{'met' if results['p99_target_ok'] else 'NOT met'}), CPU per message "
-          f"{cpu_ratio:.2f}x (target <= 2x: {'met' if results['cpu_target_ok'] else 'NOT met'})")
-    print(f"estimator/raw_relay (information): p99 latency {results['p99_ratio_raw_relay']:.2f}x, "
-          f"CPU per message {results['cpu_ratio_raw_relay']:.2f}x")
+              f"{x['cpu_us_per_msg']:>11.1f} {x['rss_mb']:>8.1f} {x['startup_s']:>8.2f}")
+    results['no_loss'] = all(results[k]['lost'] == 0 for k in kinds)
+    if 'relay' in results and 'estimator' in results:
+        r, e = results['relay'], results['estimator']
+        p99_ratio = e['latency_p99_ms'] / r['latency_p99_ms']
+        cpu_ratio = e['cpu_us_per_msg'] / r['cpu_us_per_msg']
+        results.update({'p99_ratio': p99_ratio, 'cpu_ratio': cpu_ratio,
+                        'p99_target_ok': bool(p99_ratio <= 1.5),
+                        'cpu_target_ok': bool(cpu_ratio <= 2.0)})
+        print(f'estimator/relay: p99 latency {p99_ratio:.2f}x (target <= 1.5x: '
+              f"{'met' if results['p99_target_ok'] else 'NOT met'}), CPU per message "
+              f"{cpu_ratio:.2f}x (target <= 2x: "
+              f"{'met' if results['cpu_target_ok'] else 'NOT met'})")
+    if 'raw_relay' in results and 'estimator' in results:
+        raw, e = results['raw_relay'], results['estimator']
+        results['p99_ratio_raw_relay'] = e['latency_p99_ms'] / raw['latency_p99_ms']
+        results['cpu_ratio_raw_relay'] = e['cpu_us_per_msg'] / raw['cpu_us_per_msg']
+        print(f"estimator/raw_relay (information): p99 latency "
+              f"{results['p99_ratio_raw_relay']:.2f}x, CPU per message "
+              f"{results['cpu_ratio_raw_relay']:.2f}x")
+    if 'estimator' in results:
+        e = results['estimator']
+        e['hot_step_p50_us'] = hot_step_p50_us(model_path)
+        ratio = e['compute_over_step']
+        results['compute_target_ok'] = bool(ratio <= 2.0)
+        print(f"estimator compute p50 {e['compute_p50_us']:.1f} us vs EstimatorPipeline.step "
+              f"p50 {e['step_p50_us']:.1f} us in the same callbacks ({e['compute_periods']} "
+              f"diagnostics periods): {ratio:.2f}x (target <= 2x: "
+              f"{'met' if results['compute_target_ok'] else 'NOT met'}); step back to back "
+              f"in this process (information): {e['hot_step_p50_us']:.1f} us")
+    results['ok'] = bool(results['no_loss'])
     if note:
         print(f'note: {note}')
     return results
