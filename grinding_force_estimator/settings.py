@@ -216,6 +216,31 @@ def yaml_text(groups, node_key='/**', header=''):
     return '\n'.join(lines) + '\n'
 
 
+def markdown_table(groups):
+    """The node parameters of ``groups`` (settings dataclass instances) as a Markdown table:
+    parameter, default, range or choices, changeable at run time, description (docs/ros.md)."""
+    rows = ['| parameter | default | range | run time | meaning |',
+            '| --- | --- | --- | --- | --- |']
+    for obj in groups:
+        for name, _, spec in specs(obj):
+            if not spec.node:
+                continue
+            if spec.choices:
+                rng = ', '.join(f'`{c}`' for c in spec.choices)
+            elif spec.low is not None or spec.high is not None:
+                lo = '' if spec.low is None else _yaml_value(spec.low)
+                hi = '' if spec.high is None else _yaml_value(spec.high)
+                rng = f'{lo} .. {hi}'.strip()
+            else:
+                rng = ''
+            if spec.kind is tuple and spec.length:
+                rng = f'{spec.length} values' + (f', each {rng}' if rng else '')
+            meaning = spec.description.replace('|', '\\|')      # a literal | in a cell
+            rows.append(f'| `{name}` | `{_yaml_value(getattr(obj, name))}` | {rng} | '
+                        f'{"read-only" if spec.read_only else "yes"} | {meaning} |')
+    return '\n'.join(rows) + '\n'
+
+
 def add_options(parser, cls, names=None):
     """Add ``--name-with-dashes`` options for the ``cli`` fields of ``cls`` (or ``names``):
     typed, with choices and the default and description in the help. The parsed values are

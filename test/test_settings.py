@@ -134,3 +134,26 @@ def test_the_generator_writes_every_file(tmp_path, capsys):
     assert (tmp_path / 'fake_ft_sensor.yaml').read_text() == NS.node_yaml('fake_ft_sensor')
     assert NS.main(['impedance_controller']) == 0
     assert capsys.readouterr().out == NS.node_yaml('impedance_controller')
+
+
+@pytest.mark.parametrize('node', NS.NODES)
+def test_docs_parameter_tables_are_the_generated_ones(node):
+    """docs/ros.md's parameter table of each node is generated from the same fields."""
+    text = (REPO / 'docs' / 'ros.md').read_text()
+    start = f'<!-- parameters {node}: generated, python -m grinding_force_estimator.nodes' \
+        f'.settings {node} --table -->\n'
+    assert start in text, f'docs/ros.md lacks the table of {node}'
+    body = text[text.index(start) + len(start):]
+    assert body[:body.index('<!-- end parameters -->')] == NS.node_table(node)
+    assert NS.main([node, '--table']) == 0
+
+
+def test_markdown_table_lists_ranges_choices_and_arrays():
+    table = S.markdown_table((Demo(),))
+    lines = table.splitlines()
+    assert lines[0] == '| parameter | default | range | run time | meaning |'
+    assert '| `gain` | `1.5` | 0.0 .. 10.0 | yes | A gain [-] |' in lines
+    assert '| `mode` | `\'a\'` | `a`, `b` | read-only | A mode |' in lines
+    assert '| `gains` | `[1.0, 2.0, 3.0]` | 3 values, each 0.0 .. | yes | Gains per axis ' \
+        '[N/m] |' in lines
+    assert not any('`flag`' in ln for ln in lines)      # not a node setting

@@ -155,6 +155,11 @@ def node_groups(node):
     return _files()[node][0]
 
 
+def node_table(node):
+    """``node``'s parameters as the Markdown table of docs/ros.md."""
+    return settings.markdown_table(node_groups(node))
+
+
 def estimator_yaml():
     """The commented parameter file of the force_estimator node (config/force_estimator.yaml)."""
     return node_yaml('force_estimator')
@@ -166,13 +171,15 @@ def main(argv=None):
     p.add_argument('node', nargs='?', default='force_estimator', choices=NODES,
                    help='print this node\'s file (default force_estimator)')
     p.add_argument('--write', metavar='DIR', help='write all of them to DIR/<node>.yaml')
+    p.add_argument('--table', action='store_true',
+                   help="print the node's parameters as docs/ros.md's Markdown table")
     a = p.parse_args(argv)
     if a.write:
         from grinding_force_estimator.io.atomic import write_text
         for node in NODES:
             write_text(Path(a.write) / f'{node}.yaml', node_yaml(node))
         return 0
-    sys.stdout.write(node_yaml(a.node))
+    sys.stdout.write(node_table(a.node) if a.table else node_yaml(a.node))
     return 0
 
 
