@@ -43,7 +43,8 @@ SOURCES = ('setup.py', 'setup.cfg', 'package.xml', 'resource', PKG, 'config', 'l
 ROS2_SHIM = '''ros2() {
   if [ "$1" != run ]; then echo "ros2 $1: not available here" >&2; return 2; fi
   local prefix
-  prefix="$(python3 -c 'import sys; from ament_index_python.packages import get_package_prefix; print(get_package_prefix(sys.argv[1]))' "$2")" || return 1
+  prefix="$(python3 -c 'import sys; from ament_index_python.packages import \\
+get_package_prefix; print(get_package_prefix(sys.argv[1]))' "$2")" || return 1
   local exe="$prefix/lib/$2/$3"; shift 3
   exec "$exe" "$@"
 }
