@@ -45,6 +45,7 @@ KINDS = ('relay', 'raw_relay', 'estimator')
 HELP = '1 kHz WrenchStamped through force_estimator vs a bare relay node'
 TOPIC_IN = '/ft_sensor/wrench'
 TOPIC_OUT = '/ft_sensor/wrench_filtered'
+TOPIC_VALIDITY = '/force_estimator/validity'
 DEPTH = 2000
 
 
@@ -54,6 +55,12 @@ def add_arguments(parser):
     parser.add_argument('--rate', type=float, default=1000.0, help='messages/s (default 1000)')
     parser.add_argument('--model', default=None,
                         help='model file (default: the shipped one, else an untrained TDNN)')
+    parser.add_argument('--validity', action='store_true',
+                        help="also subscribe the estimator's ~/validity (a consumer of both "
+                        'outputs; counted)')
+    parser.add_argument('--thread-priority', type=int, default=0, metavar='P',
+                        help="the estimator's thread_priority (SCHED_FIFO 1-99; default 0: "
+                        'normal scheduling, preempted by the other processes)')
     parser.add_argument('--nodes', nargs='+', choices=KINDS, default=list(KINDS),
                         help='the nodes to run (default all; the ratios need relay and '
                         'estimator)')
@@ -158,13 +165,15 @@ def _run_one(kind, model_path, duration, rate, session):
     else:
         cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
                '-p', f'model_path:={model_path}', '-p', 'input_reliability:=reliable',
-               '-p', f'input_depth:={DEPTH}', '-p', f'output_depth:={DEPTH}']
+               '-p', f'input_depth:={DEPTH}', '-p', f'output_depth:={DEPTH}',
+               '-p', f'thread_priority:={session["thread_priority"]}']
     t_start = time.monotonic()
     node = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     recv_t, sent_t = session['recv'], session['sent']
     recv_t.clear()
     sent_t.clear()
     session['diag'].clear()
+    session['validity'].clear()
     pub = None
     try:
         sub = session['sub']
@@ -203,6 +212,7 @@ def _run_one(kind, model_path, duration, rate, session):
            'startup_s': startup_s}
     if kind == 'estimator':
         out.update(_compute_times(session['diag'], rate))
+        out['validity_received'] = len(session['validity'])
     return out
 
 
@@ -295,6 +305,10 @@ def run(args):
     from diagnostic_msgs.msg import DiagnosticArray
     from grinding_force_estimator.nodes._common import diagnostics_qos
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, diagnostics_qos())
+    validity = []
+    if getattr(args, 'validity', False):
+        node.create_subscription(DiagnosticArray, TOPIC_VALIDITY, validity.append, _qos(),
+                                 raw=True)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     stop = threading.Event()
@@ -304,7 +318,8 @@ def run(args):
             ex.spin_once(timeout_sec=0.05)
     th = threading.Thread(target=spin, daemon=True)
     th.start()
-    session = {'sub': sub, 'recv': recv, 'sent': sent, 'diag': diag}
+    session = {'sub': sub, 'recv': recv, 'sent': sent, 'diag': diag, 'validity': validity,
+               'thread_priority': getattr(args, 'thread_priority', 0)}
     results = {}
     kinds = [k for k in KINDS if k in args.nodes]
     try:
@@ -321,7 +336,8 @@ def run(args):
         if tmp is not None:
             tmp.cleanup()
     results.update({'duration_s': args.duration, 'rate_hz': args.rate, 'model': model_path,
-                    'note': note})
+                    'note': note, 'validity_subscribed': bool(getattr(args, 'validity', False)),
+                    'thread_priority': getattr(args, 'thread_priority', 0)})
     print(f"{'node':<10} {'sent':>7} {'lost':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
           f"{'CPU us/msg':>11} {'RSS MiB':>8} {'start s':>8}")
     for kind in kinds:
