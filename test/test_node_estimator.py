@@ -207,3 +207,40 @@ def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session,
         assert node.describe_parameter(name).type == ParameterType.PARAMETER_DOUBLE, name
     c = node.pipeline.config
     assert (c.sample_rate_hz, c.max_gap, c.saturation_n) == (1000.0, 1.0, 50.0)
+
+
+def test_ctrl_c_under_traffic_exits_cleanly_without_a_fatal_line(tmp_path, model_file):
+    """SIGINT while the node works off a backlog of input: exit code 0 and no 'Exception in
+    ... callback' FATAL line. (Before: a callback publishing while the signal shut the context
+    down was logged by the executor as FATAL, in 3 of 6 tries with 1 kHz input.) Three
+    tries."""
+    import signal
+    import time
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile
+    from grinding_force_estimator.io.cdr import encode_wrench
+    burst = [encode_wrench(10 ** 9 + i * 10 ** 6, 'ft', [0.0, 0.0, 3.0, 0.0, 0.0, 0.0])
+             for i in range(4000)]
+    for attempt in range(3):
+        proc = start_node('grinding_force_estimator.nodes.force_estimator',
+                          ['-p', f'model_path:={model_file}', '-p',
+                           'input_reliability:=reliable', '-p', 'input_depth:=5000'],
+                          log_path=tmp_path / f'log{attempt}')
+        s = RosSession('sigint_test')
+        try:
+            pub = s.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
+                                          QoSProfile(depth=5000))
+            assert s.spin_until(lambda: pub.get_subscription_count() > 0, timeout=90), \
+                node_log(proc)
+            s.spin_until(lambda: False, timeout=0.5)
+            for raw in burst:           # a backlog: the node is busy publishing for seconds
+                pub.publish(raw)
+            time.sleep(0.3 + 0.2 * attempt)
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=30)
+        finally:
+            s.close()
+            stop_process(proc)
+        log = node_log(proc)
+        assert code == 0, log
+        assert 'Exception in' not in log and 'FATAL' not in log, log

@@ -96,6 +96,9 @@ def test_transitions_load_publish_stop_and_free(tmp_path):
         assert lc.transition(Transition.TRANSITION_ACTIVATE)
         assert lc.state() == 'active'
         assert s.spin_until(lambda: pub.get_subscription_count() == 1, timeout=10)
+        # matched here is not yet matched there: samples sent before the node's new reader
+        # knows this writer are not delivered to it (seen: 143 of 600); let discovery settle
+        s.spin_until(lambda: False, timeout=1.0)
         k0 = k
         k = _publish(s, pub, k, 600)
         assert s.spin_until(lambda: len(out) >= 600 and len(validity) >= 600, timeout=60), \

@@ -5,6 +5,7 @@ rclpy is imported inside the functions, so that importing this module stays chea
 nodes' logic is pure (:mod:`grinding_force_estimator.pipeline`, ``control``); this is glue.
 """
 
+import functools
 import time
 
 import numpy as np
@@ -148,6 +149,26 @@ def settings_callback(classes, apply=None):
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+    return callback
+
+
+def until_shutdown(method):
+    """Decorate a node's callback method so that Ctrl-C / SIGTERM arriving while it runs end
+    the node quietly, as they do between callbacks. Either the signal's KeyboardInterrupt is
+    raised inside the callback, or rclpy's handler has shut the context down under it and a
+    publish raises "publisher's context is invalid"; the executor logged both as FATAL on an
+    otherwise clean stop (measured: 3 of 6 Ctrl-C under 1 kHz input). A KeyboardInterrupt shuts
+    the node's context down (the spin loop then ends); any other error while the context is
+    valid propagates."""
+    @functools.wraps(method)
+    def callback(self, *args):
+        try:
+            return method(self, *args)
+        except KeyboardInterrupt:
+            self.context.try_shutdown()
+        except Exception:
+            if self.context.ok():
+                raise
     return callback
 
 

@@ -41,7 +41,7 @@ from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_float64, patch_wr
                                              wrench_header, wrench_values)
 from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, declare_settings,
                                                     diagnostics_qos, publish_diagnostics,
-                                                    run_node, status)
+                                                    run_node, status, until_shutdown)
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
 from grinding_force_estimator.pipeline import REASONS, EstimatorPipeline, PipelineConfig
 
@@ -196,6 +196,7 @@ class EstimatorParts:
         self.pipeline = self.estimator = None
 
     # -- per message: keep short
+    @until_shutdown
     def _on_wrench(self, raw):
         """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path.
 
@@ -327,9 +328,11 @@ class EstimatorParts:
         self._last_saturated = pipe.saturated
         return level, message, values
 
+    @until_shutdown
     def _on_bias_timer(self):
         self._bias_pub.publish(encode_float64(float(self.pipeline.bias_n)))
 
+    @until_shutdown
     def _on_tare(self, request, response):
         try:
             bias = self.pipeline.tare(time.perf_counter_ns())
@@ -342,6 +345,7 @@ class EstimatorParts:
         self.get_logger().info(response.message)
         return response
 
+    @until_shutdown
     def _on_diagnostics(self):
         level, message, values = self.diagnostics_values()
         publish_diagnostics(self, self._diag_pub, [status(
