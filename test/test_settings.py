@@ -97,8 +97,7 @@ def test_yaml_lists_every_node_setting_with_its_description():
 def test_the_shipped_estimator_yaml_is_the_generated_one():
     path = REPO / 'config' / 'force_estimator.yaml'
     assert path.read_text() == estimator_yaml(), \
-        'regenerate: python -m grinding_force_estimator.nodes.settings > ' \
-        'config/force_estimator.yaml'
+        'regenerate: python -m grinding_force_estimator.nodes.settings --write config'
     params = yaml.safe_load(path.read_text())['/**']['ros__parameters']
     names = [n for cls in (EstimatorNodeSettings, PipelineConfig)
              for n, _, spec in S.specs(cls) if spec.node]
