@@ -1,23 +1,36 @@
 """Bag replay: the force_estimator node's output for a recorded bag, computed offline.
 
 * :func:`estimate_series` - what the node publishes for a whole wrist series, under exactly
-  the node's policy: the same :class:`~grinding_force_estimator.pipeline.EstimatorPipeline`,
-  fed sample by sample, the bag's log times standing in for the arrival clock.
+  the node's policy (:class:`~grinding_force_estimator.batch_pipeline.BatchPipeline`, the
+  vectorised form of the node's :class:`~grinding_force_estimator.pipeline.EstimatorPipeline`;
+  the bag's log times stand in for the arrival clock).
 * :func:`replay_offline` - ``gfe replay BAG --out OUT``: read a bag (rosbag2 mcap/sqlite3
-  directory or bare .mcap), write a new bag with its topics plus the filtered wrench.
+  directory or bare .mcap) a chunk at a time, estimate, and write a new bag with every input
+  topic plus the filtered wrench as it goes, in bounded memory (the chunks overlap by one
+  window inside the pipeline, so the output does not depend on the chunk size).
 
-Publishing a bag over ROS (``gfe replay --publish``) lives with the nodes
+The stream's rate is checked against the model's before any work
+(:func:`~grinding_force_estimator.runtime.check_rate`): a stream at another rate is refused
+unless ``allow_rate_mismatch`` (then every output is the documented low-pass fallback, reason
+``rate_mismatch``). Publishing a bag over ROS (``gfe replay --publish``) lives with the nodes
 (:mod:`grinding_force_estimator.nodes.bag_player`).
 """
 
-import os
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.errors import BagError, ConfigError
-from grinding_force_estimator.io import atomic, bags, topics
-from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig
+from grinding_force_estimator.batch_pipeline import BatchPipeline, run
+from grinding_force_estimator.errors import BagError, ConfigError, InputError
+from grinding_force_estimator.io import bags, cdr, topics
+from grinding_force_estimator.pipeline import PipelineConfig
+
+#: Threads for the features: both cores of the machine this is measured on.
+DEFAULT_WORKERS = 2
+#: Show a progress bar for bags of at least this much signal [s].
+PROGRESS_MIN_S = 60.0
 
 
 def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', config=None,
@@ -25,48 +38,116 @@ def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', config=N
     """What the force_estimator node publishes for a wrist series.
 
     ``stamps_ns`` int64 ``[shape=(n,)]`` [ns], ``values`` ``[shape=(n, 6)]`` [N, N m],
-    ``config`` a :class:`PipelineConfig` (the node's parameters; default the node's
-    defaults), ``log_ns`` the arrival times [ns] (a bag's log times; None: no silence check).
-    Returns ``(index, out_values, pipeline)``: ``index`` int64 ``[shape=(m,)]`` the input
-    samples that get an output (their stamps and header are the input's), ``out_values``
-    ``[shape=(m, 6)]`` with ``force.z`` the estimate [N], and the pipeline (its counters and
-    ``reason_counts``).
+    ``frame_id`` one str or one per sample, ``config`` a :class:`PipelineConfig` (the node's
+    parameters; default the node's defaults), ``log_ns`` the arrival times [ns] (a bag's log
+    times; None: no silence check). Returns ``(index, out_values, pipeline)``: ``index`` int64
+    ``[shape=(m,)]`` the input samples that get an output (their stamps and header are the
+    input's), ``out_values`` ``[shape=(m, 6)]`` with ``force.z`` the estimate [N], and the
+    :class:`BatchPipeline` (its counters and ``reason_counts``).
     """
-    config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 2 or values.shape[1] != 6 or values.shape[0] != len(stamps_ns):
         raise ConfigError(f'values must be (n, 6) with n = len(stamps_ns), got {values.shape}')
-    pipe = EstimatorPipeline(estimator, config)
-    lowpass = config.passthrough == 'lowpass'
-    arrivals = [None] * len(stamps_ns) if log_ns is None else \
-        np.asarray(log_ns, np.int64).tolist()
-    idx, out = [], []
-    step = pipe.step
-    for i, (s, v, a) in enumerate(zip(np.asarray(stamps_ns, np.int64).tolist(),
-                                      values.tolist(), arrivals)):
-        z = step(s, frame_id, v, a)
-        if z is None:
-            continue
-        v[2] = z
-        if lowpass:
-            o = pipe.others
-            v[0], v[1], v[3], v[4], v[5] = o
-        idx.append(i)
-        out.append(v)
-    if not idx:
-        return np.empty(0, dtype=np.int64), np.empty((0, 6)), pipe
-    return np.array(idx, dtype=np.int64), np.array(out, dtype=np.float64), pipe
+    return run(estimator, stamps_ns, values, frame_id, config, log_ns)
+
+
+def stream_rate_hz(stamps_ns):
+    """The sample rate of a stream from its header stamps [Hz]: 1e9 / the median positive
+    interval (robust to gaps and repeated stamps); NaN with fewer than two intervals."""
+    d = np.diff(np.asarray(stamps_ns, dtype=np.int64))
+    d = d[d > 0]
+    return 1e9 / float(np.median(d)) if d.size else float('nan')
+
+
+def check_stream_rate(estimator, stamps_ns, source, allow=False, log=sys.stderr):
+    """Check a stream's rate (from its first stamps) against ``estimator``'s before any work.
+
+    Returns the rate [Hz]. A stream at another rate raises :class:`InputError` saying the rate
+    found, the rate the model needs and what would happen, unless ``allow`` (then the same is
+    printed to ``log`` as a warning).
+    """
+    from grinding_force_estimator.runtime import check_rate
+    rate = stream_rate_hz(stamps_ns)
+    ok, msg = check_rate(estimator, rate)
+    if not ok:
+        what = ('every output would be the low-pass fallback (reason rate_mismatch), '
+                'never the model\'s estimate')
+        if not allow:
+            raise InputError(f'{source}: {msg}; {what}. Refused: pass --allow-rate-mismatch to '
+                             'write the fallback anyway, or record at the model\'s rate')
+        print(f'WARNING {source}: {msg}; {what} (--allow-rate-mismatch)', file=log)
+    return rate
+
+
+class Progress:
+    """A progress bar with an ETA on ``stream`` (stderr), throttled to ``every`` seconds:
+    ``update(done)`` with ``done`` out of ``total`` units of ``unit_s`` seconds of signal."""
+
+    def __init__(self, label, total, unit_s, stream=sys.stderr, every=1.0):
+        self.label, self.total, self.unit_s = label, max(int(total), 1), unit_s
+        self.stream, self.every = stream, every
+        self.t0 = time.perf_counter()
+        self._last = -1e9
+        self._tty = hasattr(stream, 'isatty') and stream.isatty()
+        self._shown = False
+
+    def update(self, done, final=False):
+        now = time.perf_counter()
+        if not final and now - self._last < (self.every if self._tty else 10 * self.every):
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        el = now - self.t0
+        speed = done * self.unit_s / el if el > 0 else 0.0
+        eta = el * (1 - frac) / frac if frac > 0 else float('nan')
+        bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
+        text = (f'[{self.label}] [{bar}] {100 * frac:5.1f}%  {done * self.unit_s / 60:.1f}/'
+                f'{self.total * self.unit_s / 60:.1f} min of signal, {speed:.0f}x real time, '
+                f'{el:.0f} s, ETA {eta:.0f} s')
+        self.stream.write(('\r' + text) if self._tty else text + '\n')
+        if final and self._tty:
+            self.stream.write('\n')
+        self.stream.flush()
+        self._shown = True
+
+
+class _Pending:
+    """Wrist samples fed to the pipeline and not yet output: stamps, log times, frame."""
+
+    def __init__(self):
+        self.base = 0
+        self.stamps = np.empty(0, np.int64)
+        self.log = np.empty(0, np.int64)
+
+    def add(self, series):
+        self.stamps = np.concatenate([self.stamps, series.stamps_ns])
+        self.log = np.concatenate([self.log, series.log_times_ns])
+
+    def take(self, idx):
+        rel = idx - self.base
+        st, lg = self.stamps[rel], self.log[rel]
+        if idx.size:   # everything before the last output is done with
+            drop = int(rel[-1]) + 1
+            self.stamps, self.log = self.stamps[drop:], self.log[drop:]
+            self.base += drop
+        return st, lg
 
 
 def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, config=None,
-                   wrench_topic=topics.WRIST, output_topic=topics.FILTERED):
-    """Read ``bag``, estimate, write ``out`` with the input topics + the filtered wrench.
+                   wrench_topic=topics.WRIST, output_topic=topics.FILTERED,
+                   allow_rate_mismatch=False, workers=DEFAULT_WORKERS,
+                   chunk=bags.CHUNK_MESSAGES, progress=None, log=sys.stderr):
+    """Read ``bag``, estimate, write ``out`` with every input topic + the filtered wrench.
 
-    The output is written under a temporary name and renamed when complete, so an error
-    (:class:`BagError`, :class:`ModelFileError`, ...) never leaves a partial ``out``.
-    Returns a summary dict.
+    Streams in chunks of about ``chunk`` messages (bounded memory). The output is written
+    under a temporary name and renamed when complete, so an error (:class:`BagError`,
+    :class:`ModelFileError`, :class:`InputError` for a wrong rate, ...) never leaves a
+    partial ``out``. ``progress``: show a bar on ``log`` (None: for bags of at least
+    :data:`PROGRESS_MIN_S` of signal). Returns a summary dict (counts of samples, outputs,
+    estimates and fallback outputs, the reasons, the input rate).
     """
     from grinding_force_estimator.model_file import load_model, shipped_model_path
+    t_start = time.perf_counter()
     out = Path(out)
     if out.exists() and not overwrite:
         raise BagError(f'output {str(out)!r} exists (use --overwrite)')
@@ -76,24 +157,94 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         raise BagError(f'output {str(out)!r} is the input bag')
     estimator = load_model(model_path or shipped_model_path())
     config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
-    data = bags.read_bag(bag, require=(wrench_topic,))
-    wrist = data.series[wrench_topic]
-    if len(wrist.stamps_ns) == 0:
-        raise BagError(f'{str(bag)!r}: {wrench_topic} has no messages')
-    idx, vals, pipe = estimate_series(estimator, wrist.stamps_ns, wrist.values,
-                                      wrist.frame_id, config, wrist.log_ns)
-    series = {k: v for k, v in data.series.items() if k != output_topic}
-    log_ns = None if wrist.log_ns is None else np.asarray(wrist.log_ns)[idx]
-    series[output_topic] = bags.WrenchSeries(
-        np.asarray(wrist.stamps_ns, dtype=np.int64)[idx], vals, wrist.frame_id, log_ns=log_ns)
-    metadata = data.metadata or None
-    if out.suffix == '.mcap':
-        with atomic.replacing(out, suffix='.mcap') as tmp:
-            bags.write_bare_mcap(tmp, series, metadata=metadata)
-    else:       # rosbag2 directory; bags.write_bag writes atomically itself
-        bags.write_bag(out, series, metadata=metadata, storage=storage, overwrite=overwrite)
+    out_storage = 'mcap-file' if out.suffix == '.mcap' else storage
+    with bags.open_bag(bag, require=(wrench_topic,), wrench=(wrench_topic,)) as reader:
+        first = next(reader.chunks([wrench_topic], max_messages=min(chunk, 20000)))
+        rate = check_stream_rate(estimator, first[wrench_topic].wrenches().stamps_ns,
+                                 f'{bag} topic {wrench_topic}', allow_rate_mismatch, log)
+        copied = [t for t in reader.types if t != output_topic]
+        n_wrist = reader.counts[wrench_topic]
+        span_s = ((reader.end_ns or 0) - (reader.start_ns or 0)) / 1e9
+        show = progress if progress is not None else span_s >= PROGRESS_MIN_S
+        bar = Progress('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
+        pipe = BatchPipeline(estimator, config, workers=workers)
+        pending = _Pending()
+        frame = None
+        done = 0
+        with bags.BagWriter(out, out_storage, overwrite) as writer:
+            for t in copied:
+                msgtype, text = reader.msgdefs[t]
+                writer.add_topic(t, msgtype, None if _known(msgtype) else text)
+            writer.add_topic(output_topic, bags.WRENCH_TYPE)
+            for ch in reader.chunks(copied):
+                batch = {t: (tc.log_ns, tc.payloads) for t, tc in ch.items()}
+                tc = ch.get(wrench_topic)
+                if tc is not None:
+                    s = tc.wrenches()
+                    if frame is not None and s.frame_id != frame:
+                        raise BagError(f'{bag}: topic {wrench_topic!r} mixes frame_ids '
+                                       f'{sorted({frame, s.frame_id})}')
+                    frame = s.frame_id
+                    pending.add(s)
+                    idx, vals = pipe.feed(s.stamps_ns, s.values, s.frame_id, s.log_times_ns)
+                    batch[output_topic] = _outputs(pending, idx, vals, frame)
+                    done += len(s)
+                writer.write(batch)
+                if bar is not None:
+                    bar.update(done)
+            idx, vals = pipe.finish()
+            if idx.size:
+                writer.write({output_topic: _outputs(pending, idx, vals, frame)})
+            if bar is not None:
+                bar.update(done, final=True)
+    summary = _summary(bag, out, estimator, pipe, done, rate, copied + [output_topic])
+    summary['wall_s'] = round(time.perf_counter() - t_start, 3)
+    summary['signal_s'] = round(span_s, 3)
+    return summary
+
+
+def _known(msgtype):
+    try:
+        bags.msgdef(msgtype)
+        return True
+    except Exception:  # noqa: BLE001 - not in the Jazzy typestore: keep the bag's definition
+        return False
+
+
+def _outputs(pending, idx, vals, frame):
+    stamps, log = pending.take(idx)
+    return log, bags.Payloads(matrix=cdr.encode_wrenches(stamps, vals, frame))
+
+
+def _summary(bag, out, estimator, pipe, samples, rate, topic_list):
+    g = pipe.guard
     return {'bag': str(bag), 'out': str(out), 'model': estimator.name,
-            'samples': int(len(wrist.stamps_ns)), 'outputs': int(idx.size),
-            'estimates': int(pipe.reason_counts['ok']),
-            'dropped': int(len(wrist.stamps_ns) - idx.size),
-            'reasons': dict(pipe.reason_counts), 'topics': sorted(series)}
+            'rate_hz': round(rate, 3), 'model_rate_hz': estimator.sample_rate_hz,
+            'samples': int(samples), 'outputs': int(pipe.outputs),
+            'estimates': int(pipe.estimates), 'invalid_estimates': int(pipe.invalid_estimates),
+            'fallback': int(pipe.outputs - pipe.estimates - pipe.invalid_estimates),
+            'fallback_reasons': {k: v for k, v in pipe.fallback_reasons.items() if v},
+            'dropped': int(samples - g.accepted), 'nonfinite': int(g.nonfinite),
+            'out_of_order': int(g.out_of_order), 'resets': int(g.resets),
+            'silences': int(pipe.silences), 'reasons': dict(pipe.reason_counts),
+            'topics': sorted(topic_list)}
+
+
+def summary_text(s):
+    """The replay summary for people: outputs split into estimates and fallback with the
+    reasons counted, and a warning when no output is the model's estimate."""
+    fb = ', '.join(f'{k} {v}' for k, v in s['fallback_reasons'].items())
+    inv = s['invalid_estimates']
+    lines = [f"{s['bag']} -> {s['out']}: model {s['model']}, input {s['rate_hz']:g} Hz "
+             f"(model {s['model_rate_hz']:g} Hz), {s['samples']} samples, {s['outputs']} "
+             f"outputs: {s['estimates']} estimates, {s['fallback']} low-pass fallback"
+             + (f' ({fb})' if fb else '') + (f', {inv} invalid estimates' if inv else '')
+             + f"; {s['samples'] - s['outputs']} samples without output ({s['dropped']} "
+             f"dropped: {s['nonfinite']} non-finite, {s['out_of_order']} out of order)"]
+    reasons = ', '.join(f'{k} {v}' for k, v in s['reasons'].items() if v)
+    lines.append(f'  self-diagnosis over all samples: {reasons or "none"}; {s["resets"]} '
+                 f'resets, {s["silences"]} silences; topics {", ".join(s["topics"])}')
+    if s['outputs'] and s['estimates'] + s['invalid_estimates'] == 0:
+        lines.append(f"WARNING: none of the {s['outputs']} outputs is the model's estimate: "
+                     f"every one is the low-pass fallback ({fb})")
+    return '\n'.join(lines)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from grinding_force_estimator import bags
-from grinding_force_estimator.bags import (TOPIC_METADATA, TOPIC_REFERENCE, TOPIC_WRIST,
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.io.bags import (TOPIC_METADATA, TOPIC_REFERENCE, TOPIC_WRIST,
                                            WRENCH_TYPE, BagData, WrenchSeries, read_bag,
                                            wrench_fz, write_bag, write_bare_mcap)
 from grinding_force_estimator.errors import BagError, InputError
@@ -208,27 +208,23 @@ def test_refuses_overwrite_and_replaces_when_asked(tmp_path):
 
 
 def test_failure_mid_way_leaves_nothing(tmp_path, monkeypatch):
-    calls = {'n': 0}
-    real = Writer.write
+    from grinding_force_estimator.io import mcapfile
+    real = mcapfile.McapWriter._chunk
 
-    def flaky(self, conn, ts, data):
-        calls['n'] += 1
-        if calls['n'] > 700:
-            raise OSError('disk full (simulated)')
-        real(self, conn, ts, data)
+    def full(self, *args):
+        raise OSError('disk full (simulated)')
 
-    monkeypatch.setattr(Writer, 'write', flaky)
+    monkeypatch.setattr(mcapfile.McapWriter, '_chunk', full)
     with pytest.raises(BagError, match=r'trial: writing the mcap bag failed: disk full'):
         write_bag(tmp_path / 'trial', _series(), META)
     assert list(tmp_path.iterdir()) == []
     # an existing bag survives a failed overwrite
-    monkeypatch.setattr(Writer, 'write', real)
+    monkeypatch.setattr(mcapfile.McapWriter, '_chunk', real)
     path = write_bag(tmp_path / 'trial', _series(), META)
-    calls['n'] = 0
-    monkeypatch.setattr(Writer, 'write', flaky)
+    monkeypatch.setattr(mcapfile.McapWriter, '_chunk', full)
     with pytest.raises(BagError, match='disk full'):
         write_bag(path, _series(seed=5), overwrite=True)
-    monkeypatch.setattr(Writer, 'write', real)
+    monkeypatch.setattr(mcapfile.McapWriter, '_chunk', real)
     _assert_same(read_bag(path).series, _series())
     assert [p.name for p in tmp_path.iterdir()] == ['trial']
 

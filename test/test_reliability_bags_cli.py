@@ -12,8 +12,9 @@ import shutil
 import numpy as np
 import pytest
 
-from grinding_force_estimator import bags, models as M
 from grinding_force_estimator import training as T
+from grinding_force_estimator.io import bags
+from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.cli import main as gfe
 
 
@@ -26,7 +27,7 @@ def dataset(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
-    return M.build_estimator('cnn_ms', seed=0).save(tmp_path_factory.mktemp('m') / 'm.pt')
+    return build_estimator('cnn_ms', seed=0).save(tmp_path_factory.mktemp('m') / 'm.pt')
 
 
 def _copy(dataset, tmp_path):
@@ -108,7 +109,7 @@ ON_GRID = 511 + 32 * 20
 BAD = {
     'truncated': (_truncate, 'truncated or corrupt'),
     'corrupt_header': (_corrupt_header, 'truncated or corrupt'),
-    'corrupt_records': (_corrupt_records, 'not a valid CDR'),
+    'corrupt_records': (_corrupt_records, 'is corrupt (size or CRC mismatch)'),
     'missing_wrist': (lambda b: _drop_topic(b, bags.TOPIC_WRIST),
                       "required topic '/ft_sensor/wrench' is missing"),
     'missing_reference': (lambda b: _drop_topic(b, bags.TOPIC_REFERENCE),
@@ -207,7 +208,7 @@ def test_replay_drops_and_counts_nan_like_the_node(dataset, model_file, tmp_path
     assert wrist.non_finite_rows.tolist() == [700, 900]     # input kept as recorded
     assert len(filt) == len(wrist) - 2 and filt.non_finite_rows.size == 0
     assert not np.isin([wrist.stamps_ns[700], wrist.stamps_ns[900]], filt.stamps_ns).any()
-    assert '2 without output' in err, err
+    assert '2 samples without output (2 dropped: 2 non-finite' in err, err
 
 
 #: How the NaN cases fail today (strict: a fix makes them XPASS -> drop the mark).

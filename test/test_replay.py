@@ -160,4 +160,6 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
     order = np.argsort(stamps, kind='stable')
     np.testing.assert_array_equal(stamps[order], offline.stamps_ns)
     assert {m.header.frame_id for m in msgs} == {'ft_sensor'}
-    np.testing.assert_array_equal(values[order], offline.values)
+    # the node runs the network one window at a time, the replay in batches: the BLAS rounds
+    # the two products differently (the features are bit-identical)
+    np.testing.assert_allclose(values[order], offline.values, rtol=0, atol=1e-12)

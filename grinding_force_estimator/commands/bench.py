@@ -1,4 +1,4 @@
-"""``gfe bench {features,sim,node}``: performance benchmarks (not timed tests).
+"""``gfe bench {features,sim,node,replay}``: performance benchmarks (not timed tests).
 
 Each target lives in :mod:`grinding_force_estimator.bench.<target>` with
 ``add_arguments(parser)`` and ``run(args) -> dict``; the result is printed as a table and,
@@ -10,7 +10,7 @@ import importlib
 import json
 import os
 
-HELP = 'benchmark features+model, the simulator or the ROS node'
+HELP = 'benchmark features+model, the simulator, the ROS node or bag replay'
 DESCRIPTION = """\
 Benchmarks. Targets:
   features  per-window features + TDNN latency (p50/p99 us) against librosa + eager PyTorch,
@@ -18,9 +18,11 @@ Benchmarks. Targets:
   sim       offline simulator speed (times real time) and full-dataset generation time
   node      1 kHz WrenchStamped through the force_estimator node vs a bare relay node:
             lost messages, latency p50/p99/max, CPU per message
+  replay    gfe replay --out end to end on 1, 10 and 60 minutes of signal: times real time
+            and the peak RSS of each run (the memory growth curve)
 Output: a table on stdout; --json PATH writes the numbers."""
 
-TARGETS = ('features', 'sim', 'node')
+TARGETS = ('features', 'sim', 'node', 'replay')
 
 
 def add_arguments(parser):

@@ -1,21 +1,39 @@
-"""rosbag2 read/write for trials: the one place that knows topic layouts.
+"""rosbag2 bags read and written a chunk of messages at a time: the one place that knows bags.
 
-A trial bag holds ``geometry_msgs/msg/WrenchStamped`` topics at 1 kHz (the wrist sensor
+A trial bag holds ``geometry_msgs/msg/WrenchStamped`` topics (the wrist sensor
 :data:`TOPIC_WRIST` in frame ``ft_sensor``, the worktable reference :data:`TOPIC_REFERENCE` in
 frame ``worktable``, optionally the estimator output :data:`TOPIC_FILTERED`) and one
-``std_msgs/msg/String`` JSON message on :data:`TOPIC_METADATA` at the first stamp. A pressing
-force is positive ``force.z`` on every topic. See ``docs/bags.md``.
+``std_msgs/msg/String`` JSON message on :data:`TOPIC_METADATA` at the first log time. A
+pressing force is positive ``force.z`` on every topic. See ``docs/bags.md``.
 
-Everything here is plain rosbags/mcap/numpy, no rclpy. WrenchStamped payloads are encoded and
-decoded with :mod:`grinding_force_estimator.io.cdr` as arrays of fixed-size little-endian CDR
-records (checked against the rosbags typestore in the tests); anything unusual (big-endian,
-differing sizes) falls back to the rosbags deserialiser.
+* Reading: :func:`open_bag` returns a :class:`BagReader` (a rosbag2 directory with mcap or
+  sqlite3 storage, or a bare ``.mcap``); :meth:`BagReader.chunks` yields the messages of
+  chosen topics in log-time order, about ``max_messages`` at a time, as :class:`TopicChunk`
+  arrays, so a bag of any length is read in bounded memory. MCAP files with a summary are
+  read with :mod:`~grinding_force_estimator.io.mcapfile` (whole chunks as numpy arrays, only
+  the chunks that hold a chosen topic); sqlite3 storage and MCAP files without a summary (a
+  recording that was cut off) go through rosbags' reader, message by message. :func:`read_bag`
+  reads every chunk of a small bag into one :class:`WrenchSeries` per topic.
+* Writing: :class:`BagWriter` writes incrementally (:meth:`BagWriter.write` takes a chunk of
+  several topics and writes it merged in log-time order) and atomically: the bag is written
+  under a temporary name and renamed into place by :meth:`BagWriter.close`; an error
+  (:meth:`BagWriter.abort`, or leaving its ``with`` block by an exception) leaves nothing at
+  the path and an existing bag there intact. rosbag2 directories: metadata version 9 with
+  mcap storage (:class:`~grinding_force_estimator.io.mcapfile.McapWriter`) or sqlite3
+  storage (rosbags' writer; its insert is batched where the installed rosbags allows); bare
+  ``.mcap`` files as the mcap tools write them. :func:`write_bag` / :func:`write_bare_mcap`
+  write whole series.
+
+WrenchStamped payloads are decoded and encoded with :mod:`grinding_force_estimator.io.cdr` as
+arrays of fixed-size little-endian CDR records (checked against the rosbags typestore in the
+tests); anything unusual (big-endian, differing sizes) falls back to rosbags' deserialiser.
+Everything here is plain rosbags/mcap/numpy, no rclpy.
 """
 
 import dataclasses
 import functools
 import json
-import os
+import math
 import re
 import shutil
 import tempfile
@@ -24,16 +42,22 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import BagError, InputError
-
 from grinding_force_estimator.io import atomic, cdr, topics
+from grinding_force_estimator.io.mcapfile import McapFile, McapUnusable, McapWriter, Payloads
 from grinding_force_estimator.io.topics import (FRAME_REFERENCE, FRAME_WRIST, STRING_TYPE,
                                                 WRENCH_TYPE)
+
+__all__ = ['FRAME_REFERENCE', 'FRAME_WRIST', 'STRING_TYPE', 'WRENCH_TYPE', 'BagData',
+           'BagReader', 'BagWriter', 'Payloads', 'TopicChunk', 'WrenchSeries', 'open_bag',
+           'read_bag', 'write_bag', 'write_bare_mcap', 'wrench_fz']
 
 TOPIC_WRIST = topics.WRIST
 TOPIC_REFERENCE = topics.REFERENCE
 TOPIC_FILTERED = topics.FILTERED
 TOPIC_METADATA = topics.METADATA
 STORAGES = ('mcap', 'sqlite3')
+#: Messages per chunk of :meth:`BagReader.chunks` (about 65 s of one 1 kHz topic, ~7 MB).
+CHUNK_MESSAGES = 1 << 16
 
 _NS = 1_000_000_000
 
@@ -86,6 +110,10 @@ class WrenchSeries:
         """``log_ns``, or ``stamps_ns`` when no log times were given ``[shape=(n,)]``."""
         return self.stamps_ns if self.log_ns is None else self.log_ns
 
+    def payloads(self):
+        """The messages as CDR records (:class:`Payloads`, one row per message)."""
+        return Payloads(matrix=cdr.encode_wrenches(self.stamps_ns, self.values, self.frame_id))
+
 
 def _int_ns(a, name):
     arr = np.asarray(a)
@@ -124,7 +152,7 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=16)
 def msgdef(msgtype):
     """(ros2msg text, RIHS01 hash) of a message type, cached."""
     store = typestore()
@@ -137,7 +165,8 @@ def _encode_wrenches(series):
 
 
 def _decode_wrenches(raws, log_ns, topic, path):
-    """CDR WrenchStamped payloads (list of bytes) -> WrenchSeries, vectorised when possible."""
+    """CDR WrenchStamped payloads (a list of bytes or a uint8 matrix) -> WrenchSeries,
+    vectorised when possible."""
     fast = cdr.decode_wrenches(raws)
     if fast is None:
         return _decode_wrenches_slow(raws, log_ns, topic, path)
@@ -152,7 +181,7 @@ def _decode_wrenches_slow(raws, log_ns, topic, path):
     frames = set()
     for i, raw in enumerate(raws):
         try:
-            m = store.deserialize_cdr(raw, WRENCH_TYPE)
+            m = store.deserialize_cdr(bytes(raw), WRENCH_TYPE)
         except Exception as exc:  # noqa: BLE001 - any decoder failure is a corrupt bag
             raise BagError(f'{path}: topic {topic!r} message {i} is not a valid CDR '
                            f'{WRENCH_TYPE}: {exc}') from exc
@@ -178,36 +207,354 @@ def _encode_string(text):
                                            STRING_TYPE))
 
 
-# ----- writing ------------------------------------------------------------------------------
-def _check_series_dict(series):
-    if not isinstance(series, dict) or not series:
-        raise InputError(f'series must be a non-empty dict topic -> WrenchSeries, got '
-                         f'{type(series).__name__}')
-    for topic, s in series.items():
-        if not isinstance(topic, str) or not topic.startswith('/'):
-            raise InputError(f'topic {topic!r}: expected an absolute topic name like '
-                             f'{TOPIC_WRIST!r}')
-        if topic == TOPIC_METADATA:
-            raise InputError(f'topic {topic!r} is reserved for the trial metadata')
-        if not isinstance(s, WrenchSeries):
-            raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected WrenchSeries')
+# ----- reading ------------------------------------------------------------------------------
+@dataclasses.dataclass
+class TopicChunk:
+    """The messages of one topic in one chunk: ``log_ns`` int64 ``[shape=(n,)]`` [ns] in
+    log-time order and their CDR ``payloads`` (:class:`Payloads`)."""
+
+    topic: str
+    msgtype: str
+    log_ns: np.ndarray
+    payloads: Payloads
+    path: str = ''
+
+    def __len__(self):
+        return self.log_ns.shape[0]
+
+    def wrenches(self):
+        """The messages as a :class:`WrenchSeries` (BagError when they are not WrenchStamped
+        or mix frame_ids)."""
+        if self.msgtype != WRENCH_TYPE:
+            raise BagError(f'{self.path}: topic {self.topic!r} has type {self.msgtype}, '
+                           f'expected {WRENCH_TYPE}')
+        p = self.payloads
+        return _decode_wrenches(p.matrix if p.matrix is not None else p.items, self.log_ns,
+                                self.topic, self.path)
 
 
-def _metadata_text(metadata):
-    if metadata is None:
+def _resolve(path):
+    """(files to open, storage name) of a bag path."""
+    if not path.exists():
+        raise BagError(f'{path}: no such bag (directory or .mcap file)')
+    if path.is_dir():
+        meta = path / 'metadata.yaml'
+        if meta.exists():
+            try:
+                text = meta.read_text()
+            except OSError as exc:
+                raise BagError(f'{path}: cannot read metadata.yaml: {exc}') from exc
+            found = re.search(r'storage_identifier:\s*[\'"]?(\w+)', text)
+            return path, found.group(1) if found else 'unknown'
+        mcaps = sorted(path.glob('*.mcap'))
+        if len(mcaps) == 1:
+            return mcaps[0], 'mcap-file'
+        raise BagError(f'{path}: not a rosbag2 directory (no metadata.yaml'
+                       f'{"" if not mcaps else f", {len(mcaps)} .mcap files"})')
+    if path.suffix == '.mcap':
+        return path, 'mcap-file'
+    if path.suffix == '.db3':
+        return path, 'sqlite3'
+    raise BagError(f'{path}: not a bag (expected a rosbag2 directory or a .mcap file)')
+
+
+def _mcap_files(open_path, storage):
+    """The .mcap files of a bag for the chunked reader, or None (use rosbags)."""
+    if storage == 'mcap-file':
+        return [open_path]
+    if storage != 'mcap':
         return None
-    if not isinstance(metadata, dict):
-        raise InputError(f'metadata must be a dict, got {type(metadata).__name__}')
+    import yaml
     try:
-        return json.dumps(metadata, sort_keys=True, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'metadata is not JSON-serialisable: {exc}') from exc
+        info = yaml.safe_load((open_path / 'metadata.yaml').read_text())
+        info = info['rosbag2_bagfile_information']
+        if info.get('compression_mode') or info.get('compression_format'):
+            return None             # file or message compression: rosbags knows it
+        files = [open_path / Path(p).name for p in info['relative_file_paths']]
+    except Exception:   # noqa: BLE001 - anything odd: let rosbags read (or refuse) it
+        return None
+    return files if files and all(f.suffix == '.mcap' and f.is_file() for f in files) \
+        else None
 
 
-def _first_log_ns(series):
-    return min(int(s.log_times_ns.min()) for s in series.values() if len(s))
+class BagReader:
+    """A bag opened for chunked reading (see the module docstring); use :func:`open_bag`.
+
+    :attr:`path`, :attr:`storage` (``'mcap'``, ``'sqlite3'``, ``'mcap-file'``), :attr:`types`
+    ``{topic: {message types}}``, :attr:`counts` ``{topic: messages}``,
+    :attr:`message_count`, :attr:`start_ns`/:attr:`end_ns` (first/last log time [ns], None
+    when empty), :attr:`msgdefs` ``{topic: (message type, definition text)}``.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self._open_path, self.storage = _resolve(self.path)
+        self._files = None
+        self._rosbags = None
+        self._metadata = None
+        try:
+            files = _mcap_files(self._open_path, self.storage)
+            if files is not None:
+                try:
+                    self._open_fast(files)
+                except McapUnusable:
+                    self._close_files()
+            if self._files is None:
+                self._open_rosbags()
+        except BagError:
+            self.close()
+            raise
+        except Exception as exc:  # rosbags/sqlite3/mcap/zstd errors: corrupt or truncated
+            self.close()
+            raise BagError(f'{self.path}: cannot read the bag (truncated or corrupt?): '
+                           f'{type(exc).__name__}: {exc}') from exc
+
+    # -- opening
+    def _open_fast(self, files):
+        self._files = []
+        for f in files:
+            self._files.append(McapFile(f))
+        self.types, self.counts, self.msgdefs = {}, {}, {}
+        self._channels = []                 # per file: {channel id: topic}
+        starts, ends = [], []
+        for mf in self._files:
+            chans = {}
+            for cid, (topic, msgtype, _enc, data, _menc) in mf.channels.items():
+                chans[cid] = topic
+                self.types.setdefault(topic, set()).add(msgtype)
+                self.counts[topic] = self.counts.get(topic, 0) + mf.counts.get(cid, 0)
+                self.msgdefs.setdefault(topic, (msgtype, bytes(data).decode(errors='replace')))
+            self._channels.append(chans)
+            if mf.start_ns is not None:
+                starts.append(mf.start_ns)
+                ends.append(mf.end_ns)
+        self.message_count = sum(self.counts.values())
+        self.start_ns = min(starts) if starts else None
+        self.end_ns = max(ends) if ends else None
+
+    def _open_rosbags(self):
+        from rosbags.rosbag2 import Reader
+        self._rosbags = Reader(self._open_path)
+        self._rosbags.open()
+        r = self._rosbags
+        self.types, self.counts, self.msgdefs = {}, {}, {}
+        for c in r.connections:
+            self.types.setdefault(c.topic, set()).add(c.msgtype)
+            self.counts[c.topic] = self.counts.get(c.topic, 0) + c.msgcount
+            self.msgdefs.setdefault(c.topic, (c.msgtype, c.msgdef.data))
+        self.message_count = r.message_count
+        self.start_ns = r.start_time if r.message_count else None
+        self.end_ns = r.end_time - 1 if r.message_count else None
+
+    def _close_files(self):
+        for f in self._files or ():
+            f.close()
+        self._files = None
+
+    def close(self):
+        """Release the files."""
+        self._close_files()
+        if self._rosbags is not None:
+            try:
+                self._rosbags.close()
+            except Exception:  # noqa: BLE001 - closing a broken bag
+                pass
+            self._rosbags = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # -- checks
+    def check(self, require=(), wrench=()):
+        """Raise :class:`BagError` for an empty bag, a topic of ``require`` that is missing or
+        has no messages, a topic of ``wrench`` (or ``require``) that is not WrenchStamped, or
+        a metadata topic that is not a std_msgs/String."""
+        if not self.types or self.message_count == 0:
+            raise BagError(f'{self.path}: the bag is empty (no messages)')
+        for topic in require:
+            if topic not in self.types:
+                raise BagError(f'{self.path}: required topic {topic!r} is missing; the bag has '
+                               f'{sorted(self.types)}')
+        for topic in dict.fromkeys(tuple(require) + tuple(wrench)):
+            types = self.types.get(topic, set())
+            if types and types != {WRENCH_TYPE}:
+                raise BagError(f'{self.path}: topic {topic!r} has type {sorted(types)}, '
+                               f'expected {WRENCH_TYPE}')
+        meta = self.types.get(TOPIC_METADATA, set())
+        if meta and meta != {STRING_TYPE}:
+            raise BagError(f'{self.path}: topic {TOPIC_METADATA!r} has type {sorted(meta)}, '
+                           f'expected {STRING_TYPE}')
+        for topic in require:
+            if not self.counts.get(topic):
+                raise BagError(f'{self.path}: required topic {topic!r} has no messages')
+
+    def wrench_topics(self):
+        """The WrenchStamped topics of the bag, sorted."""
+        return sorted(t for t, ty in self.types.items() if ty == {WRENCH_TYPE})
+
+    @property
+    def metadata(self):
+        """The trial metadata (the JSON object on :data:`TOPIC_METADATA`; ``{}`` when none)."""
+        if self._metadata is None:
+            self._metadata = {}
+            if self.counts.get(TOPIC_METADATA):
+                for chunk in self.chunks([TOPIC_METADATA], max_messages=1):
+                    self._metadata = _parse_metadata(chunk[TOPIC_METADATA], self.path)
+                    break
+        return self._metadata
+
+    # -- messages
+    def chunks(self, topics, max_messages=CHUNK_MESSAGES):
+        """Yield ``{topic: TopicChunk}`` for the ``topics`` present, in log-time order, each
+        chunk holding about ``max_messages`` messages (topics without messages in a chunk
+        are absent from it). Raises :class:`BagError` for damaged data."""
+        wanted = [t for t in dict.fromkeys(topics) if t in self.types]
+        if not wanted:
+            return
+        try:
+            if self._files is not None:
+                yield from self._fast_chunks(set(wanted), max_messages)
+            else:
+                yield from self._rosbags_chunks(set(wanted), max_messages)
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - decoder/storage errors of a damaged bag
+            raise BagError(f'{self.path}: cannot read the bag (truncated or corrupt?): '
+                           f'{type(exc).__name__}: {exc}') from exc
+
+    def _chunk(self, topic, times, payloads):
+        msgtype = next(iter(self.types[topic]))
+        return TopicChunk(topic, msgtype, times, payloads, str(self.path))
+
+    def _fast_chunks(self, wanted, max_messages):
+        entries = []
+        for fi, mf in enumerate(self._files):
+            ids = {cid for cid, t in self._channels[fi].items() if t in wanted}
+            for k, ci in enumerate(mf.chunks):
+                if not ci.message_index_offsets or ids & set(ci.message_index_offsets):
+                    entries.append((ci.message_start_time, fi, k, ci, ids))
+        entries.sort(key=lambda e: e[:3])
+        pending = {}            # topic -> [(times, payloads)]
+        count = 0
+        for j, (_, fi, _, ci, ids) in enumerate(entries):
+            for cid, (t, p) in self._files[fi].read_chunk(ci, ids).items():
+                pending.setdefault(self._channels[fi][cid], []).append((t, p))
+                count += t.size
+            last = j + 1 == len(entries)
+            if count < max_messages and not last:
+                continue
+            safe = math.inf if last else entries[j + 1][0]
+            out, count = {}, 0
+            for topic, parts in pending.items():
+                if not parts:
+                    continue
+                times = np.concatenate([t for t, _ in parts])
+                pay = Payloads.concatenate([p for _, p in parts])
+                order = np.argsort(times, kind='stable')
+                times = times[order]
+                ready = int(np.searchsorted(times, safe, side='left')) if not last else \
+                    times.size
+                rest = order[ready:]
+                if ready:
+                    out[topic] = self._chunk(topic, times[:ready], pay.take(order[:ready]))
+                pending[topic] = [(times[ready:], pay.take(rest))] if rest.size else []
+                count += rest.size
+            if out:
+                yield out
+
+    def _rosbags_chunks(self, wanted, max_messages):
+        r = self._rosbags
+        conns = [c for c in r.connections if c.topic in wanted]
+        buf = {}
+        n = 0
+        for conn, log, raw in r.messages(connections=conns):
+            times, raws = buf.setdefault(conn.topic, ([], []))
+            times.append(log)
+            raws.append(raw)
+            n += 1
+            if n >= max_messages:
+                yield {t: self._chunk(t, np.asarray(ts, np.int64), Payloads(items=rs))
+                       for t, (ts, rs) in buf.items()}
+                buf, n = {}, 0
+        if buf:
+            yield {t: self._chunk(t, np.asarray(ts, np.int64), Payloads(items=rs))
+                   for t, (ts, rs) in buf.items()}
 
 
+def _parse_metadata(chunk, path):
+    raw = chunk.payloads.as_list()[0]
+    try:
+        metadata = json.loads(typestore().deserialize_cdr(bytes(raw), STRING_TYPE).data)
+    except Exception as exc:  # noqa: BLE001
+        raise BagError(f'{path}: topic {TOPIC_METADATA!r} is not a JSON std_msgs/String: '
+                       f'{exc}') from exc
+    if not isinstance(metadata, dict):
+        raise BagError(f'{path}: topic {TOPIC_METADATA!r} holds a JSON '
+                       f'{type(metadata).__name__}, expected an object')
+    return metadata
+
+
+def open_bag(path, require=(), wrench=()):
+    """Open ``path`` for chunked reading and :meth:`BagReader.check` it (close it, or use it
+    as a context manager)."""
+    reader = BagReader(path)
+    try:
+        reader.check(require, wrench)
+        if reader.counts.get(TOPIC_METADATA):
+            reader.metadata     # noqa: B018 - parse it now: a bad one is refused up front
+    except BaseException:
+        reader.close()
+        raise
+    return reader
+
+
+def read_bag(path, topics=None, require=(TOPIC_WRIST,)):
+    """Read a (small) trial bag into arrays: every chunk of :meth:`BagReader.chunks`.
+
+    ``path``: a rosbag2 directory (mcap or sqlite3, e.g. from ``ros2 bag record``) or a bare
+    ``.mcap`` file. ``topics``: WrenchStamped topics to read (``None``: every WrenchStamped
+    topic in the bag); a listed topic that is absent is skipped unless it is in ``require``.
+    ``require``: topics that must be present with at least one message (always read).
+    The metadata topic, if present, is parsed as JSON.
+
+    Returns :class:`BagData`; series in bag (log-time) order. Raises BagError naming the path
+    and topic for a missing path, a truncated or corrupt file, an empty bag, a missing required
+    topic or a topic of the wrong message type.
+    """
+    require = tuple(require or ())
+    with BagReader(path) as reader:
+        wanted = list(dict.fromkeys(require + tuple(topics))) if topics is not None else None
+        reader.check(require, wanted or ())
+        metadata = reader.metadata
+        read = wanted if wanted is not None else reader.wrench_topics()
+        parts = {}
+        for chunk in reader.chunks(read):
+            for topic, tc in chunk.items():
+                parts.setdefault(topic, []).append(tc.wrenches())
+        series = {}
+        for topic in read:
+            got = parts.get(topic)
+            if not got:
+                continue
+            series[topic] = got[0] if len(got) == 1 else _join(got, topic, reader.path)
+        return BagData(path=Path(path), storage=reader.storage, series=series,
+                       metadata=metadata)
+
+
+def _join(parts, topic, path):
+    frames = sorted({p.frame_id for p in parts})
+    if len(frames) > 1:
+        raise BagError(f'{path}: topic {topic!r} mixes frame_ids {frames}')
+    return WrenchSeries(np.concatenate([p.stamps_ns for p in parts]),
+                        np.concatenate([p.values for p in parts]), frames[0],
+                        log_ns=np.concatenate([p.log_times_ns for p in parts]))
+
+
+# ----- writing ------------------------------------------------------------------------------
 def _prepare_target(path, overwrite):
     path = Path(path)
     if path.exists() or path.is_symlink():
@@ -221,197 +568,301 @@ def _prepare_target(path, overwrite):
     return path
 
 
+def _check_topic(topic):
+    if not isinstance(topic, str) or not topic.startswith('/'):
+        raise InputError(f'topic {topic!r}: expected an absolute topic name like '
+                         f'{TOPIC_WRIST!r}')
+
+
+def _metadata_text(metadata):
+    if metadata is None:
+        return None
+    if not isinstance(metadata, dict):
+        raise InputError(f'metadata must be a dict, got {type(metadata).__name__}')
+    try:
+        return json.dumps(metadata, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f'metadata is not JSON-serialisable: {exc}') from exc
+
+
+def _yaml_info(storage, file_name, topic_list, counts, start, end):
+    """The rosbag2 metadata (version 9) as the dict under ``rosbag2_bagfile_information``."""
+    count = sum(counts.values())
+    duration = max(0, end - start) if count else 0
+    start = start if count else 0
+    return {
+        'version': 9, 'storage_identifier': storage, 'relative_file_paths': [file_name],
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start}, 'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': t, 'type': ty, 'serialization_format': 'cdr',
+                                'offered_qos_profiles': [], 'type_description_hash': h},
+             'message_count': counts[t]} for t, ty, h in topic_list],
+        'compression_format': '', 'compression_mode': '',
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': None, 'ros_distro': 'jazzy'}
+
+
+class BagWriter:
+    """Writes a bag incrementally and atomically (see the module docstring).
+
+    ``storage``: ``'mcap'`` or ``'sqlite3'`` (a rosbag2 directory at ``path``) or
+    ``'mcap-file'`` (a bare ``.mcap`` at ``path``). :meth:`add_topic` declares a topic,
+    :meth:`write` writes ``{topic: (log_ns, Payloads)}``, :meth:`write_series` whole
+    :class:`WrenchSeries`, :meth:`write_metadata` the trial metadata; :meth:`close` installs
+    the bag and returns its Path. An existing ``path`` raises :class:`BagError` unless
+    ``overwrite`` (and then only a rosbag2 directory or a file is replaced).
+    """
+
+    def __init__(self, path, storage='mcap', overwrite=False):
+        if storage not in STORAGES + ('mcap-file',):
+            raise BagError(f'storage={storage!r}: expected one of {STORAGES} or mcap-file')
+        self.path = _prepare_target(path, overwrite)
+        if storage == 'mcap-file' and self.path.suffix != '.mcap':
+            raise BagError(f'{self.path}: a bare mcap file must end in .mcap')
+        self.storage = storage
+        self._topics = {}           # topic -> (msgtype, rihs01, channel id / connection)
+        self._counts = {}
+        self._start = self._end = None
+        self._closed = False
+        self._tmp_parent = Path(tempfile.mkdtemp(prefix=f'.{self.path.name}.tmp-',
+                                                 dir=self.path.parent))
+        try:
+            self._target = self._tmp_parent / self.path.name
+            if storage == 'sqlite3':
+                from rosbags.rosbag2 import StoragePlugin, Writer
+                self._rb = Writer(self._target, version=9,
+                                  storage_plugin=StoragePlugin.SQLITE3)
+                self._rb.open()
+                self._mcap = None
+            else:
+                self._rb = None
+                if storage == 'mcap':
+                    self._target.mkdir()
+                    self._file_name = f'{self.path.name}_0.mcap'
+                    self._fh = open(self._target / self._file_name, 'wb')
+                else:
+                    self._fh = open(self._target, 'wb')
+                self._mcap = McapWriter(self._fh)
+                self._schemas = {}
+        except BaseException:
+            shutil.rmtree(self._tmp_parent, ignore_errors=True)
+            raise
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+    def _fail(self, what, exc):
+        self.abort()
+        if isinstance(exc, (BagError, InputError)):
+            raise exc
+        raise BagError(f'{self.path}: {what} the {self.storage} bag failed: {exc}') from exc
+
+    def add_topic(self, topic, msgtype=WRENCH_TYPE, definition=None):
+        """Declare ``topic`` of ``msgtype`` (``definition``: its ros2msg text; default: the
+        Jazzy typestore's)."""
+        _check_topic(topic)
+        if topic in self._topics:
+            return
+        try:
+            text, rihs = msgdef(msgtype) if definition is None else \
+                (definition, _rihs_or_empty(msgtype))
+            if self._rb is not None:
+                conn = self._rb.add_connection(topic, msgtype, msgdef=text,
+                                               rihs01=rihs or 'RIHS01_' + '0' * 64)
+                self._topics[topic] = (msgtype, rihs, conn)
+            else:
+                sid = self._schemas.get(msgtype)
+                if sid is None:
+                    sid = self._schemas[msgtype] = self._mcap.add_schema(msgtype, 'ros2msg',
+                                                                         text)
+                cid = self._mcap.add_channel(topic, sid, 'cdr',
+                                             {'offered_qos_profiles': '[]'} if
+                                             self.storage == 'mcap' else {})
+                self._topics[topic] = (msgtype, rihs, cid)
+            self._counts[topic] = 0
+        except Exception as exc:  # noqa: BLE001
+            self._fail('opening', exc)
+
+    def write(self, batches):
+        """Write ``{topic: (log_ns [shape=(n,)] int, Payloads)}`` (declared topics), merged
+        in log-time order."""
+        if self._closed:
+            raise BagError(f'{self.path}: the writer is closed')
+        try:
+            items = []
+            for topic, (times, payloads) in batches.items():
+                if topic not in self._topics:
+                    raise InputError(f'{self.path}: topic {topic!r} was not declared '
+                                     '(add_topic)')
+                times = np.asarray(times, dtype=np.int64)
+                if not len(payloads):
+                    continue
+                items.append((topic, times, payloads))
+                self._counts[topic] += len(payloads)
+                lo, hi = int(times.min()), int(times.max())
+                self._start = lo if self._start is None else min(self._start, lo)
+                self._end = hi if self._end is None else max(self._end, hi)
+            if self._mcap is not None:
+                self._mcap.write([(self._topics[t][2], ts, p) for t, ts, p in items])
+            else:
+                self._sqlite_write(items)
+        except Exception as exc:  # noqa: BLE001 - disk full, bad data: nothing is installed
+            self._fail('writing', exc)
+
+    def _sqlite_write(self, items):
+        rb = self._rb
+        cursor = getattr(rb.storage, 'cursor', None)
+        for topic, times, payloads in items:
+            conn = self._topics[topic][2]
+            rows = payloads.as_list()
+            if cursor is not None and hasattr(rb, 'counts'):
+                # the rosbag2 sqlite3 schema's messages table, batched (rosbags inserts one
+                # row per call); counts and time range as its write() keeps them
+                cursor.executemany(
+                    'INSERT INTO messages (topic_id, timestamp, data) VALUES(?, ?, ?)',
+                    zip([conn.id] * len(rows), times.tolist(), (bytes(r) for r in rows)))
+                rb.counts[conn.id] += len(rows)
+                rb.min_timestamp = min(rb.min_timestamp, int(times.min()))
+                rb.max_timestamp = max(rb.max_timestamp, int(times.max()))
+            else:
+                for ts, raw in zip(times.tolist(), rows):
+                    rb.write(conn, ts, bytes(raw))
+
+    def write_series(self, series):
+        """Write ``{topic: WrenchSeries}`` (declaring the topics), merged by log time."""
+        if not isinstance(series, dict):
+            raise InputError(f'series must be a dict topic -> WrenchSeries, got '
+                             f'{type(series).__name__}')
+        for topic, s in series.items():
+            _check_topic(topic)
+            if topic == TOPIC_METADATA:
+                raise InputError(f'topic {topic!r} is reserved for the trial metadata')
+            if not isinstance(s, WrenchSeries):
+                raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected '
+                                 'WrenchSeries')
+        for topic in series:
+            self.add_topic(topic)
+        self.write({t: (s.log_times_ns, s.payloads()) for t, s in series.items()})
+
+    def write_metadata(self, metadata, log_ns):
+        """The trial ``metadata`` (a JSON-serialisable dict) as one std_msgs/String on
+        :data:`TOPIC_METADATA` at ``log_ns`` [ns]."""
+        text = _metadata_text(metadata)
+        if text is None:
+            return
+        if TOPIC_METADATA in self._topics:
+            raise InputError(f'{self.path}: the metadata was written already')
+        self.add_topic(TOPIC_METADATA, STRING_TYPE)
+        self.write({TOPIC_METADATA: (np.array([int(log_ns)]),
+                                     Payloads(items=[_encode_string(text)]))})
+
+    def close(self):
+        """Finish the bag and install it at :attr:`path`; returns the Path."""
+        if self._closed:
+            return self.path
+        try:
+            if not any(self._counts.values()):
+                raise BagError(f'{self.path}: refusing to write an empty bag (no messages)')
+            if self._rb is not None:
+                self._rb.close()
+            else:
+                if self.storage == 'mcap':
+                    info = _yaml_info('mcap', self._file_name,
+                                      [(t, ty, h) for t, (ty, h, _) in self._topics.items()],
+                                      self._counts, self._start, self._end)
+                    import yaml
+                    text = yaml.safe_dump(info, sort_keys=False)
+                    self._mcap.add_metadata('rosbag2', {'serialized_metadata': text})
+                    self._mcap.finish()
+                    self._fh.close()
+                    (self._target / 'metadata.yaml').write_text(yaml.safe_dump(
+                        {'rosbag2_bagfile_information': info}, sort_keys=False))
+                else:
+                    self._mcap.finish()
+                    self._fh.close()
+            atomic.install(self._target, self.path)
+        except Exception as exc:  # noqa: BLE001
+            self._fail('closing', exc)
+        finally:
+            self._closed = True
+            shutil.rmtree(self._tmp_parent, ignore_errors=True)
+        return self.path
+
+    def abort(self):
+        """Drop everything written; nothing appears at :attr:`path`."""
+        self._closed = True
+        try:
+            if self._rb is not None:
+                self._rb.abort()
+            elif not self._fh.closed:
+                self._fh.close()
+        except Exception:  # noqa: BLE001 - aborting a broken writer
+            pass
+        shutil.rmtree(self._tmp_parent, ignore_errors=True)
+
+
+def _rihs_or_empty(msgtype):
+    try:
+        return msgdef(msgtype)[1]
+    except Exception:  # noqa: BLE001 - a type the Jazzy typestore does not know
+        return ''
+
+
+def _first_log_ns(series):
+    return min(int(s.log_times_ns.min()) for s in series.values() if len(s))
+
+
+def _write_whole(path, series, metadata, storage, overwrite):
+    if not isinstance(series, dict) or not series:
+        raise InputError(f'series must be a non-empty dict topic -> WrenchSeries, got '
+                         f'{type(series).__name__}')
+    for topic, s in series.items():
+        _check_topic(topic)
+        if topic == TOPIC_METADATA:
+            raise InputError(f'topic {topic!r} is reserved for the trial metadata')
+        if not isinstance(s, WrenchSeries):
+            raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected WrenchSeries')
+    meta_text = _metadata_text(metadata)
+    if not any(len(s) for s in series.values()) and meta_text is None:
+        raise BagError(f'{path}: refusing to write an empty bag (no messages)')
+    with BagWriter(path, storage, overwrite) as w:
+        if meta_text is not None:
+            w.write_metadata(metadata, _first_log_ns(series) if any(
+                len(s) for s in series.values()) else 0)
+        w.write_series(series)
+    return w.path
+
+
 def write_bag(path, series, metadata=None, storage='mcap', overwrite=False):
     """Write a rosbag2 directory (format version 9) at ``path`` and return it (Path).
 
     ``series``: topic -> :class:`WrenchSeries` (written as WrenchStamped, bag time =
     ``log_ns`` or the stamps); ``metadata``: a JSON-serialisable dict written as one
     std_msgs/String message on :data:`TOPIC_METADATA` at the earliest log time; ``storage``:
-    ``'mcap'`` or ``'sqlite3'``. The bag is written in a temporary sibling directory and
-    renamed when complete, so a failure leaves nothing at ``path``. An existing ``path`` raises
-    BagError unless ``overwrite=True`` (and then only a rosbag2 directory is replaced).
+    ``'mcap'`` or ``'sqlite3'``. Written atomically (:class:`BagWriter`). An existing
+    ``path`` raises BagError unless ``overwrite=True`` (and then only a rosbag2 directory is
+    replaced).
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     if storage not in STORAGES:
         raise BagError(f'storage={storage!r}: expected one of {STORAGES}')
-    _check_series_dict(series)
-    meta_text = _metadata_text(metadata)
-    path = _prepare_target(path, overwrite)
-    encoded = {topic: _encode_wrenches(s) for topic, s in series.items()}
-    if not any(len(s) for s in series.values()) and meta_text is None:
-        raise BagError(f'{path}: refusing to write an empty bag (no messages)')
-    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
-    tmp_parent = Path(tempfile.mkdtemp(prefix=f'.{path.name}.tmp-', dir=path.parent))
-    try:
-        bag_dir = tmp_parent / path.name
-        with Writer(bag_dir, version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
-            if meta_text is not None:
-                text, rihs = msgdef(STRING_TYPE)
-                conn = writer.add_connection(TOPIC_METADATA, STRING_TYPE, msgdef=text,
-                                             rihs01=rihs)
-                t0 = _first_log_ns(series) if any(len(s) for s in series.values()) else 0
-                writer.write(conn, t0, _encode_string(meta_text))
-            text, rihs = msgdef(WRENCH_TYPE)
-            for topic, s in series.items():
-                conn = writer.add_connection(topic, WRENCH_TYPE, msgdef=text, rihs01=rihs)
-                write = writer.write
-                buf = encoded[topic]
-                for ts, row in zip(s.log_times_ns.tolist(), buf):
-                    write(conn, ts, row.tobytes())
-        atomic.install(bag_dir, path)
-    except BagError:
-        raise
-    except Exception as exc:
-        raise BagError(f'{path}: writing the {storage} bag failed: {exc}') from exc
-    finally:
-        shutil.rmtree(tmp_parent, ignore_errors=True)
-    return path
+    return _write_whole(path, series, metadata, storage, overwrite)
 
 
-def write_bare_mcap(path, series, metadata=None):
-    """Write a bare ``.mcap`` file (no metadata.yaml; ros2 profile, ros2msg schemas, CDR) with
-    mcap-ros2-support's writer, as the mcap tools produce it, and return its Path.
-
-    Same ``series``/``metadata`` as :func:`write_bag`. Written to a temporary sibling and
-    renamed; an existing ``path`` raises BagError.
+def write_bare_mcap(path, series, metadata=None, overwrite=False):
+    """Write a bare ``.mcap`` file (no metadata.yaml; ros2 profile, ros2msg schemas, CDR),
+    as the mcap tools produce it, and return its Path. Same ``series``/``metadata`` as
+    :func:`write_bag`; atomic; an existing ``path`` raises BagError unless ``overwrite``.
     """
-    from mcap_ros2.writer import Writer
-
-    _check_series_dict(series)
-    meta_text = _metadata_text(metadata)
     path = Path(path)
-    if path.exists():
-        raise BagError(f'{path} exists already, not overwriting')
     if path.suffix != '.mcap':
         raise BagError(f'{path}: a bare mcap file must end in .mcap')
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.tmp-', dir=path.parent)
-    try:
-        with os.fdopen(fd, 'wb') as f:
-            writer = Writer(f)
-            if meta_text is not None:
-                schema = writer.register_msgdef(STRING_TYPE, msgdef(STRING_TYPE)[0])
-                t0 = _first_log_ns(series) if any(len(s) for s in series.values()) else 0
-                writer.write_message(TOPIC_METADATA, schema, {'data': meta_text}, log_time=t0,
-                                     publish_time=t0)
-            schema = writer.register_msgdef(WRENCH_TYPE, msgdef(WRENCH_TYPE)[0])
-            for topic, s in series.items():
-                for stamp, log, v in zip(s.stamps_ns.tolist(), s.log_times_ns.tolist(),
-                                         s.values.tolist()):
-                    sec, nsec = divmod(stamp, _NS)
-                    msg = {'header': {'stamp': {'sec': sec, 'nanosec': nsec},
-                                      'frame_id': s.frame_id},
-                           'wrench': {'force': {'x': v[0], 'y': v[1], 'z': v[2]},
-                                      'torque': {'x': v[3], 'y': v[4], 'z': v[5]}}}
-                    writer.write_message(topic, schema, msg, log_time=log, publish_time=log)
-            writer.finish()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-# ----- reading ------------------------------------------------------------------------------
-def _resolve(path):
-    """(path to open with rosbags, storage name)."""
-    if not path.exists():
-        raise BagError(f'{path}: no such bag (directory or .mcap file)')
-    if path.is_dir():
-        meta = path / 'metadata.yaml'
-        if meta.exists():
-            try:
-                text = meta.read_text()
-            except OSError as exc:
-                raise BagError(f'{path}: cannot read metadata.yaml: {exc}') from exc
-            found = re.search(r'storage_identifier:\s*[\'"]?(\w+)', text)
-            storage = found.group(1) if found else 'unknown'
-            return path, storage
-        mcaps = sorted(path.glob('*.mcap'))
-        if len(mcaps) == 1:
-            return mcaps[0], 'mcap-file'
-        raise BagError(f'{path}: not a rosbag2 directory (no metadata.yaml'
-                       f'{"" if not mcaps else f", {len(mcaps)} .mcap files"})')
-    if path.suffix == '.mcap':
-        return path, 'mcap-file'
-    if path.suffix == '.db3':
-        return path, 'sqlite3'
-    raise BagError(f'{path}: not a bag (expected a rosbag2 directory or a .mcap file)')
-
-
-def read_bag(path, topics=None, require=(TOPIC_WRIST,)):
-    """Read a trial bag into arrays.
-
-    ``path``: a rosbag2 directory (mcap or sqlite3, e.g. from ``ros2 bag record``) or a bare
-    ``.mcap`` file. ``topics``: WrenchStamped topics to read (``None``: every WrenchStamped
-    topic in the bag); a listed topic that is absent is skipped unless it is in ``require``.
-    ``require``: topics that must be present with at least one message (always read).
-    The metadata topic, if present, is parsed as JSON.
-
-    Returns :class:`BagData`; series in bag (log-time) order. Raises BagError naming the path
-    and topic for a missing path, a truncated or corrupt file, an empty bag, a missing required
-    topic or a topic of the wrong message type.
-    """
-    from rosbags.rosbag2 import Reader
-
-    path = Path(path)
-    open_path, storage = _resolve(path)
-    require = tuple(require or ())
-    wanted = None if topics is None else set(topics) | set(require)
-    try:
-        with Reader(open_path) as reader:
-            conns = list(reader.connections)
-            by_topic = {}
-            for c in conns:
-                by_topic.setdefault(c.topic, set()).add(c.msgtype)
-            if not conns or reader.message_count == 0:
-                raise BagError(f'{path}: the bag is empty (no messages)')
-            for topic in require:
-                if topic not in by_topic:
-                    raise BagError(f'{path}: required topic {topic!r} is missing; the bag has '
-                                   f'{sorted(by_topic)}')
-            check = set(require) if wanted is None else wanted
-            for topic in check:
-                types = by_topic.get(topic, set())
-                if types and types != {WRENCH_TYPE}:
-                    raise BagError(f'{path}: topic {topic!r} has type {sorted(types)}, '
-                                   f'expected {WRENCH_TYPE}')
-            meta_types = by_topic.get(TOPIC_METADATA, set())
-            if meta_types and meta_types != {STRING_TYPE}:
-                raise BagError(f'{path}: topic {TOPIC_METADATA!r} has type '
-                               f'{sorted(meta_types)}, expected {STRING_TYPE}')
-            read = [c for c in conns if c.msgtype == WRENCH_TYPE
-                    and (wanted is None or c.topic in wanted)]
-            read += [c for c in conns if c.topic == TOPIC_METADATA]
-            raws = {c.topic: [] for c in read}
-            logs = {c.topic: [] for c in read}
-            for conn, log, raw in reader.messages(connections=read):
-                raws[conn.topic].append(raw)
-                logs[conn.topic].append(log)
-    except BagError:
-        raise
-    except Exception as exc:  # rosbags/sqlite3/mcap/zstd errors for corrupt or truncated data
-        raise BagError(f'{path}: cannot read the bag (truncated or corrupt?): '
-                       f'{type(exc).__name__}: {exc}') from exc
-
-    metadata = {}
-    meta_raws = raws.pop(TOPIC_METADATA, [])
-    logs.pop(TOPIC_METADATA, None)
-    if meta_raws:
-        try:
-            text = typestore().deserialize_cdr(meta_raws[0], STRING_TYPE).data
-            metadata = json.loads(text)
-        except Exception as exc:  # noqa: BLE001
-            raise BagError(f'{path}: topic {TOPIC_METADATA!r} is not a JSON std_msgs/String: '
-                           f'{exc}') from exc
-        if not isinstance(metadata, dict):
-            raise BagError(f'{path}: topic {TOPIC_METADATA!r} holds a JSON '
-                           f'{type(metadata).__name__}, expected an object')
-    series = {}
-    for topic, rs in raws.items():
-        if not rs:
-            if topic in require:
-                raise BagError(f'{path}: required topic {topic!r} has no messages')
-            continue
-        series[topic] = _decode_wrenches(rs, logs[topic], topic, path)
-    return BagData(path=path, storage=storage, series=series, metadata=metadata)
+    return _write_whole(path, series, metadata, 'mcap-file', overwrite)

@@ -344,13 +344,17 @@ def encode_wrenches(stamps_ns, values, frame_id):
 
 
 def decode_wrenches(payloads):
-    """Many WrenchStamped CDR payloads (a list of bytes-like) ->
+    """Many WrenchStamped CDR payloads (a list of bytes-like, or a uint8 array
+    ``[shape=(n, size)]`` of one record per row) ->
     ``(stamps_ns int64 [shape=(n,)], values float64 [shape=(n, 6)], frame bytes)``, or None
     when they are not all little-endian records of one size with one frame_id (the caller
     then decodes them one by one)."""
     n = len(payloads)
     if n == 0:
         return None
+    if isinstance(payloads, np.ndarray):        # already one uint8 row per message
+        if payloads.ndim != 2 or payloads.dtype != np.uint8:
+            return None
     first = bytes(payloads[0][:16])
     if len(first) < 16 or first[:4] != ENCAP_LE:
         return None
@@ -360,9 +364,11 @@ def decode_wrenches(payloads):
         return None
     frame = bytes(payloads[0][16:16 + strlen - 1])
     data_off = wrench_data_offset(frame)
-    if data_off + 48 != size or any(len(p) != size for p in payloads):
+    if data_off + 48 != size or (not isinstance(payloads, np.ndarray)
+                                 and any(len(p) != size for p in payloads)):
         return None
-    buf = np.frombuffer(b''.join(payloads), dtype=np.uint8).reshape(n, size)
+    buf = payloads if isinstance(payloads, np.ndarray) else \
+        np.frombuffer(b''.join(payloads), dtype=np.uint8).reshape(n, size)
     if not (np.all(buf[:, :4] == buf[0, :4]) and np.all(buf[:, 12:16 + strlen]
                                                        == buf[0, 12:16 + strlen])):
         return None
