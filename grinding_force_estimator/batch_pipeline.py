@@ -87,13 +87,14 @@ class BatchPipeline:
     """:meth:`feed` chunks of samples, :meth:`finish` at the end; see the module docstring.
 
     ``config``: a :class:`PipelineConfig` (default: the node's defaults at the model's rate).
-    ``workers``: threads for the features (as :func:`features_of_signal`). After any call the
+    ``workers``: threads for the features (as :func:`features_of_signal`);
+    ``record_reasons``: keep every accepted sample's reason (:meth:`reasons`). After any call the
     counters equal :class:`EstimatorPipeline`'s after the same samples: :attr:`guard` (an
     :class:`InputGuard`), :attr:`outputs`, :attr:`invalid`, :attr:`saturated`,
     :attr:`silences`, :attr:`reason_counts`, :attr:`rate_mismatches`, :attr:`ready`.
     """
 
-    def __init__(self, estimator, config=None, workers=1):
+    def __init__(self, estimator, config=None, workers=1, record_reasons=False):
         config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
         ref = EstimatorPipeline(estimator, config)      # validates; holds the constants
         self.estimator, self.config, self.workers = estimator, config, workers
@@ -133,6 +134,7 @@ class BatchPipeline:
         self._last_arrival = None
         self._silence_pending = False
         self._seg = None
+        self._record = [] if record_reasons else None
 
     # ----- public ------------------------------------------------------------------------
     @property
@@ -151,6 +153,15 @@ class BatchPipeline:
                    silences=self.silences, rate_mismatches=self.rate_mismatches,
                    ready=self.ready, reasons=dict(self.reason_counts))
         return out
+
+    def reasons(self):
+        """``(index, reasons)`` of every accepted sample finalised so far (with
+        ``record_reasons``): input indices and their reason names (:data:`REASONS`)."""
+        if not self._record:
+            return np.empty(0, np.int64), np.empty(0, dtype=object)
+        idx = np.concatenate([i for i, _ in self._record])
+        codes = np.concatenate([r for _, r in self._record])
+        return idx, np.asarray(REASONS, dtype=object)[codes]
 
     def feed(self, stamps_ns, values, frame_id, arrival_ns=None):
         """One chunk: ``stamps_ns`` int ``[shape=(n,)]`` [ns], ``values`` ``[shape=(n, 6)]``
@@ -396,6 +407,8 @@ class BatchPipeline:
             fb = lp - 0.0
             dev = np.where(full, np.abs(ms - (lp - 0.0)), np.nan)
         reason = self._reasons(cur, full, est, dev)
+        if self._record is not None:
+            self._record.append((cur['idx'], reason))
         rc = np.bincount(reason, minlength=len(REASONS))
         for i, name in enumerate(REASONS):
             self.reason_counts[name] += int(rc[i])
@@ -490,10 +503,10 @@ class BatchPipeline:
 
 
 def run(estimator, stamps_ns, values, frame_id='ft_sensor', config=None, log_ns=None,
-        chunk=None, workers=1):
+        chunk=None, workers=1, record_reasons=False):
     """The node's output for a whole series (:class:`BatchPipeline` fed ``chunk`` samples at a
     time; None: all at once). Returns ``(index, out, pipeline)``."""
-    pipe = BatchPipeline(estimator, config, workers=workers)
+    pipe = BatchPipeline(estimator, config, workers=workers, record_reasons=record_reasons)
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64)
     n = stamps.shape[0]
