@@ -13,7 +13,8 @@ import sys
 from grinding_force_estimator.errors import GfeError
 
 #: Subcommands in the order ``gfe --help`` lists them.
-COMMANDS = ('simulate', 'train', 'evaluate', 'reproduce', 'replay', 'model', 'bench', 'demo')
+COMMANDS = ('simulate', 'dataset', 'train', 'evaluate', 'reproduce', 'replay', 'model', 'bench',
+            'demo')
 
 
 def _load(name):

@@ -215,29 +215,51 @@ def _entry_fields(entry, path):
     return name, rel, split, (int(contact[0]), int(contact[1])), meta
 
 
-def load_trial(bag_dir, name, split, contact_ns, metadata):
-    """Read one trial bag into a :class:`Trial` (reference interpolated onto wrist stamps)."""
+def load_trial(bag_dir, name, split, contact_ns, metadata, wrench_topic=TOPIC_WRIST,
+               reference_topic=TOPIC_REFERENCE, labels='reference', sample_rate_hz=None):
+    """Read one trial bag into a :class:`Trial` (reference interpolated onto wrist stamps).
+
+    The bag is read a chunk at a time (:func:`~grinding_force_estimator.io.bags.read_bag`):
+    only the arrays are kept. ``labels='tared-sensor'`` needs no reference topic: the trial's
+    ``reference`` is then :func:`tared_sensor_label` of the wrist force. ``sample_rate_hz``
+    [Hz]: refuse a trial whose stamps are at another rate (more than 5 % off), naming it.
+    """
     from grinding_force_estimator.io import bags
-    data = bags.read_bag(bag_dir, topics=(TOPIC_WRIST, TOPIC_REFERENCE),
-                         require=(TOPIC_WRIST, TOPIC_REFERENCE))
-    wrist = data.series[TOPIC_WRIST]
-    ref = data.series[TOPIC_REFERENCE]
+    if labels not in LABELS:
+        raise ConfigError(f'labels={labels!r}: expected one of {LABELS}')
+    need = (wrench_topic, reference_topic) if labels == 'reference' else (wrench_topic,)
+    data = bags.read_bag(bag_dir, topics=need, require=need)
+    wrist = data.series[wrench_topic]
     stamps = np.asarray(wrist.stamps_ns, dtype=np.int64)
-    if stamps.size == 0 or np.asarray(ref.stamps_ns).size == 0:
+    ref = data.series.get(reference_topic) if labels == 'reference' else None
+    if stamps.size == 0 or (ref is not None and np.asarray(ref.stamps_ns).size == 0):
         raise InputError(f'trial bag {str(bag_dir)!r} has no wrench samples')
-    for topic, series in ((TOPIC_WRIST, wrist), (TOPIC_REFERENCE, ref)):
+    for topic, series in ((wrench_topic, wrist), (reference_topic, ref)):
+        if series is None:
+            continue
         bad = series.non_finite_rows
         if bad.size:
             raise InputError(f'trial bag {str(bag_dir)!r}: topic {topic} has {bad.size} '
                              f'non-finite sample(s) (NaN or Inf), the first at stamp '
                              f'{int(series.stamps_ns[bad[0]])} ns; refusing the trial')
+    if sample_rate_hz is not None:
+        d = np.diff(stamps)
+        d = d[d > 0]
+        rate = 1e9 / float(np.median(d)) if d.size else float('nan')
+        if not abs(rate - sample_rate_hz) <= 0.05 * sample_rate_hz:
+            raise InputError(f'trial bag {str(bag_dir)!r}: the stream is at {rate:.1f} Hz but '
+                             f'the model needs {sample_rate_hz:g} Hz: its spectrum cannot be '
+                             'read at another rate; refusing the trial')
     wz = np.asarray(wrist.values, dtype=np.float64)[:, 2]
-    rs = np.asarray(ref.stamps_ns, dtype=np.int64)
-    rz = np.asarray(ref.values, dtype=np.float64)[:, 2]
-    t0 = stamps[0]
-    rz_on_wrist = np.interp((stamps - t0).astype(np.float64), (rs - t0).astype(np.float64), rz)
+    if ref is not None:
+        rs = np.asarray(ref.stamps_ns, dtype=np.int64)
+        rz = np.asarray(ref.values, dtype=np.float64)[:, 2]
+        t0 = stamps[0]
+        label = np.interp((stamps - t0).astype(np.float64), (rs - t0).astype(np.float64), rz)
+    else:
+        label = tared_sensor_label(wz)
     wxy = np.asarray(wrist.values, dtype=np.float64)[:, :2]
-    return Trial(name=name, split=split, wrist=wz, reference=rz_on_wrist, stamps_ns=stamps,
+    return Trial(name=name, split=split, wrist=wz, reference=label, stamps_ns=stamps,
                  contact_ns=contact_ns, metadata=metadata, wrist_xy=wxy)
 
 
@@ -266,19 +288,32 @@ def with_labels(trials, labels):
     return [dataclasses.replace(t, reference=tared_sensor_label(t.wrist)) for t in trials]
 
 
-def load_trials(data_dir, split=None, limit=None):
+def manifest_labels(data_dir):
+    """The label source a dataset was built for (``settings.labels`` of its manifest, as
+    ``gfe dataset`` writes it), else ``'reference'``."""
+    settings = read_manifest(data_dir).get('settings')
+    labels = settings.get('labels') if isinstance(settings, dict) else None
+    return labels if labels in LABELS else 'reference'
+
+
+def load_trials(data_dir, split=None, limit=None, wrench_topic=TOPIC_WRIST,
+                reference_topic=TOPIC_REFERENCE, labels=None, sample_rate_hz=None):
     """The trials of dataset ``data_dir`` (of ``split`` 'train'/'test' if given), in manifest
-    order; ``limit`` keeps at most that many. Raises :class:`InputError` for a bad data dir,
-    an empty manifest or no trial of ``split``."""
+    order; ``limit`` keeps at most that many. ``wrench_topic``/``reference_topic``: the
+    topics in the trial bags; ``labels``: :data:`LABELS` (None: :func:`manifest_labels`);
+    ``sample_rate_hz``: refuse trials at another rate (:func:`load_trial`). Raises
+    :class:`InputError` for a bad data dir, an empty manifest or no trial of ``split``."""
     data_dir = Path(data_dir)
     manifest = read_manifest(data_dir)
+    labels = labels or manifest_labels(data_dir)
     path = data_dir / 'manifest.json'
     trials = []
     for entry in manifest['trials']:
         name, rel, sp, contact, meta = _entry_fields(entry, path)
         if split is not None and sp != split:
             continue
-        trials.append(load_trial(data_dir / rel, name, sp, contact, meta))
+        trials.append(load_trial(data_dir / rel, name, sp, contact, meta, wrench_topic,
+                                 reference_topic, labels, sample_rate_hz))
         if limit is not None and len(trials) >= limit:
             break
     if not trials:

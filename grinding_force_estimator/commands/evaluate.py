@@ -2,29 +2,45 @@
 
 HELP = 'RMSE / MAE / max error of a model on the test trials of a dataset'
 DESCRIPTION = """\
-Evaluate a model file against the reference force.z over the contact phase of the TEST trials
-of a dataset directory: RMSE, MAE and maximum absolute error [N], per trial and overall
+Evaluate a model file against the labels (the reference force.z, or the tared wrist sensor for
+a dataset built with 'gfe dataset --labels tared-sensor') over the contact phase of the TEST
+trials of a dataset directory: RMSE, MAE and maximum absolute error [N], per trial and overall
 (all samples pooled). Samples: every STRIDE-th window end (default 1: every sample) in the
-contact phase, the same for every model. Prints a summary; --json writes everything.
+contact phase, the same for every model. The trials' rate is checked against the model's
+first. Prints a summary; --json writes everything.
 """
 
 
 def add_arguments(parser):
-    from grinding_force_estimator import evaluation as E
+    from grinding_force_estimator import evaluation as E, training as T
+    from grinding_force_estimator.io import topics
     parser.add_argument('--model', required=True, metavar='FILE', help='model file')
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
     parser.add_argument('--json', metavar='PATH', help='write the metrics as JSON')
     parser.add_argument('--stride', type=int, default=E.DEFAULT_EVAL_STRIDE,
                         help='evaluation stride [samples] (default %(default)s)')
     parser.add_argument('--split', choices=('test', 'train'), default='test')
+    parser.add_argument('--labels', choices=T.LABELS, default=None,
+                        help="what to score against (default: the dataset's, else reference)")
+    parser.add_argument('--wrench-topic', default=topics.WRIST, metavar='TOPIC',
+                        help='the wrist topic in the trial bags (default %(default)s)')
+    parser.add_argument('--reference-topic', default=topics.REFERENCE, metavar='TOPIC',
+                        help='the reference topic in the trial bags (default %(default)s)')
 
 
 def run(args):
+    import sys
     from pathlib import Path
     from grinding_force_estimator import evaluation as E, training as T
     from grinding_force_estimator.model_file import load_model
     est = load_model(args.model)
-    trials = T.load_trials(args.data, split=args.split)
+    labels = args.labels or T.manifest_labels(args.data)
+    trials = T.load_trials(args.data, split=args.split, wrench_topic=args.wrench_topic,
+                           reference_topic=args.reference_topic, labels=labels,
+                           sample_rate_hz=est.sample_rate_hz)
+    if labels != 'reference':
+        print(f'gfe evaluate: scoring against the {labels} labels (no reference sensor): the '
+              'errors include the sensor\'s own', file=sys.stderr)
     result = E.evaluate_trials({'model': est}, trials, stride=args.stride)['model']
     for name, m in result['trials'].items():
         print(f'{name:40s} RMSE {m["rmse"]:.4f} N  MAE {m["mae"]:.4f} N  '
@@ -37,5 +53,5 @@ def run(args):
             'model': str(Path(args.model).resolve()), 'kind': est.kind,
             'data_dir': str(Path(args.data).resolve()),
             'manifest_sha256': T.manifest_hash(args.data), 'split': args.split,
-            'stride': args.stride, **result})
+            'stride': args.stride, 'labels': labels, **result})
     return 0

@@ -16,15 +16,18 @@ The same seed gives the same model. Progress goes to stderr.
 uniformity. Spectral models use reflection padding (see docs/reproduction.md).
 'fused' trains the CNN+MS network exactly as cnn_ms (or wraps --from FILE) and adds the bias
 observer (low-passed wrist force minus a bias learned from the MS estimate).
---labels tared-sensor trains without a reference sensor (see docs/calibration.md).
+--labels tared-sensor trains without a reference sensor (see docs/calibration.md); a dataset
+from 'gfe dataset --labels tared-sensor' uses it by default. --wrench-topic/--reference-topic
+name the topics in the trial bags (gfe dataset writes the defaults).
 --air-windows adds the windows before the contact phase (label: the reference force, about
 0 N in the air): the shipped models/cnn_ms.pt is trained so (docs/reproduction.md).
 """
 
 
 def add_arguments(parser):
-    from grinding_force_estimator.runtime import KINDS
     from grinding_force_estimator import training as T
+    from grinding_force_estimator.io import topics
+    from grinding_force_estimator.runtime import KINDS
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
     parser.add_argument('--model', required=True, choices=KINDS, help='model kind')
     parser.add_argument('--out', required=True, metavar='FILE', help='model file to write')
@@ -43,10 +46,16 @@ def add_arguments(parser):
     parser.add_argument('--no-validation', action='store_true',
                         help='train on every training trial (no held-out validation trials)')
     parser.add_argument('--no-cache', action='store_true', help='do not use the feature cache')
-    parser.add_argument('--labels', choices=T.LABELS, default='reference',
-                        help='label source: the reference sensor (default), or the wrist '
-                             'sensor itself, zero-phase 5 Hz low-passed, in trials recorded '
-                             'right after taring (docs/calibration.md)')
+    parser.add_argument('--labels', choices=T.LABELS, default=None,
+                        help='label source: the reference sensor, or the wrist sensor itself, '
+                             'zero-phase 5 Hz low-passed, in trials recorded right after '
+                             'taring (docs/calibration.md); default: the one the dataset was '
+                             'built for (gfe dataset --labels), else reference')
+    parser.add_argument('--wrench-topic', default=topics.WRIST, metavar='TOPIC',
+                        help='the wrist topic in the trial bags (default %(default)s)')
+    parser.add_argument('--reference-topic', default=topics.REFERENCE, metavar='TOPIC',
+                        help='the reference topic in the trial bags (default %(default)s; '
+                             'not needed with --labels tared-sensor)')
     parser.add_argument('--air-windows', action='store_true',
                         help='also train on the windows before the contact phase (tool in the '
                              'air, touch-down, ramp; label: the reference force, ~0 N in the '
@@ -63,12 +72,19 @@ def add_arguments(parser):
 def run(args):
     import sys
     from grinding_force_estimator import training as T
+    from grinding_force_estimator.runtime import feature_config_for
+    labels = args.labels or T.manifest_labels(args.data)
+    # the trials are read here with the topic options (and their rate checked against the
+    # model's) before any work
+    trials = T.load_trials(args.data, split='train', wrench_topic=args.wrench_topic,
+                           reference_topic=args.reference_topic, labels=labels,
+                           sample_rate_hz=feature_config_for(args.model).sample_rate_hz)
     est, training = T.train_on_dataset(
         args.data, args.model, drop_low=args.drop_low, epochs=args.epochs, seed=args.seed,
         batch_size=args.batch_size, lr=args.lr, stride=args.stride, threads=args.threads,
         validation=not args.no_validation, cache=not args.no_cache, pad_mode=args.pad_mode,
-        labels=args.labels, from_model=args.from_model, air_windows=args.air_windows,
-        air_data=args.air_data)
+        labels=labels, from_model=args.from_model, air_windows=args.air_windows,
+        air_data=args.air_data, trials=trials)
     path = T.save_trained(est, training, args.out)
     val = training.get('val_rmse')
     train = training.get('train_rmse')
