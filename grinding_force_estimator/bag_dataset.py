@@ -97,8 +97,7 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
         n = dropped = 0
         gaps, prev = [], None
         gap_ns = int(round(max_gap_s * 1e9))
-        extreme = np.zeros(3)
-        runs = np.zeros(3, np.int64)
+        clipping = _Clipping(clip_samples)
         for chunk in reader.chunks([wrench_topic]):
             s = chunk[wrench_topic].wrenches()
             if trace is None:
@@ -126,7 +125,7 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
                 raise InputError(f'{path}: the force reaches {big.max():.1f} N at stamp '
                                  f'{int(st[k])} ns, beyond saturation_n {saturation_n:g} N: a '
                                  'saturated sensor; refusing the bag')
-            _clipping(v[:, :3], extreme, runs, clip_samples, path, st)
+            clipping.add(v[:, :3], st)
             d = np.diff(np.concatenate([[prev if prev is not None else st[0]], st]))
             for k in np.flatnonzero(d > gap_ns).tolist():
                 gaps.append((int(st[k - 1]) if k else int(prev), int(st[k])))
@@ -136,6 +135,7 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
             trace.add(st, v)
         if trace is None or n == 0:
             raise BagError(f'{path}: topic {wrench_topic} has no usable samples')
+        clipping.check(path)
         ts, lv = trace.finish()
         det = C.detect(ts, lv, trace.trace_rate_hz, trace.f_lo, trace.window_s, trace.frame_s)
         survey = Survey(Path(path), reader.storage, rate, n, first, last, dropped, gaps,
@@ -147,31 +147,47 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
     return survey
 
 
-def _clipping(force, extreme, runs, clip_samples, path, stamps):
-    """Refuse a clipped axis: ``clip_samples`` or more consecutive samples at the axis' most
-    extreme value so far (a sensor at its range limit reads a flat top; the spindle's
-    vibration changes every sample otherwise)."""
-    for ax in range(3):
-        x = np.abs(force[:, ax])
-        top = x.max()
-        if top > extreme[ax]:
-            extreme[ax], runs[ax] = top, 0
-        at = x == extreme[ax]
-        if not at.any():
-            runs[ax] = 0
-            continue
-        # the longest run of consecutive samples at the extreme (carried from the last chunk)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], at.astype(np.int8), [0]])))
-        starts, ends = edges[::2], edges[1::2]
-        lengths = ends - starts
-        if starts[0] == 0:
-            lengths[0] += runs[ax]
-        if lengths.max() >= clip_samples and extreme[ax] > 0:
-            k = int(starts[int(np.argmax(lengths))])
-            raise InputError(f'{path}: force axis {"xyz"[ax]} stays at {extreme[ax]:.3f} N for '
-                             f'{int(lengths.max())} samples from stamp {int(stamps[k])} ns: a '
-                             'clipped (saturated) sensor; refusing the bag')
-        runs[ax] = lengths[-1] if ends[-1] == x.size else 0
+class _Clipping:
+    """A clipped force axis: at least ``samples`` consecutive samples at the axis' most
+    extreme value of the whole bag (a sensor at its range limit reads a flat top; the
+    spindle's vibration changes the value every sample otherwise). Judged at the end, against
+    the bag's final extremes, so a quiet stretch before the first contact is no clip."""
+
+    def __init__(self, samples):
+        self.samples = samples
+        self.extreme = np.zeros(3)
+        self.run = np.zeros(3, np.int64)        # the run at the extreme still open
+        self.longest = np.zeros(3, np.int64)    # the longest run at the extreme
+        self.at_ns = np.zeros(3, np.int64)
+
+    def add(self, force, stamps):
+        for ax in range(3):
+            x = np.abs(force[:, ax])
+            top = x.max()
+            if top > self.extreme[ax]:
+                self.extreme[ax], self.run[ax], self.longest[ax] = top, 0, 0
+            at = x == self.extreme[ax]
+            if not at.any():
+                self.run[ax] = 0
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], at.astype(np.int8), [0]])))
+            starts, ends = edges[::2], edges[1::2]
+            lengths = ends - starts
+            if starts[0] == 0:
+                lengths[0] += self.run[ax]
+            k = int(np.argmax(lengths))
+            if lengths[k] > self.longest[ax]:
+                self.longest[ax] = lengths[k]
+                self.at_ns[ax] = int(stamps[starts[k]])
+            self.run[ax] = lengths[-1] if ends[-1] == x.size else 0
+
+    def check(self, path):
+        for ax in range(3):
+            if self.extreme[ax] > 0 and self.longest[ax] >= self.samples:
+                raise InputError(f'{path}: force axis {"xyz"[ax]} stays at its extreme '
+                                 f'{self.extreme[ax]:.3f} N for {int(self.longest[ax])} samples '
+                                 f'from stamp {int(self.at_ns[ax])} ns: a clipped (saturated) '
+                                 'sensor; refusing the bag')
 
 
 @dataclasses.dataclass
@@ -342,12 +358,13 @@ def survey_text(s, plans, skipped):
 
 def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=topics.REFERENCE,
                   labels='reference', model_path=None, storage='mcap', overwrite=False,
-                  test_every=TEST_EVERY, saturation_n=None, log=sys.stderr):
+                  test_every=TEST_EVERY, saturation_n=None, log=None):
     """Build the dataset directory ``out`` from recorded bags (module docstring); returns the
     manifest dict. Raises :class:`InputError`/:class:`BagError` naming the bag for what cannot
     serve; nothing is left at ``out`` then."""
     from grinding_force_estimator.model_file import load_model, shipped_model_path
     from grinding_force_estimator.pipeline import PipelineConfig
+    log = log or sys.stderr
     if labels not in LABELS:
         raise InputError(f'labels={labels!r}: expected one of {LABELS}')
     if not bag_paths:

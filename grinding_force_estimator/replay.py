@@ -59,7 +59,7 @@ def stream_rate_hz(stamps_ns):
     return 1e9 / float(np.median(d)) if d.size else float('nan')
 
 
-def check_stream_rate(estimator, stamps_ns, source, allow=False, log=sys.stderr):
+def check_stream_rate(estimator, stamps_ns, source, allow=False, log=None):
     """Check a stream's rate (from its first stamps) against ``estimator``'s before any work.
 
     Returns the rate [Hz]. A stream at another rate raises :class:`InputError` saying the rate
@@ -67,6 +67,7 @@ def check_stream_rate(estimator, stamps_ns, source, allow=False, log=sys.stderr)
     printed to ``log`` as a warning).
     """
     from grinding_force_estimator.runtime import check_rate
+    log = log or sys.stderr
     rate = stream_rate_hz(stamps_ns)
     ok, msg = check_rate(estimator, rate)
     if not ok:
@@ -83,12 +84,12 @@ class Progress:
     """A progress bar with an ETA on ``stream`` (stderr), throttled to ``every`` seconds:
     ``update(done)`` with ``done`` out of ``total`` units of ``unit_s`` seconds of signal."""
 
-    def __init__(self, label, total, unit_s, stream=sys.stderr, every=1.0):
+    def __init__(self, label, total, unit_s, stream=None, every=1.0):
         self.label, self.total, self.unit_s = label, max(int(total), 1), unit_s
-        self.stream, self.every = stream, every
+        self.stream, self.every = stream or sys.stderr, every
         self.t0 = time.perf_counter()
         self._last = -1e9
-        self._tty = hasattr(stream, 'isatty') and stream.isatty()
+        self._tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
         self._shown = False
 
     def update(self, done, final=False):
@@ -136,7 +137,7 @@ class _Pending:
 def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, config=None,
                    wrench_topic=topics.WRIST, output_topic=topics.FILTERED,
                    allow_rate_mismatch=False, workers=DEFAULT_WORKERS,
-                   chunk=bags.CHUNK_MESSAGES, progress=None, log=sys.stderr):
+                   chunk=bags.CHUNK_MESSAGES, progress=None, log=None):
     """Read ``bag``, estimate, write ``out`` with every input topic + the filtered wrench.
 
     Streams in chunks of about ``chunk`` messages (bounded memory). The output is written
@@ -147,6 +148,7 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
     estimates and fallback outputs, the reasons, the input rate).
     """
     from grinding_force_estimator.model_file import load_model, shipped_model_path
+    log = log or sys.stderr
     t_start = time.perf_counter()
     out = Path(out)
     if out.exists() and not overwrite:
