@@ -265,3 +265,105 @@ def test_non_finite_samples_survive_a_round_trip(tmp_path, storage):
     back = read_bag(path).series['/ft_sensor/wrench']
     assert back.non_finite_rows.tolist() == [2, 3]
     assert np.isnan(back.values[2, 2]) and np.isinf(back.values[3, 0])
+
+
+# ----- bags of other tools, chunked reading, incremental writing -----------------------------
+import sim_signals  # noqa: E402
+
+
+@pytest.fixture(scope='module')
+def signal():
+    return sim_signals.profile_trial((1.0, 3.0), 401)
+
+
+@pytest.mark.parametrize('writer', sim_signals.FOREIGN)
+def test_bags_of_other_writers_with_other_traffic(tmp_path, signal, writer):
+    t = signal
+    path = sim_signals.write_foreign(tmp_path / 'rec', writer,
+                                     ('/force_torque_sensor_broadcaster/wrench', t['stamps'],
+                                      t['wrist']), ('/netft_data', t['stamps'], t['reference']))
+    with bags.open_bag(path, require=('/netft_data',)) as r:
+        assert set(r.types) == {'/force_torque_sensor_broadcaster/wrench', '/netft_data', '/tf',
+                                '/joint_states', '/diagnostics'}
+        assert r.wrench_topics() == ['/force_torque_sensor_broadcaster/wrench', '/netft_data']
+        assert r.counts['/netft_data'] == t['stamps'].size and r.metadata == {}
+        # chunked reading: log-time order across chunks, every message once
+        got, last = [], -1
+        for chunk in r.chunks(['/netft_data', '/tf'], max_messages=1000):
+            assert sum(len(c) for c in chunk.values()) <= 1000
+            for tc in chunk.values():
+                assert tc.log_ns[0] >= last
+            last = max(int(tc.log_ns[-1]) for tc in chunk.values())
+            if '/netft_data' in chunk:
+                got.append(chunk['/netft_data'].wrenches())
+    data = read_bag(path, topics=['/netft_data'], require=('/netft_data',))
+    s = data.series['/netft_data']
+    np.testing.assert_array_equal(s.values, t['reference'])
+    np.testing.assert_array_equal(s.stamps_ns, t['stamps'])
+    np.testing.assert_array_equal(s.log_ns, t['stamps'] + 200_000)
+    np.testing.assert_array_equal(np.concatenate([g.values for g in got]), t['reference'])
+    assert set(read_bag(path, require=()).series) == {'/force_torque_sensor_broadcaster/wrench',
+                                                      '/netft_data'}
+
+
+def test_writer_is_incremental_atomic_and_readable_by_other_readers(tmp_path, signal):
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    t = signal
+    path = tmp_path / 'out'
+    with bags.BagWriter(path) as w:
+        w.write_metadata({'k': 1}, int(t['stamps'][0]))
+        for s in range(0, t['stamps'].size, 3000):       # chunks, two topics merged
+            sl = slice(s, s + 3000)
+            w.write_series({TOPIC_WRIST: WrenchSeries(t['stamps'][sl], t['wrist'][sl], 'a'),
+                            TOPIC_REFERENCE: WrenchSeries(t['stamps'][sl] + 1,
+                                                          t['reference'][sl], 'b')})
+            assert not path.exists()                     # nothing there until closed
+    assert read_bag(path).metadata == {'k': 1}
+    with Reader(path) as r:                              # rosbags: every message, in order
+        msgs = [(c.topic, ts) for c, ts, _ in r.messages()]
+        assert len(msgs) == 2 * t['stamps'].size + 1
+        assert [ts for _, ts in msgs] == sorted(ts for _, ts in msgs)
+        conn = next(c for c in r.connections if c.topic == TOPIC_WRIST)
+        raw = next(raw for c, _, raw in r.messages([conn]))
+        assert bags.typestore().deserialize_cdr(raw, WRENCH_TYPE).wrench.force.z == \
+            t['wrist'][0, 2]
+    (mcap,) = path.glob('*.mcap')
+    with open(mcap, 'rb') as f:                           # mcap's reader, CRCs checked
+        n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
+    assert n == 2 * t['stamps'].size + 1
+    # abort (or an exception in the block) leaves nothing, an existing bag intact
+    with pytest.raises(RuntimeError, match='stop'):
+        with bags.BagWriter(path, overwrite=True) as w:
+            w.write_series({TOPIC_WRIST: WrenchSeries(t['stamps'], t['wrist'] * 2, 'a')})
+            raise RuntimeError('stop')
+    np.testing.assert_array_equal(read_bag(path).series[TOPIC_WRIST].values, t['wrist'])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+    with pytest.raises(BagError, match='refusing to write an empty bag'):
+        bags.BagWriter(tmp_path / 'empty').close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+
+
+def test_directory_named_dot_bag_and_ros1_files(tmp_path, signal):
+    t = signal
+    path = write_bag(tmp_path / 'session.bag', {TOPIC_WRIST: WrenchSeries(
+        t['stamps'], t['wrist'], 'ft_sensor')}, storage='sqlite3')
+    np.testing.assert_array_equal(read_bag(path).series[TOPIC_WRIST].values, t['wrist'])
+    ros1 = tmp_path / 'old.bag'
+    ros1.write_bytes(b'#ROSBAG V2.0\n' + bytes(100))
+    with pytest.raises(BagError, match=r'old\.bag: a ROS 1 bag file, not rosbag2; convert it '
+                                       r'with rosbags-convert'):
+        read_bag(ros1)
+
+
+def test_mcap_without_summary_is_read_message_by_message(tmp_path, signal):
+    """A recording cut off before its summary (the recorder was killed): rosbags' reader reads
+    what the chunks hold when it can; a half-written chunk is a clear error."""
+    t = signal
+    path = write_bare_mcap(tmp_path / 'x.mcap', {TOPIC_WRIST: WrenchSeries(
+        t['stamps'], t['wrist'], 'ft_sensor')})
+    data = path.read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:len(data) * 3 // 4])
+    with pytest.raises(BagError, match=r'cut\.mcap: cannot read the bag \(truncated or corrupt'):
+        read_bag(cut)

@@ -6,7 +6,7 @@ import pytest
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.filters import LowPassFilter
 from grinding_force_estimator.io import bags
-from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.model_file import load_model, shipped_model_path
 from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.replay import estimate_series
 
@@ -163,3 +163,94 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
     # the node runs the network one window at a time, the replay in batches: the BLAS rounds
     # the two products differently (the features are bit-identical)
     np.testing.assert_allclose(values[order], offline.values, rtol=0, atol=1e-12)
+
+
+# ----- recorded bags: other writers, topics and traffic; rates; streaming -------------------
+import io  # noqa: E402
+
+import sim_signals  # noqa: E402
+from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig  # noqa: E402
+from grinding_force_estimator.replay import replay_offline, summary_text  # noqa: E402
+
+TOPIC = '/force_torque_sensor_broadcaster/wrench'
+
+
+@pytest.fixture(scope='module')
+def recording():
+    return sim_signals.profile_trial((0.7, 3.5), 431, hold_s=2.0)
+
+
+def _step_reference(est, stamps, values, log_ns, frame='tool0'):
+    pipe = EstimatorPipeline(est, PipelineConfig())
+    out = [pipe.step(s, frame, v, a) for s, v, a in zip(stamps.tolist(), values.tolist(),
+                                                        log_ns.tolist())]
+    return np.array(out), pipe
+
+
+@pytest.mark.parametrize('writer', ['rosbags-v9-sqlite3', 'mcap-ros2'])
+def test_replay_of_a_recorded_bag_copies_every_topic(tmp_path, recording, writer, capsys):
+    t = recording
+    bag = sim_signals.write_foreign(tmp_path / 'rec', writer, (TOPIC, t['stamps'], t['wrist']))
+    out = tmp_path / 'out'
+    assert gfe(['replay', str(bag), '--out', str(out), '--wrench-topic', TOPIC]) == 0
+    err = capsys.readouterr().err
+    est = load_model(shipped_model_path())
+    ref, pipe = _step_reference(est, t['stamps'], t['wrist'], t['stamps'] + 200_000)
+    assert f"{t['stamps'].size} outputs: {pipe.reason_counts['ok']} estimates, " \
+           f"{t['stamps'].size - pipe.reason_counts['ok']} low-pass fallback" in err, err
+    with bags.open_bag(out, require=(TOPIC, bags.TOPIC_FILTERED)) as r:
+        assert set(r.types) == {TOPIC, bags.TOPIC_FILTERED, '/tf', '/joint_states',
+                                '/diagnostics'}
+        with bags.open_bag(bag) as src:
+            for topic in ('/tf', '/joint_states', '/diagnostics'):
+                assert r.counts[topic] == src.counts[topic] > 0
+                a = next(iter(r.chunks([topic])))[topic].payloads.as_list()
+                b = next(iter(src.chunks([topic])))[topic].payloads.as_list()
+                assert [bytes(x) for x in a] == [bytes(x) for x in b]      # copied raw
+    filt = bags.read_bag(out, require=(bags.TOPIC_FILTERED,)).series[bags.TOPIC_FILTERED]
+    np.testing.assert_allclose(filt.values[:, 2], ref, rtol=0, atol=1e-12)
+    assert filt.frame_id == 'tool0'
+
+
+@pytest.mark.parametrize('every', [10, 2])       # 100 Hz, 500 Hz
+def test_replay_refuses_another_rate_or_writes_the_fallback_when_asked(tmp_path, recording,
+                                                                       every, capsys):
+    t = recording
+    bag = bags.write_bag(tmp_path / 'slow', {TOPIC: bags.WrenchSeries(
+        t['stamps'][::every], t['wrist'][::every], 'netft')})
+    out = tmp_path / 'out'
+    assert gfe(['replay', str(bag), '--out', str(out), '--wrench-topic', TOPIC]) == 2
+    err = capsys.readouterr().err
+    rate = 1000 // every
+    assert f'the stream is at {rate:.1f} Hz but the model' in err and 'needs 1000 Hz' in err
+    assert 'every output would be the low-pass fallback' in err and \
+        '--allow-rate-mismatch' in err, err
+    assert not out.exists() and not any(p.name.startswith('.out') for p in tmp_path.iterdir())
+    assert gfe(['replay', str(bag), '--out', str(out), '--wrench-topic', TOPIC,
+                '--allow-rate-mismatch']) == 0
+    err = capsys.readouterr().err
+    n = t['stamps'][::every].size
+    assert f'WARNING {bag} topic {TOPIC}: the stream is at {rate:.1f} Hz' in err
+    assert f'{n} outputs: 0 estimates, {n} low-pass fallback (' in err and 'rate_mismatch' \
+        in err and "WARNING: none of the" in err, err
+
+
+def test_streamed_replay_is_the_same_whatever_the_chunk_and_counts_gaps(tmp_path, recording):
+    t = recording
+    keep = np.ones(t['stamps'].size, bool)
+    keep[3000:3200] = False                               # a 200 ms gap
+    bag = bags.write_bag(tmp_path / 'gappy', {bags.TOPIC_WRIST: bags.WrenchSeries(
+        t['stamps'][keep], t['wrist'][keep], 'ft_sensor')})
+    outs = []
+    for chunk in (bags.CHUNK_MESSAGES, 1000, 777):
+        log = io.StringIO()
+        s = replay_offline(bag, tmp_path / f'o{chunk}', chunk=chunk, progress=True, log=log)
+        outs.append(bags.read_bag(tmp_path / f'o{chunk}', require=()).series[
+            bags.TOPIC_FILTERED])
+        assert s['resets'] == 1 and s['samples'] == keep.sum()
+        bar = log.getvalue()
+        assert '[replay] [' in bar and '100.0%' in bar and 'ETA' in bar, bar
+    for o in outs[1:]:
+        assert o.values.tobytes() == outs[0].values.tobytes()
+        np.testing.assert_array_equal(o.stamps_ns, outs[0].stamps_ns)
+    assert 'resets' in summary_text(s)

@@ -255,6 +255,14 @@ def _resolve(path):
         return path, 'mcap-file'
     if path.suffix == '.db3':
         return path, 'sqlite3'
+    try:
+        with open(path, 'rb') as f:
+            ros1 = f.read(13) == b'#ROSBAG V2.0\n'
+    except OSError:
+        ros1 = False
+    if ros1:
+        raise BagError(f'{path}: a ROS 1 bag file, not rosbag2; convert it with rosbags-convert '
+                       '(pip install rosbags: rosbags-convert --src FILE.bag --dst DIR)')
     raise BagError(f'{path}: not a bag (expected a rosbag2 directory or a .mcap file)')
 
 
@@ -464,7 +472,31 @@ class BagReader:
                 pending[topic] = [(times[ready:], pay.take(rest))] if rest.size else []
                 count += rest.size
             if out:
-                yield out
+                yield from self._split(out, max_messages)
+
+    @staticmethod
+    def _split(out, max_messages):
+        """``out`` ({topic: TopicChunk}) as pieces of at most ``max_messages`` messages, cut
+        at log times (an MCAP chunk may hold more messages than a piece)."""
+        total = sum(len(c) for c in out.values())
+        if total <= max_messages:
+            yield out
+            return
+        times = np.sort(np.concatenate([c.log_ns for c in out.values()]), kind='stable')
+        cuts = times[max_messages::max_messages]
+        lo = {t: 0 for t in out}
+        for k in range(cuts.size + 1):
+            piece = {}
+            for topic, c in out.items():
+                hi = int(np.searchsorted(c.log_ns, cuts[k], side='left')) if k < cuts.size \
+                    else len(c)
+                if hi > lo[topic]:
+                    sl = slice(lo[topic], hi)
+                    piece[topic] = TopicChunk(topic, c.msgtype, c.log_ns[sl],
+                                              c.payloads.take(sl), c.path)
+                lo[topic] = hi
+            if piece:
+                yield piece
 
     def _rosbags_chunks(self, wanted, max_messages):
         r = self._rosbags
