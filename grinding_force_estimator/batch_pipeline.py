@@ -87,14 +87,19 @@ class BatchPipeline:
     """:meth:`feed` chunks of samples, :meth:`finish` at the end; see the module docstring.
 
     ``config``: a :class:`PipelineConfig` (default: the node's defaults at the model's rate).
-    ``workers``: threads for the features (as :func:`features_of_signal`);
-    ``record_reasons``: keep every accepted sample's reason (:meth:`reasons`). After any call the
+    ``workers``: threads for the features (as :func:`features_of_signal`); ``pool``: a
+    :func:`window_pool` (a second process for long stretches of windows);
+    ``record_reasons``: keep every accepted sample's reason (:meth:`reasons`);
+    ``record_estimates``: keep the stream's raw estimate of every accepted sample
+    (:meth:`take_estimates`: what :meth:`EstimatorStream.push` returns, NaN in the warm-up of
+    a window model; the evaluation reads it). After any call the
     counters equal :class:`EstimatorPipeline`'s after the same samples: :attr:`guard` (an
     :class:`InputGuard`), :attr:`outputs`, :attr:`invalid`, :attr:`saturated`,
     :attr:`silences`, :attr:`reason_counts`, :attr:`rate_mismatches`, :attr:`ready`.
     """
 
-    def __init__(self, estimator, config=None, workers=1, record_reasons=False):
+    def __init__(self, estimator, config=None, workers=1, record_reasons=False, pool=None,
+                 record_estimates=False):
         config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
         ref = EstimatorPipeline(estimator, config)      # validates; holds the constants
         self.estimator, self.config, self.workers = estimator, config, workers
@@ -135,6 +140,8 @@ class BatchPipeline:
         self._silence_pending = False
         self._seg = None
         self._record = [] if record_reasons else None
+        self._estimates = [] if record_estimates else None
+        self._pool = pool
 
     # ----- public ------------------------------------------------------------------------
     @property
@@ -162,6 +169,14 @@ class BatchPipeline:
         idx = np.concatenate([i for i, _ in self._record])
         codes = np.concatenate([r for _, r in self._record])
         return idx, np.asarray(REASONS, dtype=object)[codes]
+
+    def take_estimates(self):
+        """``(index, estimate [N])`` of the accepted samples finalised since the last call
+        (with ``record_estimates``); the record is emptied."""
+        rec, self._estimates = self._estimates, []
+        if not rec:
+            return np.empty(0, np.int64), np.empty(0)
+        return np.concatenate([i for i, _ in rec]), np.concatenate([e for _, e in rec])
 
     def feed(self, stamps_ns, values, frame_id, arrival_ns=None):
         """One chunk: ``stamps_ns`` int ``[shape=(n,)]`` [ns], ``values`` ``[shape=(n, 6)]``
@@ -348,20 +363,16 @@ class BatchPipeline:
         w = self._window
         j0 = seg.j_done
         sig = seg.fz[:count + w - 1]
-        est = self.estimator
-        centres = self._centres
-
-        def apply(feats):       # chunks start at multiples of BATCH windows from j0
-            res = np.empty((feats.shape[0], 2))
-            for b in range(0, feats.shape[0], BATCH):
-                part = feats[b:b + BATCH]
-                res[b:b + BATCH, 0] = est.predict_features(part)
-                if centres is not None:
-                    res[b:b + BATCH, 1] = np.argmax(part.mean(axis=1), axis=-1)
-            return res
-
-        res = features_of_signal(sig, est.feature_config, dtype=np.float64,
-                                 chunk=FEATURE_CHUNK, workers=self.workers, apply=apply)
+        dominant = self._centres is not None
+        if self._pool is not None and count >= 2 * FEATURE_CHUNK:
+            # the second half in the worker process, the first here; split at a batch
+            # boundary, so the batches are the same as in one piece
+            half = count // 2 // BATCH * BATCH
+            remote = self._pool.submit(_worker_windows, sig[half:], dominant)
+            res = np.concatenate([window_estimates(self.estimator, sig[:half + w - 1],
+                                                   dominant), remote.result()])
+        else:
+            res = window_estimates(self.estimator, sig, dominant, self.workers)
         pend = seg.pend
         rows = np.arange(count) + (w - 1) + j0 - pend['k'][0]
         pend['ms'][rows] = res[:, 0]
@@ -407,6 +418,8 @@ class BatchPipeline:
             fb = lp - 0.0
             dev = np.where(full, np.abs(ms - (lp - 0.0)), np.nan)
         reason = self._reasons(cur, full, est, dev)
+        if self._estimates is not None:
+            self._estimates.append((cur['idx'], est.copy()))
         if self._record is not None:
             self._record.append((cur['idx'], reason))
         rc = np.bincount(reason, minlength=len(REASONS))
@@ -500,6 +513,47 @@ class BatchPipeline:
         if not out:
             return np.empty(0, np.int64), np.empty((0, 6))
         return np.concatenate([i for i, _ in out]), np.concatenate([v for _, v in out])
+
+
+def window_estimates(estimator, signal, dominant, workers=1):
+    """``[shape=(m, 2)]`` for the ``m`` windows of ``signal`` (force.z [N], its first window
+    starting at a multiple of :data:`BATCH` windows from its segment's first): the network's
+    estimate [N] and (``dominant``) the kept mel band with the most mean log energy (the
+    validity monitor's frequency check), in batches of :data:`BATCH` windows."""
+    def apply(feats):       # chunks start at multiples of BATCH windows
+        res = np.zeros((feats.shape[0], 2))
+        for b in range(0, feats.shape[0], BATCH):
+            part = feats[b:b + BATCH]
+            res[b:b + BATCH, 0] = estimator.predict_features(part)
+            if dominant:
+                res[b:b + BATCH, 1] = np.argmax(part.mean(axis=1), axis=-1)
+        return res
+
+    return features_of_signal(signal, estimator.feature_config, dtype=np.float64,
+                              chunk=FEATURE_CHUNK, workers=workers, apply=apply)
+
+
+_WORKER = {}
+
+
+def _worker_init(model_path):
+    from grinding_force_estimator.model_file import load_model
+    _WORKER['estimator'] = load_model(model_path)
+
+
+def _worker_windows(signal, dominant):
+    return window_estimates(_WORKER['estimator'], signal, dominant)
+
+
+def window_pool(model_path):
+    """A worker process for :class:`BatchPipeline` (``pool=``): it loads the model file
+    itself and computes half of every long stretch of windows, so that the features and the
+    network (numpy calls too small to run in parallel threads) use a second core. Close it
+    with ``shutdown()``."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),
+                               initializer=_worker_init, initargs=(str(model_path),))
 
 
 def run(estimator, stamps_ns, values, frame_id='ft_sensor', config=None, log_ns=None,

@@ -27,8 +27,13 @@ from grinding_force_estimator.errors import BagError, ConfigError, InputError
 from grinding_force_estimator.io import bags, cdr, topics
 from grinding_force_estimator.pipeline import PipelineConfig
 
-#: Threads for the features: both cores of the machine this is measured on.
+#: Processes for the features and the network: both cores of the machine this is measured on
+#: (2: a second process computes half of every long stretch of windows; threads do not help,
+#: the numpy calls per window are too small to release the interpreter for long).
 DEFAULT_WORKERS = 2
+#: Start the second process only for bags of at least this much signal [s] (it costs about a
+#: second to start).
+POOL_MIN_S = 60.0
 #: Show a progress bar for bags of at least this much signal [s].
 PROGRESS_MIN_S = 60.0
 
@@ -157,7 +162,11 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         raise BagError(f'output directory {str(out.parent)!r} does not exist')
     if Path(bag).resolve() == out.resolve():
         raise BagError(f'output {str(out)!r} is the input bag')
-    estimator = load_model(model_path or shipped_model_path())
+    model_path = model_path or shipped_model_path()
+    estimator = load_model(model_path)
+    if workers not in (1, 2):
+        raise ConfigError(f'workers={workers!r}: expected 1 (this process) or 2 (and a second '
+                          'process)')
     config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
     out_storage = 'mcap-file' if out.suffix == '.mcap' else storage
     with bags.open_bag(bag, require=(wrench_topic,), wrench=(wrench_topic,)) as reader:
@@ -169,11 +178,21 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         span_s = ((reader.end_ns or 0) - (reader.start_ns or 0)) / 1e9
         show = progress if progress is not None else span_s >= PROGRESS_MIN_S
         bar = Progress('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
-        pipe = BatchPipeline(estimator, config, workers=workers)
+        pool = None
+        if workers == 2 and span_s >= POOL_MIN_S and estimator.kind != 'lpf':
+            from grinding_force_estimator.batch_pipeline import window_pool
+            pool = window_pool(model_path)
+        pipe = BatchPipeline(estimator, config, pool=pool)
         pending = _Pending()
         frame = None
         done = 0
-        with bags.BagWriter(out, out_storage, overwrite) as writer:
+        try:
+            writer = bags.BagWriter(out, out_storage, overwrite)
+        except BaseException:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+            raise
+        with writer, _shutdown(pool):
             for t in copied:
                 msgtype, text = reader.msgdefs[t]
                 writer.add_topic(t, msgtype, None if _known(msgtype) else text)
@@ -203,6 +222,21 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
     summary['wall_s'] = round(time.perf_counter() - t_start, 3)
     summary['signal_s'] = round(span_s, 3)
     return summary
+
+
+class _shutdown:
+    """Shut a worker pool down on leaving the block (None: nothing)."""
+
+    def __init__(self, pool):
+        self.pool = pool
+
+    def __enter__(self):
+        return self.pool
+
+    def __exit__(self, *exc):
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+        return False
 
 
 def _known(msgtype):

@@ -1,4 +1,5 @@
-"""Evaluation: metrics, the same samples for every model, the low-pass over the whole trial."""
+"""Evaluation: metrics, the same samples for every model, the low-pass over the whole trial;
+the streamed evaluation of bags equals the in-memory one whatever the chunk size."""
 
 import json
 
@@ -7,7 +8,8 @@ import pytest
 
 from grinding_force_estimator import evaluation as E, training as T
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.models import LowPassFilter, build_estimator
+from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.network import build_estimator
 
 
 def test_metrics_values():
@@ -65,3 +67,32 @@ def test_cli_evaluate_json(tmp_path):
     # the 2 N offset of the test trials shows up in the low-pass's error
     assert 1.5 < r['overall']['rmse'] < 2.5 and r['overall']['bias'] > 1.5
     assert main(['evaluate', '--model', str(tmp_path / 'none.pt'), '--data', str(ds)]) == 2
+
+
+@pytest.mark.parametrize('labels', ['reference', 'tared-sensor'])
+def test_streamed_bags_equal_trials_in_memory_whatever_the_chunk(tmp_path, labels):
+    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=2, seconds=6.0)
+    ests = {'lpf': build_estimator('lpf'),
+            'cnn_ms': build_estimator('cnn_ms', T.model_feature_config('cnn_ms'))}
+    want = E.evaluate_trials(ests, T.load_trials(ds, split='test', labels=labels), stride=2)
+    for chunk in (None, 2500, 777):     # messages per chunk (wrist and reference together)
+        got = E.evaluate_dataset(ests, ds, stride=2, labels=labels, chunk=chunk)
+        for name in ests:
+            for key in ('rmse', 'mae', 'max_error', 'bias'):
+                assert got[name]['overall'][key] == pytest.approx(
+                    want[name]['overall'][key], rel=1e-12, abs=1e-12), (chunk, name, key)
+            assert got[name]['overall']['n'] == want[name]['overall']['n'] > 2000
+            assert got[name]['trials'].keys() == want[name]['trials'].keys()
+
+
+def test_streamed_evaluation_refuses_another_rate(tmp_path):
+    from grinding_force_estimator.io import bags
+    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=1, seconds=3.0)
+    bag = ds / 'test' / 'test_000'
+    data = bags.read_bag(bag, require=())
+    half = {k: bags.WrenchSeries(v.stamps_ns[::2], v.values[::2], v.frame_id)
+            for k, v in data.series.items()}
+    bags.write_bag(bag, half, metadata=data.metadata, overwrite=True)
+    with pytest.raises(InputError, match=r"test_000': the stream is at 500\.0 Hz but the model "
+                                         r"'lpf' needs 1000 Hz"):
+        E.evaluate_dataset({'m': build_estimator('lpf')}, ds)

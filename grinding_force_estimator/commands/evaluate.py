@@ -35,13 +35,13 @@ def run(args):
     from grinding_force_estimator.model_file import load_model
     est = load_model(args.model)
     labels = args.labels or T.manifest_labels(args.data)
-    trials = T.load_trials(args.data, split=args.split, wrench_topic=args.wrench_topic,
-                           reference_topic=args.reference_topic, labels=labels,
-                           sample_rate_hz=est.sample_rate_hz)
     if labels != 'reference':
         print(f'gfe evaluate: scoring against the {labels} labels (no reference sensor): the '
               'errors include the sensor\'s own', file=sys.stderr)
-    result = E.evaluate_trials({'model': est}, trials, stride=args.stride)['model']
+    # each trial bag is read a chunk at a time, its rate checked first
+    result = E.evaluate_dataset({'model': est}, Path(args.data), split=args.split,
+                                stride=args.stride, wrench_topic=args.wrench_topic,
+                                reference_topic=args.reference_topic, labels=labels)['model']
     for name, m in result['trials'].items():
         print(f'{name:40s} RMSE {m["rmse"]:.4f} N  MAE {m["mae"]:.4f} N  '
               f'max {m["max_error"]:.4f} N  ({m["n"]} samples)')

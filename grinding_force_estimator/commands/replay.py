@@ -46,8 +46,9 @@ def add_arguments(parser):
     parser.add_argument('--allow-rate-mismatch', action='store_true',
                         help="write the low-pass fallback for a stream that is not at the "
                              "model's rate instead of refusing it")
-    parser.add_argument('--workers', type=int, default=DEFAULT_WORKERS,
-                        help='threads for the features (default %(default)s)')
+    parser.add_argument('--workers', type=int, choices=(1, 2), default=DEFAULT_WORKERS,
+                        help='processes for the features and the network: 2 starts a second '
+                             'one for bags of a minute or more (default %(default)s)')
     parser.add_argument('--progress', choices=('auto', 'on', 'off'), default='auto',
                         help='progress bar on stderr (auto: for bags of a minute or more)')
     settings.add_options(parser, PipelineConfig)
@@ -60,14 +61,11 @@ def add_arguments(parser):
 def run(args):
     import sys
     from grinding_force_estimator import replay, settings
-    from grinding_force_estimator.errors import ConfigError
     from grinding_force_estimator.pipeline import PipelineConfig
     if args.publish:
         from grinding_force_estimator.nodes.bag_player import publish_bag
         publish_bag(args.bag, rate=args.rate, wait_subscribers=args.wait)
         return 0
-    if args.workers < 1:
-        raise ConfigError(f'--workers={args.workers}: must be >= 1')
     config = settings.options_of(args, PipelineConfig)
     summary = replay.replay_offline(
         args.bag, args.out, model_path=args.model, storage=args.storage,
