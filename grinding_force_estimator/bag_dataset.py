@@ -379,8 +379,8 @@ def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=top
         raise GfeError(f'{out}: parent directory {out.parent} does not exist')
     names = [Path(b).name for b in bag_paths]
     if len(set(names)) != len(names):
-        raise InputError(f'bags with the same name {sorted(n for n in names if names.count(n) > 1)}'
-                         ': their trials would collide')
+        twins = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(f'bags with the same name {twins}: their trials would collide')
     est = load_model(model_path or shipped_model_path())
     pc = PipelineConfig(sample_rate_hz=est.sample_rate_hz)
     sat = pc.saturation_n if saturation_n is None else float(saturation_n)
