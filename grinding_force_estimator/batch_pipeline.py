@@ -462,7 +462,7 @@ class BatchPipeline:
         vals[:, 2] = value[sel]
         if cfg.passthrough == 'lowpass':
             vals[:, [0, 1, 3, 4, 5]] = cur['others'][sel]
-        out.append((cur['idx'][sel], vals))
+        out.append((cur['idx'][sel], vals, ok[sel]))
 
     def _fused(self, cur, full):
         """The bias observer over the samples (a plain loop): estimate, applied and raw bias."""
@@ -508,11 +508,14 @@ class BatchPipeline:
         reason[cur['mismatch']] = _R['rate_mismatch']
         return reason
 
-    @staticmethod
-    def _collect(out):
+    def _collect(self, out):
+        """``(index, values)`` of the outputs; :attr:`last_valid` says which are the model's
+        valid estimate (the others the fallback, or an invalid estimate)."""
         if not out:
+            self.last_valid = np.empty(0, bool)
             return np.empty(0, np.int64), np.empty((0, 6))
-        return np.concatenate([i for i, _ in out]), np.concatenate([v for _, v in out])
+        self.last_valid = np.concatenate([k for _, _, k in out])
+        return np.concatenate([i for i, _, _ in out]), np.concatenate([v for _, v, _ in out])
 
 
 def window_estimates(estimator, signal, dominant, workers=1):

@@ -139,8 +139,57 @@ class _Pending:
         return st, lg
 
 
+class _Reference:
+    """The published force.z against a reference topic, streamed: the reference's force.z
+    interpolated onto the output stamps (as training does); running error sums for the valid
+    estimates and for every output."""
+
+    def __init__(self, topic):
+        from grinding_force_estimator.evaluation import _Errors
+        self.topic = topic
+        self.valid, self.all = _Errors(), _Errors()
+        self._r = (np.empty(0, np.int64), np.empty(0))
+        self._o = (np.empty(0, np.int64), np.empty(0), np.empty(0, bool))
+        self._t0 = None
+
+    def add_reference(self, series):
+        st, z = self._r
+        self._r = (np.concatenate([st, series.stamps_ns]),
+                   np.concatenate([z, series.values[:, 2]]))
+
+    def add_outputs(self, stamps, z, valid):
+        st, oz, ov = self._o
+        self._o = (np.concatenate([st, stamps]), np.concatenate([oz, z]),
+                   np.concatenate([ov, valid]))
+        if self._t0 is None and stamps.size:
+            self._t0 = int(stamps[0])
+
+    def score(self, final=False):
+        rs, rz = self._r
+        st, oz, ov = self._o
+        if rs.size == 0 or st.size == 0:
+            return
+        n = st.size if final else int(np.searchsorted(st, rs[-1], side='right'))
+        if n == 0:
+            return
+        ref = np.interp((st[:n] - self._t0).astype(np.float64),
+                        (rs - self._t0).astype(np.float64), rz)
+        e = oz[:n] - ref
+        self.all.add(e)
+        self.valid.add(e[ov[:n]])
+        keep = max(0, int(np.searchsorted(rs, st[n - 1], side='right')) - 1)
+        self._r = (rs[keep:], rz[keep:])
+        self._o = (st[n:], oz[n:], ov[n:])
+
+    def summary(self):
+        v, a = self.valid.metrics(), self.all.metrics()
+        return {'topic': self.topic, 'rmse_estimates': v['rmse'], 'n_estimates': v['n'],
+                'rmse_outputs': a['rmse'], 'n_outputs': a['n']}
+
+
 def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, config=None,
                    wrench_topic=topics.WRIST, output_topic=topics.FILTERED,
+                   reference_topic=topics.REFERENCE,
                    allow_rate_mismatch=False, workers=DEFAULT_WORKERS,
                    chunk=bags.CHUNK_MESSAGES, progress=None, log=None):
     """Read ``bag``, estimate, write ``out`` with every input topic + the filtered wrench.
@@ -149,8 +198,9 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
     under a temporary name and renamed when complete, so an error (:class:`BagError`,
     :class:`ModelFileError`, :class:`InputError` for a wrong rate, ...) never leaves a
     partial ``out``. ``progress``: show a bar on ``log`` (None: for bags of at least
-    :data:`PROGRESS_MIN_S` of signal). Returns a summary dict (counts of samples, outputs,
-    estimates and fallback outputs, the reasons, the input rate).
+    :data:`PROGRESS_MIN_S` of signal). ``reference_topic``: when the bag has it, the summary
+    also gives the RMSE of the output force.z against it. Returns a summary dict (counts of
+    samples, outputs, estimates and fallback outputs, the reasons, the input rate).
     """
     from grinding_force_estimator.model_file import load_model, shipped_model_path
     log = log or sys.stderr
@@ -183,6 +233,8 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
             from grinding_force_estimator.batch_pipeline import window_pool
             pool = window_pool(model_path)
         pipe = BatchPipeline(estimator, config, pool=pool)
+        scoring = _Reference(reference_topic) if reference_topic and reference_topic != \
+            wrench_topic and reader.types.get(reference_topic) == {bags.WRENCH_TYPE} else None
         pending = _Pending()
         frame = None
         done = 0
@@ -208,17 +260,25 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
                     frame = s.frame_id
                     pending.add(s)
                     idx, vals = pipe.feed(s.stamps_ns, s.values, s.frame_id, s.log_times_ns)
-                    batch[output_topic] = _outputs(pending, idx, vals, frame)
+                    batch[output_topic] = _outputs(pending, idx, vals, frame, scoring,
+                                                   pipe.last_valid)
                     done += len(s)
+                if scoring is not None and reference_topic in ch:
+                    scoring.add_reference(ch[reference_topic].wrenches())
+                    scoring.score()
                 writer.write(batch)
                 if bar is not None:
                     bar.update(done)
             idx, vals = pipe.finish()
             if idx.size:
-                writer.write({output_topic: _outputs(pending, idx, vals, frame)})
+                writer.write({output_topic: _outputs(pending, idx, vals, frame, scoring,
+                                                     pipe.last_valid)})
+            if scoring is not None:
+                scoring.score(final=True)
             if bar is not None:
                 bar.update(done, final=True)
     summary = _summary(bag, out, estimator, pipe, done, rate, copied + [output_topic])
+    summary['reference'] = scoring.summary() if scoring is not None else None
     summary['wall_s'] = round(time.perf_counter() - t_start, 3)
     summary['signal_s'] = round(span_s, 3)
     return summary
@@ -247,8 +307,10 @@ def _known(msgtype):
         return False
 
 
-def _outputs(pending, idx, vals, frame):
+def _outputs(pending, idx, vals, frame, scoring=None, valid=None):
     stamps, log = pending.take(idx)
+    if scoring is not None:
+        scoring.add_outputs(stamps, vals[:, 2], valid)
     return log, bags.Payloads(matrix=cdr.encode_wrenches(stamps, vals, frame))
 
 
@@ -280,6 +342,12 @@ def summary_text(s):
     reasons = ', '.join(f'{k} {v}' for k, v in s['reasons'].items() if v)
     lines.append(f'  self-diagnosis over all samples: {reasons or "none"}; {s["resets"]} '
                  f'resets, {s["silences"]} silences; topics {", ".join(s["topics"])}')
+    ref = s.get('reference')
+    if ref and ref['n_outputs']:
+        est = (f"RMSE {ref['rmse_estimates']:.4f} N over the {ref['n_estimates']} valid "
+               'estimates, ' if ref['n_estimates'] else '')
+        lines.append(f"  against the reference {ref['topic']}: {est}RMSE "
+                     f"{ref['rmse_outputs']:.4f} N over all {ref['n_outputs']} outputs")
     if s['outputs'] and s['estimates'] + s['invalid_estimates'] == 0:
         lines.append(f"WARNING: none of the {s['outputs']} outputs is the model's estimate: "
                      f"every one is the low-pass fallback ({fb})")

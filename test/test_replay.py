@@ -254,3 +254,20 @@ def test_streamed_replay_is_the_same_whatever_the_chunk_and_counts_gaps(tmp_path
         assert o.values.tobytes() == outs[0].values.tobytes()
         np.testing.assert_array_equal(o.stamps_ns, outs[0].stamps_ns)
     assert 'resets' in summary_text(s)
+
+
+def test_summary_scores_the_output_against_a_reference_topic(tmp_path, recording):
+    t = recording
+    bag = sim_signals.write_foreign(tmp_path / 'rec', 'rosbags-v9-mcap',
+                                    (TOPIC, t['stamps'], t['wrist']),
+                                    ('/force_plate/wrench', t['stamps'], t['reference']))
+    s = replay_offline(bag, tmp_path / 'out', wrench_topic=TOPIC,
+                       reference_topic='/force_plate/wrench', chunk=3000)
+    filt = bags.read_bag(tmp_path / 'out', require=()).series[bags.TOPIC_FILTERED]
+    e = filt.values[:, 2] - t['reference'][:, 2]
+    ref = s['reference']
+    assert ref['n_outputs'] == e.size and ref['n_estimates'] == s['estimates'] > 0
+    assert ref['rmse_outputs'] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    assert f"against the reference /force_plate/wrench: RMSE {ref['rmse_estimates']:.4f} N " \
+           f"over the {s['estimates']} valid estimates" in summary_text(s)
+    assert replay_offline(bag, tmp_path / 'o2', wrench_topic=TOPIC)['reference'] is None

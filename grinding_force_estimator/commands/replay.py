@@ -38,6 +38,10 @@ def add_arguments(parser):
     parser.add_argument('--wrench-topic', default=topics.WRIST, metavar='TOPIC',
                         help='the wrist WrenchStamped topic (default %(default)s; the node: '
                              f'-r {topics.relative(topics.WRIST)}:=TOPIC)')
+    parser.add_argument('--reference-topic', default=topics.REFERENCE, metavar='TOPIC',
+                        help='a reference WrenchStamped topic: when the bag has it, the '
+                             'summary gives the RMSE of the output against it (default '
+                             '%(default)s)')
     parser.add_argument('--output-topic', default=topics.FILTERED, metavar='TOPIC',
                         help='the estimate topic written to OUTBAG (default %(default)s)')
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
@@ -70,7 +74,8 @@ def run(args):
     summary = replay.replay_offline(
         args.bag, args.out, model_path=args.model, storage=args.storage,
         overwrite=args.overwrite, config=config, wrench_topic=args.wrench_topic,
-        output_topic=args.output_topic, allow_rate_mismatch=args.allow_rate_mismatch,
+        output_topic=args.output_topic, reference_topic=args.reference_topic,
+        allow_rate_mismatch=args.allow_rate_mismatch,
         workers=args.workers, progress={'auto': None, 'on': True, 'off': False}[args.progress])
     print(replay.summary_text(summary), file=sys.stderr)
     return 0
