@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator import training as T
-from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.errors import BagError, ConfigError, InputError
 from grinding_force_estimator.features import features
-from grinding_force_estimator.models import load_model
+from grinding_force_estimator.model_file import load_model
 
 
 @pytest.fixture(scope='module')
@@ -179,3 +179,27 @@ def test_cli_train_air_windows(dataset, tmp_path):
     assert main(['train', '--data', str(dataset), '--model', 'cnn_ms', '--epochs', '1',
                  '--air-windows', '--out', str(out)]) == 0
     assert load_model(out).meta['training']['air_windows'] is True
+
+
+def test_load_trials_with_other_topics_tared_labels_and_the_rate_checked(tmp_path):
+    """Trial bags under other topic names, without a reference: tared-sensor labels; a trial
+    at another rate than the model's is refused naming it."""
+    from grinding_force_estimator.io import bags
+    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=2, n_test=0, seconds=3.0)
+    for name in ('train_000', 'train_001'):
+        path = ds / 'train' / name
+        data = bags.read_bag(path)
+        wrist = data.series[bags.TOPIC_WRIST]
+        if name == 'train_001':         # 500 Hz
+            wrist = bags.WrenchSeries(wrist.stamps_ns[::2], wrist.values[::2], 'tool0')
+        bags.write_bag(path, {'/netft_data': wrist}, metadata=data.metadata, overwrite=True)
+    with pytest.raises(BagError, match="required topic '/ft_sensor/wrench' is missing"):
+        T.load_trials(ds, labels='tared-sensor')
+    with pytest.raises(BagError, match="required topic '/worktable/wrench' is missing"):
+        T.load_trials(ds, wrench_topic='/netft_data')
+    (t0,) = T.load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor', limit=1)
+    np.testing.assert_allclose(t0.reference, T.tared_sensor_label(t0.wrist))
+    with pytest.raises(InputError, match=r"train_001'.*the stream is at 500\.0 Hz but the "
+                                         r"model needs 1000 Hz"):
+        T.load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor',
+                      sample_rate_hz=1000.0)
