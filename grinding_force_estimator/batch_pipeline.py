@@ -33,6 +33,7 @@ gaps), because nothing depends on where a chunk ends.
 """
 
 import math
+import time
 
 import numpy as np
 
@@ -142,6 +143,8 @@ class BatchPipeline:
         self._record = [] if record_reasons else None
         self._estimates = [] if record_estimates else None
         self._pool = pool
+        self._t_end = None          # when the last pooled stretch of windows was done [s]
+        self._t_window = 0.0        # seconds per window here, measured
 
     # ----- public ------------------------------------------------------------------------
     @property
@@ -365,12 +368,24 @@ class BatchPipeline:
         sig = seg.fz[:count + w - 1]
         dominant = self._centres is not None
         if self._pool is not None and count >= 2 * FEATURE_CHUNK:
-            # the second half in the worker process, the first here; split at a batch
-            # boundary, so the batches are the same as in one piece
-            half = count // 2 // BATCH * BATCH
-            remote = self._pool.submit(_worker_windows, sig[half:], dominant)
-            res = np.concatenate([window_estimates(self.estimator, sig[:half + w - 1],
-                                                   dominant), remote.result()])
+            # the later part in the worker process, the first here; split at a batch
+            # boundary, so the batches are the same as in one piece. This process also does
+            # everything else (reading, the pipeline, writing) while the worker waits, so the
+            # worker takes the larger share: half of the windows plus half of that serial
+            # time, measured on the previous chunks
+            t0 = time.perf_counter()
+            serial = t0 - self._t_end if self._t_end is not None else 0.0
+            share = 0.5
+            if self._t_window > 0:
+                share = min(0.8, 0.5 + serial / (2.0 * self._t_window * count))
+            split = int(count * (1.0 - share)) // BATCH * BATCH
+            remote = self._pool.submit(_worker_windows, sig[split:], dominant)
+            local = window_estimates(self.estimator, sig[:split + w - 1], dominant)
+            t1 = time.perf_counter()
+            res = np.concatenate([local, remote.result()])
+            if split:
+                self._t_window = (t1 - t0) / split
+            self._t_end = time.perf_counter()
         else:
             res = window_estimates(self.estimator, sig, dominant, self.workers)
         pend = seg.pend

@@ -32,8 +32,8 @@ from grinding_force_estimator.pipeline import PipelineConfig
 #: the numpy calls per window are too small to release the interpreter for long).
 DEFAULT_WORKERS = 2
 #: Start the second process only for bags of at least this much signal [s] (it costs about a
-#: second to start).
-POOL_MIN_S = 60.0
+#: second to start, in parallel with this one's start; it pays from about half a minute).
+POOL_MIN_S = 30.0
 #: Show a progress bar for bags of at least this much signal [s].
 PROGRESS_MIN_S = 60.0
 

@@ -4,8 +4,9 @@ For each length a bag is generated (the wrist and reference topics of one simula
 trial with contacts at several force levels and air between them, repeated with continuous
 stamps to the length; written with :class:`~grinding_force_estimator.io.bags.BagWriter`), then
 ``gfe replay BAG --out OUT`` runs in a child process. Reported per length: wall time, times real
-time (signal length / wall time, process start and imports included) and the child's peak RSS
-(``os.wait4``'s ``ru_maxrss`` of that child alone). The growth curve is the point: peak memory
+time (signal length / wall time, process start and imports included), its CPU time (the worker
+process included), its peak RSS (``os.wait4``'s ``ru_maxrss``) and the peak of the summed RSS
+of all its processes (the replay and its worker, sampled from /proc every 0.1 s). The growth curve is the point: peak memory
 must not grow with the bag's length. Targets (issue 16): 60 min at >= 50x real time, peak RSS
 <= 400 MB, and the 60-minute bag's peak within 50 MB of the 1-minute bag's.
 """
@@ -65,6 +66,29 @@ def _signal():
     return {'wrist': r.wrist[k0:], 'reference': r.reference[k0:]}
 
 
+def _tree_rss_mb(pid):
+    """RSS of a process and all its descendants [MB], from /proc (0 when it is gone)."""
+    from pathlib import Path
+    parent, rss = {}, {}
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / 'stat').read_text()
+            parent[int(d.name)] = int(stat[stat.rindex(')') + 2:].split()[1])
+            for line in (d / 'status').read_text().splitlines():
+                if line.startswith('VmRSS:'):
+                    rss[int(d.name)] = int(line.split()[1])
+        except (OSError, ValueError):
+            continue
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        total += rss.get(p, 0)
+        todo += [c for c, pp in parent.items() if pp == p]
+    return total / 1024.0
+
+
 def _replay(bag, out, args):
     import os
     import subprocess
@@ -76,16 +100,29 @@ def _replay(bag, out, args):
         cmd += ['--model', args.model]
     if args.workers:
         cmd += ['--workers', str(args.workers)]
+    import threading
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    tree = [0.0]
+    stop = threading.Event()
+
+    def sample():       # the process tree's RSS (the worker process included), every 0.1 s
+        while not stop.is_set():
+            tree[0] = max(tree[0], _tree_rss_mb(proc.pid))
+            stop.wait(0.1)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     err = proc.stderr.read()
+    stop.set()
+    sampler.join()
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         from grinding_force_estimator.errors import GfeError
         raise GfeError(f'gfe replay failed ({proc.returncode}): {err.decode()[-2000:]}')
-    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime, tree[0]
 
 
 def run(args):
@@ -119,10 +156,11 @@ def run(args):
             _tile(m, trial, bag, args.storage)
             size = sum(f.stat().st_size for f in bag.rglob('*') if f.is_file())
             print(f'gfe replay {bag.name} --out ...', file=sys.stderr, flush=True)
-            wall, rss, cpu = _replay(bag, out, args)
+            wall, rss, cpu, tree = _replay(bag, out, args)
             rows.append({'minutes': m, 'bag_mb': round(size / 2 ** 20, 1),
                          'wall_s': round(wall, 2), 'x_real_time': round(m * 60 / wall, 1),
-                         'cpu_s': round(cpu, 2), 'peak_rss_mb': round(rss, 1)})
+                         'cpu_s': round(cpu, 2), 'peak_rss_mb': round(rss, 1),
+                         'peak_rss_all_processes_mb': round(tree, 1)})
             if not args.keep:
                 shutil.rmtree(bag, ignore_errors=True)
                 shutil.rmtree(out, ignore_errors=True)
@@ -131,18 +169,20 @@ def run(args):
             shutil.rmtree(work, ignore_errors=True)
     longest, shortest = max(rows, key=lambda r: r['minutes']), min(rows,
                                                                    key=lambda r: r['minutes'])
-    growth = longest['peak_rss_mb'] - shortest['peak_rss_mb']
+    growth = longest['peak_rss_all_processes_mb'] - shortest['peak_rss_all_processes_mb']
     res = {'runs': rows, 'cpus': os.cpu_count(), 'load_avg_1min': round(os.getloadavg()[0], 2),
            'growth_mb': round(growth, 1),
            'targets': {'x_real_time': TARGET_X, 'peak_rss_mb': TARGET_RSS_MB,
                        'growth_mb': TARGET_GROWTH_MB}}
-    res['ok'] = (longest['x_real_time'] >= TARGET_X and longest['peak_rss_mb'] <= TARGET_RSS_MB
+    res['ok'] = (longest['x_real_time'] >= TARGET_X
+                 and longest['peak_rss_all_processes_mb'] <= TARGET_RSS_MB
                  and growth <= TARGET_GROWTH_MB)
     print(f"{'signal':>8}  {'bag':>9}  {'wall':>8}  {'x real time':>11}  {'CPU':>8}  "
-          f"{'peak RSS':>9}")
+          f"{'peak RSS':>9}  {'all processes':>13}")
     for r in rows:
         print(f"{r['minutes']:>5g} min  {r['bag_mb']:>6.0f} MB  {r['wall_s']:>6.1f} s  "
-              f"{r['x_real_time']:>10.1f}x  {r['cpu_s']:>6.1f} s  {r['peak_rss_mb']:>6.0f} MB")
+              f"{r['x_real_time']:>10.1f}x  {r['cpu_s']:>6.1f} s  {r['peak_rss_mb']:>6.0f} MB  "
+              f"{r['peak_rss_all_processes_mb']:>10.0f} MB")
     print(f"peak RSS growth {shortest['minutes']:g} -> {longest['minutes']:g} min: "
           f"{growth:+.0f} MB (target <= {TARGET_GROWTH_MB:g}); targets: >= {TARGET_X:g}x, "
           f"<= {TARGET_RSS_MB:g} MB; load average {res['load_avg_1min']} on {res['cpus']} "

@@ -52,7 +52,7 @@ def add_arguments(parser):
                              "model's rate instead of refusing it")
     parser.add_argument('--workers', type=int, choices=(1, 2), default=DEFAULT_WORKERS,
                         help='processes for the features and the network: 2 starts a second '
-                             'one for bags of a minute or more (default %(default)s)')
+                             'one for bags of 30 s or more (default %(default)s)')
     parser.add_argument('--progress', choices=('auto', 'on', 'off'), default='auto',
                         help='progress bar on stderr (auto: for bags of a minute or more)')
     settings.add_options(parser, PipelineConfig)
