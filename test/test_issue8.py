@@ -85,7 +85,9 @@ def test_evaluate_runs_stateful_kinds_over_the_whole_trial(dataset, fused_file, 
     end, ref, out = E.trial_estimates({'m': est}, trial, stride=7)
     whole = est.estimate_signal(trial.wrist)
     assert whole.size == trial.wrist.size            # warmup_samples == 0
-    np.testing.assert_array_equal(out['m'], whole[end])
+    # evaluation runs the node's stream (EstimatorStream's arithmetic, the network in batches
+    # of batch_pipeline.BATCH); estimate_signal filters and batches differently: rounding only
+    np.testing.assert_allclose(out['m'], whole[end], rtol=0, atol=1e-12)
     # a fresh run over the windows alone would differ: the state comes from the whole trial
     if kind == 'fused':
         late = est.estimate_signal(trial.wrist[end[0]:])
