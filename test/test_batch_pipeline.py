@@ -182,3 +182,28 @@ def test_input_is_checked():
         pipe.feed(np.zeros(3, np.int64), np.zeros((3, 6)), 'f', np.zeros(2, np.int64))
     with pytest.raises(InputError, match='2 frame ids for 3 samples'):
         pipe.feed(np.zeros(3, np.int64), np.zeros((3, 6)), ['a', 'b'])
+
+
+def test_the_worker_process_gives_the_same_bytes():
+    """Replay's second process (half of every long stretch of windows, split at a batch
+    boundary) changes nothing."""
+    from grinding_force_estimator.batch_pipeline import window_pool
+    stamps, values, frames, arrival = _signal()
+    k = np.arange(3 * stamps.size)                # a longer stretch: the signal three times
+    st = int(stamps[0]) + k.astype(np.int64) * MS
+    v = values[k % stamps.size]
+    cfg = PipelineConfig()
+    outs = []
+    for pool in (None, window_pool(shipped_model_path('fused.npz'))):
+        try:
+            pipe = BatchPipeline(_model('fused'), cfg, pool=pool)
+            parts = [pipe.feed(st[s:s + 9000], v[s:s + 9000], 'ft_sensor')
+                     for s in range(0, st.size, 9000)] + [pipe.finish()]
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        outs.append((np.concatenate([p[0] for p in parts]),
+                     np.concatenate([p[1] for p in parts]), pipe.counters()))
+    assert pipe._t_window > 0             # the worker did compute windows
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    assert outs[0][1].tobytes() == outs[1][1].tobytes() and outs[0][2] == outs[1][2]
