@@ -11,6 +11,7 @@ from grinding_force_estimator.demo.config import DemoConfig
 from grinding_force_estimator.demo.session import run_demo
 
 from demo_shared import SHORT, recording, shipped_model
+from grinding_force_estimator.io import topics
 
 
 class _Runner:
@@ -53,9 +54,9 @@ def test_run_demo_writes_every_run_through_the_runner(tmp_path):
     for name in ('forces.png', 'depth_maps.png', 'depth_profiles.png'):
         assert (out / name).read_bytes()[:4] == b'\x89PNG' and (out / name).stat().st_size > 10_000
     assert (out / '.gitignore').read_text().splitlines()[1:] == ['bags/', 'logs/']
-    bag = bags.read_bag(out / est['bag'], require=(bags.TOPIC_WRIST, bags.TOPIC_REFERENCE))
+    bag = bags.read_bag(out / est['bag'], require=(topics.WRIST, topics.REFERENCE))
     assert bag.metadata['run']['name'] == 'estimated_offset_2N'
-    ref = bag.series[bags.TOPIC_REFERENCE].values[:, 2]
+    ref = bag.series[topics.REFERENCE].values[:, 2]
     assert ref.max() == cfg.force_command_n - 0.5 and ref.min() == 0.0
     with np.load(str(out / est['bag']) + '.npz') as z:
         assert z['position'].shape == (ref.size, 3)

@@ -16,6 +16,7 @@ from grinding_force_estimator.demo.session import run_demo
 from grinding_force_estimator.nodes import demo_operator, demo_run
 
 from demo_shared import SHORT, shipped_model
+from grinding_force_estimator.io import topics
 
 KEYS = ('rmse_n', 'mean_error_n', 'max_error_n', 'feedback_rmse_n', 'depth_mean_um',
         'depth_std_um', 'depth_map_max_um', 'real_time_factor', 'late_steps_fraction',
@@ -101,7 +102,7 @@ def test_demo_short_loop_over_dds(tmp_path):
     assert run['mean_force_n'] > 2.0 and abs(run['feedback_mean_error_n']) < 0.5, run
     with np.load(str(out / run['bag']) + '.npz') as z:
         path_start_ns = int(z['path_start_ns'])
-    ref = bags.read_bag(out / run['bag']).series[bags.TOPIC_REFERENCE]
+    ref = bags.read_bag(out / run['bag']).series[topics.REFERENCE]
     t = (ref.stamps_ns - path_start_ns) * 1e-9
     (t0, t1), = cfg.path().stroke_windows_s(cfg.feed_m_per_s)
     contact = (t >= t0 + cfg.settle_s) & (t <= t1)
@@ -111,8 +112,8 @@ def test_demo_short_loop_over_dds(tmp_path):
     assert (out / 'summary.md').read_text().count('estimated_offset_2N') == 1
     for name in ('forces.png', 'depth_maps.png', 'depth_profiles.png'):
         assert (out / name).stat().st_size > 10_000
-    bag = bags.read_bag(out / run['bag'], require=(bags.TOPIC_WRIST, bags.TOPIC_REFERENCE))
+    bag = bags.read_bag(out / run['bag'], require=(topics.WRIST, topics.REFERENCE))
     assert bag.metadata['run']['name'] == 'estimated_offset_2N'
-    assert np.all(np.isfinite(bag.series[bags.TOPIC_REFERENCE].values))
+    assert np.all(np.isfinite(bag.series[topics.REFERENCE].values))
     for node in ('fake_ft_sensor', 'force_estimator', 'impedance_controller'):
         assert (out / 'logs' / f'estimated_offset_2N_{node}.log').is_file()

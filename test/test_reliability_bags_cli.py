@@ -12,10 +12,11 @@ import shutil
 import numpy as np
 import pytest
 
+from grinding_force_estimator import training as T
 from grinding_force_estimator.io import bags
 from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main as gfe
+from grinding_force_estimator.io import topics
 
 
 @pytest.fixture(scope='module')
@@ -89,7 +90,7 @@ def _empty(bag):
     shutil.rmtree(bag)
     with Writer(bag, version=Writer.VERSION_LATEST) as w:
         text, rihs = bags.msgdef(bags.WRENCH_TYPE)
-        for t in (bags.TOPIC_WRIST, bags.TOPIC_REFERENCE):
+        for t in (topics.WRIST, topics.REFERENCE):
             w.add_connection(t, bags.WRENCH_TYPE, msgdef=text, rihs01=rihs)
 
 
@@ -109,12 +110,12 @@ ON_GRID = 511 + 32 * 20
 BAD = {
     'truncated': (_truncate, 'truncated or corrupt'),
     'corrupt_header': (_corrupt_header, 'truncated or corrupt'),
-    'corrupt_records': (_corrupt_records, 'not a valid CDR'),
-    'missing_wrist': (lambda b: _drop_topic(b, bags.TOPIC_WRIST),
+    'corrupt_records': (_corrupt_records, 'is corrupt (size or CRC mismatch)'),
+    'missing_wrist': (lambda b: _drop_topic(b, topics.WRIST),
                       "required topic '/ft_sensor/wrench' is missing"),
-    'missing_reference': (lambda b: _drop_topic(b, bags.TOPIC_REFERENCE),
+    'missing_reference': (lambda b: _drop_topic(b, topics.REFERENCE),
                           "required topic '/worktable/wrench' is missing"),
-    'wrong_type': (lambda b: _wrong_type(b, bags.TOPIC_WRIST),
+    'wrong_type': (lambda b: _wrong_type(b, topics.WRIST),
                    "'/ft_sensor/wrench' has type ['std_msgs/msg/String']"),
     'empty': (_empty, 'the bag is empty'),
 }
@@ -198,22 +199,22 @@ def test_bad_manifest_and_missing_trial_dir(dataset, model_file, tmp_path, capsy
 def test_replay_drops_and_counts_nan_like_the_node(dataset, model_file, tmp_path, capsys):
     d = _copy(dataset, tmp_path)
     bag = d / 'test' / 'test_000'
-    _nan(bag, bags.TOPIC_WRIST, 700)
-    _nan(bag, bags.TOPIC_WRIST, 900, axis=4)           # an Inf-free NaN on a torque axis
+    _nan(bag, topics.WRIST, 700)
+    _nan(bag, topics.WRIST, 900, axis=4)           # an Inf-free NaN on a torque axis
     out = tmp_path / 'out.mcap'
     assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file)]) == 0
     err = capsys.readouterr().err
-    data = bags.read_bag(out, require=(bags.TOPIC_WRIST, bags.TOPIC_FILTERED))
-    wrist, filt = data.series[bags.TOPIC_WRIST], data.series[bags.TOPIC_FILTERED]
+    data = bags.read_bag(out, require=(topics.WRIST, topics.FILTERED))
+    wrist, filt = data.series[topics.WRIST], data.series[topics.FILTERED]
     assert wrist.non_finite_rows.tolist() == [700, 900]     # input kept as recorded
     assert len(filt) == len(wrist) - 2 and filt.non_finite_rows.size == 0
     assert not np.isin([wrist.stamps_ns[700], wrist.stamps_ns[900]], filt.stamps_ns).any()
-    assert '2 without output' in err, err
+    assert '2 samples without output (2 dropped: 2 non-finite' in err, err
 
 
 #: How the NaN cases fail today (strict: a fix makes them XPASS -> drop the mark).
 NAN_BUGS = {}
-TOPICS = {'wrist': bags.TOPIC_WRIST, 'reference': bags.TOPIC_REFERENCE}
+TOPICS = {'wrist': topics.WRIST, 'reference': topics.REFERENCE}
 
 
 @pytest.mark.parametrize('command,which', [

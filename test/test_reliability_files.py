@@ -19,6 +19,7 @@ from grinding_force_estimator.io import bags
 from grinding_force_estimator.network import build_estimator
 
 from conftest_ros import node_log, start_node, stop_process
+from grinding_force_estimator.io import topics
 
 
 @pytest.fixture(scope='module')
@@ -113,7 +114,7 @@ def test_good_model_still_works(bad_files, tiny_dataset, tmp_path):
     out = tmp_path / 'out.mcap'
     assert gfe(['replay', str(tiny_dataset / 'test' / 'test_000'), '--out', str(out),
                 '--model', str(good)]) == 0
-    assert bags.TOPIC_FILTERED in bags.read_bag(out).series
+    assert topics.FILTERED in bags.read_bag(out).series
 
 
 def test_model_write_failure_leaves_no_model(tiny_dataset, tmp_path, monkeypatch, capsys):

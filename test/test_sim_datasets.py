@@ -11,6 +11,7 @@ from grinding_force_estimator.cli import main
 from grinding_force_estimator.errors import ConfigError, GfeError
 from grinding_force_estimator.sim import datasets
 from grinding_force_estimator.sim.scenarios import run_trial
+from grinding_force_estimator.io import topics
 
 SMALL = dict(train_per_command=1, test_per_command=1, duration_s=2.5,
              z_commands_mm=(-1.0, 1.0))
@@ -25,7 +26,7 @@ def test_dataset_layout_and_bag_round_trip(tmp_path, storage):
     assert [t['split'] for t in man['trials']] == ['train', 'test', 'train', 'test']
     entry = man['trials'][1]
     assert entry['path'].startswith('test/')
-    bag = bags.read_bag(out / entry['path'], require=(bags.TOPIC_WRIST, bags.TOPIC_REFERENCE))
+    bag = bags.read_bag(out / entry['path'], require=(topics.WRIST, topics.REFERENCE))
     meta = bag.metadata
     assert meta == entry['metadata']
     for key in ('dataset', 'split', 'trial_index', 'z_command_mm', 'force_command_n', 'seed',
@@ -36,10 +37,10 @@ def test_dataset_layout_and_bag_round_trip(tmp_path, storage):
     # the bag holds exactly what run_trial produces for that trial
     plan = {name: spec for name, _, spec in datasets.trial_plan(man['settings'])}
     r = run_trial(plan[entry['name']])
-    wrist = bag.series[bags.TOPIC_WRIST]
+    wrist = bag.series[topics.WRIST]
     np.testing.assert_array_equal(wrist.stamps_ns, r.stamps_ns)
     np.testing.assert_array_equal(wrist.values, r.wrist)
-    np.testing.assert_array_equal(bag.series[bags.TOPIC_REFERENCE].values, r.reference)
+    np.testing.assert_array_equal(bag.series[topics.REFERENCE].values, r.reference)
     assert wrist.frame_id == 'ft_sensor'
     a, b = meta['contact_phase_ns']
     assert r.stamps_ns[0] < meta['contact_start_ns'] < a < b == r.stamps_ns[-1]
@@ -52,7 +53,7 @@ def test_same_seed_same_messages_and_cache(tmp_path):
     ma = json.loads((a / 'manifest.json').read_text())
     for t in ma['trials']:
         x, y = bags.read_bag(a / t['path']), bags.read_bag(b / t['path'])
-        for topic in (bags.TOPIC_WRIST, bags.TOPIC_REFERENCE):
+        for topic in (topics.WRIST, topics.REFERENCE):
             np.testing.assert_array_equal(x.series[topic].values, y.series[topic].values)
         assert x.metadata == y.metadata
     stamp = (a / 'manifest.json').stat().st_mtime_ns
@@ -75,7 +76,7 @@ def test_hysteresis_dataset(tmp_path):
     assert h['paper'] == {'mean_n': 4.31, 'variance_n2': 1.54}
     man = json.loads((out / 'manifest.json').read_text())
     bag = bags.read_bag(out / man['trials'][0]['path'])
-    assert np.max(bag.series[bags.TOPIC_WRIST].values[:, 2]) > 90.0
+    assert np.max(bag.series[topics.WRIST].values[:, 2]) > 90.0
 
 
 def test_settings_validation(tmp_path):
@@ -138,7 +139,7 @@ def test_continuous_dataset(tmp_path):
         meta = entry['metadata']
         assert meta['kind'] == 'profile' and len(meta['contacts']) == 2
         bag = bags.read_bag(out / entry['path'])
-        ref = bag.series[bags.TOPIC_REFERENCE]
+        ref = bag.series[topics.REFERENCE]
         for c, contact_levels in zip(meta['contacts'], trial_levels):
             assert [k[1] for k in c['profile']] == [v for v in contact_levels for _ in (0, 1)]
             # each level held: the reference at its end is the level (5 % + 0.05 N)

@@ -1,4 +1,4 @@
-"""``gfe bench {features,sim,node}``: performance benchmarks (not timed tests).
+"""``gfe bench {features,sim,node,replay}``: performance benchmarks (not timed tests).
 
 Each target lives in a module of :data:`TARGETS` (``bench/features.py``, ``bench/sim.py``;
 the node benchmark imports rclpy, so it is ``nodes/bench_node.py``) with
@@ -10,7 +10,7 @@ reported as ratios, because this machine is shared and noisy.
 import importlib
 from grinding_force_estimator.io import atomic
 
-HELP = 'benchmark features+model, the simulator or the ROS node'
+HELP = 'benchmark features+model, the simulator, the ROS node or bag replay'
 DESCRIPTION = """\
 Benchmarks. Targets:
   features  per-window features + TDNN latency (p50/p99 us) against librosa + eager PyTorch,
@@ -18,12 +18,15 @@ Benchmarks. Targets:
   sim       offline simulator speed (times real time) and full-dataset generation time
   node      1 kHz WrenchStamped through the force_estimator node vs a bare relay node:
             lost messages, latency p50/p99/max, CPU per message
+  replay    gfe replay --out end to end on 1, 10 and 60 minutes of signal: times real time
+            and the peak RSS of each run (the memory growth curve)
 Output: a table on stdout; --json PATH writes the numbers."""
 
 #: Target -> the module that implements it.
 TARGETS = {'features': 'grinding_force_estimator.bench.features',
            'sim': 'grinding_force_estimator.bench.sim',
-           'node': 'grinding_force_estimator.nodes.bench_node'}
+           'node': 'grinding_force_estimator.nodes.bench_node',
+           'replay': 'grinding_force_estimator.bench.replay'}
 
 
 def add_arguments(parser):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.demo.analysis import fmt, summary_table
-from grinding_force_estimator.io import atomic
+from grinding_force_estimator.io import atomic, topics
 
 
 def write_run_bag(path, data, metadata):
@@ -15,22 +15,22 @@ def write_run_bag(path, data, metadata):
     times as log times) and the run's metadata; positions/spindle in ``<path>.npz``."""
     from grinding_force_estimator.io import bags
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    topics = {'wrist': bags.TOPIC_WRIST, 'reference': bags.TOPIC_REFERENCE,
-              'filtered': bags.TOPIC_FILTERED, 'command': '/carrier/force_command'}
+    names = {'wrist': topics.WRIST, 'reference': topics.REFERENCE,
+             'filtered': topics.FILTERED, 'command': '/carrier/force_command'}
     series = {}
     raw = data.series
     if raw:
-        for key, topic in topics.items():
+        for key, topic in names.items():
             if raw.get(key) is not None and len(raw[key]):
                 s = raw[key]
                 order = np.argsort(s.log_times_ns, kind='stable')
                 series[topic] = bags.WrenchSeries(s.stamps_ns[order], s.values[order],
                                                   s.frame_id, log_ns=s.log_times_ns[order])
     else:
-        series[bags.TOPIC_WRIST] = bags.WrenchSeries(data.stamps_ns, data.wrist,
-                                                     bags.FRAME_WRIST)
-        series[bags.TOPIC_REFERENCE] = bags.WrenchSeries(data.stamps_ns, data.reference,
-                                                         bags.FRAME_REFERENCE)
+        series[topics.WRIST] = bags.WrenchSeries(data.stamps_ns, data.wrist,
+                                                     topics.FRAME_WRIST)
+        series[topics.REFERENCE] = bags.WrenchSeries(data.stamps_ns, data.reference,
+                                                         topics.FRAME_REFERENCE)
     bags.write_bag(path, series, metadata=metadata, overwrite=True)
     atomic.save_npz(Path(str(path) + '.npz'), compressed=True, stamps_ns=data.stamps_ns,
                     position=data.position, spindle_hz=data.spindle_hz,

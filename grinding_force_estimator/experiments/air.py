@@ -16,7 +16,7 @@ import numpy as np
 from grinding_force_estimator.experiments.common import progress_to_stderr, rounded, \
     simulator_key
 from grinding_force_estimator.experiments.paper import CASES
-from grinding_force_estimator.io import atomic
+from grinding_force_estimator.io import atomic, topics
 
 #: CNN+MS(LC) trained with the windows before contact and the in-air recordings as well.
 AIR_MODEL = 'cnn_ms_air'
@@ -101,8 +101,8 @@ def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_
                 'grinder': {k: v for k, v in grinder.to_dict().items()
                             if isinstance(v, (int, float))}}
         bags.write_bag(out_dir / 'train' / name, {
-            bags.TOPIC_WRIST: bags.WrenchSeries(stamps, wrist, bags.FRAME_WRIST),
-            bags.TOPIC_REFERENCE: bags.WrenchSeries(stamps, ref, bags.FRAME_REFERENCE)},
+            topics.WRIST: bags.WrenchSeries(stamps, wrist, topics.FRAME_WRIST),
+            topics.REFERENCE: bags.WrenchSeries(stamps, ref, topics.FRAME_REFERENCE)},
             metadata=meta, overwrite=True)
         entries.append({'name': name, 'path': f'train/{name}', 'split': 'train',
                         'metadata': meta})

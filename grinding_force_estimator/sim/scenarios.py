@@ -49,6 +49,7 @@ import numpy as np
 from grinding_force_estimator.control import ImpedanceController, ImpedanceGains
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, randomise_params
+from grinding_force_estimator.io import topics
 
 #: Default force command [N]: with 1.5 N/mm the z commands -2..+2 mm give 6.5..0.5 N true
 #: force, above the ~0.25 N lift-off preload and (with the 0.085 Nm motor) above 80 Hz for
@@ -335,10 +336,10 @@ class TrialResult:
     def series(self):
         """Topic -> ``bags.WrenchSeries`` for :func:`bags.write_bag`."""
         from grinding_force_estimator.io import bags
-        return {bags.TOPIC_WRIST: bags.WrenchSeries(self.stamps_ns, self.wrist,
-                                                    bags.FRAME_WRIST),
-                bags.TOPIC_REFERENCE: bags.WrenchSeries(self.stamps_ns, self.reference,
-                                                        bags.FRAME_REFERENCE)}
+        return {topics.WRIST: bags.WrenchSeries(self.stamps_ns, self.wrist,
+                                                    topics.FRAME_WRIST),
+                topics.REFERENCE: bags.WrenchSeries(self.stamps_ns, self.reference,
+                                                        topics.FRAME_REFERENCE)}
 
 
 def _jsonable(d):
