@@ -16,9 +16,9 @@ How it stays equal, policy by policy:
 * Low-passes (force.z, the pass-through axes, the lateral force of the validity monitor, the
   fused estimator's slow low-pass): :meth:`LowPassFilter.filter` continued from the last
   output, which is bit-identical to :meth:`LowPassFilter.update` (tested).
-* Rate check: the on-rate intervals of the last second as a sliding count per segment, the
-  mismatch flag kept across a reset as :class:`~grinding_force_estimator.pipeline.RateCheck`
-  keeps it.
+* Rate check: the on-rate intervals of the last second as a sliding count per segment; a
+  reset clears the mismatch flag, as :meth:`~grinding_force_estimator.pipeline.RateCheck.reset`
+  does.
 * The window models: the features of every window are bit-identical to the stream's
   (:func:`~grinding_force_estimator.features.features_of_signal`); the network runs on
   batches of :data:`BATCH` windows counted from the segment's first window, so a batch is the
@@ -338,7 +338,7 @@ class BatchPipeline:
         m = stamps.size
         flags = np.empty(m, bool)
         if seg.prev_stamp is None:
-            flags[0] = self._mismatch      # the first sample after a reset keeps the state
+            flags[0] = False               # a reset: the new stream's rate is not known yet
             dts = np.diff(stamps)
             first = 1
         else:

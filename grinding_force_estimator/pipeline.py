@@ -175,12 +175,14 @@ class RateCheck:
         self._tol_ns = int(tolerance * self.period_ns)
         self._n = max(10, int(round(sample_rate_hz)))
         self._min = max(5, self._n // 20)
-        self.mismatch = False
         self.mismatches = 0         # transitions into a mismatch
         self.reset()
 
     def reset(self):
-        """Forget the intervals (after an input reset)."""
+        """Forget the intervals (after an input reset): the new stream's rate is unknown, no
+        mismatch until its own intervals show one (they do within ``max(5, n // 20)`` samples,
+        long before the window of a model is full)."""
+        self.mismatch = False
         self._dt = [0] * self._n
         self._on = [False] * self._n
         self._i = self._count = self._on_count = self._dt_sum = 0

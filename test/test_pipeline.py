@@ -273,3 +273,16 @@ def test_saturation_gives_the_fallback(cnn):
     assert reasons[800] == 'saturated' and pipe.saturated == 200
     lp = LowPassFilter(5.0, 1000.0).filter(values[:, 2])
     np.testing.assert_allclose(out[700:], lp[700:], rtol=0, atol=1e-9)
+
+
+def test_a_reset_clears_the_rate_mismatch_until_the_new_stream_shows_one(cnn):
+    slow = T0 + np.arange(300, dtype=np.int64) * 2 * MS            # 500 Hz
+    fast = slow[-1] + 100 * MS + np.arange(700, dtype=np.int64) * MS   # a gap, then 1 kHz
+    stamps = np.concatenate([slow, fast])
+    values = np.zeros((stamps.size, 6))
+    values[:, 2] = 1.0
+    pipe = EstimatorPipeline(cnn, _open())
+    _, _, reasons = _run(pipe, stamps, values)
+    assert reasons[299] == 'rate_mismatch' and pipe.guard.gaps == 1
+    assert reasons[300:] == ['warming_up'] * 511 + [reasons[811]] * 189
+    assert not pipe.rate_mismatch and pipe.rate.mismatches == 1
