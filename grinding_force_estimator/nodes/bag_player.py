@@ -1,5 +1,6 @@
 """``gfe replay BAG --publish``: a bag's WrenchStamped topics published over ROS at their
-recorded pace (a stand-in for ``ros2 bag play``, which this machine lacks)."""
+recorded pace, a chunk at a time (a stand-in for ``ros2 bag play``, which this machine
+lacks)."""
 
 import sys
 import time
@@ -11,43 +12,29 @@ from grinding_force_estimator.io import bags
 from grinding_force_estimator.io.topics import WRIST
 
 
-def bag_messages(data, topics=None):
-    """All wrench samples of ``data`` (a ``BagData``) merged in log-time order.
-
-    Returns a list of ``(time_ns, topic, stamp_ns, values (6,), frame_id)``; ``time_ns`` is the
-    log time when the bag has it, else the header stamp.
-    """
-    events = []
-    for topic, s in data.series.items():
-        if topics is not None and topic not in topics:
-            continue
-        if not hasattr(s, 'stamps_ns') or not hasattr(s, 'values'):
-            continue
-        stamps = np.asarray(s.stamps_ns, dtype=np.int64)
-        log = stamps if getattr(s, 'log_ns', None) is None else np.asarray(s.log_ns, np.int64)
-        for t, st, v in zip(log.tolist(), stamps.tolist(), np.asarray(s.values)):
-            events.append((t, topic, st, v, s.frame_id))
-    events.sort(key=lambda e: e[0])
-    return events
-
-
 def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subscribers=0.0,
                 node_name='gfe_replay', log=sys.stderr):
     """Publish a bag's WrenchStamped topics over ROS at ``rate`` x the recorded pace.
 
-    ``wait_subscribers`` [s]: wait up to this long for a subscriber on every topic first.
-    Returns the number of messages published. Stand-in for ``ros2 bag play``.
+    The bag is read a chunk at a time (bounded memory, any length) and every message is
+    published as the CDR payload it was recorded with, in log-time order. ``topics``: the
+    topics to publish (default every WrenchStamped topic); ``wait_subscribers`` [s]: wait up to
+    this long for a subscriber on the wrist topic (else on any) first. Returns the number of
+    messages published. Stand-in for ``ros2 bag play``.
     """
     if not (rate > 0):
         raise ConfigError(f'rate={rate!r}: must be > 0')
-    data = bags.read_bag(bag, require=())
-    events = bag_messages(data, topics)
-    if not events:
-        raise BagError(f'{str(bag)!r} has no wrench messages to publish')
+    with bags.open_bag(bag) as reader:
+        names = [t for t in (topics or reader.wrench_topics()) if t in reader.wrench_topics()]
+        if not any(reader.counts.get(t) for t in names):
+            raise BagError(f'{str(bag)!r} has no wrench messages to publish')
+        return _publish(reader, names, rate, reliable, depth, wait_subscribers, node_name, log)
+
+
+def _publish(reader, names, rate, reliable, depth, wait_subscribers, node_name, log):
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from grinding_force_estimator.io.cdr import encode_wrench
     own = not rclpy.ok()
     if own:
         rclpy.init()
@@ -56,29 +43,38 @@ def publish_bag(bag, rate=1.0, topics=None, reliable=True, depth=1000, wait_subs
         qos = QoSProfile(depth=depth)
         if not reliable:
             qos.reliability = ReliabilityPolicy.BEST_EFFORT
-        pubs = {t: node.create_publisher(WrenchStamped, t, qos)
-                for t in sorted({e[1] for e in events})}
-        # Wait for a subscriber on the wrist topic (the estimator's input), else on any.
+        pubs = {t: node.create_publisher(WrenchStamped, t, qos) for t in names}
         waited = [pubs[WRIST]] if WRIST in pubs else list(pubs.values())
         deadline = time.monotonic() + wait_subscribers
         while time.monotonic() < deadline and \
                 all(p.get_subscription_count() == 0 for p in waited):
             time.sleep(0.05)
-        t_bag0 = events[0][0]
-        t_wall0 = time.monotonic_ns()
-        for i, (t, topic, stamp_ns, v, frame) in enumerate(events):
-            due = t_wall0 + int((t - t_bag0) / rate)
-            delay = due - time.monotonic_ns()
-            if delay > 200_000:
-                time.sleep(delay / 1e9)
-            # raw CDR (cdr.encode_wrench): no rclpy message conversion per sample
-            pubs[topic].publish(encode_wrench(stamp_ns, frame, v.tolist()))
+        t_bag0 = t_wall0 = None
+        sent = 0
+        for chunk in reader.chunks(names):
+            parts = [(c.log_ns, np.full(len(c), k), c.payloads.as_list())
+                     for k, c in enumerate(chunk.values())]
+            times = np.concatenate([p[0] for p in parts])
+            which = np.concatenate([p[1] for p in parts])
+            order = np.argsort(times, kind='stable')
+            publishers = [pubs[c.topic] for c in chunk.values()]
+            payloads = [p[2] for p in parts]
+            offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+            if t_bag0 is None:
+                t_bag0, t_wall0 = int(times[order[0]]), time.monotonic_ns()
+            for i in order.tolist():
+                k = int(which[i])
+                delay = t_wall0 + int((int(times[i]) - t_bag0) / rate) - time.monotonic_ns()
+                if delay > 200_000:
+                    time.sleep(delay / 1e9)
+                publishers[k].publish(bytes(payloads[k][i - offsets[k]]))
+                sent += 1
         if reliable:   # let subscribers acknowledge before the writers go away
             from rclpy.duration import Duration
             for p in pubs.values():
                 p.wait_for_all_acked(Duration(seconds=30))
-        print(f'published {len(events)} messages on {sorted(pubs)}', file=log)
-        return len(events)
+        print(f'published {sent} messages on {sorted(pubs)}', file=log)
+        return sent
     finally:
         node.destroy_node()
         if own:
