@@ -107,3 +107,73 @@ def test_cli_simulate(tmp_path, capsys):
     assert man['settings']['xy_m'] == [0.02, -0.03]
     assert main(['simulate', '--dataset', 'data1', '--out', str(tmp_path / 'x'),
                  '--z-commands=5']) == 2
+
+
+CONT = dict(train_trials=2, levels_per_contact=2, hold_s=1.2, contacts_per_trial=2,
+            air_s=0.5, test_levels_n=(1.0, 4.0), test_per_level=1, test_duration_s=2.5,
+            force_bands_n=((1.0, 2.0), (4.0, 4.5)))
+
+
+def test_continuous_levels_cover_the_bands_evenly():
+    s = datasets.resolve_settings('continuous', train_trials=30, levels_per_contact=3,
+                                  force_bands_n=((0.5, 1.0), (3.0, 3.0), (5.0, 6.5)))
+    lv = np.asarray(datasets.continuous_levels(s)).ravel()
+    assert lv.size == 90
+    inside = [((lv >= lo) & (lv <= hi)).sum() for lo, hi in s['force_bands_n']]
+    assert inside == [30, 30, 30]                   # balanced, never outside a band
+    assert np.unique(lv[lv > 4]).size == 30         # continuous within a band
+    assert datasets.continuous_levels(s) == datasets.continuous_levels(
+        datasets.resolve_settings('continuous', train_trials=30, levels_per_contact=3,
+                                  force_bands_n=((0.5, 1.0), (3.0, 3.0), (5.0, 6.5))))
+    other = datasets.continuous_levels(dict(s, seed=1))
+    assert other != datasets.continuous_levels(s)
+
+
+def test_continuous_dataset(tmp_path):
+    out = datasets.simulate_dataset('continuous', tmp_path / 'c', progress=None, **CONT)
+    man = json.loads((out / 'manifest.json').read_text())
+    assert [t['split'] for t in man['trials']] == ['train', 'train', 'test', 'test']
+    levels = datasets.continuous_levels(man['settings'])
+    for entry, trial_levels in zip(man['trials'][:2], levels):
+        meta = entry['metadata']
+        assert meta['kind'] == 'profile' and len(meta['contacts']) == 2
+        bag = bags.read_bag(out / entry['path'])
+        ref = bag.series[bags.TOPIC_REFERENCE]
+        for c, contact_levels in zip(meta['contacts'], trial_levels):
+            assert [k[1] for k in c['profile']] == [v for v in contact_levels for _ in (0, 1)]
+            # each level held: the reference at its end is the level (5 % + 0.05 N)
+            for j, level in enumerate(contact_levels):
+                t_end = c['detected_ns'] + int(c['profile'][2 * j + 1][0] * 1e9)
+                m = (ref.stamps_ns > t_end - 300_000_000) & (ref.stamps_ns <= t_end)
+                assert ref.values[m, 2].mean() == pytest.approx(level, rel=0.05, abs=0.05)
+        a, b = meta['contact_phase_ns']
+        assert a == meta['contacts'][0]['phase_ns'][0] and b == meta['contacts'][1]['retract_ns']
+    tests = man['trials'][2:]
+    assert [t['metadata']['force_command_n'] for t in tests] == [1.0, 4.0]
+    assert all(t['metadata']['kind'] == 'hold' and t['metadata']['z_command_mm'] == 0.0
+               for t in tests)
+    assert tests[0]['name'] == 'continuous_f1N_000'
+    assert datasets.is_cached(out, datasets.resolve_settings('continuous', **CONT))
+
+
+def test_continuous_settings_validation_and_paper_settings_unchanged():
+    with pytest.raises(ConfigError, match=r"unknown continuous-dataset setting\(s\) "
+                                          r"\['z_commands_mm'\]"):
+        datasets.resolve_settings('continuous', z_commands_mm=(0.0,))
+    with pytest.raises(ConfigError, match=r'force band \(0.1, 2\) N'):
+        datasets.resolve_settings('continuous', force_bands_n=((0.1, 2.0),))
+    with pytest.raises(ConfigError, match=r'force band \(3, 2\) N'):
+        datasets.resolve_settings('continuous', force_bands_n=((3.0, 2.0),))
+    with pytest.raises(ConfigError, match='force_bands_n is empty'):
+        datasets.resolve_settings('continuous', force_bands_n=())
+    with pytest.raises(ConfigError, match='expected distinct'):
+        datasets.resolve_settings('continuous', test_levels_n=(1.0, 1.0))
+    with pytest.raises(ConfigError, match='levels_per_contact=0'):
+        datasets.resolve_settings('continuous', levels_per_contact=0)
+    with pytest.raises(ConfigError, match='hold_s=0'):
+        datasets.resolve_settings('continuous', hold_s=0)
+    with pytest.raises(ConfigError, match='unknown dataset setting'):
+        datasets.resolve_settings('data1', force_bands_n=((1.0, 2.0),))
+    # the paper's datasets keep exactly their settings keys (manifests unchanged)
+    assert set(datasets.resolve_settings('data1')) == set(datasets.DEFAULTS) | {'dataset',
+                                                                                 'format'}

@@ -12,7 +12,13 @@ Datasets: ``data1`` plain grinding; ``data2`` a software offset ``offset_n`` (de
 to the wrist force.z; ``data3`` the same offset from a weight present at tare time (the sensor
 model's ``tare_weight_n``: the wrist reads low by it); ``data4`` linear XY motion ``xy_m``
 (default +2 cm x, -3 cm y) after contact; ``hysteresis`` the paper's nine alternating ~100 N
-pushes, ``train_per_command + test_per_command`` trials (all in ``test/``).
+pushes, ``train_per_command + test_per_command`` trials (all in ``test/``); ``continuous``
+(not the paper's) Data1's grinding and sensor model with forces that cover a range
+continuously (:data:`CONTINUOUS_DEFAULTS`): every training trial steps (or sweeps slowly)
+through ``levels_per_contact`` random force levels per contact, drawn from ``force_bands_n``,
+over ``contacts_per_trial`` contacts (air between them, the true contact times in each trial's
+``metadata['contacts']``); the test trials hold each of ``test_levels_n`` (force command, z 0)
+``test_per_level`` times, for per-level errors.
 
 Every trial's seed derives from (seed, dataset, z command index, split, index), so the same
 settings give bit-identical messages, whatever ``jobs``.
@@ -32,7 +38,7 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, GfeError
 
-DATASETS = ('data1', 'data2', 'data3', 'data4', 'hysteresis')
+DATASETS = ('data1', 'data2', 'data3', 'data4', 'hysteresis', 'continuous')
 MANIFEST = 'manifest.json'
 FORMAT = 'gfe-dataset/1'
 PAPER_HYSTERESIS = {'mean_n': 4.31, 'variance_n2': 1.54}
@@ -54,6 +60,113 @@ DEFAULTS = {
     'mu_range': None,          # None -> physics.SESSION_MU_RANGE (one stone on one material)
 }
 
+#: Settings of the ``continuous`` dataset (its own keys: the paper's datasets keep
+#: :data:`DEFAULTS`, so their manifests are unchanged). Forces [N], times [s].
+CONTINUOUS_DEFAULTS = {
+    'train_trials': 40,
+    'force_bands_n': ((0.5, 6.5),),   # training levels: a band drawn evenly, uniform within
+    'levels_per_contact': 3,
+    'hold_s': 3.0,                    # per level (the first includes the 1 s settle)
+    'transition_s': 0.001,            # between levels: 1 ms = a step, seconds = a sweep
+    'contacts_per_trial': 1,
+    'air_s': 1.0,                     # in the air after each retract
+    'test_levels_n': (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0, 6.5),
+    'test_per_level': 2,
+    'test_duration_s': 8.0,
+    'seed': 0,
+    'offset_n': 0.0,
+    'drift_rate_n_per_s': 0.0,
+    'storage': 'mcap',
+    'randomise': True,
+    'control_force': 'true',
+    'mu_range': None,
+}
+#: Lowest force of a level [N]: below about 0.25 N the unbalance lifts the tool off.
+MIN_LEVEL_N = 0.25
+
+
+def _resolve_continuous(settings):
+    unknown = set(settings) - set(CONTINUOUS_DEFAULTS)
+    if unknown:
+        raise ConfigError(f'unknown continuous-dataset setting(s) {sorted(unknown)}; known: '
+                          f'{sorted(CONTINUOUS_DEFAULTS)}')
+    s = dict(CONTINUOUS_DEFAULTS)
+    s.update({k: v for k, v in settings.items() if v is not None})
+    for key in ('train_trials', 'levels_per_contact', 'contacts_per_trial', 'test_per_level',
+                'seed'):
+        v = s[key]
+        low = 1 if key in ('levels_per_contact', 'contacts_per_trial') else 0
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ConfigError(f'{key}={v!r}: expected an int >= {low}')
+        s[key] = int(v)
+    for key in ('hold_s', 'transition_s', 'air_s', 'test_duration_s', 'offset_n',
+                'drift_rate_n_per_s'):
+        v = s[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f'{key}={v!r}: expected a finite number')
+        s[key] = float(v)
+    if s['hold_s'] <= 0 or s['transition_s'] <= 0 or s['air_s'] < 0:
+        raise ConfigError(f"hold_s={s['hold_s']!r}, transition_s={s['transition_s']!r}: "
+                          f"expected > 0; air_s={s['air_s']!r}: expected >= 0")
+    if not 2.0 <= s['test_duration_s'] <= 600.0:
+        raise ConfigError(f"test_duration_s={s['test_duration_s']!r}: expected 2..600 s")
+    try:
+        bands = [[float(lo), float(hi)] for lo, hi in s['force_bands_n']]
+        levels = [float(v) for v in s['test_levels_n']]
+    except (TypeError, ValueError):
+        raise ConfigError(f"force_bands_n={s['force_bands_n']!r} / test_levels_n="
+                          f"{s['test_levels_n']!r}: expected (low, high) pairs / numbers "
+                          '[N]') from None
+    if not bands:
+        raise ConfigError('force_bands_n is empty: expected at least one (low, high) band')
+    for lo, hi in bands:
+        if not (math.isfinite(lo) and math.isfinite(hi)) or not MIN_LEVEL_N <= lo <= hi <= 20:
+            raise ConfigError(f'force band ({lo:g}, {hi:g}) N: expected {MIN_LEVEL_N} <= low '
+                              '<= high <= 20')
+    for v in levels:
+        if not math.isfinite(v) or not MIN_LEVEL_N <= v <= 20:
+            raise ConfigError(f'test level {v!r} N: expected {MIN_LEVEL_N}..20 N')
+    if len(set(levels)) != len(levels):
+        raise ConfigError(f'test_levels_n={levels!r}: expected distinct values')
+    s['force_bands_n'], s['test_levels_n'] = bands, levels
+    if s['train_trials'] + s['test_per_level'] * len(levels) == 0:
+        raise ConfigError('train_trials + test_per_level * len(test_levels_n) must be > 0')
+    if s['mu_range'] is None:
+        from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
+        s['mu_range'] = SESSION_MU_RANGE
+    try:
+        s['mu_range'] = [float(v) for v in s['mu_range']]
+    except (TypeError, ValueError):
+        raise ConfigError(f"mu_range={s['mu_range']!r}: expected two numbers") from None
+    if len(s['mu_range']) != 2 or not 0.0 < s['mu_range'][0] <= s['mu_range'][1] <= 1.5:
+        raise ConfigError(f"mu_range={s['mu_range']!r}: expected (low, high) with "
+                          '0 < low <= high <= 1.5')
+    if s['storage'] not in ('mcap', 'sqlite3'):
+        raise ConfigError(f"storage={s['storage']!r}: expected 'mcap' or 'sqlite3'")
+    if s['control_force'] not in ('true', 'wrist'):
+        raise ConfigError(f"control_force={s['control_force']!r}: expected 'true' or 'wrist'")
+    s['randomise'] = bool(s['randomise'])
+    s['dataset'] = 'continuous'
+    s['format'] = FORMAT
+    return s
+
+
+def continuous_levels(settings):
+    """The training force levels [N] of the resolved ``continuous`` ``settings``: per training
+    trial, ``contacts_per_trial`` lists of ``levels_per_contact`` levels. Every band gets the
+    same share of the levels (a shuffled, balanced assignment), uniform within the band."""
+    s = settings
+    rng = np.random.default_rng(np.random.SeedSequence([s['seed'], _DS_ID['continuous'], 0,
+                                                        2]))
+    per_trial = s['contacts_per_trial'] * s['levels_per_contact']
+    total = s['train_trials'] * per_trial
+    bands = np.asarray(s['force_bands_n'], dtype=float)
+    which = rng.permutation(np.resize(np.arange(len(bands)), total))
+    u = rng.uniform(0.0, 1.0, total)
+    levels = np.round(bands[which, 0] + u * (bands[which, 1] - bands[which, 0]), 4)
+    return levels.reshape(s['train_trials'], s['contacts_per_trial'],
+                          s['levels_per_contact']).tolist()
+
 
 def resolve_settings(name, **settings):
     """The full, JSON-serialisable settings of dataset ``name`` (defaults filled in).
@@ -63,6 +176,8 @@ def resolve_settings(name, **settings):
     from grinding_force_estimator.sim.scenarios import DEFAULT_FORCE_N, hysteresis_duration_s
     if name not in DATASETS:
         raise ConfigError(f'dataset={name!r}: expected one of {DATASETS}')
+    if name == 'continuous':
+        return _resolve_continuous(settings)
     unknown = set(settings) - set(DEFAULTS)
     if unknown:
         raise ConfigError(f'unknown dataset setting(s) {sorted(unknown)}; known: '
@@ -131,11 +246,48 @@ def _z_label(z):
     return (f"z{'m' if z < 0 else 'p'}{abs(z):g}mm").replace('.', '_')
 
 
+def _level_label(f):
+    return f'f{f:g}N'.replace('.', '_')
+
+
+def _continuous_plan(s):
+    """The plan of a resolved ``continuous`` dataset (see :data:`CONTINUOUS_DEFAULTS`)."""
+    from grinding_force_estimator.sim.scenarios import (TrialSpec, profile_duration_s,
+                                                        step_profile)
+    from grinding_force_estimator.sim.sensor import SensorParams
+    sensor = SensorParams(randomise=s['randomise'], drift_rate_n_per_s=s['drift_rate_n_per_s'],
+                          offset_n=s['offset_n'])
+    common = dict(dataset='continuous', sensor=sensor, randomise=s['randomise'],
+                  control_force=s['control_force'], mu_range=tuple(s['mu_range']))
+    plan = []
+    ds = _DS_ID['continuous']
+    for i, contacts in enumerate(continuous_levels(s)):
+        seed = int(np.random.SeedSequence([s['seed'], ds, 0, 0, i]).generate_state(1)[0])
+        profiles = tuple(step_profile(levels, s['hold_s'], s['transition_s'])
+                         for levels in contacts)
+        spec = TrialSpec(kind='profile', split='train', index=i, seed=seed, contacts=profiles,
+                         air_s=s['air_s'], force_command_n=0.0,
+                         duration_s=profile_duration_s(profiles, air_s=s['air_s']), **common)
+        trial = f'continuous_{i:03d}'
+        plan.append((trial, f'train/{trial}', spec))
+    for li, level in enumerate(s['test_levels_n']):
+        for i in range(s['test_per_level']):
+            seed = int(np.random.SeedSequence([s['seed'], ds, li + 1, 1, i])
+                       .generate_state(1)[0])
+            spec = TrialSpec(kind='hold', split='test', index=i, seed=seed, z_command_mm=0.0,
+                             force_command_n=level, duration_s=s['test_duration_s'], **common)
+            trial = f'continuous_{_level_label(level)}_{i:03d}'
+            plan.append((trial, f'test/{trial}', spec))
+    return plan
+
+
 def trial_plan(settings):
     """[(name, relative path, TrialSpec)] for the resolved ``settings``."""
     from grinding_force_estimator.sim.scenarios import TrialSpec
     from grinding_force_estimator.sim.sensor import SensorParams
     name = settings['dataset']
+    if name == 'continuous':
+        return _continuous_plan(settings)
     s = settings
     sensor_kw = {'randomise': s['randomise'], 'drift_rate_n_per_s': s['drift_rate_n_per_s']}
     if name == 'data2':

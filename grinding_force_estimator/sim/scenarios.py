@@ -12,6 +12,16 @@ Kinds (``TrialSpec.kind``):
 * ``'force_step'``: like hold with z command 0, the force command alternates between
   ``force_step_n[0]`` and ``force_step_n[1]`` every ``step_period_s`` after the settle time
   (for measuring the estimator's lag; the frequency itself needs ~0.6 s to settle: physics).
+* ``'profile'``: one or more contacts per trial (``contacts``: one force profile per contact,
+  piecewise-linear knots ``((t_s, force_n), ...)`` in time since that contact's detection).
+  Per contact: approach (as 'hold'), detect the contact, ramp over ``ramp_s`` into the profile
+  (z command ``contact_z + z_command_mm``, force command the profile), follow it to its last
+  knot, then retract: the force command ramps to 0 and the z command to ``retract_m`` above
+  the contact point over ``ramp_s``, and the tool stays in the air for ``air_s`` before the
+  next approach. Random force levels, steps and slow sweeps within a contact (the
+  calibration protocol of ``docs/calibration.md``) and several contacts per bag at known
+  contact times are both this kind; :func:`step_profile` builds the knots of steps/sweeps and
+  :func:`profile_duration_s` the trial length a schedule needs.
 * ``'hysteresis'``: the paper's hand-push test in air, spindle off: ``pushes`` alternating
   pushes of ``push_peak_n`` on the tool (+ presses like a contact, - pulls), the controller
   holds position; the residual is the measured wrist force.z after each release (mean of the
@@ -44,7 +54,7 @@ from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, ran
 #: force, above the ~0.25 N lift-off preload and (with the 0.085 Nm motor) above 80 Hz for
 #: mu up to 0.6.
 DEFAULT_FORCE_N = 3.5
-KINDS = ('hold', 'force_step', 'hysteresis')
+KINDS = ('hold', 'force_step', 'hysteresis', 'profile')
 MS = 1_000_000
 
 
@@ -85,6 +95,10 @@ class TrialSpec:
     step_period_s: float = 2.0
     pushes: int = 9
     push_peak_n: float = 100.0
+    #: kind 'profile': one force profile per contact, knots ((t_s, force_n), ...) [s, N]
+    contacts: tuple = ()
+    air_s: float = 1.0          #: kind 'profile': time in the air after each retract [s]
+    retract_m: float = 1.0e-3   #: kind 'profile': retract height above the contact point [m]
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -123,6 +137,173 @@ class TrialSpec:
             raise ConfigError(f'TrialSpec.force_step_n={self.force_step_n!r} must be two '
                               'forces >= 0')
         object.__setattr__(self, 'force_step_n', lo_hi)
+        for name in ('air_s', 'retract_m'):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ConfigError(f'TrialSpec.{name} must be a finite number >= 0, got {v!r}')
+        if not 0.0 <= self.retract_m <= 0.05:
+            raise ConfigError(f'TrialSpec.retract_m={self.retract_m!r} must be in [0, 0.05] m')
+        object.__setattr__(self, 'contacts', _check_contacts(self.contacts, self.kind))
+
+
+def _check_contacts(contacts, kind):
+    """Validated ``contacts``: a tuple of profiles, each a tuple of (t_s, force_n) float pairs
+    with strictly increasing times >= 0 and forces in [0, 50] N."""
+    if kind != 'profile':
+        if contacts:
+            raise ConfigError(f"TrialSpec.contacts applies to kind 'profile', not {kind!r}")
+        return ()
+    try:
+        out = tuple(tuple((float(t), float(f)) for t, f in prof) for prof in contacts)
+    except (TypeError, ValueError):
+        raise ConfigError(f'TrialSpec.contacts={contacts!r}: expected one sequence of '
+                          '(t_s, force_n) knots per contact') from None
+    if not out:
+        raise ConfigError("TrialSpec.contacts is empty: kind 'profile' needs at least one "
+                          'contact')
+    for i, prof in enumerate(out):
+        if not prof:
+            raise ConfigError(f'TrialSpec.contacts[{i}] has no knots')
+        ts = [t for t, _ in prof]
+        fs = [f for _, f in prof]
+        if not all(math.isfinite(v) for v in ts + fs):
+            raise ConfigError(f'TrialSpec.contacts[{i}]={prof!r}: knots must be finite')
+        if ts[0] < 0 or any(b <= a for a, b in zip(ts, ts[1:])):
+            raise ConfigError(f'TrialSpec.contacts[{i}]: knot times {ts!r} must be >= 0 and '
+                              'strictly increasing')
+        if ts[-1] <= 0:
+            raise ConfigError(f'TrialSpec.contacts[{i}]: the last knot time must be > 0, got '
+                              f'{ts[-1]!r}')
+        if min(fs) < 0 or max(fs) > 50:
+            raise ConfigError(f'TrialSpec.contacts[{i}]: forces {fs!r} must be in [0, 50] N')
+    return out
+
+
+def step_profile(levels_n, hold_s, transition_s=0.001):
+    """Knots ((t_s, force_n), ...) of a force profile that holds each of ``levels_n`` [N] for
+    ``hold_s`` [s] and moves linearly to the next over ``transition_s`` [s] (1 ms: a step; a
+    few seconds: a slow sweep). Starts at t = 0 (the contact's detection)."""
+    levels = [float(v) for v in levels_n]
+    if not levels:
+        raise ConfigError('step_profile: levels_n is empty')
+    if not (hold_s > 0 and math.isfinite(hold_s)) or not (transition_s > 0
+                                                          and math.isfinite(transition_s)):
+        raise ConfigError(f'step_profile: hold_s={hold_s!r} and transition_s={transition_s!r} '
+                          'must be finite and > 0')
+    knots, t = [], 0.0
+    for i, f in enumerate(levels):
+        if i:
+            t += transition_s
+        knots.append((round(t, 6), f))
+        t += hold_s
+        knots.append((round(t, 6), f))
+    return tuple(knots)
+
+
+#: Time allowed for each approach (from the start or from ``retract_m`` above the contact
+#: point to the detection) in :func:`profile_duration_s` [s].
+APPROACH_ALLOWANCE_S = 1.2
+
+
+def profile_duration_s(contacts, tare_s=0.2, ramp_s=0.3, air_s=1.0):
+    """Trial length [s] a 'profile' schedule needs: tare, then per contact an approach
+    (:data:`APPROACH_ALLOWANCE_S`), its profile, the retract (``ramp_s``) and ``air_s``."""
+    contacts = _check_contacts(contacts, 'profile')
+    return round(tare_s + sum(APPROACH_ALLOWANCE_S + prof[-1][0] + ramp_s + air_s
+                              for prof in contacts), 3)
+
+
+class _ContactSchedule:
+    """Commands of a 'profile' trial, one call per millisecond (see the module docstring).
+
+    Phases per contact: 'approach' -> 'contact' (touch-down ramp, then the profile) ->
+    'retract' (force to 0, z to ``retract_m`` above the contact point over ``ramp_s``, then
+    ``air_s`` in the air) -> next contact, and 'done' after the last.
+    """
+
+    def __init__(self, spec, start):
+        self.spec = spec
+        self.start = start
+        self.phase = 'approach'
+        self.index = 0
+        self.contacts = []      # per contact: dict of sample indices
+        self._cur = None
+        self.p_cmd = np.array([start[0], start[1], spec.approach_target_m])
+        self.f_cmd = 0.0
+
+    def command(self, k, s):
+        """(p_cmd (3,), f_cmd) for step ``k``; ``s``: the previous sample (None at first)."""
+        spec = self.spec
+        if self.phase == 'approach':
+            if self._cur is None:
+                self._cur = {'approach_k': k}
+            self.p_cmd = np.array([self.start[0], self.start[1], spec.approach_target_m])
+            self.f_cmd = 0.0
+            if s is not None and s.contact_force > spec.contact_threshold_n:
+                self._cur.update(detected_k=k, contact_z=float(s.position[2]))
+                self.phase = 'contact'
+        if self.phase == 'contact':
+            cur = self._cur
+            prof = spec.contacts[self.index]
+            tc = (k - cur['detected_k']) * 1e-3
+            if tc < prof[-1][0]:
+                r = min(1.0, tc / spec.ramp_s)
+                f_target = float(np.interp(tc, [t for t, _ in prof], [f for _, f in prof]))
+                z0 = cur['contact_z']
+                z_target = z0 + spec.z_command_mm * 1e-3
+                self.p_cmd = np.array([self.start[0], self.start[1], z0 + r * (z_target - z0)])
+                self.f_cmd = f_target if r >= 1.0 else r * f_target
+            else:
+                cur.update(retract_k=k, f_from=self.f_cmd, z_from=float(self.p_cmd[2]))
+                self.phase = 'retract'
+        if self.phase == 'retract':
+            cur = self._cur
+            tr = (k - cur['retract_k']) * 1e-3
+            q = min(1.0, tr / spec.ramp_s) if spec.ramp_s > 0 else 1.0
+            z_up = cur['contact_z'] + spec.retract_m
+            self.p_cmd = np.array([self.start[0], self.start[1],
+                                   cur['z_from'] + q * (z_up - cur['z_from'])])
+            self.f_cmd = (1.0 - q) * cur['f_from']
+            if tr >= spec.ramp_s + spec.air_s:
+                self.contacts.append(cur)
+                self._cur = None
+                self.index += 1
+                self.phase = 'approach' if self.index < len(spec.contacts) else 'done'
+                if self.phase == 'approach':
+                    return self.command(k, None)
+        return self.p_cmd, self.f_cmd
+
+    def finish(self, stamps, contact, settle_s):
+        """Per-contact metadata after the run; raises SimulationError when a contact was not
+        reached or its profile did not end within the trial."""
+        from grinding_force_estimator.errors import SimulationError
+        spec = self.spec
+        done = list(self.contacts)
+        if self._cur is not None and 'retract_k' in self._cur:
+            done.append(self._cur)      # the last air pause may be cut short by the end
+        if len(done) < len(spec.contacts):
+            need = profile_duration_s(spec.contacts, spec.tare_s, spec.ramp_s, spec.air_s)
+            raise SimulationError(
+                f'trial seed={spec.seed}: {len(done)} of {len(spec.contacts)} contacts '
+                f'completed within duration_s={spec.duration_s}; the schedule needs about '
+                f'{need:g} s (profile_duration_s)')
+        n = stamps.size
+        out = []
+        for i, c in enumerate(done):
+            lo = c['approach_k']
+            hi = done[i + 1]['approach_k'] if i + 1 < len(done) else n
+            touching = np.flatnonzero(contact[lo:hi] > 0.0)
+            det_ns = int(stamps[c['detected_k']])
+            ret_ns = int(stamps[c['retract_k']])
+            out.append({
+                'start_ns': int(stamps[lo + touching[0]]),
+                'end_ns': int(stamps[lo + touching[-1]]),
+                'detected_ns': det_ns, 'retract_ns': ret_ns,
+                'contact_z_m': c['contact_z'],
+                'phase_ns': [min(det_ns + int(round(settle_s * 1e9)), ret_ns), ret_ns],
+                'profile': [list(kn) for kn in spec.contacts[i]]})
+        return out
 
 
 @dataclass
@@ -220,12 +401,16 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     ramp_from = None
     xy = np.array(spec.xy_m)
     s = None
+    sched = _ContactSchedule(spec, start) if spec.kind == 'profile' else None
     for k in range(n):
         t = k * 1e-3
         if k == tare_k:
             sim.tare()
         if hyst:
             sim.set_hand_force(np.array([0.0, 0.0, profile[k]]))
+        elif sched is not None:
+            if k >= tare_k:
+                p_cmd, f_cmd = sched.command(k, s)
         elif k >= tare_k:
             if contact_k is None:
                 p_cmd = np.array([start[0], start[1], spec.approach_target_m])
@@ -301,6 +486,17 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
         meta['push_peak_n'] = float(spec.push_peak_n)
         meta['contact_start_ns'] = None
         meta['contact_phase_ns'] = [int(stamps[0]), end_ns]
+    elif sched is not None:
+        contacts = sched.finish(stamps, contact, spec.settle_s)
+        meta['contacts'] = contacts
+        meta['air_s'] = float(spec.air_s)
+        meta['retract_m'] = float(spec.retract_m)
+        meta['contact_start_ns'] = contacts[0]['detected_ns']
+        meta['contact_z_m'] = contacts[0]['contact_z_m']
+        # one range for training/evaluation: from the first contact's settled start to the
+        # last contact's retract (with several contacts it includes the air between them,
+        # labelled with the reference force, ~0 N there); per contact see meta['contacts']
+        meta['contact_phase_ns'] = [contacts[0]['phase_ns'][0], contacts[-1]['phase_ns'][1]]
     else:
         if contact_k is None:
             from grinding_force_estimator.errors import SimulationError
