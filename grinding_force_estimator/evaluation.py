@@ -128,3 +128,75 @@ def _jsonable(x):
     if isinstance(x, np.ndarray):
         return _jsonable(x.tolist())
     return x
+
+
+# ----- per force level ------------------------------------------------------------------------
+#: Static force law of the impedance controller on z [N/mm] (``Kp / Kf`` of the default gains):
+#: a z command of +1 mm (above the contact point) gives 1.5 N less force.
+N_PER_MM = 1.5
+
+
+def trial_level_n(metadata):
+    """The nominal force level [N] of a trial from its manifest ``metadata``: ``force_command_n
+    - N_PER_MM * z_command_mm`` for a trial held at one command ('hold' kind: the paper's z
+    commands, the continuous dataset's test levels), rounded to 0.01 N; None for a trial
+    without one level ('profile' steps and sweeps, 'force_step', a trial without commands)."""
+    meta = metadata or {}
+    if meta.get('kind', 'hold') != 'hold':
+        return None
+    f, z = meta.get('force_command_n'), meta.get('z_command_mm')
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+             for v in (f, z))
+    return round(float(f) - N_PER_MM * float(z), 2) if ok else None
+
+
+def per_level(result, trials, level=trial_level_n):
+    """Errors per force level from :func:`evaluate_trials`' per-trial metrics (no recompute).
+
+    ``trials``: the evaluated trials (their ``metadata`` gives the level, ``level(metadata)``);
+    returns ``{name: {level: {'level_n', 'rmse', 'bias', 'mae', 'max_error', 'n', 'trials',
+    'trial_bias_sd'}}}`` [N], levels sorted, trials without a level under ``None``. RMSE and
+    bias are pooled over the level's samples (each trial weighted by its sample count);
+    ``trial_bias_sd`` is the spread (ddof 1) of the trials' own mean errors: the per-trial part
+    of the error that more trials per level average down, and the fair yardstick for a level's
+    mean bias (its standard error is ``trial_bias_sd / sqrt(trials)``).
+    """
+    levels = {t.name: level(t.metadata) for t in trials}
+    out = {}
+    for name, res in result.items():
+        groups = {}
+        for trial, m in res['trials'].items():
+            if m['n']:
+                groups.setdefault(levels.get(trial), []).append(m)
+        rows = {}
+        for lv in sorted(groups, key=lambda v: (v is None, v if v is not None else 0.0)):
+            ms = groups[lv]
+            n = np.array([m['n'] for m in ms], dtype=np.float64)
+            bias = np.array([m['bias'] for m in ms])
+            rows[lv] = {
+                'level_n': lv, 'n': int(n.sum()), 'trials': len(ms),
+                'rmse': float(np.sqrt(np.sum(n * np.array([m['rmse'] for m in ms]) ** 2)
+                                      / n.sum())),
+                'bias': float(np.sum(n * bias) / n.sum()),
+                'mae': float(np.sum(n * np.array([m['mae'] for m in ms])) / n.sum()),
+                'max_error': float(max(m['max_error'] for m in ms)),
+                'trial_bias_sd': float(np.std(bias, ddof=1)) if len(ms) > 1 else None}
+        out[name] = rows
+    return out
+
+
+def per_level_lines(levels, models=None):
+    """Plain-text lines of :func:`per_level` (one row per level, RMSE / mean bias per model)
+    for ``gfe evaluate``."""
+    models = list(models or levels)
+    head = 'level [N]  trials  ' + '  '.join(f'{m:>17}' for m in models)
+    lines = [head, ' ' * 19 + '  '.join(f'{"RMSE / bias [N]":>17}' for _ in models)]
+    keys = sorted({k for m in models for k in levels[m]},
+                  key=lambda v: (v is None, v if v is not None else 0.0))
+    for lv in keys:
+        rows = [levels[m].get(lv) for m in models]
+        count = next((r['trials'] for r in rows if r), 0)
+        cells = [f'{r["rmse"]:8.3f} / {r["bias"]:+6.3f}' if r else f'{"-":>17}' for r in rows]
+        label = 'mixed' if lv is None else f'{lv:g}'
+        lines.append(f'{label:>9}  {count:6d}  ' + '  '.join(cells))
+    return lines

@@ -399,11 +399,28 @@ def _rmse(pred, y):
     return float(np.sqrt(np.mean((np.asarray(pred, np.float64) - np.asarray(y, np.float64)) ** 2)))
 
 
+#: The optional training options of :func:`train_arrays` and their defaults (issue 13).
+TRAIN_OPTIONS = {'normalisation': 'channel', 'weight_decay': 0.0, 'band_smoothness': 0.0,
+                 'shift_bands': 0.0, 'gain_augment': 0.0, 'early_stopping': False}
+
+
 def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOCHS, seed=0,
                  batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, threads=DEFAULT_THREADS,
-                 progress=_progress, name=None, report_every=None):
+                 progress=_progress, name=None, report_every=None, normalisation='channel',
+                 weight_decay=0.0, band_smoothness=0.0, shift_bands=0.0, gain_augment=0.0,
+                 early_stopping=False):
     """Train a model of ``kind`` on features ``x`` ``[shape=(m,) + config.shape]`` and labels
     ``y`` [N] ``[shape=(m,)]``; returns ``(estimator, info)``.
+
+    Options against memorised levels (issue 13; :mod:`grinding_force_estimator.augment`; the
+    defaults train exactly as before): ``normalisation`` 'channel' (mean/std per feature
+    channel) or 'global' (one mean/std for all); ``weight_decay`` (AdamW's decoupled decay
+    instead of Adam when > 0); ``band_smoothness``: weight of the first-layer band-smoothness
+    penalty (:func:`augment.band_smoothness`); ``shift_bands``: random log-mel band shift up to
+    this many bands with the label moved along the fitted law (:class:`augment.SpectralShift`,
+    log-mel models); ``gain_augment``: random additive log power up to this; ``early_stopping``:
+    keep the weights of the validation checkpoint (every ``report_every`` epochs) with the
+    lowest validation RMSE (needs ``x_val``).
 
     ``estimator`` is a fresh :class:`Estimator` holding the trained weights (numpy inference
     ready); ``info`` has train/val RMSE [N], the loss curve, the parameter count and the wall
@@ -434,7 +451,16 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
                          f'(m,) + {config.shape} and (m,)')
     import torch
     torch.set_num_threads(threads)
-    norm = fit_normalisation(x, y, raw=config.representation == 'raw')
+    if normalisation not in ('channel', 'global'):
+        raise ConfigError(f"normalisation={normalisation!r}: expected 'channel' or 'global'")
+    for label, value in (('weight_decay', weight_decay), ('band_smoothness', band_smoothness)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value) or value < 0:
+            raise ConfigError(f'{label}={value!r}: must be a finite number >= 0')
+    if (shift_bands or gain_augment) and config.representation != 'ms':
+        raise ConfigError(f'shift_bands/gain_augment apply to log-mel models, not {kind!r}')
+    norm = fit_normalisation(x, y, raw=config.representation == 'raw'
+                             or normalisation == 'global')
     est0 = build_estimator(kind, config, normalisation=norm, meta=meta, seed=seed)
     net = est0.network
     mean = torch.tensor(np.asarray(norm.input_mean, np.float32))
@@ -453,8 +479,23 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
         net.train()
         return out.double().numpy() * norm.label_std + norm.label_mean
 
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    if weight_decay > 0:
+        opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    else:
+        opt = torch.optim.Adam(net.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
+    from grinding_force_estimator import augment
+    from grinding_force_estimator.features import band_edges_hz
+    centres = band_edges_hz(config)[config.kept_bands, 1] if shift_bands else None
+    aug = augment.SpectralShift(shift_bands, augment.law_fit(x, y, centres) if shift_bands
+                                else None, centres, gain_augment, seed)
+    if aug.active:
+        x_raw, y_raw = torch.from_numpy(x), torch.from_numpy(y)
+        if shift_bands:
+            aug.set_bands(augment.dominant_band(x))
+    if early_stopping and not has_val:
+        raise ConfigError('early_stopping needs validation windows (x_val, y_val)')
+    best = (math.inf, None, 0)
     m = xt.shape[0]
     report_every = report_every or max(1, epochs // 20)
     curve = []
@@ -466,24 +507,37 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
         for i in range(0, m, batch_size):
             idx = perm[i:i + batch_size]
             opt.zero_grad(set_to_none=True)
-            loss = torch.nn.functional.mse_loss(net(xt[idx])[:, 0], yt[idx])
+            if aug.active:
+                xb, yb = aug.batch(x_raw, y_raw, idx)
+                xb, yb = (xb - mean) * scale, (yb - norm.label_mean) / norm.label_std
+            else:
+                xb, yb = xt[idx], yt[idx]
+            loss = torch.nn.functional.mse_loss(net(xb)[:, 0], yb)
+            total += loss.item() * idx.numel()
+            if band_smoothness:
+                loss = loss + band_smoothness * augment.band_smoothness(net, config.shape)
             loss.backward()
             opt.step()
-            total += loss.item() * idx.numel()
         if epoch % report_every == 0 or epoch == epochs:
             train_rmse_n = math.sqrt(total / m) * norm.label_std
             point = {'epoch': epoch, 'train_rmse_batch': train_rmse_n}
             if has_val:
                 point['val_rmse'] = _rmse(predict(xv), yv)
+                if early_stopping and point['val_rmse'] < best[0]:
+                    best = (point['val_rmse'], {k: v.detach().clone()
+                                                for k, v in net.state_dict().items()}, epoch)
             curve.append(point)
             elapsed = time.perf_counter() - t_start
             eta = elapsed / epoch * (epochs - epoch)
             val_txt = f' val RMSE {point["val_rmse"]:.3f} N' if has_val else ''
             progress(f'[train {label}] epoch {epoch}/{epochs} train RMSE {train_rmse_n:.3f} N'
                      f'{val_txt} ({elapsed:.0f} s, ETA {eta:.0f} s)')
+    if early_stopping and best[1] is not None:
+        net.load_state_dict(best[1])
     net.eval()
     est = Estimator(kind, config, net, norm, meta=dict(est0.meta))
     info = {'train_rmse': _rmse(est.predict_features(x), y),
+            'best_epoch': best[2] if early_stopping else None,
             'val_rmse': _rmse(est.predict_features(x_val), y_val) if has_val else None,
             'curve': curve, 'parameters': count_parameters(net),
             'wall_time_s': time.perf_counter() - t_start}
@@ -622,7 +676,8 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
                      batch_size=DEFAULT_BATCH_SIZE, lr=DEFAULT_LR, stride=DEFAULT_TRAIN_STRIDE,
                      threads=DEFAULT_THREADS, validation=True, cache=True, trials=None,
                      progress=_progress, name=None, pad_mode=DEFAULT_PAD_MODE,
-                     labels='reference', from_model=None, air_windows=False, air_data=None):
+                     labels='reference', from_model=None, air_windows=False, air_data=None,
+                     **options):
     """Train ``kind`` on the training trials of dataset ``data_dir``; returns
     ``(estimator, training_metadata)``, the metadata being what the model file records.
 
@@ -637,9 +692,13 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
     instead of extrapolating; validation and the training facts stay on contact windows.
     ``air_data``: a dataset of in-air recordings (e.g. ``reproduce.air_dataset``: the tool
     moving in the air, spindle on) whose every window is added as well (implies
-    ``air_windows``).
+    ``air_windows``). ``options``: the training options of :func:`train_arrays` (see
+    :data:`TRAIN_OPTIONS`; recorded in the metadata as ``train_options``).
     """
     t_start = time.perf_counter()
+    unknown = sorted(set(options) - set(TRAIN_OPTIONS))
+    if unknown:
+        raise ConfigError(f'unknown training option(s) {unknown}; known: {sorted(TRAIN_OPTIONS)}')
     if labels not in LABELS:
         raise ConfigError(f'labels={labels!r}: expected one of {LABELS}')
     if kind == 'fused':
@@ -657,7 +716,7 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
             ms_est, _ = train_on_dataset(
                 data_dir, 'cnn_ms', drop_low, epochs, seed, batch_size, lr, stride, threads,
                 validation, cache, trials, progress, name, pad_mode, labels,
-                air_windows=air_windows, air_data=air_data)
+                air_windows=air_windows, air_data=air_data, **options)
         fused, training = fuse(ms_est, data_dir, trials, stride, cache, validation,
                                None if from_model is not None else labels, progress)
         training['wall_time_s'] = time.perf_counter() - t_start
@@ -711,7 +770,7 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
     est, info = train_arrays(kind, config, xt, yt, wv.x if wv else None,
                              wv.y if wv else None, epochs=epochs, seed=seed,
                              batch_size=batch_size, lr=lr, threads=threads, progress=progress,
-                             name=name)
+                             name=name, **(options if kind != 'lpf' else {}))
     import torch
     training = {
         'data_dir': str(Path(data_dir).resolve()), 'manifest_sha256': mhash,
@@ -733,6 +792,9 @@ def train_on_dataset(data_dir, kind, drop_low=None, epochs=DEFAULT_EPOCHS, seed=
         'parameters': info.get('parameters', 0), 'curve': info.get('curve', []),
         'train_wall_time_s': info['wall_time_s'],
     }
+    if options:
+        training['train_options'] = dict(options)
+        training['best_epoch'] = info.get('best_epoch')
     if kind != 'lpf':
         training.update(training_extras(est, train_trials, ws, config, stride))
     training['wall_time_s'] = time.perf_counter() - t_start

@@ -65,3 +65,46 @@ def test_cli_evaluate_json(tmp_path):
     # the 2 N offset of the test trials shows up in the low-pass's error
     assert 1.5 < r['overall']['rmse'] < 2.5 and r['overall']['bias'] > 1.5
     assert main(['evaluate', '--model', str(tmp_path / 'none.pt'), '--data', str(ds)]) == 2
+
+
+def test_trial_level_from_the_commands():
+    assert E.trial_level_n({'kind': 'hold', 'force_command_n': 3.5, 'z_command_mm': -2.0}) \
+        == 6.5
+    assert E.trial_level_n({'force_command_n': 3.5, 'z_command_mm': 1.0}) == 2.0
+    assert E.trial_level_n({'kind': 'profile', 'force_command_n': 0.0,
+                            'z_command_mm': 0.0}) is None
+    assert E.trial_level_n({'z_command_mm': 1.0}) is None        # synthetic: no command
+    assert E.trial_level_n(None) is None
+
+
+def test_per_level_pools_by_level_and_reports_the_trial_spread():
+    # three trials at 2 N (one shifted by +0.3 N), one at 5 N, one without a level
+    trials, shifts = [], {}
+    for i, (level, shift) in enumerate([(2.0, 0.0), (2.0, 0.3), (2.0, 0.0), (5.0, -0.2),
+                                        (None, 0.0)]):
+        t = T.synthetic_trial(f't{i}', seconds=2.0, seed=0)   # the same force in every trial
+        meta = {'kind': 'hold', 'force_command_n': level, 'z_command_mm': 0.0} \
+            if level is not None else {'kind': 'profile'}
+        trials.append(T.Trial(t.name, 'test', t.reference + shift, t.reference, t.stamps_ns,
+                              t.contact_ns, meta))
+        shifts[t.name] = shift
+    from grinding_force_estimator.models import build_estimator
+    est = build_estimator('lpf')
+    result = E.evaluate_trials({'lpf': est}, trials, stride=5)
+    rows = E.per_level(result, trials)['lpf']
+    assert list(rows) == [2.0, 5.0, None]
+    r2 = rows[2.0]
+    per = [result['lpf']['trials'][f't{i}'] for i in range(3)]
+    n = np.array([m['n'] for m in per])
+    assert r2['trials'] == 3 and r2['n'] == n.sum()
+    assert r2['bias'] == pytest.approx(np.sum(n * [m['bias'] for m in per]) / n.sum())
+    assert r2['rmse'] == pytest.approx(np.sqrt(np.sum(n * np.array([m['rmse'] for m in per])
+                                                      ** 2) / n.sum()))
+    # the low-pass of a shifted copy is off by the shift (plus its lag, the same in all)
+    assert r2['trial_bias_sd'] == pytest.approx(np.std([m['bias'] for m in per], ddof=1))
+    assert r2['trial_bias_sd'] == pytest.approx(np.std([0, 0.3, 0], ddof=1), abs=1e-6)
+    assert rows[5.0]['bias'] == pytest.approx(per[0]['bias'] - 0.2, abs=1e-6)
+    assert rows[5.0]['trial_bias_sd'] is None
+    lines = E.per_level_lines(E.per_level(result, trials))
+    assert lines[2].split()[:2] == ['2', '3'] and 'mixed' in lines[-1]
+    assert f'{rows[5.0]["rmse"]:.3f} / {rows[5.0]["bias"]:+.3f}' in lines[3]

@@ -1,0 +1,155 @@
+"""Training-time remedies against learning the training levels instead of the frequency law.
+
+Used by :func:`grinding_force_estimator.training.train_arrays` (all off by default); torch is
+imported by the callers only (this module needs numpy, and torch for the tensor functions).
+
+Why they exist (issue 13, ``docs/calibration.md``): the TDNN reads the log-mel image with the
+mel *bands as input channels*, so every band has its own weights and nothing in the
+architecture ties the response to a band to that of its neighbours. Bands that the training
+windows never excite (the frequencies of force levels between or beyond the trained ones)
+keep untrained weights, and the per-band input normalisation divides their small training
+spread into large values at test time: the network then answers with one of its training
+levels, or with nonsense, instead of interpolating the law.
+
+* :class:`SpectralShift`: shift each training window's log-mel image along the band axis by a
+  random fraction of bands and move its label along the frequency-force law by the same
+  amount (the law fitted to the training windows by :func:`law_fit`, in Hz). Every
+  band in reach of the shift then sees training data with the label the law gives it.
+* :class:`SpectralShift` ``gain``: add a random constant to a window's log power (a vibration
+  amplitude change; the unbalance varies by +-25 % between stones), so that amplitude, a
+  per-trial fingerprint, cannot stand in for the level.
+* :func:`band_smoothness`: a penalty on the differences between neighbouring bands' weights in
+  the first layer, so that the response to a band is close to that of its neighbours.
+"""
+
+import math
+
+import numpy as np
+
+from grinding_force_estimator.errors import ConfigError
+
+
+def dominant_band(x):
+    """Fractional index of the strongest band of each log-mel window ``[shape=(m, T, B)]``
+    (the time-mean log power, parabolic interpolation around the maximum) ``[shape=(m,)]``."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 3 or x.shape[-1] < 3:
+        raise ConfigError(f'dominant_band needs log-mel windows (m, T, B>=3), got {x.shape}')
+    p = x.mean(axis=1)
+    k = np.clip(np.argmax(p, axis=1), 1, p.shape[1] - 2)
+    r = np.arange(p.shape[0])
+    a, b, c = p[r, k - 1], p[r, k], p[r, k + 1]
+    den = a - 2.0 * b + c
+    delta = np.where(den < 0, 0.5 * (a - c) / np.where(den < 0, den, -1.0), 0.0)
+    return k + np.clip(delta, -0.5, 0.5)
+
+
+def band_hz(bands, centres_hz):
+    """Frequency [Hz] of fractional band indices: linear between the band centres."""
+    c = np.asarray(centres_hz, dtype=np.float64)
+    return np.interp(bands, np.arange(c.size), c)
+
+
+def law_fit(x, y, centres_hz, degree=1):
+    """Polynomial (highest coefficient first) of the frequency-force law F(f) [N of Hz] fitted
+    by least squares to training windows ``x`` (log-mel ``[shape=(m, T, B)]``, dominant band
+    -> Hz through the kept bands' centres ``centres_hz``) and labels ``y`` [N]. Degree 1 by
+    default: with a DC motor and Coulomb friction the speed falls linearly with the load
+    torque (docs/simulator.md), and a straight line cannot bend at the ends of the data."""
+    f = band_hz(dominant_band(x), centres_hz)
+    y = np.asarray(y, dtype=np.float64)
+    if f.size < degree + 2 or np.ptp(f) < 10.0:
+        raise ConfigError('spectral shift needs training windows spanning more than 10 Hz '
+                          f'(got {f.size} windows over {np.ptp(f) if f.size else 0:.1f} Hz)')
+    return np.polyfit(f, y, degree)
+
+
+class SpectralShift:
+    """Random band shift (label moved along the law) and gain of raw log-mel batches.
+
+    ``max_shift_bands``: shifts are uniform in ``[-max_shift_bands, +max_shift_bands]``
+    (fractional: linear interpolation between bands, the edge bands repeated); ``law``:
+    :func:`law_fit` coefficients, ``centres_hz`` the kept bands' centres: a window whose
+    dominant band moves from ``b`` to ``b + s`` gets the label ``y + F(f(b + s)) - F(f(b))``;
+    ``gain``: additive log power, uniform in
+    ``[-gain, gain]`` (0.5: about +-28 % vibration amplitude); ``seed``: the torch generator's.
+    Shifted labels are clipped at 0 N (no force below the free-running frequency).
+    """
+
+    def __init__(self, max_shift_bands=0.0, law=None, centres_hz=None, gain=0.0, seed=0):
+        for name, v in (('max_shift_bands', max_shift_bands), ('gain', gain)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ConfigError(f'{name}={v!r}: must be a finite number >= 0')
+        if max_shift_bands > 0 and (law is None or centres_hz is None):
+            raise ConfigError('a spectral shift needs the law (law_fit) and the band centres')
+        import torch
+        self.max_shift = float(max_shift_bands)
+        self.gain = float(gain)
+        self.law = None if law is None else [float(c) for c in law]
+        self.centres = None if centres_hz is None else torch.as_tensor(
+            np.asarray(centres_hz, np.float32))
+        self.gen = torch.Generator().manual_seed(int(seed) + 7919)
+
+    @property
+    def active(self):
+        return self.max_shift > 0 or self.gain > 0
+
+    def set_bands(self, dominant):
+        """The :func:`dominant_band` of every (unshifted) training window, by row."""
+        import torch
+        self._dom = torch.as_tensor(np.asarray(dominant, np.float32))
+
+    def _force_at_band(self, b):
+        """The law's force [N] at fractional band ``b`` (tensor), linear between centres."""
+        import torch
+        c = self.centres
+        b = b.clamp(0.0, c.numel() - 1.0)
+        j = b.floor().long().clamp(max=c.numel() - 2)
+        f = c[j] + (b - j.float()) * (c[j + 1] - c[j])
+        out = torch.zeros_like(f)
+        for coef in self.law:
+            out = out * f + coef
+        return out
+
+    def batch(self, x_raw, y_raw, idx):
+        """Augmented copies of rows ``idx`` of the raw log-mel tensor ``x_raw``
+        ``[shape=(m, T, C)]`` and the labels ``y_raw`` [N]."""
+        import torch
+        xb, yb = x_raw[idx], y_raw[idx]
+        n, steps, c = xb.shape
+        if self.max_shift > 0:
+            s = (torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.max_shift
+            # content at band b moves to b + s: read band b from b - s
+            src = (torch.arange(c, dtype=torch.float32)[None, :] - s[:, None]).clamp(0.0, c - 1.0)
+            j0 = src.floor().long().clamp(max=c - 2)
+            w = (src - j0.float())[:, None, :]
+            lo = torch.gather(xb, 2, j0[:, None, :].expand(-1, steps, -1))
+            hi = torch.gather(xb, 2, (j0 + 1)[:, None, :].expand(-1, steps, -1))
+            xb = lo * (1.0 - w) + hi * w
+            # the label moves along the law with the dominant band
+            b0 = self._dom[idx]
+            yb = (yb + self._force_at_band(b0 + s) - self._force_at_band(b0)).clamp(min=0.0)
+        if self.gain > 0:
+            xb = xb + ((torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.gain)[:, None, None]
+        return xb, yb
+
+
+def band_smoothness(net, feature_shape):
+    """Sum of squared differences between neighbouring bands' first-layer weights (a torch
+    scalar), normalised by the number of weights; 0 for networks whose first layer does not
+    see the bands."""
+    import torch
+    w = None
+    for mod in net.modules():
+        if isinstance(mod, torch.nn.Conv1d):
+            w = mod.weight.transpose(1, 2)
+            break
+        if isinstance(mod, torch.nn.Linear):
+            if len(feature_shape) == 2 and mod.in_features == int(np.prod(feature_shape)):
+                w = mod.weight.reshape((mod.out_features,) + tuple(feature_shape))
+            break
+    if w is None:
+        return torch.zeros(())
+    d = w[..., 1:] - w[..., :-1]
+    return (d * d).sum() / w.numel()
