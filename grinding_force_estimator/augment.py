@@ -28,6 +28,10 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
 
+#: Windows labelled below this [N] are not shifted (in the air, touching down: below the
+#: ~0.25 N preload at which the unbalance lifts the tool off there is no steady contact).
+CONTACT_LABEL_N = 0.25
+
 
 def dominant_band(x):
     """Fractional index of the strongest band of each log-mel window ``[shape=(m, T, B)]``
@@ -73,7 +77,8 @@ class SpectralShift:
     dominant band moves from ``b`` to ``b + s`` gets the label ``y + F(f(b + s)) - F(f(b))``;
     ``gain``: additive log power, uniform in
     ``[-gain, gain]`` (0.5: about +-28 % vibration amplitude); ``seed``: the torch generator's.
-    Shifted labels are clipped at 0 N (no force below the free-running frequency).
+    Windows labelled below :data:`CONTACT_LABEL_N` (the tool in the air or touching down:
+    the law holds in contact only) are not shifted; shifted labels are clipped at 0 N.
     """
 
     def __init__(self, max_shift_bands=0.0, law=None, centres_hz=None, gain=0.0, seed=0):
@@ -100,13 +105,16 @@ class SpectralShift:
         import torch
         self._dom = torch.as_tensor(np.asarray(dominant, np.float32))
 
-    def _force_at_band(self, b):
-        """The law's force [N] at fractional band ``b`` (tensor), linear between centres."""
-        import torch
+    def _hz(self, b):
         c = self.centres
         b = b.clamp(0.0, c.numel() - 1.0)
         j = b.floor().long().clamp(max=c.numel() - 2)
-        f = c[j] + (b - j.float()) * (c[j + 1] - c[j])
+        return c[j] + (b - j.float()) * (c[j + 1] - c[j])
+
+    def _force_at_band(self, b):
+        """The law's force [N] at fractional band ``b`` (tensor), linear between centres."""
+        import torch
+        f = self._hz(b)
         out = torch.zeros_like(f)
         for coef in self.law:
             out = out * f + coef
@@ -120,6 +128,7 @@ class SpectralShift:
         n, steps, c = xb.shape
         if self.max_shift > 0:
             s = (torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.max_shift
+            s = torch.where(yb >= CONTACT_LABEL_N, s, torch.zeros_like(s))
             # content at band b moves to b + s: read band b from b - s
             src = (torch.arange(c, dtype=torch.float32)[None, :] - s[:, None]).clamp(0.0, c - 1.0)
             j0 = src.floor().long().clamp(max=c - 2)

@@ -46,6 +46,8 @@ def test_spectral_shift_moves_the_peak_and_the_label_along_the_law():
     expect = np.clip(y.numpy()[:3] - 0.04 * (CENTRES[1] - CENTRES[0]) * shift[:3], 0.0, None)
     np.testing.assert_allclose(ys.numpy()[:3], expect, atol=0.03)
     assert np.all(ys.numpy() >= 0.0)
+    # a window labelled below 0.25 N (in the air) is not shifted
+    assert torch.equal(xs[3], x[3]) and ys[3] == pytest.approx(0.1)
     # gain: one constant added per window, nothing else changes
     g = augment.SpectralShift(0.0, gain=0.5, seed=2)
     xg, yg = g.batch(x, y, torch.arange(4))
