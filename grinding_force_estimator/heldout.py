@@ -60,8 +60,8 @@ TARGET_RMSE_N, TARGET_RATIO, TARGET_BIAS_N = 0.3, 1.3, 0.1
 #: time per trial).
 FULL = {'seeds': [0, 1, 2], 'train_trials': 40, 'levels_per_contact': 1, 'hold_s': 7.4,
         'test_per_level': 8, 'test_duration_s': 8.0, 'offset_n': 2.0, 'epochs': 1000,
-        'ms_epochs': 300, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 4,
-        'batch_size': 512, 'train_options': {'shift_bands': 3.0}, 'models': list(MODELS),
+        'ms_epochs': T.LAW_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 4,
+        'batch_size': 512, 'train_options': dict(T.LAW_OPTIONS), 'models': list(MODELS),
         'quick': False}
 QUICK = dict(FULL, seeds=[0], train_trials=4, levels_per_contact=1, hold_s=3.0,
              test_per_level=1, test_duration_s=4.0, epochs=20, ms_epochs=20, eval_stride=32,

@@ -399,6 +399,10 @@ def _rmse(pred, y):
     return float(np.sqrt(np.mean((np.asarray(pred, np.float64) - np.asarray(y, np.float64)) ** 2)))
 
 
+#: The recipe that reads the frequency-force law at untrained forces (issue 13,
+#: docs/calibration.md): the spectral shift, 300 epochs (held-out error lowest at 200-300).
+LAW_OPTIONS = {'shift_bands': 3.0}
+LAW_EPOCHS = 300
 #: The optional training options of :func:`train_arrays` and their defaults (issue 13).
 TRAIN_OPTIONS = {'normalisation': 'channel', 'weight_decay': 0.0, 'band_smoothness': 0.0,
                  'shift_bands': 0.0, 'gain_augment': 0.0, 'early_stopping': False}

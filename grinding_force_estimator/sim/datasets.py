@@ -81,6 +81,12 @@ CONTINUOUS_DEFAULTS = {
     'control_force': 'true',
     'mu_range': None,
 }
+#: The recommended calibration recording (issue 13, docs/calibration.md): one random level
+#: per trial, held 7.4 s (6.4 s of contact phase, as Data1), 80 trials, levels from 0.4 N to
+#: 1 N above the working range's 6.5 N (the estimate shrinks towards the middle near the ends
+#: of its training labels).
+CALIBRATION_SETTINGS = {'train_trials': 80, 'force_bands_n': ((0.4, 7.5),),
+                        'levels_per_contact': 1, 'hold_s': 7.4, 'test_per_level': 2}
 #: Lowest force of a level [N]: below about 0.25 N the unbalance lifts the tool off.
 MIN_LEVEL_N = 0.25
 
