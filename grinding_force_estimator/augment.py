@@ -28,19 +28,24 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
 
+#: The dominant band is searched above this [Hz]: below, a model that keeps the lowest bands
+#: (``drop_low`` < 5) sees the DC force, which would outweigh the spindle's line.
+DOMINANT_MIN_HZ = 30.0
 #: Windows labelled below this [N] are not shifted (in the air, touching down: below the
 #: ~0.25 N preload at which the unbalance lifts the tool off there is no steady contact).
 CONTACT_LABEL_N = 0.25
 
 
-def dominant_band(x):
+def dominant_band(x, first=0):
     """Fractional index of the strongest band of each log-mel window ``[shape=(m, T, B)]``
-    (the time-mean log power, parabolic interpolation around the maximum) ``[shape=(m,)]``."""
+    (the time-mean log power, parabolic interpolation around the maximum) ``[shape=(m,)]``,
+    searched from band ``first`` on."""
     x = np.asarray(x, dtype=np.float64)
-    if x.ndim != 3 or x.shape[-1] < 3:
-        raise ConfigError(f'dominant_band needs log-mel windows (m, T, B>=3), got {x.shape}')
+    if x.ndim != 3 or x.shape[-1] < first + 3:
+        raise ConfigError(f'dominant_band needs log-mel windows (m, T, B>={first + 3}), got '
+                          f'{x.shape}')
     p = x.mean(axis=1)
-    k = np.clip(np.argmax(p, axis=1), 1, p.shape[1] - 2)
+    k = np.clip(first + np.argmax(p[:, first:], axis=1), first + 1, p.shape[1] - 2)
     r = np.arange(p.shape[0])
     a, b, c = p[r, k - 1], p[r, k], p[r, k + 1]
     den = a - 2.0 * b + c
@@ -54,13 +59,18 @@ def band_hz(bands, centres_hz):
     return np.interp(bands, np.arange(c.size), c)
 
 
+def first_band(centres_hz, min_hz=DOMINANT_MIN_HZ):
+    """Index of the first band whose centre is at least ``min_hz``."""
+    return int(np.searchsorted(np.asarray(centres_hz, dtype=np.float64), min_hz))
+
+
 def law_fit(x, y, centres_hz, degree=1):
     """Polynomial (highest coefficient first) of the frequency-force law F(f) [N of Hz] fitted
     by least squares to training windows ``x`` (log-mel ``[shape=(m, T, B)]``, dominant band
     -> Hz through the kept bands' centres ``centres_hz``) and labels ``y`` [N]. Degree 1 by
     default: with a DC motor and Coulomb friction the speed falls linearly with the load
     torque (docs/simulator.md), and a straight line cannot bend at the ends of the data."""
-    f = band_hz(dominant_band(x), centres_hz)
+    f = band_hz(dominant_band(x, first_band(centres_hz)), centres_hz)
     y = np.asarray(y, dtype=np.float64)
     if f.size < degree + 2 or np.ptp(f) < 10.0:
         raise ConfigError('spectral shift needs training windows spanning more than 10 Hz '

@@ -496,7 +496,7 @@ def train_arrays(kind, config, x, y, x_val=None, y_val=None, epochs=DEFAULT_EPOC
     if aug.active:
         x_raw, y_raw = torch.from_numpy(x), torch.from_numpy(y)
         if shift_bands:
-            aug.set_bands(augment.dominant_band(x))
+            aug.set_bands(augment.dominant_band(x, augment.first_band(centres)))
     if early_stopping and not has_val:
         raise ConfigError('early_stopping needs validation windows (x_val, y_val)')
     best = (math.inf, None, 0)

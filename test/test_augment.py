@@ -29,6 +29,12 @@ def test_dominant_band_and_law_fit():
     np.testing.assert_allclose(law, [-0.04, 12.0], atol=1e-3)
     with pytest.raises(ConfigError, match='spanning more than 10 Hz'):
         augment.law_fit(_peaks(np.full(20, 10.0)), np.ones(20), CENTRES)
+    # a model that keeps the lowest bands sees the DC force there: searched above 30 Hz
+    dc = _peaks(np.full(5, 20.0))
+    dc[:, :, 0] = 10.0
+    assert augment.first_band(np.linspace(0.0, 360.0, 50)) == 5
+    np.testing.assert_allclose(augment.dominant_band(dc, first=5), 20.0, atol=0.05)
+    assert np.all(augment.dominant_band(dc) <= 1.0)           # without: the DC band
 
 
 def test_spectral_shift_moves_the_peak_and_the_label_along_the_law():
