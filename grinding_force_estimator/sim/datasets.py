@@ -27,7 +27,6 @@ settings give bit-identical messages, whatever ``jobs``.
 import json
 import math
 import multiprocessing
-import os
 import shutil
 import sys
 import tempfile
@@ -37,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, GfeError
+from grinding_force_estimator.io import atomic
 
 DATASETS = ('data1', 'data2', 'data3', 'data4', 'hysteresis', 'continuous')
 MANIFEST = 'manifest.json'
@@ -81,6 +81,12 @@ CONTINUOUS_DEFAULTS = {
     'control_force': 'true',
     'mu_range': None,
 }
+#: The recommended calibration recording (issue 13, docs/calibration.md): one random level
+#: per trial, held 7.4 s (6.4 s of contact phase, as Data1), 80 trials, levels from 0.4 N to
+#: 1 N above the working range's 6.5 N (the estimate shrinks towards the middle near the ends
+#: of its training labels).
+CALIBRATION_SETTINGS = {'train_trials': 80, 'force_bands_n': ((0.4, 7.5),),
+                        'levels_per_contact': 1, 'hold_s': 7.4, 'test_per_level': 2}
 #: Lowest force of a level [N]: below about 0.25 N the unbalance lifts the tool off.
 MIN_LEVEL_N = 0.25
 
@@ -417,15 +423,10 @@ def simulate_dataset(name, out_dir, *, jobs=1, reuse=True, progress=_stderr_prog
                     'trials': [{k: e[k] for k in ('name', 'path', 'split', 'metadata')}
                                for e in entries]}
         if name == 'hysteresis':
-            _write_json(tmp / 'hysteresis.json', hysteresis_summary(entries))
-        _write_json(tmp / MANIFEST, manifest)
-        if out.exists():
-            old = out.with_name(f'.{out.name}.old-{os.getpid()}')
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+            atomic.write_json(tmp / 'hysteresis.json', hysteresis_summary(entries),
+                              sort_keys=True)
+        atomic.write_json(tmp / MANIFEST, manifest, sort_keys=True)
+        atomic.install(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -444,9 +445,3 @@ def hysteresis_summary(entries):
             'push_peak_n': entries[0]['metadata']['push_peak_n'] if entries else None,
             'paper': PAPER_HYSTERESIS}
 
-
-def _write_json(path, obj):
-    tmp = Path(f'{path}.tmp')
-    with open(tmp, 'w') as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)
