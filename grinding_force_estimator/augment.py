@@ -1,7 +1,5 @@
-"""Training-time remedies against learning the training levels instead of the frequency law.
-
-Used by :func:`grinding_force_estimator.training.train_arrays` (all off by default); torch is
-imported by the callers only (this module needs numpy, and torch for the tensor functions).
+"""The spectral shift: the training-time remedy against learning the training levels instead
+of the frequency-force law (``TrainConfig.shift_bands``; torch, training only).
 
 Why they exist (issue 13, ``docs/calibration.md``): the TDNN reads the log-mel image with the
 mel *bands as input channels*, so every band has its own weights and nothing in the
@@ -11,15 +9,15 @@ keep untrained weights, and the per-band input normalisation divides their small
 spread into large values at test time: the network then answers with one of its training
 levels, or with nonsense, instead of interpolating the law.
 
-* :class:`SpectralShift`: shift each training window's log-mel image along the band axis by a
-  random fraction of bands and move its label along the frequency-force law by the same
-  amount (the law fitted to the training windows by :func:`law_fit`, in Hz). Every
-  band in reach of the shift then sees training data with the label the law gives it.
-* :class:`SpectralShift` ``gain``: add a random constant to a window's log power (a vibration
-  amplitude change; the unbalance varies by +-25 % between stones), so that amplitude, a
-  per-trial fingerprint, cannot stand in for the level.
-* :func:`band_smoothness`: a penalty on the differences between neighbouring bands' weights in
-  the first layer, so that the response to a band is close to that of its neighbours.
+:class:`SpectralShift` shifts each training window's log-mel image along the band axis by a
+random fraction of bands and moves its label along the frequency-force law by the same
+amount (the law fitted to the training windows by :func:`law_fit`, in Hz). Every band in
+reach of the shift then sees training data with the label the law gives it.
+
+Measured on held-out force levels (issue 13, ``docs/calibration.md``): the shift took the
+held-out RMSE from 1.39 N to 0.35 N; a global input normalisation, a band-smoothness penalty
+on the first layer, weight decay, early stopping on held-out levels and a random gain of the
+log power each left it at 0.88-1.31 N or made it worse, and were removed.
 """
 
 import math
@@ -79,41 +77,40 @@ def law_fit(x, y, centres_hz, degree=1):
 
 
 class SpectralShift:
-    """Random band shift (label moved along the law) and gain of raw log-mel batches.
+    """Random band shift of raw log-mel batches, the label moved along the law.
 
     ``max_shift_bands``: shifts are uniform in ``[-max_shift_bands, +max_shift_bands]``
     (fractional: linear interpolation between bands, the edge bands repeated); ``law``:
     :func:`law_fit` coefficients, ``centres_hz`` the kept bands' centres: a window whose
     dominant band moves from ``b`` to ``b + s`` gets the label ``y + F(f(b + s)) - F(f(b))``;
-    ``gain``: additive log power, uniform in
-    ``[-gain, gain]`` (0.5: about +-28 % vibration amplitude); ``seed``: the torch generator's.
-    Windows labelled below :data:`CONTACT_LABEL_N` (the tool in the air or touching down:
-    the law holds in contact only) are not shifted; shifted labels are clipped at 0 N.
+    ``dominant``: the :func:`dominant_band` of every (unshifted) training window, by row;
+    ``seed``: the torch generator's. Windows labelled below :data:`CONTACT_LABEL_N` (the tool
+    in the air or touching down: the law holds in contact only) are not shifted; shifted
+    labels are clipped at 0 N.
     """
 
-    def __init__(self, max_shift_bands=0.0, law=None, centres_hz=None, gain=0.0, seed=0):
-        for name, v in (('max_shift_bands', max_shift_bands), ('gain', gain)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < 0:
-                raise ConfigError(f'{name}={v!r}: must be a finite number >= 0')
-        if max_shift_bands > 0 and (law is None or centres_hz is None):
-            raise ConfigError('a spectral shift needs the law (law_fit) and the band centres')
+    def __init__(self, max_shift_bands, law, centres_hz, dominant, seed=0):
+        if isinstance(max_shift_bands, bool) or not isinstance(max_shift_bands, (int, float)) \
+                or not math.isfinite(max_shift_bands) or max_shift_bands <= 0:
+            raise ConfigError(f'max_shift_bands={max_shift_bands!r}: must be a finite number '
+                              '> 0')
         import torch
         self.max_shift = float(max_shift_bands)
-        self.gain = float(gain)
-        self.law = None if law is None else [float(c) for c in law]
-        self.centres = None if centres_hz is None else torch.as_tensor(
-            np.asarray(centres_hz, np.float32))
+        self.law = [float(c) for c in law]
+        self.centres = torch.as_tensor(np.asarray(centres_hz, np.float32))
+        self._dom = torch.as_tensor(np.asarray(dominant, np.float32))
         self.gen = torch.Generator().manual_seed(int(seed) + 7919)
 
-    @property
-    def active(self):
-        return self.max_shift > 0 or self.gain > 0
-
-    def set_bands(self, dominant):
-        """The :func:`dominant_band` of every (unshifted) training window, by row."""
-        import torch
-        self._dom = torch.as_tensor(np.asarray(dominant, np.float32))
+    @classmethod
+    def for_windows(cls, x, y, feature_config, max_shift_bands, seed=0):
+        """The shift for log-mel training windows ``x`` ``[shape=(m, T, B)]`` and labels ``y``
+        [N] (the law fitted to them); None when ``max_shift_bands`` is 0."""
+        if not max_shift_bands:
+            return None
+        from grinding_force_estimator.features import band_edges_hz
+        centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
+        return cls(max_shift_bands, law_fit(x, y, centres), centres,
+                   dominant_band(x, first_band(centres)), seed)
 
     def _hz(self, b):
         c = self.centres
@@ -131,44 +128,20 @@ class SpectralShift:
         return out
 
     def batch(self, x_raw, y_raw, idx):
-        """Augmented copies of rows ``idx`` of the raw log-mel tensor ``x_raw``
-        ``[shape=(m, T, C)]`` and the labels ``y_raw`` [N]."""
+        """Shifted copies of rows ``idx`` of the raw log-mel tensor ``x_raw``
+        ``[shape=(m, T, C)]`` and their labels ``y_raw`` [N]."""
         import torch
         xb, yb = x_raw[idx], y_raw[idx]
         n, steps, c = xb.shape
-        if self.max_shift > 0:
-            s = (torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.max_shift
-            s = torch.where(yb >= CONTACT_LABEL_N, s, torch.zeros_like(s))
-            # content at band b moves to b + s: read band b from b - s
-            src = (torch.arange(c, dtype=torch.float32)[None, :] - s[:, None]).clamp(0.0, c - 1.0)
-            j0 = src.floor().long().clamp(max=c - 2)
-            w = (src - j0.float())[:, None, :]
-            lo = torch.gather(xb, 2, j0[:, None, :].expand(-1, steps, -1))
-            hi = torch.gather(xb, 2, (j0 + 1)[:, None, :].expand(-1, steps, -1))
-            xb = lo * (1.0 - w) + hi * w
-            # the label moves along the law with the dominant band
-            b0 = self._dom[idx]
-            yb = (yb + self._force_at_band(b0 + s) - self._force_at_band(b0)).clamp(min=0.0)
-        if self.gain > 0:
-            xb = xb + ((torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.gain)[:, None, None]
+        s = (torch.rand(n, generator=self.gen) * 2.0 - 1.0) * self.max_shift
+        s = torch.where(yb >= CONTACT_LABEL_N, s, torch.zeros_like(s))
+        # content at band b moves to b + s: read band b from b - s
+        src = (torch.arange(c, dtype=torch.float32)[None, :] - s[:, None]).clamp(0.0, c - 1.0)
+        j0 = src.floor().long().clamp(max=c - 2)
+        w = (src - j0.float())[:, None, :]
+        lo = torch.gather(xb, 2, j0[:, None, :].expand(-1, steps, -1))
+        hi = torch.gather(xb, 2, (j0 + 1)[:, None, :].expand(-1, steps, -1))
+        xb = lo * (1.0 - w) + hi * w
+        b0 = self._dom[idx]            # the label moves along the law with the dominant band
+        yb = (yb + self._force_at_band(b0 + s) - self._force_at_band(b0)).clamp(min=0.0)
         return xb, yb
-
-
-def band_smoothness(net, feature_shape):
-    """Sum of squared differences between neighbouring bands' first-layer weights (a torch
-    scalar), normalised by the number of weights; 0 for networks whose first layer does not
-    see the bands."""
-    import torch
-    w = None
-    for mod in net.modules():
-        if isinstance(mod, torch.nn.Conv1d):
-            w = mod.weight.transpose(1, 2)
-            break
-        if isinstance(mod, torch.nn.Linear):
-            if len(feature_shape) == 2 and mod.in_features == int(np.prod(feature_shape)):
-                w = mod.weight.reshape((mod.out_features,) + tuple(feature_shape))
-            break
-    if w is None:
-        return torch.zeros(())
-    d = w[..., 1:] - w[..., :-1]
-    return (d * d).sum() / w.numel()

@@ -21,9 +21,11 @@ import math
 
 import numpy as np
 
+from grinding_force_estimator.dataset import (entry_fields, manifest_labels, manifest_path,
+                                              read_manifest)
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.runtime import STATEFUL_KINDS
-from grinding_force_estimator.training import features_at
+from grinding_force_estimator.windows import features_at
 
 #: Evaluation stride [samples]: every sample of the contact phase.
 DEFAULT_EVAL_STRIDE = 1
@@ -259,17 +261,16 @@ def evaluate_dataset(estimators, data_dir, split='test', stride=DEFAULT_EVAL_STR
     """:func:`evaluate_trials` over the ``split`` trials of dataset ``data_dir``, each bag read a
     chunk at a time (bounded memory). ``labels``: 'reference' or 'tared-sensor' (None: the
     dataset's); the trials' rate is checked against every model's."""
-    from grinding_force_estimator import training as T
     from grinding_force_estimator.io import bags, topics
     wrench_topic = wrench_topic or topics.WRIST
     reference_topic = reference_topic or topics.REFERENCE
-    labels = labels or T.manifest_labels(data_dir)
-    manifest = T.read_manifest(data_dir)
-    path = T.manifest_path(data_dir)
+    labels = labels or manifest_labels(data_dir)
+    manifest = read_manifest(data_dir)
+    path = manifest_path(data_dir)
     chunk = chunk or bags.CHUNK_MESSAGES
     per, names = {}, []
     for entry in manifest['trials']:
-        name, rel, sp, contact, _ = T._entry_fields(entry, path)
+        name, rel, sp, contact, _ = entry_fields(entry, path)
         if sp != split:
             continue
         names.append(name)
@@ -339,7 +340,7 @@ def _flush(scorer, labels, t0, w_st, w_v, r_st, r_z, hist, final):
     ready = n if final else max(0, n - LABEL_MARGIN)
     if ready == 0:
         return w_st, w_v, r_st, r_z, hist
-    from grinding_force_estimator.training import tared_sensor_label
+    from grinding_force_estimator.dataset import tared_sensor_label
     # the buffer starts at the trial's start or LABEL_MARGIN samples before the first label,
     # and ends at the trial's end or LABEL_MARGIN samples after the last
     buf = np.concatenate([hist, w_v[:, 2]])

@@ -36,7 +36,7 @@ from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.feature_config import (
     DEFAULT_CONFIG, MEL_NORMS, PAD_MODES, REPRESENTATIONS, FeatureConfig, band_edges_hz,
     dct_matrix, hann_window, hz_to_mel, mel_filterbank, mel_to_hz, stft_bins)
-from grinding_force_estimator.linalg import matmul_rows
+from grinding_force_estimator.linalg import matmul_rowwise
 
 __all__ = ['DEFAULT_CONFIG', 'MEL_NORMS', 'PAD_MODES', 'REPRESENTATIONS', 'FeatureConfig',
            'StreamingWindow', 'as_windows', 'band_edges_hz', 'features', 'features_of_signal',
@@ -191,7 +191,7 @@ class _Core:
                  functools.partial(np.add, even, odd, out=pw)]
         if self.half_power is not None:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
-        calls.append(functools.partial(np.matmul, pw1, self.m, out=out))
+        calls.append(functools.partial(matmul_rowwise, pw1, self.m, out))
         if self.log:
             calls.append(functools.partial(np.log, out, out=out))
         return calls
@@ -207,7 +207,7 @@ class _Core:
         np.add(even, odd, out=pw)
         if self.half_power is not None:
             pw **= self.half_power
-        matmul_rows(pw1, self.m, out)
+        matmul_rowwise(pw1, self.m, out)
         if self.log:
             np.log(out, out=out)
         return out

@@ -85,38 +85,6 @@ def check_stream_rate(estimator, stamps_ns, source, allow=False, log=None):
     return rate
 
 
-class Progress:
-    """A progress bar with an ETA on ``stream`` (stderr), throttled to ``every`` seconds:
-    ``update(done)`` with ``done`` out of ``total`` units of ``unit_s`` seconds of signal."""
-
-    def __init__(self, label, total, unit_s, stream=None, every=1.0):
-        self.label, self.total, self.unit_s = label, max(int(total), 1), unit_s
-        self.stream, self.every = stream or sys.stderr, every
-        self.t0 = time.perf_counter()
-        self._last = -1e9
-        self._tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
-        self._shown = False
-
-    def update(self, done, final=False):
-        now = time.perf_counter()
-        if not final and now - self._last < (self.every if self._tty else 10 * self.every):
-            return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        el = now - self.t0
-        speed = done * self.unit_s / el if el > 0 else 0.0
-        eta = el * (1 - frac) / frac if frac > 0 else float('nan')
-        bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
-        text = (f'[{self.label}] [{bar}] {100 * frac:5.1f}%  {done * self.unit_s / 60:.1f}/'
-                f'{self.total * self.unit_s / 60:.1f} min of signal, {speed:.0f}x real time, '
-                f'{el:.0f} s, ETA {eta:.0f} s')
-        self.stream.write(('\r' + text) if self._tty else text + '\n')
-        if final and self._tty:
-            self.stream.write('\n')
-        self.stream.flush()
-        self._shown = True
-
-
 class _Pending:
     """Wrist samples fed to the pipeline and not yet output: stamps, log times, frame."""
 
@@ -227,7 +195,7 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         n_wrist = reader.counts[wrench_topic]
         span_s = ((reader.end_ns or 0) - (reader.start_ns or 0)) / 1e9
         show = progress if progress is not None else span_s >= PROGRESS_MIN_S
-        bar = Progress('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
+        bar = progress.Bar('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
         pool = None
         if workers == 2 and span_s >= POOL_MIN_S and estimator.kind != 'lpf':
             from grinding_force_estimator.batch_pipeline import window_pool

@@ -251,7 +251,11 @@ def add_options(parser, cls, names=None):
         flag = '--' + name.replace('_', '-')
         kwargs = {'dest': f'setting_{name}', 'default': None,
                   'help': f'{spec.description} (default {_yaml_value(default)})'}
-        if spec.kind is bool:
+        if spec.kind is bool and default:        # on by default: a --no-NAME switch
+            flag = '--no-' + name.replace('_', '-')
+            kwargs.update(action='store_const', const=False,
+                          help=f'{spec.description}: off (on by default)')
+        elif spec.kind is bool:
             kwargs['action'] = 'store_true'
         elif spec.kind is tuple:
             kwargs.update(type=float, nargs=spec.length or '+', metavar=name.upper())
@@ -263,9 +267,13 @@ def add_options(parser, cls, names=None):
         parser.add_argument(flag, **kwargs)
 
 
+def given_options(args, cls):
+    """``{name: value}`` of the options of :func:`add_options` given on the command line."""
+    return {name: getattr(args, f'setting_{name}') for name, _, _ in specs(cls)
+            if getattr(args, f'setting_{name}', None) is not None}
+
+
 def options_of(args, cls):
     """``cls`` built from the options of :func:`add_options` given on the command line (the
     others keep their defaults)."""
-    given = {name: getattr(args, f'setting_{name}') for name, _, _ in specs(cls)
-             if getattr(args, f'setting_{name}', None) is not None}
-    return cls(**given)
+    return cls(**given_options(args, cls))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator import training as T
+from grinding_force_estimator.dataset import load_trials, manifest_labels, tared_sensor_label
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags, topics
 
@@ -68,7 +68,7 @@ def test_dataset_from_recorded_bags(recorded, tmp_path, capsys):
         a, b = np.searchsorted(t['stamps'], m['span_ns'])
         np.testing.assert_array_equal(w.values, t['wrist'][a:b + 1])
         assert w.frame_id == 'tool0'
-    trials = T.load_trials(out, split='train')
+    trials = load_trials(out, split='train')
     assert len(trials) == 7 and all(np.ptp(t.reference) > 0.5 for t in trials)
 
 
@@ -84,14 +84,14 @@ def test_tared_sensor_labels_need_no_reference(recorded, tmp_path, capsys):
     assert _no_leftovers(out)
     assert gfe(['dataset', str(plain), '--out', str(out), '--wrench-topic', WRENCH,
                 '--labels', 'tared-sensor']) == 0
-    assert T.manifest_labels(out) == 'tared-sensor'
-    trials = T.load_trials(out)                      # the dataset's labels by default
+    assert manifest_labels(out) == 'tared-sensor'
+    trials = load_trials(out)                      # the dataset's labels by default
     assert len(trials) == 3
     for tr in trials:
-        np.testing.assert_allclose(tr.reference, T.tared_sensor_label(tr.wrist))
+        np.testing.assert_allclose(tr.reference, tared_sensor_label(tr.wrist))
         assert topics.REFERENCE not in bags.read_bag(out / tr.split / tr.name).series
     with pytest.raises(Exception, match="required topic '/worktable/wrench' is missing"):
-        T.load_trials(out, labels='reference')
+        load_trials(out, labels='reference')
 
 
 def _decimated(t, k):

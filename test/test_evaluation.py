@@ -6,6 +6,8 @@ import json
 import numpy as np
 import pytest
 
+from grinding_force_estimator.dataset import Trial, contact_end_indices, load_trials
+from grinding_force_estimator.synthetic import synthetic_trial, write_synthetic_dataset
 from grinding_force_estimator import evaluation as E, training as T
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.filters import LowPassFilter
@@ -21,12 +23,12 @@ def test_metrics_values():
 
 
 def test_same_samples_for_every_model_and_lpf_over_whole_trial():
-    trial = T.synthetic_trial(seconds=2.5, offset_n=1.0)
+    trial = synthetic_trial(seconds=2.5, offset_n=1.0)
     ests = {'lpf': build_estimator('lpf'),
             'cnn_ms': build_estimator('cnn_ms', T.model_feature_config('cnn_ms')),
             'fnn': build_estimator('fnn')}
     end, ref, out = E.trial_estimates(ests, trial, stride=7)
-    np.testing.assert_array_equal(end, T.contact_end_indices(trial, 512, 7))
+    np.testing.assert_array_equal(end, contact_end_indices(trial, 512, 7))
     np.testing.assert_array_equal(ref, trial.reference[end])
     assert all(v.shape == end.shape for v in out.values())
     np.testing.assert_allclose(out['lpf'], LowPassFilter(5.0).filter(trial.wrist)[end])
@@ -38,7 +40,7 @@ def test_same_samples_for_every_model_and_lpf_over_whole_trial():
 
 
 def test_evaluate_trials_overall_pools_samples():
-    trials = [T.synthetic_trial(f't{i}', seconds=2.0, seed=i) for i in range(2)]
+    trials = [synthetic_trial(f't{i}', seconds=2.0, seed=i) for i in range(2)]
     result = E.evaluate_trials({'lpf': build_estimator('lpf')}, trials, stride=3)['lpf']
     n = [result['trials'][t.name]['n'] for t in trials]
     assert result['overall']['n'] == sum(n)
@@ -48,7 +50,7 @@ def test_evaluate_trials_overall_pools_samples():
 
 
 def test_no_contact_windows_is_a_clean_error():
-    trial = T.synthetic_trial(seconds=2.0)
+    trial = synthetic_trial(seconds=2.0)
     trial.contact_ns = (0, 10)
     with pytest.raises(InputError, match='no contact-phase windows'):
         E.evaluate_trials({'lpf': build_estimator('lpf')}, [trial])
@@ -56,7 +58,7 @@ def test_no_contact_windows_is_a_clean_error():
 
 def test_cli_evaluate_json(tmp_path):
     from grinding_force_estimator.cli import main
-    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=1, n_test=2, seconds=2.0,
+    ds = write_synthetic_dataset(tmp_path / 'ds', n_train=1, n_test=2, seconds=2.0,
                                    offset_n=2.0)
     model = tmp_path / 'lpf.npz'
     assert main(['train', '--data', str(ds), '--model', 'lpf', '--out', str(model)]) == 0
@@ -71,10 +73,10 @@ def test_cli_evaluate_json(tmp_path):
 
 @pytest.mark.parametrize('labels', ['reference', 'tared-sensor'])
 def test_streamed_bags_equal_trials_in_memory_whatever_the_chunk(tmp_path, labels):
-    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=2, seconds=6.0)
+    ds = write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=2, seconds=6.0)
     ests = {'lpf': build_estimator('lpf'),
             'cnn_ms': build_estimator('cnn_ms', T.model_feature_config('cnn_ms'))}
-    want = E.evaluate_trials(ests, T.load_trials(ds, split='test', labels=labels), stride=2)
+    want = E.evaluate_trials(ests, load_trials(ds, split='test', labels=labels), stride=2)
     for chunk in (None, 2500, 777):     # messages per chunk (wrist and reference together)
         got = E.evaluate_dataset(ests, ds, stride=2, labels=labels, chunk=chunk)
         for name in ests:
@@ -87,7 +89,7 @@ def test_streamed_bags_equal_trials_in_memory_whatever_the_chunk(tmp_path, label
 
 def test_streamed_evaluation_refuses_another_rate(tmp_path):
     from grinding_force_estimator.io import bags
-    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=1, seconds=3.0)
+    ds = write_synthetic_dataset(tmp_path / 'ds', n_train=0, n_test=1, seconds=3.0)
     bag = ds / 'test' / 'test_000'
     data = bags.read_bag(bag, require=())
     half = {k: bags.WrenchSeries(v.stamps_ns[::2], v.values[::2], v.frame_id)
@@ -113,10 +115,10 @@ def test_per_level_pools_by_level_and_reports_the_trial_spread():
     trials, shifts = [], {}
     for i, (level, shift) in enumerate([(2.0, 0.0), (2.0, 0.3), (2.0, 0.0), (5.0, -0.2),
                                         (None, 0.0)]):
-        t = T.synthetic_trial(f't{i}', seconds=2.0, seed=0)   # the same force in every trial
+        t = synthetic_trial(f't{i}', seconds=2.0, seed=0)   # the same force in every trial
         meta = {'kind': 'hold', 'force_command_n': level, 'z_command_mm': 0.0} \
             if level is not None else {'kind': 'profile'}
-        trials.append(T.Trial(t.name, 'test', t.reference + shift, t.reference, t.stamps_ns,
+        trials.append(Trial(t.name, 'test', t.reference + shift, t.reference, t.stamps_ns,
                               t.contact_ns, meta))
         shifts[t.name] = shift
     est = build_estimator('lpf')

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main
 from grinding_force_estimator.model_file import load_model
 from grinding_force_estimator.network import build_estimator
@@ -19,7 +19,7 @@ from grinding_force_estimator.runtime import STATEFUL_KINDS
 @pytest.mark.parametrize('kind', STATEFUL_KINDS)
 def test_evaluate_runs_stateful_kinds_over_the_whole_trial(syn_data, syn_fused, kind):
     est = load_model(syn_fused) if kind == 'fused' else build_estimator('lpf')
-    trial = T.load_trials(syn_data, 'test')[0]
+    trial = load_trials(syn_data, 'test')[0]
     end, ref, out = E.trial_estimates({'m': est}, trial, stride=7)
     whole = est.estimate_signal(trial.wrist)
     assert whole.size == trial.wrist.size            # warmup_samples == 0

@@ -8,8 +8,8 @@ import math
 
 import pytest
 
+from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments import runner
 from grinding_force_estimator.experiments.air import AIR_MODEL
@@ -135,7 +135,7 @@ def test_quick_numbers_are_the_trained_models_scores(quick):
     assert _model(out, TARED_MODEL).meta['training']['labels'] == 'tared-sensor'
     assert _model(out, AIR_MODEL).meta['training']['air_windows'] is True
     names = ('cnn', 'cnn_ms', 'cnn_ms_all', TARED_MODEL, AIR_MODEL)
-    trials = T.load_trials(out / 'cache' / 'data1', split='test')
+    trials = load_trials(out / 'cache' / 'data1', split='test')
     got = E.evaluate_trials({n: _model(out, n) for n in names}, trials,
                             stride=r['settings']['eval_stride'])
     rmse = {n: round(got[n]['overall']['rmse'], 4) for n in names}

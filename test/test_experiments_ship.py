@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from grinding_force_estimator import evaluation as E, training as T
+from grinding_force_estimator.dataset import Trial
+from grinding_force_estimator import evaluation as E
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.forward import count_parameters
 from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
@@ -60,7 +61,7 @@ def _fresh_trial(dataset_settings, name):
         'differently now: regenerate the shipped model (gfe reproduce --ship models)'
     spec = {n: s for n, _, s in D.trial_plan(settings)}[name]
     r = run_trial(spec)
-    return T.Trial(name=name, split='test', wrist=r.wrist[:, 2], reference=r.reference[:, 2],
+    return Trial(name=name, split='test', wrist=r.wrist[:, 2], reference=r.reference[:, 2],
                    stamps_ns=r.stamps_ns, contact_ns=tuple(r.metadata['contact_phase_ns']),
                    metadata=r.metadata)
 

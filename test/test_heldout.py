@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import heldout as H
+from grinding_force_estimator.experiments import heldout as H
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.sim import datasets
 

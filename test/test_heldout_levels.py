@@ -10,6 +10,8 @@ exclude 2.5-3.5 N).
 import numpy as np
 import pytest
 
+from grinding_force_estimator.dataset import load_trials
+from grinding_force_estimator.windows import window_set
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.sim import datasets
@@ -24,7 +26,7 @@ def _trials(tmp_path, name, **kw):
     out = datasets.simulate_dataset('continuous', tmp_path / name, progress=None, **kw)
     levels = np.ravel(datasets.continuous_levels(datasets.resolve_settings('continuous', **kw)))
     assert np.min(np.abs(levels - HELD_OUT_N)) >= 0.5      # never trained near the level
-    return T.load_trials(out, split='train')
+    return load_trials(out, split='train')
 
 
 @pytest.fixture(scope='module')
@@ -35,7 +37,7 @@ def data(tmp_path_factory):
                      force_bands_n=((0.5, 2.5), (3.5, 6.5)), **common)
     old = _trials(tmp, 'five_levels', train_trials=10, levels_per_contact=1, hold_s=4.8,
                      force_bands_n=[(v, v) for v in (0.5, 2.0, 3.5, 5.0, 6.5)], **common)
-    test = T.load_trials(datasets.simulate_dataset(
+    test = load_trials(datasets.simulate_dataset(
         'continuous', tmp / 'test', progress=None, train_trials=0, test_levels_n=(HELD_OUT_N,),
         test_per_level=3, test_duration_s=4.0, seed=4), split='test')
     return new, old, test
@@ -43,9 +45,10 @@ def data(tmp_path_factory):
 
 def _bias_at_heldout(trials, test, **options):
     config = T.model_feature_config('cnn_ms')
-    ws = T.window_set(trials, config, 32)
-    est, _ = T.train_arrays('cnn_ms', config, ws.x, ws.y, epochs=EPOCHS, seed=0,
-                            progress=lambda m: None, **options)
+    ws = window_set(trials, config, 32)
+    est, _ = T.train_arrays('cnn_ms', config, ws.x, ws.y,
+                            config=T.PAPER.replace(epochs=EPOCHS, seed=0, **options),
+                            progress=lambda m: None)
     result = E.evaluate_trials({'cnn_ms': est}, test, stride=16)
     row = E.per_level(result, test)['cnn_ms'][HELD_OUT_N]
     return row, len(ws)

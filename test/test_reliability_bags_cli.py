@@ -12,7 +12,7 @@ import shutil
 import numpy as np
 import pytest
 
-from grinding_force_estimator import training as T
+from grinding_force_estimator.synthetic import write_synthetic_dataset
 from grinding_force_estimator.io import bags
 from grinding_force_estimator.network import build_estimator
 from grinding_force_estimator.cli import main as gfe
@@ -22,7 +22,7 @@ from grinding_force_estimator.io import topics
 @pytest.fixture(scope='module')
 def dataset(tmp_path_factory):
     """1 train + 1 test synthetic trial, 2 s each (contact from 1 s)."""
-    return T.write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'data', n_train=1,
+    return write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'data', n_train=1,
                                      n_test=1, seconds=2.0)
 
 

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from bad_models import check_markers_work, full_disk, make_bad_files
-from grinding_force_estimator import training as T
+from grinding_force_estimator.synthetic import write_synthetic_dataset
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags
 from grinding_force_estimator.network import build_estimator
@@ -79,7 +79,7 @@ def test_node_refuses_bad_model_file_at_start_up(bad_files, node_runs, case):
 
 @pytest.fixture(scope='module')
 def tiny_dataset(tmp_path_factory):
-    return T.write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'data', n_train=1,
+    return write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'data', n_train=1,
                                      n_test=1, seconds=2.0)
 
 

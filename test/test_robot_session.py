@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator import evaluation as E, training as T
+from grinding_force_estimator.dataset import load_trials
+from grinding_force_estimator import evaluation as E
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags
 from grinding_force_estimator.model_file import load_model
@@ -102,7 +103,7 @@ def test_robot_session_to_a_model_as_good_as_the_simulators(session, trained, ca
     assert len(bags.read_bag(out, require=(topics.FILTERED,)).series[
         topics.FILTERED]) == n
     # judged on unseen hold trials against the reference sensor
-    held = T.load_trials(_sim_dataset(root / 'held', _hold_trials(), 'test'), split='test')
+    held = load_trials(_sim_dataset(root / 'held', _hold_trials(), 'test'), split='test')
     res = E.evaluate_trials({'robot': model, 'sim': load_model(sim)}, held)
     a, b = res['robot']['overall']['rmse'], res['sim']['overall']['rmse']
     print(f'unseen hold trials: RMSE robot session {a:.3f} N, simulator dataset {b:.3f} N, '

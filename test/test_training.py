@@ -6,6 +6,10 @@ import json
 import numpy as np
 import pytest
 
+from grinding_force_estimator.dataset import (air_end_indices, contact_end_indices, load_trials,
+                                              manifest_hash, tared_sensor_label)
+from grinding_force_estimator.synthetic import synthetic_trial, write_synthetic_dataset
+from grinding_force_estimator.windows import CACHE_DIRNAME, cached_window_set, window_set
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import BagError, ConfigError, InputError
 from grinding_force_estimator.features import features
@@ -15,13 +19,13 @@ from grinding_force_estimator.io import topics
 
 @pytest.fixture(scope='module')
 def dataset(tmp_path_factory):
-    return T.write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'synthetic', n_train=4,
+    return write_synthetic_dataset(tmp_path_factory.mktemp('ds') / 'synthetic', n_train=4,
                                      n_test=2, seconds=3.0)
 
 
 def test_contact_end_indices_grid_and_phase():
-    trial = T.synthetic_trial(seconds=3.0)
-    end = T.contact_end_indices(trial, 512, 32)
+    trial = synthetic_trial(seconds=3.0)
+    end = contact_end_indices(trial, 512, 32)
     assert end.size > 0
     assert np.all((end - 511) % 32 == 0)
     assert np.all(trial.stamps_ns[end] >= trial.contact_ns[0])
@@ -33,9 +37,9 @@ def test_contact_end_indices_grid_and_phase():
 
 
 def test_window_set_features_and_labels_match_single_windows():
-    trial = T.synthetic_trial(seconds=2.5)
+    trial = synthetic_trial(seconds=2.5)
     config = T.model_feature_config('cnn_ms')
-    ws = T.window_set([trial], config, 50)
+    ws = window_set([trial], config, 50)
     k = len(ws) // 2
     i = int(ws.end[k])
     np.testing.assert_allclose(ws.x[k], features(trial.wrist[i - 511:i + 1], config),
@@ -46,7 +50,7 @@ def test_window_set_features_and_labels_match_single_windows():
 def test_spectral_models_use_reflect_padding_and_are_offset_invariant():
     config = T.model_feature_config('cnn_ms')
     assert config.pad_mode == 'reflect' and config.drop_low == 5
-    x = T.synthetic_trial(seconds=1.0).wrist[-512:]
+    x = synthetic_trial(seconds=1.0).wrist[-512:]
     np.testing.assert_allclose(features(x + 2.0, config), features(x, config), atol=1e-6)
     assert T.model_feature_config('cnn_ms', drop_low=2).drop_low == 2
     assert T.model_feature_config('cnn').representation == 'raw'
@@ -64,42 +68,43 @@ def test_fit_normalisation_per_channel_and_scalar():
 
 
 def test_training_learns_and_is_deterministic():
-    trials = [T.synthetic_trial(f't{i}', seconds=3.0, force_n=1 + i % 3, seed=i)
+    trials = [synthetic_trial(f't{i}', seconds=3.0, force_n=1 + i % 3, seed=i)
               for i in range(6)]
     config = T.model_feature_config('cnn_ms')
-    ws = T.window_set(trials, config, 16)
-    kw = dict(epochs=40, seed=3, batch_size=128, progress=lambda m: None)
+    ws = window_set(trials, config, 16)
+    kw = dict(config=T.PAPER.replace(epochs=40, seed=3, batch_size=128), progress=lambda m: None)
     est_a, info_a = T.train_arrays('cnn_ms', config, ws.x, ws.y, **kw)
     est_b, info_b = T.train_arrays('cnn_ms', config, ws.x, ws.y, **kw)
     # numpy inference sees the trained weights, and it learned something
     assert info_a['train_rmse'] < 0.5 * float(np.std(ws.y))
     np.testing.assert_array_equal(est_a.predict_features(ws.x[:50]),
                                   est_b.predict_features(ws.x[:50]))
-    est_c, _ = T.train_arrays('cnn_ms', config, ws.x, ws.y, **{**kw, 'seed': 4})
+    est_c, _ = T.train_arrays('cnn_ms', config, ws.x, ws.y, config=kw['config'].replace(seed=4),
+                              progress=lambda m: None)
     assert not np.allclose(est_a.predict_features(ws.x[:50]), est_c.predict_features(ws.x[:50]))
 
 
 def test_train_on_dataset_metadata_cache_and_file(dataset, tmp_path):
     est, meta = T.train_on_dataset(dataset, 'fnn_ms', epochs=3, progress=lambda m: None)
-    assert meta['manifest_sha256'] == T.manifest_hash(dataset)
+    assert meta['manifest_sha256'] == manifest_hash(dataset)
     assert meta['epochs'] == 3 and meta['seed'] == 0 and meta['stride'] == 64
     assert meta['train_windows'] > 0 and np.isfinite(meta['train_rmse'])
-    assert list((dataset / T.CACHE_DIRNAME).glob('windows-*.npz'))
+    assert list((dataset / CACHE_DIRNAME).glob('windows-*.npz'))
     path = T.save_trained(est, meta, tmp_path / 'm.npz')
     loaded = load_model(path)
     assert loaded.meta['training']['manifest_sha256'] == meta['manifest_sha256']
-    ws = T.cached_window_set(dataset, T.load_trials(dataset, 'train'), est.feature_config, 32)
+    ws = cached_window_set(dataset, load_trials(dataset, 'train'), est.feature_config, 32)
     np.testing.assert_allclose(loaded.predict_features(ws.x[:20]),
                                est.predict_features(ws.x[:20]), rtol=1e-6, atol=1e-6)
 
 
 def test_errors_name_the_bad_value(tmp_path, dataset):
     with pytest.raises(InputError, match='does not exist'):
-        T.load_trials(tmp_path / 'nope')
+        load_trials(tmp_path / 'nope')
     (tmp_path / 'empty').mkdir()
     (tmp_path / 'empty' / 'manifest.json').write_text(json.dumps({'trials': []}))
     with pytest.raises(InputError, match='empty manifest'):
-        T.load_trials(tmp_path / 'empty')
+        load_trials(tmp_path / 'empty')
     with pytest.raises(ConfigError, match="unknown model kind 'tdnn'"):
         T.train_on_dataset(dataset, 'tdnn', epochs=1)
     with pytest.raises(ConfigError, match='drop_low'):
@@ -132,20 +137,20 @@ def test_cli_train_writes_model(dataset, tmp_path, capsys):
 
 
 def test_air_windows_are_the_grid_before_the_contact_phase_with_reference_labels():
-    trial = T.synthetic_trial(seconds=3.0)
-    air = T.air_end_indices(trial, 512, 16)
+    trial = synthetic_trial(seconds=3.0)
+    air = air_end_indices(trial, 512, 16)
     assert air.size == len(range(511, 1000, 16))       # ends 0.511 .. 0.999 s, contact at 1 s
     assert np.all(trial.stamps_ns[air] < trial.contact_ns[0])
     assert np.all((air - 511) % 16 == 0)
     config = T.model_feature_config('cnn_ms')
-    plain = T.window_set([trial], config, 16)
-    both = T.window_set([trial], config, 16, air=True)
+    plain = window_set([trial], config, 16)
+    both = window_set([trial], config, 16, air=True)
     assert len(both) == len(plain) + air.size
     np.testing.assert_array_equal(np.sort(both.end), np.concatenate([air, plain.end]))
     np.testing.assert_allclose(both.y[:air.size], trial.reference[air])
     assert np.all(both.y[:air.size] == 0.0)          # in the air the reference reads 0 N
     with pytest.raises(InputError, match='stride must be >= 1, got 0'):
-        T.air_end_indices(trial, 512, 0)
+        air_end_indices(trial, 512, 0)
 
 
 def test_train_with_air_windows_records_them_and_keeps_validation_on_contact(dataset):
@@ -162,7 +167,7 @@ def test_train_with_air_windows_records_them_and_keeps_validation_on_contact(dat
     # an in-air recording dataset adds every one of its windows
     _, extra = T.train_on_dataset(dataset, 'cnn_ms', air_data=dataset, **quiet)
     assert extra['air_windows'] and extra['air_data_windows'] > 0
-    assert extra['air_data_sha256'] == T.manifest_hash(dataset)
+    assert extra['air_data_sha256'] == manifest_hash(dataset)
     assert extra['air_train_windows'] == air['air_train_windows'] + extra['air_data_windows']
 
 
@@ -186,7 +191,7 @@ def test_load_trials_with_other_topics_tared_labels_and_the_rate_checked(tmp_pat
     """Trial bags under other topic names, without a reference: tared-sensor labels; a trial
     at another rate than the model's is refused naming it."""
     from grinding_force_estimator.io import bags
-    ds = T.write_synthetic_dataset(tmp_path / 'ds', n_train=2, n_test=0, seconds=3.0)
+    ds = write_synthetic_dataset(tmp_path / 'ds', n_train=2, n_test=0, seconds=3.0)
     for name in ('train_000', 'train_001'):
         path = ds / 'train' / name
         data = bags.read_bag(path)
@@ -195,12 +200,12 @@ def test_load_trials_with_other_topics_tared_labels_and_the_rate_checked(tmp_pat
             wrist = bags.WrenchSeries(wrist.stamps_ns[::2], wrist.values[::2], 'tool0')
         bags.write_bag(path, {'/netft_data': wrist}, metadata=data.metadata, overwrite=True)
     with pytest.raises(BagError, match="required topic '/ft_sensor/wrench' is missing"):
-        T.load_trials(ds, labels='tared-sensor')
+        load_trials(ds, labels='tared-sensor')
     with pytest.raises(BagError, match="required topic '/worktable/wrench' is missing"):
-        T.load_trials(ds, wrench_topic='/netft_data')
-    (t0,) = T.load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor', limit=1)
-    np.testing.assert_allclose(t0.reference, T.tared_sensor_label(t0.wrist))
+        load_trials(ds, wrench_topic='/netft_data')
+    (t0,) = load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor', limit=1)
+    np.testing.assert_allclose(t0.reference, tared_sensor_label(t0.wrist))
     with pytest.raises(InputError, match=r"train_001'.*the stream is at 500\.0 Hz but the "
                                          r"model needs 1000 Hz"):
-        T.load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor',
+        load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor',
                       sample_rate_hz=1000.0)

@@ -5,6 +5,9 @@ file, tared-sensor labels, in-air learning. Tiny synthetic datasets, a few epoch
 import numpy as np
 import pytest
 
+from grinding_force_estimator.dataset import load_trials, tared_sensor_label, with_labels
+from grinding_force_estimator.facts import MIN_CONTACT_GATE_N
+from grinding_force_estimator.windows import cached_window_set, window_set
 from grinding_force_estimator import training as T
 from grinding_force_estimator.cli import main
 from grinding_force_estimator.model_file import load_model
@@ -27,7 +30,7 @@ def test_train_fused_writes_a_fused_file_with_the_training_facts(syn_fused):
     # the gate and the force range come from the training facts
     assert est.fusion.force_min_n == pytest.approx(tr['label_min_n'])
     assert est.fusion.force_max_n == pytest.approx(tr['label_max_n'])
-    assert est.fusion.contact_threshold_n >= T.MIN_CONTACT_GATE_N
+    assert est.fusion.contact_threshold_n >= MIN_CONTACT_GATE_N
     assert est.fusion.contact_threshold_n <= max(0.5, tr['air_level_n'] + 0.3) + 1e-9
     from grinding_force_estimator.diagnosis import ValidityConfig
     vc = ValidityConfig.from_training(tr)
@@ -38,7 +41,7 @@ def test_every_ms_model_records_the_training_facts(syn_data, tmp_path):
     est, tr = T.train_on_dataset(syn_data, 'fnn_ms', epochs=1, validation=False, cache=False,
                                  progress=lambda m: None)
     assert all(tr.get(k) is not None for k in KEYS if k != 'lateral_max_n'), tr
-    ws = T.window_set(T.load_trials(syn_data, 'train'), est.feature_config, 64)
+    ws = window_set(load_trials(syn_data, 'train'), est.feature_config, 64)
     assert tr['label_max_n'] == pytest.approx(float(ws.y.max()))
 
 
@@ -52,7 +55,7 @@ def test_train_fused_from_an_existing_cnn_ms_file_reuses_its_network(syn_data, t
     a, b = load_model(ms), load_model(out)
     x = np.random.default_rng(0).normal(size=(3,) + a.feature_config.shape)
     np.testing.assert_array_equal(a.predict_features(x), b.predict_features(x))
-    assert b.meta['training']['from_model'] == str(ms.resolve())
+    assert b.meta['training']['from_model'] == ms.name      # a name, not this machine's path
 
 
 def test_train_from_refuses_a_non_cnn_ms_file(syn_data, tmp_path, capsys):
@@ -65,27 +68,27 @@ def test_train_from_refuses_a_non_cnn_ms_file(syn_data, tmp_path, capsys):
 
 def test_tared_sensor_labels_are_the_zero_phase_low_pass_of_the_wrist(syn_data):
     from scipy.signal import butter, filtfilt
-    trial = T.load_trials(syn_data, 'train')[0]
-    labelled = T.with_labels([trial], 'tared-sensor')[0]
+    trial = load_trials(syn_data, 'train')[0]
+    labelled = with_labels([trial], 'tared-sensor')[0]
     b, a = butter(2, 5.0, fs=1000.0)
     np.testing.assert_allclose(labelled.reference, filtfilt(b, a, trial.wrist), atol=1e-12)
     assert not np.allclose(labelled.reference, trial.reference, atol=0.05)
     # zero phase: a low-passed step is centred on the step, not delayed
     step = np.r_[np.zeros(1000), np.ones(1000)]
-    assert T.tared_sensor_label(step)[1000] == pytest.approx(0.5, abs=0.05)
+    assert tared_sensor_label(step)[1000] == pytest.approx(0.5, abs=0.05)
 
 
 def test_train_with_tared_sensor_labels_records_them_and_trains_on_them(syn_data, tmp_path):
     est, tr = T.train_on_dataset(syn_data, 'cnn_ms', epochs=1, validation=False,
                                  labels='tared-sensor', progress=lambda m: None)
     assert tr['labels'] == 'tared-sensor' and 'wrist' in tr['label']
-    trials = T.with_labels(T.load_trials(syn_data, 'train'), 'tared-sensor')
-    ws = T.window_set(trials, est.feature_config, 64)
+    trials = with_labels(load_trials(syn_data, 'train'), 'tared-sensor')
+    ws = window_set(trials, est.feature_config, 64)
     assert tr['label_max_n'] == pytest.approx(float(ws.y.max()))
     # the feature cache keeps the label sources apart
-    cached = T.cached_window_set(syn_data, trials, est.feature_config, 64,
+    cached = cached_window_set(syn_data, trials, est.feature_config, 64,
                                  labels='tared-sensor')
-    plain = T.cached_window_set(syn_data, T.load_trials(syn_data, 'train'), est.feature_config,
+    plain = cached_window_set(syn_data, load_trials(syn_data, 'train'), est.feature_config,
                                 64)
     np.testing.assert_allclose(cached.y, ws.y)
     assert not np.allclose(cached.y, plain.y, atol=0.05)

@@ -7,6 +7,9 @@ Train one model kind on the contact phase of the TRAINING trials of a dataset di
 
 Windows: the 512 wrist force.z samples ending at every STRIDE-th sample (default 64) whose
 stamp lies in the trial's contact phase; label: reference force.z at the window's last sample.
+--recipe law (the shipped models) trains 300 epochs with the spectral shift (--shift-bands 3),
+so that the network reads the frequency-force law instead of recognising the training levels
+(docs/calibration.md).
 Inputs and labels are normalised from the training windows only. One trial per z command is
 held out for the validation metrics (when a command has >= 5 trials). Adam, lr 1e-3, MSE,
 1000 epochs by default (the paper's). Features are cached in DIR/.gfe_cache/.
@@ -25,41 +28,25 @@ name the topics in the trial bags (gfe dataset writes the defaults).
 
 
 def add_arguments(parser):
-    from grinding_force_estimator import training as T
+    from grinding_force_estimator import settings
     from grinding_force_estimator.io import topics
     from grinding_force_estimator.runtime import KINDS
+    from grinding_force_estimator.training import TrainConfig
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
     parser.add_argument('--model', required=True, choices=KINDS, help='model kind')
     parser.add_argument('--out', required=True, metavar='FILE', help='model file to write')
-    parser.add_argument('--drop-low', type=int, default=None, metavar='K',
-                        help='remove the K lowest mel bands (default: the kind\'s, 5 for MS)')
-    parser.add_argument('--epochs', type=int, default=T.DEFAULT_EPOCHS)
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--batch-size', type=int, default=T.DEFAULT_BATCH_SIZE)
-    parser.add_argument('--lr', type=float, default=T.DEFAULT_LR)
-    parser.add_argument('--stride', type=int, default=T.DEFAULT_TRAIN_STRIDE,
-                        help='training window stride [samples] (default %(default)s)')
-    parser.add_argument('--threads', type=int, default=T.DEFAULT_THREADS,
-                        help='torch CPU threads (fixed for reproducibility; default 1)')
-    parser.add_argument('--pad-mode', choices=('reflect', 'constant'),
-                        default=T.DEFAULT_PAD_MODE, help='STFT padding of spectral models')
-    parser.add_argument('--no-validation', action='store_true',
-                        help='train on every training trial (no held-out validation trials)')
+    parser.add_argument('--recipe', choices=('paper', 'law'), default='paper',
+                        help="defaults of the options below: paper = the paper's training "
+                             "(1000 epochs), law = the shipped models' (300 epochs with the "
+                             'spectral shift: reads the frequency-force law, '
+                             'docs/calibration.md); default paper')
+    settings.add_options(parser, TrainConfig)
     parser.add_argument('--no-cache', action='store_true', help='do not use the feature cache')
-    parser.add_argument('--labels', choices=T.LABELS, default=None,
-                        help='label source: the reference sensor, or the wrist sensor itself, '
-                             'zero-phase 5 Hz low-passed, in trials recorded right after '
-                             'taring (docs/calibration.md); default: the one the dataset was '
-                             'built for (gfe dataset --labels), else reference')
     parser.add_argument('--wrench-topic', default=topics.WRIST, metavar='TOPIC',
                         help='the wrist topic in the trial bags (default %(default)s)')
     parser.add_argument('--reference-topic', default=topics.REFERENCE, metavar='TOPIC',
                         help='the reference topic in the trial bags (default %(default)s; '
                              'not needed with --labels tared-sensor)')
-    parser.add_argument('--air-windows', action='store_true',
-                        help='also train on the windows before the contact phase (tool in the '
-                             'air, touch-down, ramp; label: the reference force, ~0 N in the '
-                             'air) so that the network reads ~0 N in the air (the demo\'s model)')
     parser.add_argument('--air-data', metavar='DIR', default=None,
                         help='a dataset of in-air recordings (tool moving in the air, spindle '
                              'on) whose every window is added with its reference label (~0 N); '
@@ -71,21 +58,24 @@ def add_arguments(parser):
 
 def run(args):
     import sys
-    from grinding_force_estimator import training as T
+    from grinding_force_estimator import settings
+    from grinding_force_estimator.dataset import load_trials, manifest_labels
     from grinding_force_estimator.runtime import feature_config_for
-    labels = args.labels or T.manifest_labels(args.data)
+    from grinding_force_estimator.training import LAW, PAPER, TrainConfig, save_trained, \
+        train_on_dataset
+    chosen = settings.given_options(args, TrainConfig)
+    if 'labels' not in chosen:      # the label source the dataset was built for
+        chosen['labels'] = manifest_labels(args.data)
+    config = (LAW if args.recipe == 'law' else PAPER).replace(**chosen)
     # the trials are read here with the topic options (and their rate checked against the
     # model's) before any work
-    trials = T.load_trials(args.data, split='train', wrench_topic=args.wrench_topic,
-                           reference_topic=args.reference_topic, labels=labels,
-                           sample_rate_hz=feature_config_for(args.model).sample_rate_hz)
-    est, training = T.train_on_dataset(
-        args.data, args.model, drop_low=args.drop_low, epochs=args.epochs, seed=args.seed,
-        batch_size=args.batch_size, lr=args.lr, stride=args.stride, threads=args.threads,
-        validation=not args.no_validation, cache=not args.no_cache, pad_mode=args.pad_mode,
-        labels=labels, from_model=args.from_model, air_windows=args.air_windows,
-        air_data=args.air_data, trials=trials)
-    path = T.save_trained(est, training, args.out)
+    trials = load_trials(args.data, split='train', wrench_topic=args.wrench_topic,
+                         reference_topic=args.reference_topic, labels=config.labels,
+                         sample_rate_hz=feature_config_for(args.model).sample_rate_hz)
+    est, training = train_on_dataset(args.data, args.model, config, trials=trials,
+                                     cache=not args.no_cache, from_model=args.from_model,
+                                     air_data=args.air_data)
+    path = save_trained(est, training, args.out)
     val = training.get('val_rmse')
     train = training.get('train_rmse')
     print(f'gfe train: wrote {path} ({args.model}, {training.get("parameters", 0)} parameters, '

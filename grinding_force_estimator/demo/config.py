@@ -3,7 +3,6 @@
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,9 +34,6 @@ FEEDBACKS = ('conventional', 'estimated')
 ESTIMATORS = ('fused', 'ms')
 
 
-def progress_to_stderr(msg):
-    """The demo's default progress: one line on stderr."""
-    print(msg, file=sys.stderr, flush=True)
 
 
 @dataclass(frozen=True)

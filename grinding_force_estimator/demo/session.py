@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.demo.analysis import analyse, check_targets, fmt
-from grinding_force_estimator.demo.config import DemoConfig, progress_to_stderr, runs_for
+from grinding_force_estimator.demo.config import DemoConfig, runs_for
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.demo.figures import depth_figure, force_figure, profile_figure
 from grinding_force_estimator.demo.model import prepare_model
 from grinding_force_estimator.demo.offline import OfflineRunner
@@ -26,7 +27,7 @@ from grinding_force_estimator.demo.report import write_gitignore, write_run_bag,
 
 
 def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, runner=None,
-             bags=True, progress=progress_to_stderr, runs=None):
+             bags=True, progress=to_stderr, runs=None):
     """Run the four runs (or ``runs``), analyse, write figures, bags and the summary.
 
     ``runner``: how each run is made (module docstring); default :class:`OfflineRunner` (the

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.experiments.common import progress_to_stderr, rounded, \
-    simulator_key
+from grinding_force_estimator.experiments.common import rounded, simulator_key
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.io import atomic, topics
 
@@ -30,7 +30,7 @@ AIR_QUICK = {'trials': 2, 'duration_s': 6.0, 'seed': 777}
 AIR_BOX_XY_M, AIR_Z_RANGE_M, AIR_FEED_M_PER_S = 0.015, (0.002, 0.012), (0.002, 0.02)
 
 
-def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=progress_to_stderr):
+def air_dataset(out_dir, trials=8, duration_s=15.0, seed=777, progress=to_stderr):
     """Simulate (or reuse) in-air recordings as a dataset at ``out_dir`` (``manifest.json`` +
     ``train/<trial>/`` bags, the simulator's layout); returns the Path.
 

@@ -1,16 +1,9 @@
-"""Helpers every experiment of the reproduction shares: progress, rounding for the report,
-atomic text files, and the cache key of simulated trials."""
+"""Helpers every experiment of the reproduction shares: progress, rounding for the report and
+the cache key of simulated trials."""
 
 import hashlib
 import json
 import math
-import sys
-
-
-def progress_to_stderr(msg):
-    """The reproduction's default progress: one line on stderr."""
-    print(msg, file=sys.stderr, flush=True)
-
 
 def rounded(x, nd=4):
     """``x`` rounded to ``nd`` decimals for the report; None for None or a non-finite value."""

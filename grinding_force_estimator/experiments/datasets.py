@@ -4,9 +4,9 @@
 import time
 from pathlib import Path
 
-from grinding_force_estimator import training as T
+from grinding_force_estimator.dataset import manifest_hash, read_manifest
 from grinding_force_estimator.errors import GfeError
-from grinding_force_estimator.experiments.common import progress_to_stderr
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.experiments.paper import CASES
 
 #: Simulator settings per mode (``sim.datasets.simulate_dataset`` keyword arguments); the
@@ -16,7 +16,7 @@ SIM_QUICK = {'data': {'train_per_command': 2, 'test_per_command': 1, 'duration_s
              'hysteresis': {'train_per_command': 0, 'test_per_command': 1}}
 
 
-def simulate_datasets(cache_dir, quick, jobs, progress=progress_to_stderr):
+def simulate_datasets(cache_dir, quick, jobs, progress=to_stderr):
     """Simulate (or reuse) Data1..Data4 and the hysteresis dataset under ``cache_dir``.
 
     Returns ``{name: Path}``. Calls :func:`grinding_force_estimator.sim.datasets.
@@ -48,20 +48,20 @@ def simulate_datasets(cache_dir, quick, jobs, progress=progress_to_stderr):
 def dataset_summary(d):
     """A dataset's directory, manifest hash, trials per split and settings (the report)."""
     try:
-        m = T.read_manifest(d)
+        m = read_manifest(d)
     except GfeError:
         return {'dir': str(d)}
     splits = {}
     for e in m['trials']:
         splits[e.get('split')] = splits.get(e.get('split'), 0) + 1
-    return {'dir': str(d), 'manifest_sha256': T.manifest_hash(d), 'trials': splits,
+    return {'dir': str(d), 'manifest_sha256': manifest_hash(d), 'trials': splits,
             'settings': m.get('settings')}
 
 
 def dataset_seeds(d):
     """A dataset's settings seed and per-trial seeds (the report)."""
     try:
-        m = T.read_manifest(d)
+        m = read_manifest(d)
     except GfeError:
         return None
     seeds = []

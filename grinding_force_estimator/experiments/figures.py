@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from grinding_force_estimator.dataset import (contact_end_indices, load_trial, load_trials,
+                                              read_manifest)
 from grinding_force_estimator import training as T
 from grinding_force_estimator.experiments.frequency import METHOD_TITLES
 from grinding_force_estimator.experiments.lag import LAG_MODELS
@@ -39,7 +41,7 @@ def _save(fig, path):
 
 
 def _contact_mean(trial):
-    sl = T.contact_end_indices(trial, 512, 1)
+    sl = contact_end_indices(trial, 512, 1)
     return float(np.mean(trial.reference[sl])) if sl.size else float('nan')
 
 
@@ -63,7 +65,7 @@ def feature_figure(path, trials, config):
     for col, (target, trial, mean) in enumerate(picks):
         t = (trial.stamps_ns - trial.stamps_ns[0]) / 1e9
         phase = [(c - trial.stamps_ns[0]) / 1e9 for c in trial.contact_ns]
-        end = T.contact_end_indices(trial, 512, 1)
+        end = contact_end_indices(trial, 512, 1)
         i_end = int(end[len(end) * 3 // 4])
         lpf = LowPassFilter(5.0).filter(trial.wrist)
         ax = axes[0, col]
@@ -209,10 +211,10 @@ def hysteresis_figure(path, data_dir, summary):
     paper's mean."""
     from grinding_force_estimator.filters import LowPassFilter
     plt = _plt()
-    manifest = T.read_manifest(data_dir)
+    manifest = read_manifest(data_dir)
     entry = manifest['trials'][0]
     meta = entry.get('metadata') or {}
-    trial = T.load_trial(Path(data_dir) / entry['path'], entry.get('name', 'hysteresis'),
+    trial = load_trial(Path(data_dir) / entry['path'], entry.get('name', 'hysteresis'),
                          entry.get('split'), tuple(meta.get('contact_phase_ns', (0, 0))), meta)
     t = (trial.stamps_ns - trial.stamps_ns[0]) / 1e9
     fig, axes = plt.subplots(3, 1, figsize=(8.0, 7.0), layout='constrained',
@@ -278,7 +280,7 @@ def make_all(out_dir, report, dirs, series, model_paths, progress, lag_series=No
     made = {}
     jobs = [
         ('features', lambda: feature_figure(
-            out_dir / 'fig_features.png', T.load_trials(dirs['data1'], 'test'),
+            out_dir / 'fig_features.png', load_trials(dirs['data1'], 'test'),
             T.model_feature_config('cnn_ms'))),
         ('estimates', lambda: estimate_figure(out_dir / 'fig_estimates.png', series, report)),
         ('frequency_methods', lambda: frequency_figure(out_dir / 'fig_frequency_methods.png',

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator import training as T
+from grinding_force_estimator.dataset import read_manifest
 from grinding_force_estimator.experiments.common import rounded
 from grinding_force_estimator.experiments.paper import CASES
 
@@ -27,7 +27,7 @@ def friction_diagnostic(series, dirs, models=('fnn_ms', 'cnn_ms', 'lpf')):
         if case not in series or not series[case]:
             continue
         mus = {}
-        for e in T.read_manifest(dirs[name])['trials']:
+        for e in read_manifest(dirs[name])['trials']:
             mu = ((e.get('metadata') or {}).get('grinder') or {}).get('mu')
             if mu is not None:
                 mus[e.get('name') or Path(e['path']).name] = float(mu)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator import training as T
+from grinding_force_estimator.dataset import read_manifest
 from grinding_force_estimator.experiments.common import rounded
 from grinding_force_estimator.experiments.paper import PAPER
 
@@ -16,7 +16,7 @@ def hysteresis_summary(data_dir, model_paths=None):
     rest), their mean and variance (ddof=1), beside the paper's; ``None`` without a dataset."""
     if data_dir is None:
         return None
-    manifest = T.read_manifest(data_dir)
+    manifest = read_manifest(data_dir)
     per_trial = {}
     for entry in manifest['trials']:
         meta = dict(entry.get('metadata') or {})

@@ -4,13 +4,15 @@ pipeline on Data1/Data3 simulated without per-trial randomisation (not in the pa
 import time
 from pathlib import Path
 
+from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
-from grinding_force_estimator.experiments.common import progress_to_stderr, rounded
+from grinding_force_estimator.experiments.common import rounded
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
 
-def ideal_physics_check(out_dir, epochs=300, jobs=2, progress=progress_to_stderr):
+def ideal_physics_check(out_dir, epochs=300, jobs=2, progress=to_stderr):
     """Physics or pipeline? The same pipeline on Data1/Data3 simulated with every per-trial
     randomisation off (``randomise=False``: friction coefficient, motor, supply, unbalance and
     sensor draws fixed), 6 + 2 trials per z command, for LPF, CNN, CNN+MS(LC) and CNN+MS(all).
@@ -21,7 +23,7 @@ def ideal_physics_check(out_dir, epochs=300, jobs=2, progress=progress_to_stderr
     kw = {'train_per_command': 6, 'test_per_command': 2, 'randomise': False}
     dirs = {n: Path(D.simulate_dataset(n, out_dir / 'cache' / f'ideal_{n}', jobs=jobs,
                                        progress=None, **kw)) for n in ('data1', 'data3')}
-    tests = {n: T.load_trials(d, 'test') for n, d in dirs.items()}
+    tests = {n: load_trials(d, 'test') for n, d in dirs.items()}
     rmse = {}
     for kind in ('lpf', 'cnn', 'cnn_ms', 'cnn_ms_all'):
         est, meta = T.train_on_dataset(dirs['data1'], kind, epochs=epochs,

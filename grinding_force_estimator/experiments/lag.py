@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.experiments.common import progress_to_stderr, rounded, \
-    simulator_key
+from grinding_force_estimator.experiments.common import rounded, simulator_key
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
 #: Force-step trials of the lag test: Data1's sensor model, (trials, duration [s]) per mode.
@@ -16,7 +16,7 @@ LAG_PERIOD_S = 2.0
 LAG_MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'fused')
 
 
-def lag_trials(cache_dir, quick, progress=progress_to_stderr):
+def lag_trials(cache_dir, quick, progress=to_stderr):
     """Simulate (or reuse from ``cache_dir``) the force-step trials of the lag test.
 
     Data1's sensor model and per-trial randomisation; the force command alternates 1.5 N /
@@ -55,7 +55,7 @@ def lag_trials(cache_dir, quick, progress=progress_to_stderr):
     return out
 
 
-def lag_experiment(cache_dir, paths, quick, progress=progress_to_stderr):
+def lag_experiment(cache_dir, paths, quick, progress=to_stderr):
     """Step response of every model on the force-step trials (:func:`lag.step_response`
     against the reference force, at the command steps; every step pooled).
 

@@ -11,18 +11,20 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from grinding_force_estimator.dataset import load_trials
+from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \
     frequency, hysteresis, lag, low_band, paper, ship, tables, tared, train_eval, zero_pad
-from grinding_force_estimator.experiments.common import progress_to_stderr
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
 #: Settings of the full run and the quick run.
-FULL = {'epochs': T.DEFAULT_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 1,
-        'batch_size': T.DEFAULT_BATCH_SIZE, 'lr': T.DEFAULT_LR, 'seed': 0, 'quick': False}
+FULL = {'epochs': T.PAPER.epochs, 'train_stride': DEFAULT_TRAIN_STRIDE, 'eval_stride': 1,
+        'batch_size': T.PAPER.batch_size, 'lr': T.PAPER.lr, 'seed': 0, 'quick': False}
 QUICK = {'epochs': 200, 'train_stride': 32, 'eval_stride': 8, 'batch_size': 256,
-         'lr': T.DEFAULT_LR, 'seed': 0, 'quick': True}
+         'lr': T.PAPER.lr, 'seed': 0, 'quick': True}
 
 
 @dataclass
@@ -82,7 +84,7 @@ def _air_data(r):
 
 def _train_features(r):
     r.specs = train_eval.model_specs(r.settings)
-    r.train_trials = T.load_trials(r.dirs['data1'], split='train')
+    r.train_trials = load_trials(r.dirs['data1'], split='train')
     train_eval.cache_features(r.dirs['data1'], r.specs, r.settings, r.train_trials)
 
 
@@ -104,7 +106,7 @@ def _settings(r):
         'paper': paper.PAPER,
         'training': r.training,
         'settings': {**r.settings, 'jobs': r.jobs, 'label': 'reference force.z at the last '
-                     'sample of the window', 'window': 512, 'stft_pad_mode': T.DEFAULT_PAD_MODE,
+                     'sample of the window', 'window': 512, 'stft_pad_mode': T.PAPER.pad_mode,
                      'datasets': {n: datasets.dataset_summary(d) for n, d in r.dirs.items()}},
         'seeds': {'training': r.settings['seed'],
                   'datasets': {n: datasets.dataset_seeds(d) for n, d in r.dirs.items()}},
@@ -158,7 +160,7 @@ STEPS = (
 )
 
 
-def run(out_dir, quick=False, jobs=2, ship=None, progress=progress_to_stderr, simulate=None,
+def run(out_dir, quick=False, jobs=2, ship=None, progress=to_stderr, simulate=None,
         settings=None, steps=STEPS):
     """Run the reproduction into ``out_dir``; returns the report dict.
 

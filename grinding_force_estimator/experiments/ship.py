@@ -6,7 +6,7 @@ trained with in-air windows as ``DIR/cnn_ms.npz`` and the fused estimator around
 import hashlib
 from pathlib import Path
 
-from grinding_force_estimator import training as T
+from grinding_force_estimator.dataset import manifest_hash, read_manifest
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.io import atomic
 from grinding_force_estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model
@@ -21,8 +21,8 @@ def _report(target, est, results, dirs, settings, name):
         'training': {k: v for k, v in training.items() if k != 'curve'},
         'eval_stride': settings['eval_stride'],
         'reproduction_model': name,
-        'test': {case: {'dataset': CASES[case], 'manifest_sha256': T.manifest_hash(dirs[n]),
-                        'settings': T.read_manifest(dirs[n]).get('settings'),
+        'test': {case: {'dataset': CASES[case], 'manifest_sha256': manifest_hash(dirs[n]),
+                        'settings': read_manifest(dirs[n]).get('settings'),
                         'overall': results[case][name]['overall'],
                         'trials': results[case][name]['trials']}
                  for case, n in CASES.items()},

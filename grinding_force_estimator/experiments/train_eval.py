@@ -7,6 +7,10 @@ import multiprocessing
 import sys
 from pathlib import Path
 
+from grinding_force_estimator.dataset import (entry_fields, load_trials, manifest_hash,
+                                              read_manifest, split_validation, with_labels)
+from grinding_force_estimator.facts import fuse
+from grinding_force_estimator.windows import cached_window_set
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.experiments.air import AIR_MODEL
@@ -24,18 +28,18 @@ def model_specs(settings):
     """Every model to train: ``{name: {'kind', 'drop_low', 'pad_mode'}}``, longest first."""
     specs = {}
     for kind in ('cnn', 'cnn_ms', 'cnn_stft', 'cnn_ms_all', 'cnn_mfcc'):
-        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
-    specs[TARED_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE,
+        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.PAPER.pad_mode}
+    specs[TARED_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.PAPER.pad_mode,
                           'labels': 'tared-sensor'}
     for k in ABLATION_K:
         if k not in (0, 5):       # k = 5 is cnn_ms, k = 0 is cnn_ms_all
             specs[f'cnn_ms_drop{k}'] = {'kind': 'cnn_ms', 'drop_low': k,
-                                        'pad_mode': T.DEFAULT_PAD_MODE}
+                                        'pad_mode': T.PAPER.pad_mode}
     specs[ZERO_PAD_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': 'constant'}
-    specs[AIR_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE,
+    specs[AIR_MODEL] = {'kind': 'cnn_ms', 'drop_low': None, 'pad_mode': T.PAPER.pad_mode,
                         'air_data': True}
     for kind in ('fnn_ms', 'fnn', 'lpf'):
-        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.DEFAULT_PAD_MODE}
+        specs[kind] = {'kind': kind, 'drop_low': None, 'pad_mode': T.PAPER.pad_mode}
     return specs
 
 
@@ -75,7 +79,8 @@ def _train_job(job):
               flush=True)
         return name, reused
     est, meta = T.train_on_dataset(
-        data_dir, spec['kind'], drop_low=spec['drop_low'], pad_mode=spec['pad_mode'],
+        data_dir, spec['kind'], drop_low=-1 if spec['drop_low'] is None else spec['drop_low'],
+        pad_mode=spec['pad_mode'],
         epochs=settings['epochs'], seed=settings['seed'], batch_size=settings['batch_size'],
         lr=settings['lr'], stride=settings['train_stride'], threads=1, progress=progress,
         name=name, labels=spec.get('labels', 'reference'), air_data=air)
@@ -113,7 +118,7 @@ def reusable(out, spec, data_dir, settings, air_dir=None):
     except ModelFileError:
         return None
     config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
-    want = {'manifest_sha256': T.manifest_hash(data_dir), 'kind': spec['kind'],
+    want = {'manifest_sha256': manifest_hash(data_dir), 'kind': spec['kind'],
             'drop_low': config.drop_low, 'pad_mode': config.pad_mode,
             'epochs': settings['epochs'] if spec['kind'] != 'lpf' else 0,
             'seed': settings['seed'], 'batch_size': settings['batch_size'],
@@ -124,7 +129,7 @@ def reusable(out, spec, data_dir, settings, air_dir=None):
         return None
     if bool(meta.get('air_windows')) != bool(spec.get('air_data')):
         return None
-    if spec.get('air_data') and meta.get('air_data_sha256') != T.manifest_hash(air_dir):
+    if spec.get('air_data') and meta.get('air_data_sha256') != manifest_hash(air_dir):
         return None
     return {k: meta.get(k) for k in SUMMARY_KEYS}
 
@@ -141,7 +146,7 @@ def _eval_job(job):
     """Worker: evaluate a set of model files on one dataset's test trials."""
     from grinding_force_estimator.model_file import load_model
     ests = {name: load_model(path) for name, path in job['models'].items()}
-    trials = T.load_trials(job['data_dir'], split='test')
+    trials = load_trials(job['data_dir'], split='test')
     result, series = E.evaluate_trials(ests, trials, stride=job['stride'], keep_series=True)
     keep = {n: s for n, s in series.items() if n in job['keep_series']}
     return job['case'], result, keep
@@ -150,14 +155,14 @@ def _eval_job(job):
 def cache_features(data1, specs, settings, train_trials):
     """Compute and cache the training and validation windows of every model in ``specs``
     (in this process, before the workers start)."""
-    tr, va = T.split_validation(train_trials)
+    tr, va = split_validation(train_trials)
     for name, spec in specs.items():
         if spec['kind'] != 'lpf':
             config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
             labels = spec.get('labels', 'reference')
             for group in (tr, va):
                 if group:
-                    T.cached_window_set(data1, T.with_labels(group, labels), config,
+                    cached_window_set(data1, with_labels(group, labels), config,
                                         settings['train_stride'], labels=labels)
 
 
@@ -178,7 +183,7 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
                      f'{fmt_n(info["train_rmse"])}, val RMSE {fmt_n(info["val_rmse"])} '
                      f'({info["train_wall_time_s"]:.0f} s)')
     from grinding_force_estimator.model_file import load_model
-    fused, fmeta = T.fuse(load_model(paths[AIR_MODEL]), data1, train_trials,
+    fused, fmeta = fuse(load_model(paths[AIR_MODEL]), data1, train_trials,
                           settings['train_stride'], progress=progress)
     paths['fused'] = models_dir / 'fused.npz'
     T.save_trained(fused, fmeta, paths['fused'])
@@ -195,8 +200,8 @@ def evaluate_models(dirs, paths, settings, jobs, progress):
     show = {}
     eval_jobs = []
     for case, name in CASES.items():
-        names = T.read_manifest(dirs[name])['trials']
-        test = [T._entry_fields(e, dirs[name] / 'manifest.json')[0] for e in names
+        names = read_manifest(dirs[name])['trials']
+        test = [entry_fields(e, dirs[name] / 'manifest.json')[0] for e in names
                 if e.get('split') == 'test']
         show[case] = test[: max(1, len(test))]
         eval_jobs.append({'case': case, 'data_dir': str(dirs[name]),

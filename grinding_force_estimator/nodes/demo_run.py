@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.demo.config import COMMAND_TIMEOUT_S, FEEDBACKS, \
-    LOCKSTEP_TIMEOUT_S, TARE_AT_S, THREAD_PRIORITY, RunData, progress_to_stderr
+    LOCKSTEP_TIMEOUT_S, TARE_AT_S, THREAD_PRIORITY, RunData
 from grinding_force_estimator.errors import ConfigError, SimulationError
+from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.nodes.demo_operator import DISCOVERY_RANGE, MS, RMW_DEFAULT, \
     Operator, decode, fill
 
@@ -156,7 +157,7 @@ def _diag_values(op, name_prefix, key, since_ns=None):
     return vals
 
 
-def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=progress_to_stderr,
+def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_stderr,
             domain_id=None, timeout_s=60.0, on_operator=None):
     """One run over DDS with the three nodes as subprocesses. Returns :class:`RunData`.
 

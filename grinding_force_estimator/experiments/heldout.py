@@ -35,6 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from grinding_force_estimator.dataset import load_trials, manifest_hash
+from grinding_force_estimator.facts import fuse
+from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
@@ -54,15 +57,16 @@ TITLES = {'lpf': 'LPF', 'fnn': 'FNN', 'cnn': 'CNN', 'fnn_ms': 'FNN+MS', 'cnn_ms'
 #: The issue's targets for CNN+MS at held-out levels [N] (see :func:`targets`).
 TARGET_RMSE_N, TARGET_RATIO, TARGET_BIAS_N = 0.3, 1.3, 0.1
 
-#: Settings of the full and the quick run. ``train_options``/``ms_epochs``: training options
-#: and epochs of the spectral models (``training.TRAIN_OPTIONS``; ``epochs`` for the others,
+#: Settings of the full and the quick run. ``train_options``/``ms_epochs``: training settings
+#: and epochs of the spectral models (those of :data:`training.LAW`; ``epochs`` for the others,
 #: the paper's 1000); ``levels_per_contact``/``hold_s``: the
 #: continuous protocol's trials (the levels protocol holds one level for the same contact
 #: time per trial).
 FULL = {'seeds': [0, 1, 2], 'train_trials': 40, 'levels_per_contact': 1, 'hold_s': 7.4,
         'test_per_level': 8, 'test_duration_s': 8.0, 'offset_n': 2.0, 'epochs': 1000,
-        'ms_epochs': T.LAW_EPOCHS, 'train_stride': T.DEFAULT_TRAIN_STRIDE, 'eval_stride': 4,
-        'batch_size': 512, 'train_options': dict(T.LAW_OPTIONS), 'models': list(MODELS),
+        'ms_epochs': T.LAW.epochs, 'train_stride': DEFAULT_TRAIN_STRIDE, 'eval_stride': 4,
+        'batch_size': 512, 'train_options': {'shift_bands': T.LAW.shift_bands},
+        'models': list(MODELS),
         'quick': False}
 QUICK = dict(FULL, seeds=[0], train_trials=4, levels_per_contact=1, hold_s=3.0,
              test_per_level=1, test_duration_s=4.0, epochs=20, ms_epochs=20, eval_stride=32,
@@ -149,8 +153,8 @@ def train_models(data_dir, seed, settings, model_dir, progress=_progress):
     est = {}
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)
-    mhash = T.manifest_hash(data_dir)
-    trials = T.load_trials(data_dir, split='train')
+    mhash = manifest_hash(data_dir)
+    trials = load_trials(data_dir, split='train')
     names = [m for m in settings['models'] if m != 'fused']
     if 'fused' in settings['models'] and 'cnn_ms' not in names:
         names.append('cnn_ms')
@@ -174,7 +178,7 @@ def train_models(data_dir, seed, settings, model_dir, progress=_progress):
         T.save_trained(e, meta, path)
         est[name] = load_model(path)
     if 'fused' in settings['models']:
-        est['fused'], _ = T.fuse(est['cnn_ms'], data_dir, trials=trials,
+        est['fused'], _ = fuse(est['cnn_ms'], data_dir, trials=trials,
                                  stride=settings['train_stride'], progress=lambda m: None)
     return {m: est[m] for m in settings['models']}
 
@@ -183,7 +187,7 @@ def evaluate(estimators, test_dir, stride):
     """Per-level errors of ``estimators`` on the test trials of ``test_dir``:
     ``{name: {level: row}}`` (:func:`evaluation.per_level` rows plus ``reference_mean`` and
     ``estimate_mean`` [N], the trials' mean reference and mean estimate)."""
-    trials = T.load_trials(test_dir, split='test')
+    trials = load_trials(test_dir, split='test')
     result, series = E.evaluate_trials(estimators, trials, stride=stride, keep_series=True)
     levels = E.per_level(result, trials)
     for name, rows in levels.items():
