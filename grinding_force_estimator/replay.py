@@ -25,6 +25,7 @@ import numpy as np
 from grinding_force_estimator.batch_pipeline import BatchPipeline, run
 from grinding_force_estimator.errors import BagError, ConfigError, InputError
 from grinding_force_estimator.io import bags, cdr, topics
+from grinding_force_estimator.progress import Bar
 from grinding_force_estimator.pipeline import PipelineConfig
 
 #: Processes for the features and the network: both cores of the machine this is measured on
@@ -195,7 +196,7 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         n_wrist = reader.counts[wrench_topic]
         span_s = ((reader.end_ns or 0) - (reader.start_ns or 0)) / 1e9
         show = progress if progress is not None else span_s >= PROGRESS_MIN_S
-        bar = progress.Bar('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
+        bar = Bar('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
         pool = None
         if workers == 2 and span_s >= POOL_MIN_S and estimator.kind != 'lpf':
             from grinding_force_estimator.batch_pipeline import window_pool

@@ -11,7 +11,7 @@ import pytest
 from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator import evaluation as E
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.experiments import runner
+from grinding_force_estimator.experiments import law, runner
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.low_band import ablation_model
 from grinding_force_estimator.experiments.paper import PAPER
@@ -67,7 +67,8 @@ def test_quick_report_schema_and_files(quick):
     assert r['settings']['epochs'] == runner.QUICK['epochs'] and r['seeds']['training'] == 0
     assert r['settings']['eval_stride'] == runner.QUICK['eval_stride']
     assert set(r['timings']) == {'simulate_s', 'train_features_s', 'train_s', 'evaluate_s',
-                                 'hysteresis_s', 'lag_s', 'figures_s'}
+                                 'hysteresis_s', 'lag_s', 'figures_s', 'simulate_calibration_s',
+                                 'train_law_s', 'heldout_s'}
     assert _finite(r['run_time_s']) and r['run_time_s'] >= sum(r['timings'].values()) - 1
     assert r['hysteresis']['trials'] >= 1 and _finite(r['hysteresis']['residual_mean_n'])
     for name in ('features', 'estimates', 'frequency_methods', 'low_band_deletion',
@@ -92,6 +93,32 @@ def test_quick_report_schema_and_files(quick):
     assert r['training'][AIR_MODEL]['train_windows'] > r['training']['cnn_ms']['train_windows']
     assert r['training']['fused']['fusion']['air_learning_max_n'] is not None
     assert not list(out.glob('.*tmp*'))   # no partial outputs left behind
+
+
+@pytest.mark.slow
+def test_quick_shipped_models_are_trained_on_the_calibration_data(quick):
+    out, r = quick
+    law_t = r['training'][law.LAW_MODEL]
+    assert law_t['dataset'] == 'calibration' and law_t['config']['shift_bands'] == 3.0
+    assert r['training'][law.LAW_FUSED]['fusion']['air_learning_max_n'] is not None
+    entry = r['law_model']
+    for case in CASES:
+        assert set(entry['cases'][case]) == set(law.COMPARED)
+        # the same number as the case tables score for the models both report
+        assert entry['cases'][case][AIR_MODEL] == pytest.approx(r['air_model'][case][AIR_MODEL],
+                                                                abs=1e-4)
+        assert all(_finite(v) for v in entry['cases'][case].values())
+    cal = entry['calibration_test']
+    assert set(cal['levels'][law.LAW_MODEL]) == {'1', '3', '5'}
+    row = cal['levels'][law.LAW_MODEL]['3']
+    assert _finite(row['rmse']) and _finite(row['bias']) and row['trials'] == 1
+    tables = (out / 'tables.md').read_text()
+    assert '| 3 | ' in tables and f'{row["rmse"]:.3f} / {row["bias"]:+.3f}' in tables
+    h = r['heldout_levels']
+    assert h['settings']['quick'] and set(h['pooled']) == {'levels', 'continuous'}
+    assert '## Held-out force levels' in tables and 'CNN+MS against the targets' in tables
+    png = out / 'fig_heldout_calibration.png'
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 20_000
 
 
 @pytest.mark.slow

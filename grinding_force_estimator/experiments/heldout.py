@@ -246,8 +246,11 @@ def targets(pooled, model='cnn_ms'):
             'bias_ok': all(abs(b) <= TARGET_BIAS_N for b in biases.values())}
 
 
-def run(out_dir, quick=False, seeds=None, progress=_progress, **overrides):
-    """The whole experiment; returns the report dict (also ``OUT/heldout.json``)."""
+def run(out_dir, quick=False, seeds=None, progress=_progress, figure=None, **overrides):
+    """The whole experiment; returns the report dict (also ``OUT/heldout.json``).
+
+    ``figure``: the calibration figure's path (default ``OUT/fig_heldout_calibration.png``).
+    """
     check_design()
     settings = dict(QUICK if quick else FULL, **overrides)
     if seeds is not None:
@@ -289,8 +292,9 @@ def run(out_dir, quick=False, seeds=None, progress=_progress, **overrides):
                     if 'cnn_ms' in pooled[p].get('test', {})},
         'wall_time_s': time.perf_counter() - t0}
     atomic.write_json(out / 'heldout.json', report)
-    (out / 'heldout.md').write_text(tables_markdown(report))
-    report['figure'] = str(calibration_figure(out / 'fig_heldout_calibration.png', report))
+    atomic.write_text(out / 'heldout.md', tables_markdown(report))
+    report['figure'] = str(calibration_figure(figure or out / 'fig_heldout_calibration.png',
+                                              report))
     return report
 
 

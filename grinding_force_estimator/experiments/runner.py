@@ -15,8 +15,10 @@ from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \
-    frequency, hysteresis, lag, low_band, paper, ship, tables, tared, train_eval, zero_pad
+    frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, train_eval, \
+    zero_pad
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
@@ -90,15 +92,39 @@ def _train_features(r):
 
 def _train(r):
     models_dir = r.cache / 'models'
-    r.paths, r.training = train_eval.train_models(r.specs, r.dirs['data1'], r.air_dir,
-                                                  r.train_trials, r.settings, models_dir,
-                                                  r.jobs, r.progress)
+    paths, training = train_eval.train_models(r.specs, r.dirs['data1'], r.air_dir,
+                                              r.train_trials, r.settings, models_dir, r.jobs,
+                                              r.progress)
+    r.paths.update(paths)
+    r.training.update(training)
     r.train_trials = None
 
 
+def _law_data(r):
+    r.dirs['calibration'] = law.simulate(r.cache, r.quick, r.jobs, r.progress)
+
+
+def _law_train(r):
+    r.paths, r.training = law.train(r.dirs['calibration'], r.air_dir, r.settings,
+                                    r.cache / 'models', r.progress)
+
+
 def _evaluate(r):
-    r.results, r.series = train_eval.evaluate_models(r.dirs, r.paths, r.settings, r.jobs,
-                                                     r.progress)
+    r.results, r.series = train_eval.evaluate_models(
+        {n: r.dirs[n] for n in CASES.values()}, r.paths, r.settings, r.jobs, r.progress,
+        extra=law.COMPARED)
+
+
+def _law_table(r):
+    levels = law.per_level(r.dirs['calibration'], r.paths, r.settings['eval_stride'])
+    return {'law_model': law.law_table(r.results, levels)}
+
+
+def _heldout(r):
+    rep = heldout.run(r.cache / 'heldout', quick=r.quick, progress=r.progress,
+                      figure=r.out_dir / 'fig_heldout_calibration.png')
+    return {'heldout_levels': {k: rep[k] for k in ('settings', 'design', 'pooled', 'targets',
+                                                   'wall_time_s')}}
 
 
 def _settings(r):
@@ -127,16 +153,19 @@ def _ship(r):
     if r.ship is None:
         return None
     return {'shipped_models': ship.ship_model(r.paths, r.results, r.dirs, r.settings, r.ship,
-                                              air.AIR_MODEL)}
+                                              law.LAW_MODEL, law.LAW_FUSED)}
 
 
 #: The reproduction, in order (the report's entries come in this order).
 STEPS = (
     Step('datasets', _simulate, 'simulate_s'),
     Step('in-air recordings', _air_data),
+    Step('calibration data', _law_data, 'simulate_calibration_s'),
+    Step('shipped models', _law_train, 'train_law_s'),
     Step('training features', _train_features, 'train_features_s'),
     Step('training', _train, 'train_s'),
     Step('evaluation', _evaluate, 'evaluate_s'),
+    Step('shipped models per level', _law_table),
     Step('cases a-d', lambda r: cases.error_tables(r.results)),
     Step('low-band deletion', lambda r: {'low_band_deletion':
                                          low_band.low_band_table(r.results)}),
@@ -155,8 +184,9 @@ STEPS = (
         r.dirs.get('hysteresis'), {m: r.paths[m] for m in ('lpf', 'cnn_ms')})},
         'hysteresis_s'),
     Step('lag', _lag, 'lag_s'),
+    Step('held-out levels', _heldout, 'heldout_s'),
     Step('figures', _figures, 'figures_s'),
-    Step('shipped model', _ship),
+    Step('ship', _ship),
 )
 
 

@@ -1,5 +1,6 @@
 """``tables.md``: the reproduction's tables beside the paper's, in the paper's layout."""
 
+from grinding_force_estimator.experiments import heldout, law
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.cases import REPORT_MODELS
 from grinding_force_estimator.experiments.common import fmt_n, num
@@ -91,6 +92,10 @@ def tables_markdown(report):
                   f'Residual after release: mean {fmt_n(h.get("residual_mean_n"))}, variance '
                   f'{"-" if h.get("residual_variance_n2") is None else h["residual_variance_n2"]}'
                   f' N^2 (paper: mean 4.31 N, variance 1.54).']
+    if report.get('law_model'):
+        lines += law.tables_lines(report['law_model'])
+    if report.get('heldout_levels'):
+        lines += [''] + heldout.tables_markdown(report['heldout_levels']).split('\n')
     lines += ['', '## The paper\'s claims on this run', '']
     for name, p in report['patterns'].items():
         lines.append(f'- [{"x" if p["holds"] else " "}] {name}: {p["detail"]}')

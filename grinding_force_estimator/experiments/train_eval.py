@@ -193,10 +193,11 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
     return paths, training
 
 
-def evaluate_models(dirs, paths, settings, jobs, progress):
-    """Score the models of :func:`models_needed` on the test trials of every case. Returns
-    ``(results {case: evaluate_trials result}, series {case: {trial: signals}})``."""
-    needed = models_needed()
+def evaluate_models(dirs, paths, settings, jobs, progress, extra=()):
+    """Score the models of :func:`models_needed` and the models named in ``extra`` on the test
+    trials of every case. Returns ``(results {case: evaluate_trials result}, series {case:
+    {trial: signals}})``."""
+    needed = {case: names | set(extra) for case, names in models_needed().items()}
     show = {}
     eval_jobs = []
     for case, name in CASES.items():
