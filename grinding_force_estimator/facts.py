@@ -85,12 +85,20 @@ def fused_config(extras, sample_rate_hz=1000.0):
     above the lowest trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
     """
     from grinding_force_estimator.fusion import config_from_training
-    threshold = 0.5
-    if extras.get('air_level_n') is not None:
-        threshold = max(0.5, extras['air_level_n'] + 0.3)
-    if extras.get('label_p1_n') is not None:
-        threshold = max(MIN_CONTACT_GATE_N, min(threshold, extras['label_p1_n']))
-    return config_from_training(extras, sample_rate_hz, contact_threshold_n=threshold)
+    return config_from_training(extras, sample_rate_hz, contact_threshold_n=contact_gate_n(
+        extras.get('air_level_n'), extras.get('label_p1_n')))
+
+
+def contact_gate_n(air_level_n=None, label_p1_n=None):
+    """The fused estimator's contact gate [N]: ``max(0.5, air_level_n + 0.3)`` above the MS
+    network's in-air level ``air_level_n`` [N] (0.5 N without one), at most the 1st percentile
+    ``label_p1_n`` [N] of the training labels when known, and at least
+    :data:`MIN_CONTACT_GATE_N` then (see :func:`fused_config`). The one rule for the fused
+    models of training, the reproduction and the demo."""
+    threshold = 0.5 if air_level_n is None else max(0.5, float(air_level_n) + 0.3)
+    if label_p1_n is not None:
+        threshold = max(MIN_CONTACT_GATE_N, min(threshold, float(label_p1_n)))
+    return threshold
 
 
 def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,

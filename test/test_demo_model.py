@@ -1,14 +1,15 @@
-"""The estimator the demo's loop loads (demo/model.py): the fused wrapper of the shipped
-CNN+MS network with its contact gate above the in-air level, the in-air estimate, and clear
-errors for a missing or wrong model."""
+"""The estimator the demo's loop loads (demo/model.py): the shipped fused model as it is, or
+the fused wrapper of a CNN+MS network with the one contact-gate rule above its in-air level,
+the in-air estimate, and clear errors for a missing or wrong model."""
 
 import dataclasses
 
 import pytest
 
 from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import make_fused
-from grinding_force_estimator.demo.config import AIR_GATE_MARGIN_N, DemoConfig
+from grinding_force_estimator.demo.config import DemoConfig
+from grinding_force_estimator.facts import contact_gate_n
+from grinding_force_estimator.model_file import SHIPPED_DEFAULT, shipped_model_path
 from grinding_force_estimator.demo.model import air_estimate, air_level, load, prepare_model
 from grinding_force_estimator.errors import ModelFileError, SimulationError
 
@@ -22,12 +23,21 @@ def test_prepare_model_wraps_the_network_with_the_gate_above_its_air_level(tmp_p
     loaded = load(model_file)
     assert loaded.kind == 'fused'
     assert loaded.fusion.to_dict() == info['fusion']
-    base = make_fused(load(shipped_model())).fusion
-    gate = max(base.contact_threshold_n, info['air_estimate']['level_n'] + AIR_GATE_MARGIN_N)
+    gate = contact_gate_n(info['air_estimate']['level_n'])
     assert loaded.fusion.contact_threshold_n == pytest.approx(gate)
     # estimator='ms': the network itself, not a wrapper
     path, est, info = prepare_model(dataclasses.replace(cfg, estimator='ms'), shipped_model())
     assert path == shipped_model() and est.kind == 'cnn_ms' and info['estimator'] == 'ms'
+
+
+def test_prepare_model_default_is_the_shipped_fused_model_as_the_node_loads_it(tmp_path):
+    path, est, info = prepare_model(DemoConfig(**SHORT), None, tmp_path)
+    assert path == shipped_model_path(SHIPPED_DEFAULT) and est.kind == 'fused'
+    assert info['fusion'] == est.fusion.to_dict() and not list(tmp_path.iterdir())
+    # the shipped fused model follows the same gate rule, from its training facts
+    tr = est.meta['training']
+    assert est.fusion.contact_threshold_n == pytest.approx(contact_gate_n(
+        tr['air_level_n'], tr.get('label_p1_n')))
 
 
 def test_prepare_model_refuses_missing_and_wrong_models(tmp_path):

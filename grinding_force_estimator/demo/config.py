@@ -28,8 +28,6 @@ LOCKSTEP_TIMEOUT_S = 0.5
 # the wrist sensor's own tare: automatic, at 0.2 s simulated time, with the carrier held in the
 # air by the simulator's brakes (hold_until_command), before the estimator and controller start
 TARE_AT_S = 0.2
-# contact gate of the fused estimator: above the MS network's largest in-air estimate plus this
-AIR_GATE_MARGIN_N = 0.6
 FEEDBACKS = ('conventional', 'estimated')
 ESTIMATORS = ('fused', 'ms')
 

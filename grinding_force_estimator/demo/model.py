@@ -1,5 +1,6 @@
-"""The model the demo's force_estimator loads: the shipped CNN+MS network, wrapped in the
-fused estimator with a contact gate above the network's in-air level (pure; no rclpy).
+"""The model the demo's force_estimator loads: the shipped fused model (the node's default), or
+a given CNN+MS network wrapped in the fused estimator with the contact gate above the network's
+in-air level (pure; no rclpy).
 
 :func:`air_estimate` simulates the tool in the air in this process: one of the copies of the
 hold-tare-move simulation episode that are to become one episode runner, kept as it is.
@@ -13,25 +14,32 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.demo import letter
-from grinding_force_estimator.demo.config import AIR_GATE_MARGIN_N, DemoConfig
+from grinding_force_estimator.demo.config import DemoConfig
 from grinding_force_estimator.errors import ModelFileError
 
 
 def prepare_model(config, model_path=None, work_dir=None):
     """The model file the force_estimator node loads, and a description.
 
-    ``model_path`` (default: the shipped ``models/cnn_ms.npz``) must be a CNN+MS model (or a
-    fused one). ``estimator='fused'`` wraps it in the fused estimator and writes that to
-    ``work_dir``. A missing shipped model raises ModelFileError naming the path and the fix.
+    ``model_path`` default: the shipped fused model ``models/fused.npz`` (the node's own
+    default, loaded as it is) for ``estimator='fused'``, the shipped ``models/cnn_ms.npz`` for
+    ``'ms'``. A CNN+MS file with ``estimator='fused'`` is wrapped in the fused estimator with
+    the contact gate of :func:`grinding_force_estimator.facts.contact_gate_n` above its in-air
+    level (:func:`air_level`), written to ``work_dir``. A missing model raises ModelFileError
+    naming the path and the fix.
     """
-    from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
+    from grinding_force_estimator.facts import contact_gate_n
+    from grinding_force_estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model, \
+        shipped_model_path
     from grinding_force_estimator.runtime import make_fused
-    path = Path(model_path) if model_path else Path(shipped_model_path(SHIPPED_MS))
+    shipped = SHIPPED_MS if config.estimator == 'ms' else SHIPPED_DEFAULT
+    path = Path(model_path) if model_path else Path(shipped_model_path(shipped))
     if not path.is_file():
         raise ModelFileError(
-            f'model file {str(path)!r} does not exist. The demo needs a trained CNN+MS model: '
-            'wait for the shipped models/cnn_ms.npz, or train one (gfe simulate --dataset data1 '
-            '--out DIR; gfe train --data DIR --model cnn_ms --out FILE) and pass --model FILE')
+            f'model file {str(path)!r} does not exist. The demo needs a trained model: the '
+            f'shipped models/{shipped}, or train one (gfe simulate --dataset continuous --out '
+            'DIR; gfe train --data DIR --model fused --recipe law --out FILE) and pass --model '
+            'FILE')
     est = load_model(path)
     if est.kind not in ('cnn_ms', 'fused'):
         raise ModelFileError(f'model {str(path)!r} is a {est.kind!r} model; the demo needs '
@@ -40,20 +48,17 @@ def prepare_model(config, model_path=None, work_dir=None):
         if est.kind == 'fused':
             raise ModelFileError(f'estimator=ms needs a cnn_ms model, {str(path)!r} is fused')
         return path, est, {'model_path': str(path), 'estimator': 'ms', 'kind': est.kind}
+    if est.kind == 'fused':
+        return path, est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
+                           'fusion': est.fusion.to_dict()}
+    # No operator ~/tare: the offset is one the wrist's own tare does not remove, and nobody
+    # tares the conventional loop either (docs/demo.md)
     air = air_level(est, config)
-    if est.kind == 'cnn_ms':
-        base = make_fused(est).fusion
-        # contact gate above the network's in-air level. The shipped network is trained with
-        # in-air windows (it reads ~0 N there), so the observer also learns in the air, from
-        # the spindle's free-running frequency (make_fused takes that from the model file).
-        # No operator ~/tare: the offset is one the wrist's own tare does not remove, and
-        # nobody tares the conventional loop either (docs/demo.md)
-        threshold = max(base.contact_threshold_n, air['level_n'] + AIR_GATE_MARGIN_N)
-        est = make_fused(est, dataclasses.replace(base, contact_threshold_n=threshold))
-        work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
-        out = est.save(work_dir / 'fused_demo.npz')
-    else:
-        out = path
+    base = make_fused(est).fusion
+    est = make_fused(est, dataclasses.replace(base, contact_threshold_n=contact_gate_n(
+        air['level_n'])))
+    work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
+    out = est.save(work_dir / 'fused_demo.npz')
     return Path(out), est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
                             'fusion': est.fusion.to_dict(), 'air_estimate': air}
 
