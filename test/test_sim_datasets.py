@@ -178,3 +178,14 @@ def test_continuous_settings_validation_and_paper_settings_unchanged():
     # the paper's datasets keep exactly their settings keys (manifests unchanged)
     assert set(datasets.resolve_settings('data1')) == set(datasets.DEFAULTS) | {'dataset',
                                                                                  'format'}
+
+
+@pytest.mark.parametrize('name', ['data1', 'continuous'])
+def test_mu_range_is_resolved_and_checked_alike_for_every_dataset(name):
+    from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
+    assert datasets.resolve_settings(name)['mu_range'] == [float(v) for v in SESSION_MU_RANGE]
+    assert datasets.resolve_settings(name, mu_range=(0.3, 0.35))['mu_range'] == [0.3, 0.35]
+    with pytest.raises(ConfigError, match=r'mu_range=\(0.5, 0.4\): expected \(low, high\)'):
+        datasets.resolve_settings(name, mu_range=(0.5, 0.4))
+    with pytest.raises(ConfigError, match="mu_range='ab': expected two numbers"):
+        datasets.resolve_settings(name, mu_range='ab')

@@ -209,16 +209,7 @@ class BagWriter:
 
     def write_series(self, series):
         """Write ``{topic: WrenchSeries}`` (declaring the topics), merged by log time."""
-        if not isinstance(series, dict):
-            raise InputError(f'series must be a dict topic -> WrenchSeries, got '
-                             f'{type(series).__name__}')
-        for topic, s in series.items():
-            _check_topic(topic)
-            if topic == topics.METADATA:
-                raise InputError(f'topic {topic!r} is reserved for the trial metadata')
-            if not isinstance(s, _bags.WrenchSeries):
-                raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected '
-                                 'WrenchSeries')
+        _check_series(series)
         for topic in series:
             self.add_topic(topic)
         self.write({t: (s.log_times_ns, s.payloads()) for t, s in series.items()})
@@ -287,14 +278,11 @@ def _rihs_or_empty(msgtype):
         return ''
 
 
-def _first_log_ns(series):
-    return min(int(s.log_times_ns.min()) for s in series.values() if len(s))
-
-
-def _write_whole(path, series, metadata, storage, overwrite):
-    if not isinstance(series, dict) or not series:
-        raise InputError(f'series must be a non-empty dict topic -> WrenchSeries, got '
-                         f'{type(series).__name__}')
+def _check_series(series, non_empty=False):
+    """Refuse anything but ``{topic: WrenchSeries}`` (and, ``non_empty``, an empty dict)."""
+    if not isinstance(series, dict) or (non_empty and not series):
+        raise InputError(f'series must be a {"non-empty " if non_empty else ""}dict topic -> '
+                         f'WrenchSeries, got {type(series).__name__}')
     for topic, s in series.items():
         _check_topic(topic)
         if topic == topics.METADATA:
@@ -302,6 +290,14 @@ def _write_whole(path, series, metadata, storage, overwrite):
         if not isinstance(s, _bags.WrenchSeries):
             raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected '
                              'WrenchSeries')
+
+
+def _first_log_ns(series):
+    return min(int(s.log_times_ns.min()) for s in series.values() if len(s))
+
+
+def _write_whole(path, series, metadata, storage, overwrite):
+    _check_series(series, non_empty=True)
     meta_text = _metadata_text(metadata)
     if not any(len(s) for s in series.values()) and meta_text is None:
         raise BagError(f'{path}: refusing to write an empty bag (no messages)')

@@ -91,6 +91,21 @@ CALIBRATION_SETTINGS = {'train_trials': 80, 'force_bands_n': ((0.4, 7.5),),
 MIN_LEVEL_N = 0.25
 
 
+def _mu_range(mu_range):
+    """The friction range ``[low, high]`` of a setting (None: ``physics.SESSION_MU_RANGE``)."""
+    if mu_range is None:
+        from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
+        mu_range = SESSION_MU_RANGE
+    try:
+        out = [float(v) for v in mu_range]
+    except (TypeError, ValueError):
+        raise ConfigError(f'mu_range={mu_range!r}: expected two numbers') from None
+    if len(out) != 2 or not 0.0 < out[0] <= out[1] <= 1.5:
+        raise ConfigError(f'mu_range={mu_range!r}: expected (low, high) with '
+                          '0 < low <= high <= 1.5')
+    return out
+
+
 def _resolve_continuous(settings):
     unknown = set(settings) - set(CONTINUOUS_DEFAULTS)
     if unknown:
@@ -137,16 +152,7 @@ def _resolve_continuous(settings):
     s['force_bands_n'], s['test_levels_n'] = bands, levels
     if s['train_trials'] + s['test_per_level'] * len(levels) == 0:
         raise ConfigError('train_trials + test_per_level * len(test_levels_n) must be > 0')
-    if s['mu_range'] is None:
-        from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
-        s['mu_range'] = SESSION_MU_RANGE
-    try:
-        s['mu_range'] = [float(v) for v in s['mu_range']]
-    except (TypeError, ValueError):
-        raise ConfigError(f"mu_range={s['mu_range']!r}: expected two numbers") from None
-    if len(s['mu_range']) != 2 or not 0.0 < s['mu_range'][0] <= s['mu_range'][1] <= 1.5:
-        raise ConfigError(f"mu_range={s['mu_range']!r}: expected (low, high) with "
-                          '0 < low <= high <= 1.5')
+    s['mu_range'] = _mu_range(s['mu_range'])
     if s['storage'] not in ('mcap', 'sqlite3'):
         raise ConfigError(f"storage={s['storage']!r}: expected 'mcap' or 'sqlite3'")
     if s['control_force'] not in ('true', 'wrist'):
@@ -196,16 +202,7 @@ def resolve_settings(name, **settings):
         s['xy_m'] = (0.02, -0.03) if name == 'data4' else (0.0, 0.0)
     if s['force_command_n'] is None:
         s['force_command_n'] = DEFAULT_FORCE_N
-    if s['mu_range'] is None:
-        from grinding_force_estimator.sim.physics import SESSION_MU_RANGE
-        s['mu_range'] = SESSION_MU_RANGE
-    try:
-        s['mu_range'] = [float(v) for v in s['mu_range']]
-    except (TypeError, ValueError):
-        raise ConfigError(f"mu_range={s['mu_range']!r}: expected two numbers") from None
-    if len(s['mu_range']) != 2 or not 0.0 < s['mu_range'][0] <= s['mu_range'][1] <= 1.5:
-        raise ConfigError(f"mu_range={s['mu_range']!r}: expected (low, high) with "
-                          '0 < low <= high <= 1.5')
+    s['mu_range'] = _mu_range(s['mu_range'])
     for key in ('train_per_command', 'test_per_command', 'seed'):
         v = s[key]
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
