@@ -2,8 +2,8 @@
 a given CNN+MS network wrapped in the fused estimator with the contact gate above the network's
 in-air level (pure; no rclpy).
 
-:func:`air_estimate` simulates the tool in the air in this process: one of the copies of the
-hold-tare-move simulation episode that are to become one episode runner, kept as it is.
+:func:`air_estimate` simulates the tool in the air in this process (the one episode loop,
+:class:`grinding_force_estimator.sim.episode.Episode`).
 """
 
 import dataclasses

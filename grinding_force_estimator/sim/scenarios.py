@@ -46,9 +46,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grinding_force_estimator.control import ImpedanceController, ImpedanceGains
+from grinding_force_estimator.control import ImpedanceGains
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim, randomise_params
+from grinding_force_estimator.sim.episode import Episode
 from grinding_force_estimator.io import topics
 
 #: Default force command [N]: with 1.5 N/mm the z commands -2..+2 mm give 6.5..0.5 N true
@@ -372,11 +373,9 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     per_sample_sensor = spec.control_force == 'wrist' and sensor is not None
     sim = GrindingSim(grinder, seed=int(s_sim.generate_state(1)[0]),
                       sensor=sensor if per_sample_sensor else None)
-    ctrl = ImpedanceController(spec.gains)
     n = int(round(spec.duration_s * 1000))
-    u = sim.hold_force()
-    p0 = sim.step(u).position           # start at rest, the weight held (no free fall)
-    ctrl.reset(p0, u)
+    tare_k = int(round(spec.tare_s * 1000))
+    ep = Episode(sim, spec.gains, tare_step=tare_k, what=f'trial {spec.dataset}')
     if hyst:
         sim.motor_enabled = False
         sim.data.qvel[sim._vspin] = 0.0
@@ -393,10 +392,16 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     zcmd_log = np.empty(n)
     a_f = math.exp(-2.0 * math.pi * spec.force_filter_hz * 1e-3)
     f_lp = 0.0
-    start = p0.copy()
+
+    def feedback(sample):  # the force fed back: the wrist's or the contact force, low-passed
+        nonlocal f_lp
+        f_lp = a_f * f_lp + (1.0 - a_f) * (sample.wrist[2] if per_sample_sensor
+                                            else sample.contact_force)
+        return f_lp
+
+    start = ep.start.copy()
     p_cmd = start.copy()
     f_cmd = 0.0
-    tare_k = int(round(spec.tare_s * 1000))
     contact_k = None
     contact_z = None
     ramp_from = None
@@ -404,8 +409,6 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
     s = None
     sched = _ContactSchedule(spec, start) if spec.kind == 'profile' else None
     for k in range(n):
-        if k == tare_k:
-            sim.tare()
         if hyst:
             sim.set_hand_force(np.array([0.0, 0.0, profile[k]]))
         elif sched is not None:
@@ -435,13 +438,7 @@ def run_trial(spec: TrialSpec, progress=None) -> TrialResult:
                 if np.any(xy) and tc >= spec.xy_delay_s:
                     q = min(1.0, (tc - spec.xy_delay_s) / spec.xy_duration_s)
                     p_cmd[0:2] = start[0:2] + q * xy
-        s = sim.step(u)
-        if per_sample_sensor:
-            f_meas = s.wrist[2]
-        else:
-            f_meas = s.contact_force
-        f_lp = a_f * f_lp + (1.0 - a_f) * f_meas
-        u = ctrl.update(s.position, f_lp, p_cmd, f_cmd)
+        s = ep.step(p_cmd, f_cmd, feedback)
         stamps[k] = s.stamp_ns
         wrist[k] = s.wrist
         raw[k] = s.wrist_raw
