@@ -189,3 +189,24 @@ def test_mu_range_is_resolved_and_checked_alike_for_every_dataset(name):
         datasets.resolve_settings(name, mu_range=(0.5, 0.4))
     with pytest.raises(ConfigError, match="mu_range='ab': expected two numbers"):
         datasets.resolve_settings(name, mu_range='ab')
+
+
+def test_cli_simulate_continuous_is_the_calibration_recording(tmp_path, capsys):
+    out = tmp_path / 'calib'
+    assert main(['simulate', '--dataset', 'continuous', '--out', str(out), '--train-trials',
+                 '1', '--test-per-level', '0']) == 0
+    man = json.loads((out / 'manifest.json').read_text())
+    for key, value in datasets.CALIBRATION_SETTINGS.items():
+        if key not in ('train_trials', 'test_per_level'):
+            got = man['settings'][key]
+            assert got == ([list(v) for v in value] if key == 'force_bands_n' else value), key
+    assert [t['split'] for t in man['trials']] == ['train']
+    lo, hi = datasets.CALIBRATION_SETTINGS['force_bands_n'][0]
+    (contact,) = man['trials'][0]['metadata']['contacts']     # one contact, one held level
+    assert [f for _, f in contact['profile']] == [contact['profile'][0][1]] * 2
+    assert lo <= contact['profile'][0][1] <= hi
+    capsys.readouterr()
+    assert main(['simulate', '--dataset', 'data1', '--out', str(tmp_path / 'x'),
+                 '--train-trials', '3']) == 2
+    assert "--train-trials and --test-per-level apply to --dataset continuous, not 'data1'" \
+        in capsys.readouterr().err

@@ -1,6 +1,6 @@
 """``gfe simulate``: write one of the paper's datasets as rosbag2 directories."""
 
-HELP = 'simulate a dataset (data1..data4, hysteresis) as rosbag2 bags'
+HELP = 'simulate a dataset (data1..data4, hysteresis, continuous) as rosbag2 bags'
 DESCRIPTION = """\
 Simulate the MuJoCo grinder under impedance control and write a dataset:
   DIR/manifest.json               settings + one entry per trial (path, split, metadata)
@@ -9,7 +9,11 @@ Simulate the MuJoCo grinder under impedance control and write a dataset:
   DIR/hysteresis.json             (--dataset hysteresis) residual per push, mean, variance
 Datasets: data1 plain; data2 +OFFSET N added in software to the wrist force.z; data3 the
 offset from a weight present at tare time; data4 XY motion after contact; hysteresis nine
-alternating ~100 N pushes per trial (trials = TRAIN+TEST, all in test/).
+alternating ~100 N pushes per trial (trials = TRAIN+TEST, all in test/); continuous the
+recommended calibration recording (docs/calibration.md): --train-trials trials, each one
+random force level over 0.4-7.5 N held 7.4 s, and --test-per-level trials at each of 13 test
+levels from 0.5 to 6.5 N (--trials-per-command, --duration, --z-commands, --xy and
+--force-command apply to data1..data4 and hysteresis only).
 z commands are relative to the contact point, z up: +1 mm is above the contact point and
 gives 1.5 N less force (F = F_cmd - 1.5 N/mm * z). Negative lists need '=':
   gfe simulate --dataset data1 --out /tmp/d1 --z-commands=-2,0,2 --trials-per-command 3:1
@@ -39,7 +43,11 @@ def _split(text):
 
 def add_arguments(p):
     p.add_argument('--dataset', required=True,
-                   choices=('data1', 'data2', 'data3', 'data4', 'hysteresis'))
+                   choices=('data1', 'data2', 'data3', 'data4', 'hysteresis', 'continuous'))
+    p.add_argument('--train-trials', type=int, default=None, metavar='N',
+                   help='continuous: training trials (default 80)')
+    p.add_argument('--test-per-level', type=int, default=None, metavar='N',
+                   help='continuous: test trials per test level (default 2)')
     p.add_argument('--out', required=True, metavar='DIR', help='output dataset directory')
     p.add_argument('--trials-per-command', type=_split, default=(15, 5), metavar='TRAIN:TEST',
                    help='trials per z command, train:test (default 15:5; a single N means '
@@ -78,15 +86,25 @@ def run(args):
 
     from grinding_force_estimator.sim import datasets
 
-    settings = {
-        'train_per_command': args.trials_per_command[0],
-        'test_per_command': args.trials_per_command[1],
-        'duration_s': args.duration, 'seed': args.seed, 'offset_n': args.offset,
-        'drift_rate_n_per_s': args.drift_rate, 'xy_m': args.xy,
-        'z_commands_mm': args.z_commands, 'force_command_n': args.force_command,
-        'storage': args.storage, 'randomise': not args.no_randomise,
-        'control_force': args.control_force, 'mu_range': args.mu_range,
-    }
+    from grinding_force_estimator.errors import ConfigError
+
+    common = {'seed': args.seed, 'offset_n': args.offset, 'drift_rate_n_per_s': args.drift_rate,
+              'storage': args.storage, 'randomise': not args.no_randomise,
+              'control_force': args.control_force, 'mu_range': args.mu_range}
+    if args.dataset == 'continuous':
+        settings = dict(datasets.CALIBRATION_SETTINGS, **common)
+        for key, value in (('train_trials', args.train_trials),
+                           ('test_per_level', args.test_per_level)):
+            if value is not None:
+                settings[key] = value
+    else:
+        if args.train_trials is not None or args.test_per_level is not None:
+            raise ConfigError('--train-trials and --test-per-level apply to --dataset '
+                              f'continuous, not {args.dataset!r} (use --trials-per-command)')
+        settings = dict(common, train_per_command=args.trials_per_command[0],
+                        test_per_command=args.trials_per_command[1], duration_s=args.duration,
+                        xy_m=args.xy, z_commands_mm=args.z_commands,
+                        force_command_n=args.force_command)
     resolved = datasets.resolve_settings(args.dataset, **settings)
     out = Path(args.out)
     if not args.force and datasets.is_cached(out, resolved):
@@ -94,7 +112,7 @@ def run(args):
               '(--force regenerates)', file=sys.stderr)
     else:
         n = len(datasets.trial_plan(resolved))
-        print(f'simulating {args.dataset}: {n} trials of {resolved["duration_s"]:g} s, '
+        print(f'simulating {args.dataset}: {n} trials, '
               f'{args.jobs} job(s) -> {out}', file=sys.stderr)
     out = datasets.simulate_dataset(args.dataset, out, jobs=args.jobs, reuse=not args.force,
                                     **settings)
