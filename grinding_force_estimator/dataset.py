@@ -266,15 +266,19 @@ def trial_entries(data_dir, split=None):
     return out
 
 
-def split_validation(trials, per_group=1, min_group=5):
+def split_validation(trials, per_group=None, min_group=5):
     """Split training trials into (train, val): the last ``per_group`` trials (in order) of
-    every z-command group with at least ``min_group`` trials go to validation."""
+    every z-command group with at least ``min_group`` trials go to validation (default
+    ``per_group``: a tenth of the group, at least one: one of Data1's 15 trials per z command,
+    8 of the 80 calibration trials, which all share z 0 under force control; one trial was too
+    few to tell the model's error, which sets the fused estimator's offset deadband)."""
     groups = {}
     for i, trial in enumerate(trials):
         groups.setdefault(trial.z_command_mm, []).append(i)
     val = set()
     for members in groups.values():
         if len(members) >= min_group:
-            val.update(members[-per_group:])
+            k = max(1, len(members) // 10) if per_group is None else per_group
+            val.update(members[-k:])
     return ([t for i, t in enumerate(trials) if i not in val],
             [t for i, t in enumerate(trials) if i in val])

@@ -209,3 +209,19 @@ def test_load_trials_with_other_topics_tared_labels_and_the_rate_checked(tmp_pat
                                          r"model needs 1000 Hz"):
         load_trials(ds, wrench_topic='/netft_data', labels='tared-sensor',
                       sample_rate_hz=1000.0)
+
+
+def test_validation_takes_a_tenth_of_every_z_group_at_least_one():
+    from grinding_force_estimator.dataset import Trial, split_validation
+
+    def trials(z, n):
+        return [Trial(f'z{z}_{i}', 'train', None, None, None, (0, 1), {'z_command_mm': z})
+                for i in range(n)]
+    paper = trials(-1.0, 15) + trials(0.0, 15) + trials(2.0, 4)     # Data1-like, a small group
+    tr, va = split_validation(paper)
+    assert [t.name for t in va] == ['z-1.0_14', 'z0.0_14']          # groups under 5: none
+    assert len(tr) == 32
+    calib = trials(0.0, 80)                                        # force control: one z
+    tr, va = split_validation(calib)
+    assert [t.name for t in va] == [f'z0.0_{i}' for i in range(72, 80)] and len(tr) == 72
+    assert len(split_validation(calib, per_group=1)[1]) == 1

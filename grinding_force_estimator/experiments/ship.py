@@ -1,7 +1,9 @@
 """Shipping the models of a full run (``gfe reproduce --ship DIR``): the CNN+MS(LC) network
-trained with in-air windows as ``DIR/cnn_ms.npz`` and the fused estimator around it as
-``DIR/fused.npz`` (the force_estimator node's default), each with its test metrics
-(``cnn_ms.report.json``, ``fused.report.json``). Both files are format 2 (numpy reads them)."""
+trained on the calibration data with ``training.LAW`` and in-air windows
+(:data:`~.law.LAW_MODEL`) as ``DIR/cnn_ms.npz`` and the fused estimator around it as
+``DIR/fused.npz`` (the force_estimator node's default), each with its test metrics on cases
+a) to d) (``cnn_ms.report.json``, ``fused.report.json``). Both files are format 2 (numpy
+reads them)."""
 
 import hashlib
 from pathlib import Path
