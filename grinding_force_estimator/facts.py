@@ -37,11 +37,13 @@ def training_extras(est, trials, ws, config, stride):
     ``|(fx, fy)|`` over the training contact phases (when the trials carry ``wrist_xy``);
     ``air_level_n`` [N]: the network's median output on the in-air windows ending in the
     :data:`AIR_SPAN_NS` before contact (``metadata['contact_start_ns']``, else the contact
-    phase's start; log-mel models only). Missing facts are None.
+    phase's start; log-mel models only); ``air_sd_n`` [N]: the standard deviation of that
+    output (the MS error in the air, the fused estimator's ``air_sigma_n``). Missing facts
+    are None.
     """
     from grinding_force_estimator.diagnosis import dominant_frequency_hz
     out = {'label_min_n': None, 'label_max_n': None, 'spindle_hz_range': None,
-           'lateral_max_n': None, 'air_level_n': None}
+           'lateral_max_n': None, 'air_level_n': None, 'air_sd_n': None}
     if len(ws):
         out['label_min_n'] = float(np.min(ws.y))
         out['label_max_n'] = float(np.max(ws.y))
@@ -69,7 +71,9 @@ def training_extras(est, trials, ws, config, stride):
                 air.append(est.predict_features(features_at(t.wrist, idx, config,
                                                             dtype=np.float64)))
         if air:
-            out['air_level_n'] = float(np.median(np.concatenate(air)))
+            air = np.concatenate(air)
+            out['air_level_n'] = float(np.median(air))
+            out['air_sd_n'] = float(np.std(air)) if air.size > 1 else None
     return out
 
 

@@ -50,16 +50,21 @@ def train(data_dir, air_dir, settings, models_dir, progress):
     Path}, training {name: summary})``."""
     from grinding_force_estimator.model_file import load_model
     trials = load_trials(data_dir, split='train')
-    epochs = min(T.LAW.epochs, settings['epochs'])
-    progress(f'[reproduce] training {LAW_MODEL} on {Path(data_dir).name} ({len(trials)} '
-             f'trials, {epochs} epochs, shift_bands {T.LAW.shift_bands:g})')
-    est, meta = T.train_on_dataset(
-        data_dir, 'cnn_ms', config=T.LAW, epochs=epochs, seed=settings['seed'],
-        batch_size=settings['batch_size'], stride=settings['train_stride'], threads=1,
-        trials=trials, air_data=air_dir, name=LAW_MODEL, progress=_every(progress, 10))
+    config = T.LAW.replace(epochs=min(T.LAW.epochs, settings['epochs']), seed=settings['seed'],
+                           batch_size=settings['batch_size'], stride=settings['train_stride'],
+                           threads=1)
     paths = {LAW_MODEL: Path(models_dir) / f'{LAW_MODEL}.npz',
              LAW_FUSED: Path(models_dir) / f'{LAW_FUSED}.npz'}
-    T.save_trained(est, meta, paths[LAW_MODEL])
+    meta = _reusable(paths[LAW_MODEL], data_dir, air_dir, config)
+    if meta is not None:
+        progress(f'[reproduce] reusing {paths[LAW_MODEL]} (same data, settings and seed)')
+    else:
+        progress(f'[reproduce] training {LAW_MODEL} on {Path(data_dir).name} ({len(trials)} '
+                 f'trials, {config.epochs} epochs, shift_bands {config.shift_bands:g})')
+        est, meta = T.train_on_dataset(data_dir, 'cnn_ms', config=config, trials=trials,
+                                       air_data=air_dir, name=LAW_MODEL,
+                                       progress=_every(progress, 10))
+        T.save_trained(est, meta, paths[LAW_MODEL])
     fused, fmeta = fuse(load_model(paths[LAW_MODEL]), data_dir, trials,
                         settings['train_stride'], progress=progress)
     T.save_trained(fused, fmeta, paths[LAW_FUSED])
@@ -67,6 +72,24 @@ def train(data_dir, air_dir, settings, models_dir, progress):
             'train_wall_time_s', 'dataset', 'config')
     return paths, {LAW_MODEL: {k: meta.get(k) for k in keys},
                    LAW_FUSED: {k: fmeta.get(k) for k in keys + ('fusion',)}}
+
+
+def _reusable(path, data_dir, air_dir, config):
+    """The training metadata of ``path`` if it was trained on these data with ``config``."""
+    from grinding_force_estimator import settings as S
+    from grinding_force_estimator.dataset import manifest_hash
+    from grinding_force_estimator.errors import ModelFileError
+    from grinding_force_estimator.model_file import load_model
+    if not Path(path).is_file():
+        return None
+    try:
+        meta = load_model(path).meta.get('training') or {}
+    except ModelFileError:
+        return None
+    same = (meta.get('manifest_sha256') == manifest_hash(data_dir)
+            and meta.get('air_data_sha256') == manifest_hash(air_dir)
+            and meta.get('config') == S.to_dict(config))
+    return meta if same else None
 
 
 def _every(progress, k):
