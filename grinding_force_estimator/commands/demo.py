@@ -16,7 +16,8 @@ Writes to --out (default results/demo):
   depth_profiles.png              depth along the strokes
   bags/<run>/ (+ <run>.npz)       rosbag2 (mcap) of each run; positions and spindle speed
   logs/                           the nodes' logs
-Model: --model FILE (default: the shipped models/cnn_ms.npz). --offline runs the same scenario
+Model: --model FILE (default: the shipped models/fused.npz, the node's default; with
+--estimator ms the shipped models/cnn_ms.npz; a CNN+MS file is wrapped in the fused estimator). --offline runs the same scenario
 in-process without ROS (a reference for the physics). Progress on stderr; the table and the
 paths of the pictures on stdout. See docs/demo.md."""
 
@@ -25,7 +26,8 @@ def add_arguments(p):
     p.add_argument('--out', default='results/demo', metavar='DIR',
                    help='output directory (default results/demo)')
     p.add_argument('--model', default=None, metavar='FILE',
-                   help='CNN+MS model file (default: the shipped models/cnn_ms.npz)')
+                   help='fused or CNN+MS model file (default: the shipped models/fused.npz; '
+                   'models/cnn_ms.npz with --estimator ms)')
     p.add_argument('--estimator', choices=('fused', 'ms'), default='fused',
                    help='estimated feedback: fused (low-pass minus a bias learned from the MS '
                         'estimate, default) or ms (the CNN+MS estimate itself)')
