@@ -36,7 +36,7 @@ from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.feature_config import (
     DEFAULT_CONFIG, MEL_NORMS, PAD_MODES, REPRESENTATIONS, FeatureConfig, band_edges_hz,
     dct_matrix, hann_window, hz_to_mel, mel_filterbank, mel_to_hz, stft_bins)
-from grinding_force_estimator.linalg import matmul_rowwise
+from grinding_force_estimator.linalg import ROW_BLOCK, blocks_rowwise, padded_rows
 
 __all__ = ['DEFAULT_CONFIG', 'MEL_NORMS', 'PAD_MODES', 'REPRESENTATIONS', 'FeatureConfig',
            'StreamingWindow', 'as_windows', 'band_edges_hz', 'features', 'features_of_signal',
@@ -151,7 +151,9 @@ class _Core:
 
     ``|X|^2`` is ``re^2 + im^2`` over the bins the projection uses; for the log the power
     buffer carries a trailing column of ones and the projection a last row of ``log_floor``,
-    so the floor is added inside the matrix product. :meth:`calls` gives the steps for fixed
+    so the floor is added inside the matrix product, which runs in blocks of
+    :data:`~.linalg.ROW_BLOCK` frames (:func:`~.linalg.blocks_rowwise`: a frame's features are
+    the same bit for bit in a batch and in the stream). :meth:`calls` gives the steps for fixed
     buffers as prebuilt calls (the 1 kHz path); :meth:`run` serves any r <= rows.
     """
 
@@ -169,7 +171,8 @@ class _Core:
         self.half_power = None if config.power == 2.0 else config.power / 2.0
         self.spec = np.empty((rows, config.frame // 2 + 1), np.result_type(dtype, np.complex64))
         self.sq = np.empty((rows, 2 * nb), dtype)
-        self.pw = np.ones((rows, nb + self.log), dtype)
+        self.pw = np.ones((padded_rows(rows), nb + self.log), dtype)
+        self.proj = np.empty((padded_rows(rows), self.n_out), dtype)
 
     def _views(self, rows):
         spec, sq = self.spec[:rows], self.sq[:rows]
@@ -191,9 +194,11 @@ class _Core:
                  functools.partial(np.add, even, odd, out=pw)]
         if self.half_power is not None:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
-        calls.append(functools.partial(matmul_rowwise, pw1, self.m, out))
-        if self.log:
-            calls.append(functools.partial(np.log, out, out=out))
+        r = windowed.shape[0]
+        rp = padded_rows(r)
+        calls += blocks_rowwise(self.pw[:rp], self.m, self.proj[:rp])
+        calls.append(functools.partial(np.log, self.proj[:r], out=out) if self.log
+                     else functools.partial(np.copyto, out, self.proj[:r]))
         return calls
 
     def run(self, windowed, out):
@@ -207,9 +212,14 @@ class _Core:
         np.add(even, odd, out=pw)
         if self.half_power is not None:
             pw **= self.half_power
-        matmul_rowwise(pw1, self.m, out)
+        r = windowed.shape[0]
+        pw, proj, m = self.pw, self.proj, self.m
+        for i in range(0, padded_rows(r), ROW_BLOCK):
+            np.matmul(pw[i:i + ROW_BLOCK], m, out=proj[i:i + ROW_BLOCK])
         if self.log:
-            np.log(out, out=out)
+            np.log(proj[:r], out=out)
+        else:
+            np.copyto(out, proj[:r])
         return out
 
 

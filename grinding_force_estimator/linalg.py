@@ -1,10 +1,12 @@
-"""Matrix products that stay on the calling thread (features and the numpy network), and one
-whose rows do not depend on how many rows it is given (the features).
+"""Matrix products that stay on the calling thread (features and the numpy network), and
+products whose rows do not depend on how many rows there are (the features).
 
 OpenBLAS spreads larger products over its own threads (measured with OpenBLAS 0.3.31: 0.86 M
 multiply-adds stay on the calling thread, 1.0 M do not), which on a shared 2-core machine, and
 next to our own worker threads, costs several times the CPU it saves.
 """
+
+import functools
 
 import numpy as np
 
@@ -29,15 +31,32 @@ def matmul_rows(a, b, out):
     return out
 
 
-def matmul_rowwise(a, b, out):
-    """``a @ b`` into ``out`` for 2-D ``a`` ``[shape=(rows, k)]``, each row of the result the
-    same bit for bit whatever the number of rows and wherever the row sits in ``a``.
+#: Rows per call of :func:`blocks_rowwise`: a multiple of every dgemm kernel's row unroll.
+ROW_BLOCK = 16
 
-    A BLAS product is not: OpenBLAS (0.3.31) takes other kernels, with another summation order,
-    for one row (gemv), for a few rows and for the edge rows of a block, so a frame projected
-    alone (the 1 kHz stream) and the same frame inside a batch (training, replay) differed in
-    the last bit. ``np.einsum`` without ``optimize`` sums over ``k`` in one fixed order per
-    element, on the calling thread (measured: 5 us for one 100 x 46 row, 2 ms for 1,000 rows,
-    4-6x a BLAS product).
+
+def padded_rows(rows):
+    """``rows`` rounded up to a multiple of :data:`ROW_BLOCK`."""
+    return -(-rows // ROW_BLOCK) * ROW_BLOCK
+
+
+def blocks_rowwise(a, b, out):
+    """The calls computing ``a @ b`` into ``out`` ``[shape=(rows, n)]`` in products of exactly
+    :data:`ROW_BLOCK` rows, ``a`` and ``out`` having :func:`padded_rows` rows (the padding rows
+    are computed and ignored): each row of the result is then the same bit for bit whatever
+    the number of rows and wherever the row sits.
+
+    A plain BLAS product is not: OpenBLAS (0.3.31) takes other kernels, with another
+    summation order, for one row (gemv), for the last rows of a product and above the size
+    where it splits over threads, so a frame projected alone (the 1 kHz stream) and the same
+    frame inside a batch (training, replay) differed in the last bit. Products of one fixed
+    shape use one kernel for every row (measured: equal for any row count, offset and
+    alignment). Cost: about half a full BLAS product on this machine (the blocks stay on the
+    calling thread), and 16 rows where the stream needs 1-9.
     """
-    return np.einsum('rk,kn->rn', a, b, out=out)
+    rows = a.shape[0]
+    if rows % ROW_BLOCK or out.shape[0] != rows:
+        raise ValueError(f'blocks_rowwise: {rows} rows (out {out.shape[0]}) is not a multiple '
+                         f'of {ROW_BLOCK}')
+    return [functools.partial(np.matmul, a[r:r + ROW_BLOCK], b, out=out[r:r + ROW_BLOCK])
+            for r in range(0, rows, ROW_BLOCK)]
