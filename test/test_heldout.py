@@ -82,6 +82,8 @@ def test_quick_run_reports_every_model_and_level(tmp_path):
     assert '| 3.5* |' in md and '| 2.75 |' in md and 'CNN+MS against the targets' in md
     assert md == H.tables_markdown(json.loads((tmp_path / 'h' / 'heldout.json').read_text(),
                                               object_hook=_float_keys))
+    # and as the reproduction's tables.md renders it, from the report read back as it is
+    assert md == H.tables_markdown(json.loads((tmp_path / 'h' / 'heldout.json').read_text()))
     assert (tmp_path / 'h' / 'fig_heldout_calibration.png').stat().st_size > 10_000
     # a second run reuses the datasets and the model files
     again = H.run(tmp_path / 'h', quick=True, progress=lambda m: None, train_trials=2,

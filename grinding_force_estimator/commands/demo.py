@@ -17,8 +17,9 @@ Writes to --out (default results/demo):
   bags/<run>/ (+ <run>.npz)       rosbag2 (mcap) of each run; positions and spindle speed
   logs/                           the nodes' logs
 Model: --model FILE (default: the shipped models/fused.npz, the node's default; with
---estimator ms the shipped models/cnn_ms.npz; a CNN+MS file is wrapped in the fused estimator). --offline runs the same scenario
-in-process without ROS (a reference for the physics). Progress on stderr; the table and the
+--estimator ms the shipped models/cnn_ms.npz; a CNN+MS file is wrapped in the fused
+estimator). --offline runs the same scenario in-process without ROS (a reference for the
+physics). Progress on stderr; the table and the
 paths of the pictures on stdout. See docs/demo.md."""
 
 

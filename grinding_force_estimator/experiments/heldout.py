@@ -319,9 +319,10 @@ def tables_markdown(report, title_level='##'):
             lines += [f'**protocol `{p}`, {what}**', '',
                       '| level [N] | ' + ' | '.join(TITLES[m] for m in models) + ' |',
                       '|---|' + '---|' * len(models)]
-            for lv in sorted(rows[models[0]]):
-                mark = '*' if lv in HELDOUT_LEVELS_N else ''
-                lines.append(f'| {lv:g}{mark} | '
+            # level keys are floats in memory, strings once read back from the JSON report
+            for lv in sorted(rows[models[0]], key=float):
+                mark = '*' if float(lv) in HELDOUT_LEVELS_N else ''
+                lines.append(f'| {float(lv):g}{mark} | '
                              + ' | '.join(_cell(rows[m].get(lv)) for m in models) + ' |')
             lines.append('')
     if report.get('targets'):
@@ -330,7 +331,7 @@ def tables_markdown(report, title_level='##'):
                   '| protocol | held-out RMSE | in-range RMSE | ratio | max abs bias | '
                   'bias per held-out level (standard error) |', '|---|---|---|---|---|---|']
         for p, t in report['targets'].items():
-            per = ', '.join(f'{lv:g}: {b:+.2f} ({t["bias_standard_error_n"][lv]:.2f})'
+            per = ', '.join(f'{float(lv):g}: {b:+.2f} ({t["bias_standard_error_n"][lv]:.2f})'
                             for lv, b in t['bias_n'].items())
             lines.append(f'| {p} | {t["heldout_rmse_n"]:.3f} | {t["in_range_rmse_n"]:.3f} | '
                          f'{t["ratio"]:.2f} | {t["max_abs_bias_n"]:.3f} | {per} |')
