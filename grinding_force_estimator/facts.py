@@ -37,13 +37,11 @@ def training_extras(est, trials, ws, config, stride):
     ``|(fx, fy)|`` over the training contact phases (when the trials carry ``wrist_xy``);
     ``air_level_n`` [N]: the network's median output on the in-air windows ending in the
     :data:`AIR_SPAN_NS` before contact (``metadata['contact_start_ns']``, else the contact
-    phase's start; log-mel models only); ``air_sd_n`` [N]: the standard deviation of that
-    output (the MS error in the air, the fused estimator's ``air_sigma_n``). Missing facts
-    are None.
+    phase's start; log-mel models only). Missing facts are None.
     """
     from grinding_force_estimator.diagnosis import dominant_frequency_hz
     out = {'label_min_n': None, 'label_max_n': None, 'spindle_hz_range': None,
-           'lateral_max_n': None, 'air_level_n': None, 'air_sd_n': None}
+           'lateral_max_n': None, 'air_level_n': None}
     if len(ws):
         out['label_min_n'] = float(np.min(ws.y))
         out['label_max_n'] = float(np.max(ws.y))
@@ -71,9 +69,7 @@ def training_extras(est, trials, ws, config, stride):
                 air.append(est.predict_features(features_at(t.wrist, idx, config,
                                                             dtype=np.float64)))
         if air:
-            air = np.concatenate(air)
-            out['air_level_n'] = float(np.median(air))
-            out['air_sd_n'] = float(np.std(air)) if air.size > 1 else None
+            out['air_level_n'] = float(np.median(np.concatenate(air)))
     return out
 
 
@@ -125,7 +121,8 @@ def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
     extras = training_extras(ms_est, train_trials, ws, config, stride)
     extras['label_p1_n'] = float(np.percentile(ws.y, 1)) if len(ws) else None
     fusion = fused_config(dict(extras, val_rmse=base.get('val_rmse'),
-                               air_windows=base.get('air_windows')), config.sample_rate_hz)
+                               air_windows=base.get('air_windows'),
+                               shift_bands=base.get('shift_bands')), config.sample_rate_hz)
     fused = make_fused(ms_est, fusion)
     training = dict(base, **extras, kind='fused', ms_kind='cnn_ms', labels=labels,
                     fusion=fusion.to_dict(),

@@ -32,15 +32,6 @@ read about 0 N in the air): an MS estimate at most ``air_learning_max_n`` also o
 offset in the air as well, and an offset present before the first contact is learned before
 it (a network trained on contact windows only reads about 1 N in the air and must not).
 
-**In-air trust** (``air_sigma_n > 0``): the MS model's error in the air is far smaller than in
-contact (the spindle runs free: the frequency does not depend on the friction), so in-air
-updates use ``air_sigma_n`` as their measurement noise. Once :data:`AIR_TRUST_SAMPLES` in-air
-samples are learned (since the start, a reset or a tare), the bias counts as measured in the
-air: contact updates use :data:`AIR_TRUSTED_CONTACT_FACTOR` times ``ms_sigma_n`` (they still
-follow a slow drift, over about 40 s) and the offset deadband becomes
-:data:`DEADBAND_PER_VAL_RMSE` times ``air_sigma_n``: the air's measurement, not the contact's
-per-trial error (0.3 N rms for a model trained over 0.4-7.5 N), decides what is an offset.
-
 **Offset detection.** The output is ``y_lp - bias`` with the *applied* bias
 ``bias = b_ref + w * (b_raw - b_ref)``, ``b_ref`` the trusted zero (0, or the reading at the
 last :meth:`BiasObserver.tare`) and ``w`` the weight of an offset *decision* with hysteresis
@@ -75,17 +66,17 @@ import math
 from grinding_force_estimator.errors import ConfigError
 
 #: Offset deadband = this many times the MS model's validation RMSE [N] (see
-#: :func:`offset_deadband_from_validation`), or its in-air error once the bias is measured in
-#: the air.
-DEADBAND_PER_VAL_RMSE = 2.0
-#: In-air samples learned (``air_sigma_n > 0``) after which the bias counts as measured in the
-#: air: 0.2 s of the free-running spindle.
-AIR_TRUST_SAMPLES = 200
-#: Once the bias is measured in the air, contact updates count this many times less (their
-#: measurement standard deviation times this): the converged time constant grows from
-#: ``bias_tau_s`` (4 s) to about 40 s, so the MS model's per-trial error (0.3 N rms on the
-#: calibration data) barely moves an offset the free-running spindle measured to 0.05 N.
-AIR_TRUSTED_CONTACT_FACTOR = 10.0
+#: :func:`offset_deadband_from_validation`).
+DEADBAND_PER_VAL_RMSE = 4.0
+#: The same for an MS model trained with the spectral shift on data covering the force range
+#: (``training.LAW``; ``meta['training']['shift_bands'] > 0``). Its validation RMSE (0.34 N on
+#: the calibration data) is mostly per-trial bias (the friction spread over 0.4-7.5 N: bias rms
+#: 0.85x the RMSE, against 0.2-0.3x for a model of the five Data1 levels), so 4x put the
+#: decision at 2.7 N and left a 2 N offset uncorrected (fused RMSE in b) 1.93 N, 13 Data2
+#: trials; with 2: 0.32 N, switched on at 1.34 N, twice the largest per-trial bias measured,
+#: 0.68 N). For the Data1 model 2 was worse in d) (0.173 against 0.110 N: the XY motion's MS
+#: error, which its validation does not show, then passed as an offset).
+DEADBAND_PER_VAL_RMSE_SHIFTED = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,10 +104,6 @@ class FusionConfig:
     #: about the 5 Hz low-pass's own settling time (6 time constants, 6 / (2 pi 5 Hz) = 0.19
     #: s), so the estimate moves no faster than after a real force step of the same size
     offset_fade_s: float = 0.2
-    #: the MS model's error in the air [N] (0: in-air updates count as contact ones): > 0 makes
-    #: in-air updates use it as their measurement noise, and once :data:`AIR_TRUST_SAMPLES`
-    #: in-air samples are learned the bias counts as measured in the air (module docstring)
-    air_sigma_n: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -143,9 +130,6 @@ class FusionConfig:
         if not 0 <= d < math.inf:
             raise ConfigError(f'FusionConfig.offset_deadband_n={d!r}: must be a finite '
                               'number >= 0')
-        if not 0 <= self.air_sigma_n < math.inf:
-            raise ConfigError(f'FusionConfig.air_sigma_n={self.air_sigma_n!r}: must be a '
-                              'finite number >= 0')
         if not 0 <= self.offset_fade_s < math.inf:
             raise ConfigError(f'FusionConfig.offset_fade_s={self.offset_fade_s!r}: must be a '
                               'finite number >= 0')
@@ -179,15 +163,11 @@ def offset_deadband_from_validation(val_rmse_n, factor=DEADBAND_PER_VAL_RMSE):
     """Offset deadband [N] for an MS model of validation RMSE ``val_rmse_n`` [N].
 
     The learned bias averages the MS error over a few seconds; if that error were entirely a
-    per-trial constant, its size would be the MS RMSE (it is less: the per-trial bias rms is
-    0.2-0.3x the RMSE for the Data1 CNN+MS, 0.85x for the one trained on the calibration data).
-    ``factor`` (2) times the validation RMSE: the offset decision switches on at ``2 d``, 4x
-    the RMSE, about twice the largest per-trial bias measured (0.68 N of the calibration
-    model's, RMSE 0.34 N; 0.18 N of the Data1 model's, RMSE 0.12 N), and a 2 N offset is
-    detected in contact. With 4 (``2 d`` = 8x the RMSE: 2.7 N for the calibration model) its
-    fused estimator left a 2 N offset in b) uncorrected (1.93 N RMSE, 13 trials); the Data1
-    fused model moved from 0.122 to 0.127 N in a) (13 trials). None or a non-positive RMSE
-    gives 0 (no deadband).
+    per-trial constant, its size would be the MS RMSE. ``factor`` (4) times the validation
+    RMSE bounds it with room for conditions the validation trials do not show (a false offset
+    at 4 sigma of a normal per-trial error is rare), while a 2 N offset is still detected
+    (full correction above ``2 d``, about 1.1 N for the Data1 CNN+MS). None or a non-positive
+    RMSE gives 0 (no deadband).
     """
     if val_rmse_n is None:
         return 0.0
@@ -214,12 +194,6 @@ class BiasObserver:
         k_inf = 1.0 / (config.bias_tau_s * config.sample_rate_hz)
         self._r = config.ms_sigma_n ** 2
         self._q = self._r * k_inf ** 2 / (1.0 - k_inf)
-        air = config.air_sigma_n > 0.0
-        self._r_air = config.air_sigma_n ** 2 if air else self._r
-        self._r_trusted = self._r * AIR_TRUSTED_CONTACT_FACTOR ** 2 if air else self._r
-        self._d_trusted = DEADBAND_PER_VAL_RMSE * config.air_sigma_n if air else \
-            config.offset_deadband_n
-        self._trust_after = AIR_TRUST_SAMPLES if air else math.inf
         self.reset(initial_bias_n)
 
     def reset(self, bias_n=0.0, sigma_n=None):
@@ -237,9 +211,6 @@ class BiasObserver:
         #: the offset decision (module docstring): True = the raw bias is an offset
         self.offset_detected = False
         self._w = 0.0           # weight of the raw bias in the applied one (fades to the decision)
-        #: in-air samples learned since the reset (the bias is measured in the air once
-        #: :data:`AIR_TRUST_SAMPLES`, with ``air_sigma_n > 0``)
-        self.air_samples = 0
         if not hasattr(self, 'air_level_n'):
             #: MS estimate in the air recorded by :meth:`tare` [N] (None: not tared)
             self.air_level_n = None
@@ -276,7 +247,7 @@ class BiasObserver:
     def _decide(self, first):
         """The offset decision with hysteresis after a learning step; ``first``: the first
         update (the decision takes effect at once)."""
-        d = self._d_trusted if self.air_trusted else self.config.offset_deadband_n
+        d = self.config.offset_deadband_n
         dev = abs(self.raw_bias - self.reference_bias)
         if not self.offset_detected and dev >= 2.0 * d:
             self.offset_detected = True
@@ -294,11 +265,6 @@ class BiasObserver:
         step = 1.0 if c.offset_fade_s <= 0.0 else 1.0 / (c.offset_fade_s * c.sample_rate_hz)
         self._w = min(target, self._w + step) if target > self._w else max(target,
                                                                             self._w - step)
-
-    @property
-    def air_trusted(self):
-        """True once the bias counts as measured in the air (module docstring)."""
-        return self.air_samples >= self._trust_after
 
     @property
     def contact_threshold_n(self):
@@ -343,14 +309,9 @@ class BiasObserver:
                 else:
                     n_eff = 1
                 self.state = 'learning'
-                in_air = y_ms <= c.air_learning_max_n
-                r = self._r_air if in_air else (self._r_trusted if self.air_trusted
-                                                else self._r)
-                k = self.p * n_eff / (self.p * n_eff + r)
+                k = self.p * n_eff / (self.p * n_eff + self._r)
                 self.raw_bias += k * (z - self.raw_bias)
                 self.p *= 1.0 - k
-                if in_air:
-                    self.air_samples += n_eff
                 self._decide(first)
             self._fade()
             return y_lp - self.bias
@@ -375,12 +336,12 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
     """The :class:`FusionConfig` for an MS model from its ``meta['training']`` facts.
 
     Force range: ``label_min_n`` .. ``label_max_n`` (unbounded where missing); offset
-    deadband: :func:`offset_deadband_from_validation` of ``val_rmse``; steadiness band and
-    settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`; a model trained
+    deadband: :func:`offset_deadband_from_validation` of ``val_rmse`` (factor
+    :data:`DEADBAND_PER_VAL_RMSE_SHIFTED` for a model trained with ``shift_bands``);
+    steadiness band and settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`; a model trained
     with in-air windows (``air_windows`` true) also learns in the air
     (``air_learning_max_n`` = :data:`AIR_LEARNING_MAX_N`): it reads about 0 N there, so
-    ``y_lp - y_ms`` is the sensor's offset as well as in contact; and its in-air error
-    ``air_sd_n`` is ``air_sigma_n`` (the in-air trust). ``overrides``: any other
+    ``y_lp - y_ms`` is the sensor's offset as well as in contact. ``overrides``: any other
     :class:`FusionConfig` field (e.g. ``contact_threshold_n``).
     """
     training = training if isinstance(training, dict) else {}
@@ -392,11 +353,12 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
 
     kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
               settle_samples=TUNED_SETTLE_SAMPLES,
-              offset_deadband_n=offset_deadband_from_validation(num('val_rmse', None)),
+              offset_deadband_n=offset_deadband_from_validation(
+                  num('val_rmse', None), DEADBAND_PER_VAL_RMSE_SHIFTED
+                  if num('shift_bands', 0.0) > 0 else DEADBAND_PER_VAL_RMSE),
               force_min_n=num('label_min_n', -math.inf),
               force_max_n=num('label_max_n', math.inf),
               air_learning_max_n=AIR_LEARNING_MAX_N if training.get('air_windows') is True
-              else -math.inf,
-              air_sigma_n=num('air_sd_n', 0.0) if training.get('air_windows') is True else 0.0)
+              else -math.inf)
     kw.update(overrides)
     return FusionConfig(**kw)

@@ -1,7 +1,8 @@
 """The shipped model ``models/cnn_ms.npz`` and its report ``models/cnn_ms.report.json``, written
 by ``gfe reproduce --ship models`` (experiments/ship.py): the model is the CNN+MS(LC) trained
-with in-air windows, the report is this file's, and the model reproduces the recorded test RMSE
-on freshly simulated trials and ignores a 2 N offset that fools the 5 Hz low-pass.
+on the calibration data with the law recipe and in-air windows, the report is this file's, and
+the model reproduces the recorded test RMSE on freshly simulated trials and ignores a 2 N
+offset that fools the 5 Hz low-pass.
 
 The trials are re-simulated from the recorded settings (the simulator is deterministic given
 the settings and per-trial seeds), two test trials of case a), one of case b) and one of c),
@@ -21,7 +22,8 @@ import pytest
 
 from grinding_force_estimator.dataset import Trial
 from grinding_force_estimator import evaluation as E
-from grinding_force_estimator.experiments.air import AIR_MODEL
+from grinding_force_estimator.experiments.law import LAW_MODEL
+from grinding_force_estimator.training import LAW
 from grinding_force_estimator.forward import count_parameters
 from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
 from grinding_force_estimator.network import build_estimator
@@ -44,11 +46,12 @@ def test_shipped_model_is_cnn_ms_lc_and_the_report_is_its_own(shipped):
     parameters = count_parameters(est.arch)
     assert 4000 < parameters < 6000
     tr = est.meta['training']
-    assert tr['epochs'] == 1000 and tr['air_windows'] is True
+    assert tr['epochs'] == LAW.epochs and tr['air_windows'] is True
+    assert tr['dataset'] == 'calibration' and tr['config']['shift_bands'] == LAW.shift_bands
     # the report describes this file: its hash, its size, the reproduction's in-air model
     assert report['sha256'] == hashlib.sha256((MODELS / 'cnn_ms.npz').read_bytes()).hexdigest()
     assert report['parameters'] == parameters == tr['parameters']
-    assert report['reproduction_model'] == AIR_MODEL and report['kind'] == est.kind
+    assert report['reproduction_model'] == LAW_MODEL and report['kind'] == est.kind
     assert report['feature_config'] == est.feature_config.to_dict()
 
 

@@ -1,6 +1,5 @@
 """The fused estimator's bias observer: learns an offset, gates, converges, stays finite."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -285,63 +284,11 @@ def test_config_from_training_reads_the_ms_models_facts():
     assert F.offset_deadband_from_validation(float('nan')) == 0.0
     # make_fused without a config uses them (the demo's path)
     ms = build_estimator('cnn_ms', meta={'training': {'val_rmse': 0.1}})
-    assert make_fused(ms).fusion.offset_deadband_n == pytest.approx(F.DEADBAND_PER_VAL_RMSE * 0.1)
-    # the in-air error of a model trained with in-air windows is the in-air trust's sigma
-    c = F.config_from_training({'val_rmse': 0.3, 'air_windows': True, 'air_sd_n': 0.06})
-    assert c.air_sigma_n == 0.06 and c.air_learning_max_n == F.AIR_LEARNING_MAX_N
-    assert F.config_from_training({'val_rmse': 0.3, 'air_sd_n': 0.06}).air_sigma_n == 0.0
-
-
-def _air_then_contact(obs, offset, air_s, contact_s, ms_error, rate=1000):
-    """Feed ``air_s`` of the tool in the air (MS 0 N) then ``contact_s`` at 3 N whose MS
-    estimate is off by ``ms_error`` [N]; the wrist reads ``offset`` [N] too much. Returns the
-    fused outputs in contact [N]."""
-    out = []
-    for k in range(int((air_s + contact_s) * rate)):
-        f = 0.0 if k < air_s * rate else 3.0
-        y = obs.update(f + offset, f + offset, f + (ms_error if f else 0.0))
-        if f:
-            out.append(y)
-    return np.array(out)
-
-
-def test_in_air_trust_measures_the_offset_in_the_air_and_keeps_it_in_contact():
-    from grinding_force_estimator import fusion as F
-    base = FusionConfig(settle_samples=20, offset_deadband_n=1.3, air_learning_max_n=0.2,
-                        contact_threshold_n=0.5)
-    trusting = dataclasses.replace(base, air_sigma_n=0.06)
-    # a 2 N offset, 1 s in the air: the deadband from the contact error (on at 2.6 N) leaves it
-    # uncorrected; measured in the air it is applied, and a 0.4 N MS error in contact (the
-    # calibration model's per-trial error) moves it by little over 5 s (tau about 40 s)
-    plain = _air_then_contact(BiasObserver(base), 2.0, 1.0, 5.0, 0.4)
-    obs = BiasObserver(trusting)
-    trusted = _air_then_contact(obs, 2.0, 1.0, 5.0, 0.4)
-    assert obs.air_trusted and obs.air_samples >= F.AIR_TRUST_SAMPLES and obs.offset_detected
-    assert abs(plain[-1] - 3.0) > 1.9                       # the offset passes through
-    assert abs(trusted[-1] - 3.0) < 0.1                     # not the MS error's 0.4 N either
-    assert np.abs(trusted - 3.0).max() < 0.15
-    # no offset: nothing applied, in the air or after it
-    obs = BiasObserver(trusting)
-    assert np.abs(_air_then_contact(obs, 0.0, 1.0, 5.0, 0.4) - 3.0).max() < 1e-12
-    assert obs.air_trusted and not obs.offset_detected
-    # too short in the air (0.1 s): not trusted, contact updates as without the trust
-    obs = BiasObserver(trusting)
-    short = _air_then_contact(obs, 2.0, 0.1, 5.0, 0.4)
-    assert not obs.air_trusted
-    np.testing.assert_array_equal(short, _air_then_contact(BiasObserver(base), 2.0, 0.1, 5.0,
-                                                           0.4))
-    # a tare forgets it: trust is measured again after it
-    obs.tare(0.0, 0.0)
-    assert obs.air_samples == 0 and not obs.air_trusted
-
-
-def test_in_air_trust_is_off_by_default_and_old_files_load_without_it():
-    c = FusionConfig(settle_samples=20, offset_deadband_n=0.5, air_learning_max_n=0.2)
-    assert c.air_sigma_n == 0.0
-    with pytest.raises(ConfigError, match='air_sigma_n=-0.1: must be a finite number >= 0'):
-        dataclasses.replace(c, air_sigma_n=-0.1)
-    assert FusionConfig.from_dict({k: v for k, v in c.to_dict().items()
-                                   if k != 'air_sigma_n'}) == c    # files without the field
+    assert make_fused(ms).fusion.offset_deadband_n == pytest.approx(0.4)
+    # a model trained with the spectral shift (the law recipe): half the factor
+    c = F.config_from_training({'val_rmse': 0.3, 'shift_bands': 3.0})
+    assert c.offset_deadband_n == pytest.approx(F.DEADBAND_PER_VAL_RMSE_SHIFTED * 0.3) \
+        == pytest.approx(0.6)
 
 
 def test_stream_equals_batch_with_settling_and_deadband():

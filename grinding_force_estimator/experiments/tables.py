@@ -29,10 +29,10 @@ def tables_markdown(report):
             _cell(report['rmse'][case].get(m), PAPER['rmse'][case].get(m))
             for m in REPORT_MODELS) + ' |')
     lines += ['', 'fused: the low-passed wrist force minus a bias learned from CNN+MS trained '
-              'with in-air windows, applied only once it is judged an offset (above 4x the MS '
-              'model\'s validation RMSE, or 4x its in-air error once measured in the air; '
-              'withdrawn below 2x, a later change of the decision '
-              'faded over 0.2 s) (not in the paper; no paper value).']
+              'with in-air windows, applied only once it is judged an offset (above 8x the MS '
+              'model\'s validation RMSE; withdrawn below 4x; 4x / 2x for a model trained with '
+              'the spectral shift; a later change of the decision faded over 0.2 s) (not in '
+              'the paper; no paper value).']
     lines += ['', '## Table: low-band deletion (CNN+MS, k lowest mel bands removed), RMSE [N]',
               '', '| case | ' + ' | '.join('none' if k == 0 else str(k) for k in ABLATION_K)
               + ' |', '|---|' + '---|' * len(ABLATION_K)]
