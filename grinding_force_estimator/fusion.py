@@ -338,8 +338,8 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
     Force range: ``label_min_n`` .. ``label_max_n`` (unbounded where missing); offset
     deadband: :func:`offset_deadband_from_validation` of ``val_rmse`` (factor
     :data:`DEADBAND_PER_VAL_RMSE_SHIFTED` for a model trained with ``shift_bands``);
-    steadiness band and settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`; a model trained
-    with in-air windows (``air_windows`` true) also learns in the air
+    steadiness band and settling: :data:`TUNED_STEADY_BAND_N`, :data:`TUNED_SETTLE_SAMPLES`;
+    a model trained with in-air windows (``air_windows`` true) also learns in the air
     (``air_learning_max_n`` = :data:`AIR_LEARNING_MAX_N`): it reads about 0 N there, so
     ``y_lp - y_ms`` is the sensor's offset as well as in contact. ``overrides``: any other
     :class:`FusionConfig` field (e.g. ``contact_threshold_n``).
