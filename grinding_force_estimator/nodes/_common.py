@@ -165,7 +165,13 @@ def until_shutdown(method):
         try:
             return method(self, *args)
         except KeyboardInterrupt:
-            self.context.try_shutdown()
+            try:
+                self.context.try_shutdown()
+            except Exception:
+                # rclpy's signal handler shut the context down between try_shutdown's check
+                # and its call ("rcl_shutdown already called": 1 CI run in ~10): stopped
+                if self.context.ok():
+                    raise
         except Exception:
             if self.context.ok():
                 raise
