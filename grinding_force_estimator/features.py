@@ -36,7 +36,7 @@ from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.feature_config import (
     DEFAULT_CONFIG, MEL_NORMS, PAD_MODES, REPRESENTATIONS, FeatureConfig, band_edges_hz,
     dct_matrix, hann_window, hz_to_mel, mel_filterbank, mel_to_hz, stft_bins)
-from grinding_force_estimator.linalg import ROW_BLOCK, blocks_rowwise, padded_rows
+from grinding_force_estimator.linalg import blocks_rowwise, matmul_rowwise, padded_rows
 
 __all__ = ['DEFAULT_CONFIG', 'MEL_NORMS', 'PAD_MODES', 'REPRESENTATIONS', 'FeatureConfig',
            'StreamingWindow', 'as_windows', 'band_edges_hz', 'features', 'features_of_signal',
@@ -151,10 +151,9 @@ class _Core:
 
     ``|X|^2`` is ``re^2 + im^2`` over the bins the projection uses; for the log the power
     buffer carries a trailing column of ones and the projection a last row of ``log_floor``,
-    so the floor is added inside the matrix product, which runs in blocks of
-    :data:`~.linalg.ROW_BLOCK` frames (:func:`~.linalg.blocks_rowwise`: a frame's features are
-    the same bit for bit in a batch and in the stream). :meth:`calls` gives the steps for fixed
-    buffers as prebuilt calls (the 1 kHz path); :meth:`run` serves any r <= rows.
+    so the floor is added inside the product, in row blocks (:func:`~.linalg.blocks_rowwise`:
+    a frame's features are the same in a batch and in the stream). :meth:`calls`: the steps
+    for fixed buffers as prebuilt calls (the 1 kHz path); :meth:`run`: any r <= rows.
     """
 
     def __init__(self, config, dtype, rows, what='features'):
@@ -178,14 +177,14 @@ class _Core:
         spec, sq = self.spec[:rows], self.sq[:rows]
         nb = self.b1 - self.b0
         return (spec, spec.view(self.dtype)[:, 2 * self.b0:2 * self.b1], sq, sq[:, 0::2],
-                sq[:, 1::2], self.pw[:rows, :nb], self.pw[:rows])
+                sq[:, 1::2], self.pw[:rows, :nb])
 
     def calls(self, windowed, out):
         """The steps of :meth:`run` for fixed ``windowed`` and ``out`` buffers, as partials
         (None when this numpy's FFT cannot write into a buffer)."""
         if not _NP_FFT_OUT:
             return None
-        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
+        spec, real, sq, even, odd, pw = self._views(windowed.shape[0])
         n = windowed.shape[1]
         ufunc = _fft_ufunc(n) if n % 2 == 0 and windowed.dtype == np.float64 else None
         fft = (functools.partial(ufunc, windowed, 1, out=spec) if ufunc is not None
@@ -194,8 +193,7 @@ class _Core:
                  functools.partial(np.add, even, odd, out=pw)]
         if self.half_power is not None:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
-        r = windowed.shape[0]
-        rp = padded_rows(r)
+        r, rp = windowed.shape[0], padded_rows(windowed.shape[0])
         calls += blocks_rowwise(self.pw[:rp], self.m, self.proj[:rp])
         calls.append(functools.partial(np.log, self.proj[:r], out=out) if self.log
                      else functools.partial(np.copyto, out, self.proj[:r]))
@@ -203,7 +201,7 @@ class _Core:
 
     def run(self, windowed, out):
         """``windowed`` ``[shape=(r, frame)]``, r <= rows -> ``out`` ``[shape=(r, n_out)]``."""
-        spec, real, sq, even, odd, pw, pw1 = self._views(windowed.shape[0])
+        spec, real, sq, even, odd, pw = self._views(windowed.shape[0])
         if _NP_FFT_OUT:
             np.fft.rfft(windowed, axis=-1, out=spec)
         else:
@@ -212,14 +210,11 @@ class _Core:
         np.add(even, odd, out=pw)
         if self.half_power is not None:
             pw **= self.half_power
-        r = windowed.shape[0]
-        pw, proj, m = self.pw, self.proj, self.m
-        for i in range(0, padded_rows(r), ROW_BLOCK):
-            np.matmul(pw[i:i + ROW_BLOCK], m, out=proj[i:i + ROW_BLOCK])
+        r, rp = windowed.shape[0], padded_rows(windowed.shape[0])
+        proj = matmul_rowwise(self.pw[:rp], self.m, self.proj[:rp])[:r]
         if self.log:
-            np.log(proj[:r], out=out)
-        else:
-            np.copyto(out, proj[:r])
+            return np.log(proj, out=out)
+        np.copyto(out, proj)
         return out
 
 

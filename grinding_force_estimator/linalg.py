@@ -19,18 +19,6 @@ def row_step(k, n):
     return max(1, MATMUL_MACS // max(1, k * n))
 
 
-def matmul_rows(a, b, out):
-    """``a @ b`` into ``out`` for 2-D ``a`` ``[shape=(rows, k)]``, in row blocks small enough
-    that the BLAS stays on the calling thread."""
-    rows = a.shape[0]
-    step = row_step(a.shape[1], b.shape[1])
-    if rows <= step:
-        return np.matmul(a, b, out=out)
-    for r in range(0, rows, step):
-        np.matmul(a[r:r + step], b, out=out[r:r + step])
-    return out
-
-
 #: Rows per call of :func:`blocks_rowwise`: a multiple of every dgemm kernel's row unroll.
 ROW_BLOCK = 16
 
@@ -54,9 +42,12 @@ def blocks_rowwise(a, b, out):
     alignment). Cost: about half a full BLAS product on this machine (the blocks stay on the
     calling thread), and 16 rows where the stream needs 1-9.
     """
-    rows = a.shape[0]
-    if rows % ROW_BLOCK or out.shape[0] != rows:
-        raise ValueError(f'blocks_rowwise: {rows} rows (out {out.shape[0]}) is not a multiple '
-                         f'of {ROW_BLOCK}')
     return [functools.partial(np.matmul, a[r:r + ROW_BLOCK], b, out=out[r:r + ROW_BLOCK])
-            for r in range(0, rows, ROW_BLOCK)]
+            for r in range(0, a.shape[0], ROW_BLOCK)]
+
+
+def matmul_rowwise(a, b, out):
+    """Run :func:`blocks_rowwise` now; returns ``out``."""
+    for call in blocks_rowwise(a, b, out):
+        call()
+    return out

@@ -9,6 +9,17 @@ def to_stderr(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
+def every(progress, k):
+    """``progress`` for every ``k``-th message only (a trainer reports 20 per model)."""
+    count = [0]
+
+    def out(msg):
+        if count[0] % k == k - 1:
+            progress(msg)
+        count[0] += 1
+    return out
+
+
 class Bar:
     """A progress bar with an ETA on ``stream`` (stderr), throttled to ``every`` seconds:
     ``update(done)`` with ``done`` out of ``total`` units of ``unit_s`` seconds of signal."""

@@ -37,7 +37,7 @@ def test_prepare_model_default_is_the_shipped_fused_model_as_the_node_loads_it(t
     # the shipped fused model follows the same gate rule, from its training facts
     tr = est.meta['training']
     assert est.fusion.contact_threshold_n == pytest.approx(contact_gate_n(
-        tr['air_level_n'], tr.get('label_p1_n')))
+        tr['air_level_n'], tr['label_p1_n']))
 
 
 def test_prepare_model_refuses_missing_and_wrong_models(tmp_path):

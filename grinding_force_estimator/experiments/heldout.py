@@ -42,6 +42,7 @@ from grinding_force_estimator import evaluation as E
 from grinding_force_estimator import training as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.io import atomic
+from grinding_force_estimator.progress import every
 
 HELDOUT_LEVELS_N = (0.5, 2.0, 3.5, 5.0, 6.5)
 TRAIN_BANDS_N = ((1.0, 1.5), (2.5, 3.0), (4.0, 4.5), (5.5, 6.0))
@@ -130,17 +131,6 @@ def simulate(cache_dir, seed, settings, progress=_progress):
     return out
 
 
-def _every(progress, k):
-    """``progress`` for every ``k``-th message (the trainer reports 20 per model)."""
-    count = [0]
-
-    def out(msg):
-        if count[0] % k == k - 1:
-            progress(msg)
-        count[0] += 1
-    return out
-
-
 def _key(*parts):
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()) \
         .hexdigest()[:12]
@@ -174,7 +164,7 @@ def train_models(data_dir, seed, settings, model_dir, progress=_progress):
         e, meta = T.train_on_dataset(data_dir, kind, epochs=epochs, seed=seed,
                                      batch_size=settings['batch_size'],
                                      stride=settings['train_stride'], trials=trials,
-                                     progress=_every(progress, 5), name=name, **opts)
+                                     progress=every(progress, 5), name=name, **opts)
         T.save_trained(e, meta, path)
         est[name] = load_model(path)
     if 'fused' in settings['models']:

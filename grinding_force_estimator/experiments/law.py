@@ -18,6 +18,7 @@ from grinding_force_estimator.dataset import load_trials
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.facts import fuse
+from grinding_force_estimator.progress import every
 
 LAW_MODEL, LAW_FUSED = 'cnn_ms_law', 'fused_law'
 #: The models this experiment compares, per case and per level.
@@ -63,7 +64,7 @@ def train(data_dir, air_dir, settings, models_dir, progress):
                  f'trials, {config.epochs} epochs, shift_bands {config.shift_bands:g})')
         est, meta = T.train_on_dataset(data_dir, 'cnn_ms', config=config, trials=trials,
                                        air_data=air_dir, name=LAW_MODEL,
-                                       progress=_every(progress, 10))
+                                       progress=every(progress, 10))
         T.save_trained(est, meta, paths[LAW_MODEL])
     fused, fmeta = fuse(load_model(paths[LAW_MODEL]), data_dir, trials,
                         settings['train_stride'], progress=progress)
@@ -90,16 +91,6 @@ def _reusable(path, data_dir, air_dir, config):
             and meta.get('air_data_sha256') == manifest_hash(air_dir)
             and meta.get('config') == S.to_dict(config))
     return meta if same else None
-
-
-def _every(progress, k):
-    count = [0]
-
-    def out(msg):
-        if count[0] % k == 0:
-            progress(msg)
-        count[0] += 1
-    return out
 
 
 def per_level(data_dir, paths, stride):
