@@ -14,10 +14,11 @@ import zipfile
 
 import numpy as np
 
-from grinding_force_estimator.forward import Normalisation
-from grinding_force_estimator.model_file import FORMAT, META_MEMBER
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import make_fused
+from grinding_force_estimator.estimator.forward import Normalisation
+from grinding_force_estimator.estimator.model_file import FORMAT, META_MEMBER
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.runtime import make_fused
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 class Payload:
@@ -65,7 +66,7 @@ def rewrite(good, out, meta=None, weights=None):
 def torch_v1(est, path, mutate=None):
     """``est`` in the format-1 (torch) layout of earlier releases."""
     import torch
-    from grinding_force_estimator.model_file import meta_of
+    from grinding_force_estimator.estimator.model_file import meta_of
     meta = meta_of(est)
     meta['format_version'] = 1
     payload = {'format': FORMAT, 'format_version': 1,
@@ -79,7 +80,7 @@ def torch_v1(est, path, mutate=None):
 
 def make_bad_files(d):
     """``(good path, {case: (path, marker or None, expected message fragment)})`` in ``d``."""
-    good = build_estimator('cnn_ms', seed=0).save(d / 'good.npz')
+    good = save_model(d / 'good.npz', build_estimator('cnn_ms', seed=0))
     data = good.read_bytes()
     cases = {'missing': (d / 'missing.npz', None, "missing.npz' does not exist")}
     (d / 'truncated.npz').write_bytes(data[:len(data) // 2])

@@ -49,7 +49,7 @@ def pytest_terminal_summary(terminalreporter):
 @pytest.fixture(scope='module')
 def syn_data(tmp_path_factory):
     """A tiny synthetic dataset (``training.write_synthetic_dataset``)."""
-    from grinding_force_estimator.synthetic import write_synthetic_dataset
+    from grinding_force_estimator.training.synthetic import write_synthetic_dataset
     return write_synthetic_dataset(tmp_path_factory.mktemp('synthetic') / 'data', n_train=4,
                                      n_test=2, seconds=3.0)
 

@@ -4,10 +4,10 @@ dominant band, the law's fit, the shifted windows and labels, and the training s
 import numpy as np
 import pytest
 
-from grinding_force_estimator.synthetic import synthetic_trial, write_synthetic_dataset
-from grinding_force_estimator.windows import window_set
-from grinding_force_estimator import augment
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.synthetic import synthetic_trial, write_synthetic_dataset
+from grinding_force_estimator.training.windows import window_set
+from grinding_force_estimator.training import augment
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 
 

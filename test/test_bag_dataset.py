@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator.dataset import load_trials, manifest_labels, tared_sensor_label
+from grinding_force_estimator.training.dataset import (load_trials, manifest_labels,
+                                                       tared_sensor_label)
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags, topics
 

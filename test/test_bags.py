@@ -68,12 +68,12 @@ def test_cdr_matches_rosbags_typestore(frame):
     store = bags.typestore()
     s = WrenchSeries(np.array([-1_500_000_000, 0, T0], dtype=np.int64),
                      np.arange(18, dtype=float).reshape(3, 6) - 4.5, frame)
-    buf = bags._encode_wrenches(s)
+    buf = bags.encode_payloads(s)
     for i in range(3):
         msg = store.deserialize_cdr(buf[i].tobytes(), WRENCH_TYPE)
         assert bytes(store.serialize_cdr(msg, WRENCH_TYPE)) == buf[i].tobytes()
-    back = bags._decode_wrenches([r.tobytes() for r in buf], s.stamps_ns, '/t', 'p')
-    slow = bags._decode_wrenches_slow([r.tobytes() for r in buf], s.stamps_ns, '/t', 'p')
+    back = bags.decode_payloads([r.tobytes() for r in buf], s.stamps_ns, '/t', 'p')
+    slow = bags.decode_payloads_slow([r.tobytes() for r in buf], s.stamps_ns, '/t', 'p')
     for b in (back, slow):
         assert np.array_equal(b.stamps_ns, s.stamps_ns) and np.array_equal(b.values, s.values)
         assert b.frame_id == frame

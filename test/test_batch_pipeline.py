@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator.batch_pipeline import BATCH, BatchPipeline, run
+from grinding_force_estimator.estimator.batch_pipeline import BATCH, BatchPipeline, run
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.model_file import load_model, shipped_model_path
-from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig
-from grinding_force_estimator.runtime import Estimator, feature_config_for
+from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
+from grinding_force_estimator.estimator.pipeline import EstimatorPipeline, PipelineConfig
+from grinding_force_estimator.estimator.runtime import Estimator, feature_config_for
 
 MS = 1_000_000
 
@@ -187,7 +187,7 @@ def test_input_is_checked():
 def test_the_worker_process_gives_the_same_bytes():
     """Replay's second process (half of every long stretch of windows, split at a batch
     boundary) changes nothing."""
-    from grinding_force_estimator.batch_pipeline import window_pool
+    from grinding_force_estimator.estimator.batch_pipeline import window_pool
     stamps, values, frames, arrival = _signal()
     k = np.arange(3 * stamps.size)                # a longer stretch: the signal three times
     st = int(stamps[0]) + k.astype(np.int64) * MS

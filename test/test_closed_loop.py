@@ -10,11 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.nodes.conversions import stamp_to_ns
 from grinding_force_estimator.demo import THREAD_PRIORITY as PRIO
 
 from conftest_ros import REPO, Collector, RosSession, node_log, start_node, stop_process
+from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -103,7 +104,7 @@ def test_closed_loop_presses_the_commanded_force(tmp_path, lockstep):
     # paper's gains (it lags by the spindle's 0.18 s and the 512 ms window: docs/demo.md);
     # estimate feedback is exercised by gfe demo with the fused estimator.
     model = SHIPPED if SHIPPED.is_file() else \
-        build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.npz')
+        save_model(tmp_path / 'm.npz', build_estimator('cnn_ms', seed=0))
     t_start = time.monotonic()
     loop = _Loop(tmp_path)
     logs = loop.logs
@@ -192,7 +193,7 @@ def test_estimator_killed_mid_contact_the_real_loop_retracts_below_the_force_lim
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64
-    model = build_estimator('lpf').save(tmp_path / 'lpf.npz')
+    model = save_model(tmp_path / 'lpf.npz', build_estimator('lpf'))
     loop = _Loop(tmp_path)
     logs = loop.logs
     try:

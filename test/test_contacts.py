@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator import contacts as C
+from grinding_force_estimator.training import contacts as C
 from grinding_force_estimator.errors import InputError
 
 TOLERANCE_NS = 50_000_000

@@ -6,14 +6,15 @@ import dataclasses
 
 import pytest
 
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.demo.config import DemoConfig
-from grinding_force_estimator.facts import contact_gate_n
-from grinding_force_estimator.model_file import SHIPPED_DEFAULT, shipped_model_path
+from grinding_force_estimator.training.facts import contact_gate_n
+from grinding_force_estimator.estimator.model_file import SHIPPED_DEFAULT, shipped_model_path
 from grinding_force_estimator.demo.model import air_estimate, air_level, load, prepare_model
 from grinding_force_estimator.errors import ModelFileError, SimulationError
 
 from demo_shared import SHORT, shipped_model
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 def test_prepare_model_wraps_the_network_with_the_gate_above_its_air_level(tmp_path):
@@ -44,7 +45,7 @@ def test_prepare_model_refuses_missing_and_wrong_models(tmp_path):
     cfg = DemoConfig(**SHORT)
     with pytest.raises(ModelFileError, match='nope.pt.*does not exist'):
         prepare_model(cfg, tmp_path / 'nope.pt')
-    lpf = build_estimator('lpf').save(tmp_path / 'lpf.npz')
+    lpf = save_model(tmp_path / 'lpf.npz', build_estimator('lpf'))
     with pytest.raises(ModelFileError, match="is a 'lpf' model"):
         prepare_model(cfg, lpf)
     fused, _, _ = prepare_model(cfg, shipped_model(), tmp_path)

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.diagnosis import (ValidityConfig, ValidityMonitor,
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.diagnosis import (ValidityConfig, ValidityMonitor,
                                                 dominant_frequency_hz)
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.features import DEFAULT_CONFIG, FeatureConfig, features
+from grinding_force_estimator.estimator.features import DEFAULT_CONFIG, FeatureConfig, features
 
 
 def _tone(freq, n=512, amp=1.0):

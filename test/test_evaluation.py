@@ -6,16 +6,18 @@ import json
 import numpy as np
 import pytest
 
-from grinding_force_estimator.dataset import Trial, contact_end_indices, load_trials
-from grinding_force_estimator.synthetic import synthetic_trial, write_synthetic_dataset
-from grinding_force_estimator import evaluation as E, training as T
+from grinding_force_estimator.training.dataset import Trial, contact_end_indices, load_trials
+from grinding_force_estimator.training.synthetic import synthetic_trial, write_synthetic_dataset
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.evaluation.metrics import metrics
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.training.network import build_estimator
 
 
 def test_metrics_values():
-    m = E.metrics([1.0, 2.0, 4.0], [1.0, 1.0, 1.0])
+    m = metrics([1.0, 2.0, 4.0], [1.0, 1.0, 1.0])
     assert m['rmse'] == pytest.approx(np.sqrt((0 + 1 + 9) / 3))
     assert m['mae'] == pytest.approx(4 / 3)
     assert m['max_error'] == pytest.approx(3.0)

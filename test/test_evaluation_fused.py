@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator import evaluation as E
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.evaluation import evaluate as E
 from grinding_force_estimator.cli import main
-from grinding_force_estimator.model_file import load_model
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import STATEFUL_KINDS
+from grinding_force_estimator.estimator.model_file import load_model
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.runtime import STATEFUL_KINDS
 
 
 

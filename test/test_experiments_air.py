@@ -1,7 +1,8 @@
 """The in-air recordings (experiments/air.py): in the air only, labelled 0 N, the spindle
 running and the tool moving, reused when the settings match."""
 
-from grinding_force_estimator.dataset import air_end_indices, contact_end_indices, load_trials
+from grinding_force_estimator.training.dataset import (air_end_indices, contact_end_indices,
+                                                       load_trials)
 from grinding_force_estimator.experiments.air import air_dataset
 
 

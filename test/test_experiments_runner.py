@@ -8,15 +8,15 @@ import math
 
 import pytest
 
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator import evaluation as E
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.evaluation import evaluate as E
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments import law, runner
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.low_band import ablation_model
 from grinding_force_estimator.experiments.paper import PAPER
 from grinding_force_estimator.experiments.tared import TARED_MODEL
-from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.estimator.model_file import load_model
 
 CASES = ('a', 'b', 'c', 'd')
 MODELS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'fused')

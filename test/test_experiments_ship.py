@@ -20,13 +20,14 @@ from pathlib import Path
 
 import pytest
 
-from grinding_force_estimator.dataset import Trial
-from grinding_force_estimator import evaluation as E
+from grinding_force_estimator.training.dataset import Trial
+from grinding_force_estimator.evaluation import evaluate as E
 from grinding_force_estimator.experiments.law import LAW_MODEL
-from grinding_force_estimator.training import LAW
-from grinding_force_estimator.forward import count_parameters
-from grinding_force_estimator.model_file import SHIPPED_MS, load_model, shipped_model_path
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.trainer import LAW
+from grinding_force_estimator.estimator.forward import count_parameters
+from grinding_force_estimator.estimator.model_file import (SHIPPED_MS, load_model,
+                                                           shipped_model_path)
+from grinding_force_estimator.training.network import build_estimator
 
 MODELS = Path(__file__).resolve().parent.parent / 'models'
 REL_TOL, ABS_TOL = 1e-3, 1e-4

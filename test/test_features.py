@@ -4,7 +4,7 @@ for bit), errors. The librosa comparison is in test_features_librosa.py."""
 import numpy as np
 import pytest
 
-from grinding_force_estimator import features as F
+from grinding_force_estimator.estimator import features as F
 from grinding_force_estimator.errors import ConfigError, InputError
 
 RNG = np.random.default_rng(1234)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from grinding_force_estimator import features as F
+from grinding_force_estimator.estimator import features as F
 
 librosa = pytest.importorskip('librosa')
 

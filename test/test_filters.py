@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 
 
 def test_discrete_form_and_seeding():

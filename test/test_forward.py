@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from grinding_force_estimator.errors import ModelFileError
-from grinding_force_estimator.features import features
-from grinding_force_estimator.forward import Forward, Normalisation, parameter_shapes
-from grinding_force_estimator.network import build_estimator, network_of
-from grinding_force_estimator.runtime import NETWORK_KINDS, STATEFUL_KINDS
+from grinding_force_estimator.estimator.features import features
+from grinding_force_estimator.estimator.forward import Forward, Normalisation, parameter_shapes
+from grinding_force_estimator.training.network import build_estimator, network_of
+from grinding_force_estimator.estimator.runtime import NETWORK_KINDS, STATEFUL_KINDS
 
 RNG = np.random.default_rng(7)
 WINDOW_KINDS = [k for k in NETWORK_KINDS if k not in STATEFUL_KINDS]

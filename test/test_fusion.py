@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.forward import Normalisation
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import make_fused
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.forward import Normalisation
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.fusion import BiasObserver, FusionConfig
+from grinding_force_estimator.estimator.fusion import BiasObserver, FusionConfig
 
 RNG = np.random.default_rng(11)
 
@@ -192,7 +192,7 @@ def test_force_level_dependent_ms_error_in_the_graded_zone_does_not_slow_the_ste
     +0.45 N at 1.5 N and +0.95 N at 4 N, no sensor offset, deadband 0.47 N. The raw bias wanders
     between the two levels' errors after every step; the applied bias must stay put, so the
     fused step response is the low-pass's."""
-    from grinding_force_estimator.lag import step_response
+    from grinding_force_estimator.evaluation.lag import step_response
     fs, period = 1000, 2000
     c = FusionConfig(offset_deadband_n=0.465, steady_band_n=0.45, settle_samples=20)
     level = np.repeat([1.5, 4.0, 1.5, 4.0, 1.5, 4.0], period)
@@ -271,7 +271,7 @@ def test_new_settings_are_validated(kw, match):
 
 
 def test_config_from_training_reads_the_ms_models_facts():
-    from grinding_force_estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion as F
     c = F.config_from_training({'val_rmse': 0.135, 'label_min_n': 0.2, 'label_max_n': 6.9})
     assert c.offset_deadband_n == pytest.approx(F.DEADBAND_PER_VAL_RMSE * 0.135)
     assert (c.force_min_n, c.force_max_n) == (0.2, 6.9)
@@ -322,7 +322,7 @@ def test_in_air_learning_only_when_enabled():
     c = FusionConfig(air_learning_max_n=0.2)
     assert FusionConfig.from_dict(c.to_dict()) == c
     assert FusionConfig().to_dict()['air_learning_max_n'] is None
-    from grinding_force_estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion as F
     assert F.config_from_training({'air_windows': True}).air_learning_max_n == \
         F.AIR_LEARNING_MAX_N
     assert F.config_from_training({'air_windows': False}).air_learning_max_n == -math.inf

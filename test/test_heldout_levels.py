@@ -10,10 +10,10 @@ exclude 2.5-3.5 N).
 import numpy as np
 import pytest
 
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator.windows import window_set
-from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.training.windows import window_set
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.sim import datasets
 
 HELD_OUT_N = 3.0

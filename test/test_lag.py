@@ -5,7 +5,7 @@ import pytest
 from scipy.signal import lfilter
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.lag import step_response
+from grinding_force_estimator.evaluation.lag import step_response
 
 
 def _square(n=8000, period=2000, lo=1.5, hi=4.0):

@@ -3,7 +3,7 @@ rows are the same bit for bit however many rows there are (the features' project
 
 import numpy as np
 
-from grinding_force_estimator import linalg
+from grinding_force_estimator.estimator import linalg
 
 
 def test_row_step_keeps_each_product_under_the_limit(monkeypatch):

@@ -31,10 +31,11 @@ import time
 import numpy as np
 import pytest
 
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.nodes.conversions import stamp_to_ns
 
 from conftest_ros import REPO, RosSession, node_log, start_node, stop_process
+from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = pytest.mark.ros
 
@@ -132,7 +133,7 @@ def loop(tmp_path):
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64
-    model = build_estimator('lpf').save(tmp_path / 'lpf.npz')
+    model = save_model(tmp_path / 'lpf.npz', build_estimator('lpf'))
     procs = {}
     procs['controller'] = start_node(
         'grinding_force_estimator.nodes.impedance_controller',

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from bad_models import any_estimator, check_markers_work, full_disk, make_bad_files, torch_v1
-from grinding_force_estimator import model_file as MF
+from grinding_force_estimator.estimator import model_file as MF
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.errors import ModelFileError
-from grinding_force_estimator.runtime import KINDS
+from grinding_force_estimator.estimator.runtime import KINDS
+from grinding_force_estimator.estimator.model_file import save_model
 
 RNG = np.random.default_rng(11)
 
@@ -24,7 +25,7 @@ def _any(kind):
 @pytest.mark.parametrize('kind', KINDS)
 def test_round_trip_every_kind(tmp_path, kind):
     est = _any(kind)
-    path = est.save(tmp_path / f'{kind}.npz', training={'epochs': 3, 'seed': 1})
+    path = save_model(tmp_path / f'{kind}.npz', est, training={'epochs': 3, 'seed': 1})
     loaded = MF.load_model(path)
     assert loaded.kind == kind and loaded.feature_config == est.feature_config
     assert loaded.meta['training'] == {'epochs': 3, 'seed': 1}
@@ -38,7 +39,7 @@ def test_round_trip_every_kind(tmp_path, kind):
 
 def test_numpy_reads_the_file_without_pickle(tmp_path):
     est = _any('cnn_ms')
-    path = est.save(tmp_path / 'm.npz')
+    path = save_model(tmp_path / 'm.npz', est)
     with np.load(path, allow_pickle=False) as z:
         assert set(z.files) == {'meta.json'} | set(est.weights)
         np.testing.assert_array_equal(z['1.weight'], est.weights['1.weight'])
@@ -62,10 +63,10 @@ def test_format_1_torch_files_load_and_convert(tmp_path, capsys):
 
 
 def test_the_runtime_imports_no_torch(tmp_path):
-    path = _any('fused').save(tmp_path / 'f.npz')
+    path = save_model(tmp_path / 'f.npz', _any('fused'))
     code = ('import sys, numpy as np\n'
-            'from grinding_force_estimator.model_file import load_model\n'
-            'from grinding_force_estimator.pipeline import EstimatorPipeline\n'
+            'from grinding_force_estimator.estimator.model_file import load_model\n'
+            'from grinding_force_estimator.estimator.pipeline import EstimatorPipeline\n'
             f'est = load_model({str(path)!r})\n'
             'p = EstimatorPipeline(est)\n'
             'for i in range(600): p.step(10**9 + i * 10**6, "f", (0, 0, 1.0, 0, 0, 0))\n'
@@ -103,7 +104,7 @@ def test_a_failed_write_leaves_nothing(tmp_path, monkeypatch):
     out.mkdir()
     full_disk(monkeypatch)
     with pytest.raises(OSError, match='No space left'):
-        est.save(out / 'model.npz')
+        save_model(out / 'model.npz', est)
     assert not list(out.iterdir())
 
 

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.forward import count_parameters, default_arch, layers
-from grinding_force_estimator.network import (build_estimator, build_network, load_weights,
-                                              network_of, weights_of)
+from grinding_force_estimator.estimator.forward import count_parameters, default_arch, layers
+from grinding_force_estimator.training.network import (build_estimator, build_network,
+                                                       load_weights, network_of, weights_of)
 
 
 def test_tdnn_matches_the_paper_table():

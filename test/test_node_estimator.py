@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import model_file as model_file_module
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.estimator import model_file as model_file_module
+from grinding_force_estimator.training.network import build_estimator
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
+from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = pytest.mark.ros
 
@@ -16,7 +17,7 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
     path = tmp_path_factory.mktemp('model') / 'm.npz'
-    build_estimator('cnn_ms', seed=0).save(path)
+    save_model(path, build_estimator('cnn_ms', seed=0))
     return path
 
 
@@ -108,7 +109,7 @@ def test_non_finite_dropped_counted_and_reported(session, model_file):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
-    from grinding_force_estimator.replay import estimate_series
+    from grinding_force_estimator.evaluation.replay import estimate_series
     node = _node(session, model_file)
     out = Collector(session, WrenchStamped, 'ft_sensor/wrench_filtered')
     diag = Collector(session, DiagnosticArray, '/diagnostics')

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.pipeline import EstimatorPipeline
-from grinding_force_estimator.replay import estimate_series
-from grinding_force_estimator.runtime import make_fused
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
+from grinding_force_estimator.evaluation.replay import estimate_series
+from grinding_force_estimator.estimator.runtime import make_fused
 
 from conftest_ros import Collector, RosSession
 

@@ -8,13 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from grinding_force_estimator import model_file, settings
+from grinding_force_estimator import settings
+
+from grinding_force_estimator.estimator import model_file
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.pipeline import (REASONS, RUNTIME, EstimatorPipeline, InputGuard,
-                                               PipelineConfig, RateCheck)
-from grinding_force_estimator.runtime import make_fused
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.pipeline import (REASONS, RUNTIME, EstimatorPipeline,
+                                                         InputGuard, PipelineConfig, RateCheck)
+from grinding_force_estimator.estimator.runtime import make_fused
 
 MS = 1_000_000
 T0 = 2_000_000_000

@@ -12,11 +12,12 @@ import shutil
 import numpy as np
 import pytest
 
-from grinding_force_estimator.synthetic import write_synthetic_dataset
+from grinding_force_estimator.training.synthetic import write_synthetic_dataset
 from grinding_force_estimator.io import bags
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import topics
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 @pytest.fixture(scope='module')
@@ -28,7 +29,7 @@ def dataset(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
-    return build_estimator('cnn_ms', seed=0).save(tmp_path_factory.mktemp('m') / 'm.npz')
+    return save_model(tmp_path_factory.mktemp('m') / 'm.npz', build_estimator('cnn_ms', seed=0))
 
 
 def _copy(dataset, tmp_path):
@@ -76,11 +77,11 @@ def _wrong_type(bag, topic):
                 text, rihs = bags.msgdef(bags.STRING_TYPE)
                 conn = w.add_connection(t, bags.STRING_TYPE, msgdef=text, rihs01=rihs)
                 for ts in s.stamps_ns.tolist():
-                    w.write(conn, ts, bags._encode_string('1.0'))
+                    w.write(conn, ts, bags.encode_string('1.0'))
             else:
                 text, rihs = bags.msgdef(bags.WRENCH_TYPE)
                 conn = w.add_connection(t, bags.WRENCH_TYPE, msgdef=text, rihs01=rihs)
-                for ts, row in zip(s.stamps_ns.tolist(), bags._encode_wrenches(s)):
+                for ts, row in zip(s.stamps_ns.tolist(), bags.encode_payloads(s)):
                     w.write(conn, ts, row.tobytes())
 
 

@@ -13,13 +13,14 @@ import time
 import pytest
 
 from bad_models import check_markers_work, full_disk, make_bad_files
-from grinding_force_estimator.synthetic import write_synthetic_dataset
+from grinding_force_estimator.training.synthetic import write_synthetic_dataset
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
 
 from conftest_ros import node_log, start_node, stop_process
 from grinding_force_estimator.io import topics
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 @pytest.fixture(scope='module')
@@ -129,7 +130,7 @@ def test_model_write_failure_leaves_no_model(tiny_dataset, tmp_path, monkeypatch
 
 
 def test_metrics_write_failure_leaves_no_json(tiny_dataset, tmp_path, monkeypatch, capsys):
-    good = build_estimator('cnn_ms', seed=0).save(tmp_path / 'm' / 'good.npz')
+    good = save_model(tmp_path / 'm' / 'good.npz', build_estimator('cnn_ms', seed=0))
     out_dir = tmp_path / 'out'
     out_dir.mkdir()
     real_write = type(out_dir).write_text

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.cli import main as gfe
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.io import bags
-from grinding_force_estimator.model_file import load_model, shipped_model_path
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.replay import estimate_series
+from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.evaluation.replay import estimate_series
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
 
@@ -31,7 +31,7 @@ def _series(seed=0, t0_ns=10_000_000_000):
 @pytest.fixture(scope='module')
 def model_file(tmp_path_factory):
     path = tmp_path_factory.mktemp('model') / 'm.npz'
-    build_estimator('cnn_ms', seed=0).save(path)
+    save_model(path, build_estimator('cnn_ms', seed=0))
     return path
 
 
@@ -169,9 +169,11 @@ def test_node_over_dds_equals_offline_replay(tmp_path, storage, rate, model_file
 import io  # noqa: E402
 
 import sim_signals  # noqa: E402
-from grinding_force_estimator.pipeline import EstimatorPipeline, PipelineConfig  # noqa: E402
-from grinding_force_estimator.replay import replay_offline, summary_text  # noqa: E402
+from grinding_force_estimator.estimator.pipeline import (  # noqa: E402
+    EstimatorPipeline, PipelineConfig)
+from grinding_force_estimator.evaluation.replay import replay_offline, summary_text  # noqa: E402
 from grinding_force_estimator.io import topics
+from grinding_force_estimator.estimator.model_file import save_model
 
 TOPIC = '/force_torque_sensor_broadcaster/wrench'
 

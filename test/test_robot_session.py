@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import sim_signals
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator import evaluation as E
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.evaluation import evaluate as E
 from grinding_force_estimator.cli import main as gfe
 from grinding_force_estimator.io import bags
-from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.estimator.model_file import load_model
 from grinding_force_estimator.io import topics
 
 TOPIC = '/force_torque_sensor_broadcaster/wrench'
@@ -121,7 +121,7 @@ def test_the_model_runs_in_the_node_remapped_to_the_recorded_topic(session, trai
     from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
     from grinding_force_estimator.nodes.conversions import messages_to_arrays
     from grinding_force_estimator.nodes.bag_player import publish_bag
-    from grinding_force_estimator.replay import estimate_series
+    from grinding_force_estimator.evaluation.replay import estimate_series
     robot, _ = trained
     t = session['trials']['trial_1']
     bag = bags.write_bag(tmp_path / 'part', {TOPIC: bags.WrenchSeries(

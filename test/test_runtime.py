@@ -6,8 +6,8 @@ import pytest
 
 from bad_models import any_estimator
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.network import build_estimator
-from grinding_force_estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
                                               feature_config_for, make_fused)
 
 RNG = np.random.default_rng(5)

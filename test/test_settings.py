@@ -12,7 +12,7 @@ from grinding_force_estimator import settings as S
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.nodes import settings as NS
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings, estimator_yaml
-from grinding_force_estimator.pipeline import PipelineConfig
+from grinding_force_estimator.estimator.pipeline import PipelineConfig
 
 from conftest_ros import REPO
 

@@ -8,6 +8,7 @@ import importlib.util
 import pytest
 
 from conftest_ros import REPO
+from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -20,8 +21,8 @@ def _soak_module():
 
 
 def test_soak_60s_no_loss_no_growth(tmp_path):
-    from grinding_force_estimator.network import build_estimator
-    model = build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.npz')
+    from grinding_force_estimator.training.network import build_estimator
+    model = save_model(tmp_path / 'm.npz', build_estimator('cnn_ms', seed=0))
     res = _soak_module().run_soak(60.0, str(model), bucket_s=10.0, settle_s=10.0)
     print({k: res[k] for k in ('sent', 'received', 'lost')}, res['latency_per_bucket'],
           res['rss_mb'])

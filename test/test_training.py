@@ -6,14 +6,15 @@ import json
 import numpy as np
 import pytest
 
-from grinding_force_estimator.dataset import (air_end_indices, contact_end_indices, load_trials,
-                                              manifest_hash, tared_sensor_label)
-from grinding_force_estimator.synthetic import synthetic_trial, write_synthetic_dataset
-from grinding_force_estimator.windows import CACHE_DIRNAME, cached_window_set, window_set
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import (air_end_indices, contact_end_indices,
+                                                       load_trials, manifest_hash,
+                                                       tared_sensor_label)
+from grinding_force_estimator.training.synthetic import synthetic_trial, write_synthetic_dataset
+from grinding_force_estimator.training.windows import CACHE_DIRNAME, cached_window_set, window_set
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import BagError, ConfigError, InputError
-from grinding_force_estimator.features import features
-from grinding_force_estimator.model_file import load_model
+from grinding_force_estimator.estimator.features import features
+from grinding_force_estimator.estimator.model_file import load_model
 from grinding_force_estimator.io import topics
 
 
@@ -212,7 +213,7 @@ def test_load_trials_with_other_topics_tared_labels_and_the_rate_checked(tmp_pat
 
 
 def test_validation_takes_a_tenth_of_every_z_group_at_least_one():
-    from grinding_force_estimator.dataset import Trial, split_validation
+    from grinding_force_estimator.training.dataset import Trial, split_validation
 
     def trials(z, n):
         return [Trial(f'z{z}_{i}', 'train', None, None, None, (0, 1), {'z_command_mm': z})

@@ -5,13 +5,14 @@ file, tared-sensor labels, in-air learning. Tiny synthetic datasets, a few epoch
 import numpy as np
 import pytest
 
-from grinding_force_estimator.dataset import load_trials, tared_sensor_label, with_labels
-from grinding_force_estimator.facts import MIN_CONTACT_GATE_N
-from grinding_force_estimator.windows import cached_window_set, window_set
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import load_trials, tared_sensor_label, with_labels
+from grinding_force_estimator.training.facts import MIN_CONTACT_GATE_N
+from grinding_force_estimator.training.windows import cached_window_set, window_set
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.cli import main
-from grinding_force_estimator.model_file import load_model
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.estimator.model_file import load_model
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 KEYS = ('label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n', 'air_level_n')
@@ -32,7 +33,7 @@ def test_train_fused_writes_a_fused_file_with_the_training_facts(syn_fused):
     assert est.fusion.force_max_n == pytest.approx(tr['label_max_n'])
     assert est.fusion.contact_threshold_n >= MIN_CONTACT_GATE_N
     assert est.fusion.contact_threshold_n <= max(0.5, tr['air_level_n'] + 0.3) + 1e-9
-    from grinding_force_estimator.diagnosis import ValidityConfig
+    from grinding_force_estimator.estimator.diagnosis import ValidityConfig
     vc = ValidityConfig.from_training(tr)
     assert (vc.spindle_hz_min, vc.spindle_hz_max) == (lo, hi)
 
@@ -59,7 +60,7 @@ def test_train_fused_from_an_existing_cnn_ms_file_reuses_its_network(syn_data, t
 
 
 def test_train_from_refuses_a_non_cnn_ms_file(syn_data, tmp_path, capsys):
-    lpf = build_estimator('lpf').save(tmp_path / 'lpf.pt')
+    lpf = save_model(tmp_path / 'lpf.pt', build_estimator('lpf'))
     code = main(['train', '--data', str(syn_data), '--model', 'fused', '--from', str(lpf),
                  '--out', str(tmp_path / 'f.pt')])
     assert code == 2 and "'lpf'" in capsys.readouterr().err
@@ -101,7 +102,7 @@ def test_unknown_labels_are_refused(syn_data):
 
 
 def test_fused_model_of_an_air_trained_network_learns_in_the_air(syn_data, tmp_path):
-    from grinding_force_estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion as F
     est, tr = T.train_on_dataset(syn_data, 'fused', air_windows=True, epochs=1, cache=False,
                                  progress=lambda m: None)
     assert tr['air_windows'] is True

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from grinding_force_estimator.network import build_estimator
+from grinding_force_estimator.training.network import build_estimator
+from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -58,7 +59,7 @@ def two_hosts():
 
 def test_estimates_cross_hosts_at_1khz_without_loss(two_hosts, tmp_path):
     ns_a, ns_b, addr_a, addr_b = two_hosts
-    model = build_estimator('cnn_ms', seed=0).save(tmp_path / 'm.npz')
+    model = save_model(tmp_path / 'm.npz', build_estimator('cnn_ms', seed=0))
     env = dict(os.environ)
     env.update({'ROS_DOMAIN_ID': str(random.randint(1, 101)),
                 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',

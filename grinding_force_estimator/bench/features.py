@@ -34,9 +34,9 @@ def run(args):
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     import torch
     torch.set_num_threads(1)
-    from grinding_force_estimator import model_file
+    from grinding_force_estimator.estimator import model_file
     from grinding_force_estimator.errors import ConfigError
-    from grinding_force_estimator.network import build_estimator, network_of
+    from grinding_force_estimator.training.network import build_estimator, network_of
 
     if args.calls < 100 or args.seconds < 1:
         raise ConfigError(f'--calls={args.calls} (>= 100) / --seconds={args.seconds} (>= 1)')

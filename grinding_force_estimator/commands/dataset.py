@@ -21,7 +21,7 @@ gfe dataset BAG... --out DIR [--wrench-topic T] [--reference-topic T] [--labels 
 
 
 def add_arguments(parser):
-    from grinding_force_estimator import bag_dataset as D
+    from grinding_force_estimator.training import bag_dataset as D
     from grinding_force_estimator.io import topics
     parser.add_argument('bags', nargs='+', metavar='BAG', help='recorded bags')
     parser.add_argument('--out', required=True, metavar='DIR', help='dataset directory')
@@ -43,7 +43,7 @@ def add_arguments(parser):
 
 
 def run(args):
-    from grinding_force_estimator import bag_dataset as D
+    from grinding_force_estimator.training import bag_dataset as D
     from grinding_force_estimator.errors import ConfigError
     if args.test_every < 0:
         raise ConfigError(f'--test-every={args.test_every}: must be >= 0')

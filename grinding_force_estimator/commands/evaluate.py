@@ -14,8 +14,8 @@ everything.
 
 
 def add_arguments(parser):
-    from grinding_force_estimator import evaluation as E
-    from grinding_force_estimator.dataset import LABELS
+    from grinding_force_estimator.evaluation import evaluate as E
+    from grinding_force_estimator.training.dataset import LABELS
     from grinding_force_estimator.io import topics
     parser.add_argument('--model', required=True, metavar='FILE', help='model file')
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
@@ -34,10 +34,11 @@ def add_arguments(parser):
 def run(args):
     import sys
     from pathlib import Path
-    from grinding_force_estimator import evaluation as E
-    from grinding_force_estimator.dataset import manifest_hash, manifest_labels, trial_entries
+    from grinding_force_estimator.evaluation import evaluate as E
+    from grinding_force_estimator.training.dataset import (manifest_hash, manifest_labels,
+                                                           trial_entries)
     from grinding_force_estimator.io import atomic
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     est = load_model(args.model)
     labels = args.labels or manifest_labels(args.data)
     if labels != 'reference':

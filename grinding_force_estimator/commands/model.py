@@ -24,8 +24,8 @@ def add_arguments(parser):
 def run(args):
     import json
     import sys
-    from grinding_force_estimator import model_file as MF
-    from grinding_force_estimator.forward import count_parameters
+    from grinding_force_estimator.estimator import model_file as MF
+    from grinding_force_estimator.estimator.forward import count_parameters
     if args.action == 'convert':
         out = MF.convert_model(args.src, args.dst)
         print(f'gfe model convert: wrote {out} (format {MF.FORMAT_VERSION})', file=sys.stderr)

@@ -27,8 +27,8 @@ Publish:  gfe replay BAG --publish [--rate 1.0]
 def add_arguments(parser):
     from grinding_force_estimator import settings
     from grinding_force_estimator.io import topics
-    from grinding_force_estimator.pipeline import PipelineConfig
-    from grinding_force_estimator.replay import DEFAULT_WORKERS
+    from grinding_force_estimator.estimator.pipeline import PipelineConfig
+    from grinding_force_estimator.evaluation.replay import DEFAULT_WORKERS
     parser.add_argument('bag', metavar='BAG', help='rosbag2 directory or .mcap file')
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument('--out', metavar='OUTBAG', help='write the estimated bag here')
@@ -64,8 +64,9 @@ def add_arguments(parser):
 
 def run(args):
     import sys
-    from grinding_force_estimator import replay, settings
-    from grinding_force_estimator.pipeline import PipelineConfig
+    from grinding_force_estimator import settings
+    from grinding_force_estimator.evaluation import replay
+    from grinding_force_estimator.estimator.pipeline import PipelineConfig
     if args.publish:
         from grinding_force_estimator.nodes.bag_player import publish_bag
         publish_bag(args.bag, rate=args.rate, wait_subscribers=args.wait)

@@ -30,8 +30,8 @@ name the topics in the trial bags (gfe dataset writes the defaults).
 def add_arguments(parser):
     from grinding_force_estimator import settings
     from grinding_force_estimator.io import topics
-    from grinding_force_estimator.runtime import KINDS
-    from grinding_force_estimator.training import TrainConfig
+    from grinding_force_estimator.estimator.runtime import KINDS
+    from grinding_force_estimator.training.trainer import TrainConfig
     parser.add_argument('--data', required=True, metavar='DIR', help='dataset directory')
     parser.add_argument('--model', required=True, choices=KINDS, help='model kind')
     parser.add_argument('--out', required=True, metavar='FILE', help='model file to write')
@@ -59,9 +59,9 @@ def add_arguments(parser):
 def run(args):
     import sys
     from grinding_force_estimator import settings
-    from grinding_force_estimator.dataset import load_trials, manifest_labels
-    from grinding_force_estimator.runtime import feature_config_for
-    from grinding_force_estimator.training import LAW, PAPER, TrainConfig, save_trained, \
+    from grinding_force_estimator.training.dataset import load_trials, manifest_labels
+    from grinding_force_estimator.estimator.runtime import feature_config_for
+    from grinding_force_estimator.training.trainer import LAW, PAPER, TrainConfig, save_trained, \
         train_on_dataset
     chosen = settings.given_options(args, TrainConfig)
     if 'labels' not in chosen:      # the label source the dataset was built for

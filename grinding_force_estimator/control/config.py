@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from grinding_force_estimator import settings
 from grinding_force_estimator.control.impedance import ImpedanceGains
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.settings import setting
 
 #: Where the force feedback comes from (parameter ``force_source``).

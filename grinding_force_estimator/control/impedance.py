@@ -17,7 +17,7 @@ frequency) with a first-order low-pass of bandwidth ``dob_cutoff_hz``, in the us
 pseudo-derivative form ``d_hat = M_n g v - LPF_g(u + M_n g v)``, and cancels it.
 
 The two first-order low-passes: ``LPF_d`` (cutoff ``derivative_cutoff_hz``) is the package's one
-:class:`~grinding_force_estimator.filters.LowPassFilter`, one per axis, seeded with zero velocity
+:class:`~estimator.filters.LowPassFilter`, one per axis, seeded with zero velocity
 (the carrier starts at rest). ``LPF_g`` is the same filter (pole ``exp(-g T)``, ``g = 2 pi
 dob_cutoff_hz``) written as the update ``y += (1 - exp(-g T)) (x - y)`` on the (3,) vector: it
 stays as it is, because ``a y + (1 - a) x`` rounds differently and would change the commands
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 
 
 def _triple(name, value, minimum=0.0, strict=False):

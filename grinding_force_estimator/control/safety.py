@@ -67,7 +67,7 @@ from grinding_force_estimator.control.config import ControllerConfig
 from grinding_force_estimator.control.impedance import ImpedanceController
 from grinding_force_estimator.control.path import PathFollower, as_points
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 
 WAITING, CONTROL, RETRACT, HOLD = 'waiting', 'control', 'retract', 'hold'
 #: Every mode of :class:`SafetyController`.

@@ -11,7 +11,7 @@ each touch-down), the feedback signal against the reference, the ground depth by
 
 The estimator in the loop is by default the *fused* estimator built from the shipped CNN+MS
 network (5 Hz low-pass of the wrist force minus a bias learned from the drift-free MS estimate,
-:mod:`grinding_force_estimator.fusion`); ``estimator='ms'`` feeds the CNN+MS estimate itself
+:mod:`estimator.fusion`); ``estimator='ms'`` feeds the CNN+MS estimate itself
 back. The MS estimate lags the force by the spindle's mechanical time constant (0.18 s, physics)
 plus the 512 ms window: with the paper's gains that loop oscillates (measured; docs/demo.md).
 

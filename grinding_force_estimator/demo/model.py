@@ -16,6 +16,7 @@ import numpy as np
 from grinding_force_estimator.demo import letter
 from grinding_force_estimator.demo.config import DemoConfig
 from grinding_force_estimator.errors import ModelFileError
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 def prepare_model(config, model_path=None, work_dir=None):
@@ -24,14 +25,14 @@ def prepare_model(config, model_path=None, work_dir=None):
     ``model_path`` default: the shipped fused model ``models/fused.npz`` (the node's own
     default, loaded as it is) for ``estimator='fused'``, the shipped ``models/cnn_ms.npz`` for
     ``'ms'``. A CNN+MS file with ``estimator='fused'`` is wrapped in the fused estimator with
-    the contact gate of :func:`grinding_force_estimator.facts.contact_gate_n` above its in-air
+    the contact gate of :func:`training.facts.contact_gate_n` above its in-air
     level (:func:`air_level`), written to ``work_dir``. A missing model raises ModelFileError
     naming the path and the fix.
     """
-    from grinding_force_estimator.facts import contact_gate_n
-    from grinding_force_estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model, \
-        shipped_model_path
-    from grinding_force_estimator.runtime import make_fused
+    from grinding_force_estimator.training.facts import contact_gate_n
+    from grinding_force_estimator.estimator.model_file import (SHIPPED_DEFAULT, SHIPPED_MS,
+                                                               load_model, shipped_model_path)
+    from grinding_force_estimator.estimator.runtime import make_fused
     shipped = SHIPPED_MS if config.estimator == 'ms' else SHIPPED_DEFAULT
     path = Path(model_path) if model_path else Path(shipped_model_path(shipped))
     if not path.is_file():
@@ -58,7 +59,7 @@ def prepare_model(config, model_path=None, work_dir=None):
     est = make_fused(est, dataclasses.replace(base, contact_threshold_n=contact_gate_n(
         air['level_n'])))
     work_dir = Path(work_dir or tempfile.mkdtemp(prefix='gfe_demo_'))
-    out = est.save(work_dir / 'fused_demo.npz')
+    out = save_model(work_dir / 'fused_demo.npz', est)
     return Path(out), est, {'model_path': str(path), 'estimator': 'fused', 'kind': 'fused',
                             'fusion': est.fusion.to_dict(), 'air_estimate': air}
 
@@ -112,6 +113,6 @@ def air_estimate(est, config, clear_m=0.006, seed=12345):
 
 
 def load(path):
-    """The model file ``path`` loaded (:func:`grinding_force_estimator.model_file.load_model`)."""
-    from grinding_force_estimator.model_file import load_model
+    """The model file ``path`` loaded (:func:`estimator.model_file.load_model`)."""
+    from grinding_force_estimator.estimator.model_file import load_model
     return load_model(path)

@@ -20,8 +20,8 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
 
     ``estimator``: the loaded Estimator (as prepared by :func:`prepare_model`).
     """
-    from grinding_force_estimator.filters import LowPassFilter
-    from grinding_force_estimator.pipeline import EstimatorPipeline
+    from grinding_force_estimator.estimator.filters import LowPassFilter
+    from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
     from grinding_force_estimator.sim.episode import Episode
     from grinding_force_estimator.sim.physics import GrinderParams, GrindingSim
     from grinding_force_estimator.sim.sensor import FTSensorModel, SensorParams

@@ -4,7 +4,7 @@
 import time
 from pathlib import Path
 
-from grinding_force_estimator.dataset import manifest_hash, read_manifest
+from grinding_force_estimator.training.dataset import manifest_hash, read_manifest
 from grinding_force_estimator.errors import GfeError
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.experiments.paper import CASES

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.dataset import (contact_end_indices, load_trial, load_trials,
-                                              read_manifest)
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import (contact_end_indices, load_trial,
+                                                       load_trials, read_manifest)
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.experiments.frequency import METHOD_TITLES
 from grinding_force_estimator.experiments.lag import LAG_MODELS
 from grinding_force_estimator.experiments.low_band import ABLATION_CASES, ABLATION_K
@@ -50,8 +50,8 @@ def feature_figure(path, trials, config):
     image of one window, for the trials whose contact force is nearest 1 N and 3 N.
 
     ``trials``: Data1 trials; ``config``: the MS feature config."""
-    from grinding_force_estimator.features import band_edges_hz, features
-    from grinding_force_estimator.filters import LowPassFilter
+    from grinding_force_estimator.estimator.features import band_edges_hz, features
+    from grinding_force_estimator.estimator.filters import LowPassFilter
     plt = _plt()
     means = np.array([_contact_mean(t) for t in trials])
     picks = []
@@ -209,7 +209,7 @@ def hysteresis_figure(path, data_dir, summary):
     """The hysteresis test: wrist force.z during the pushes of the first trial (full scale and
     zoomed on the rests), and the residual after every release of every trial beside the
     paper's mean."""
-    from grinding_force_estimator.filters import LowPassFilter
+    from grinding_force_estimator.estimator.filters import LowPassFilter
     plt = _plt()
     manifest = read_manifest(data_dir)
     entry = manifest['trials'][0]

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.dataset import read_manifest
+from grinding_force_estimator.training.dataset import read_manifest
 from grinding_force_estimator.experiments.common import rounded
 from grinding_force_estimator.experiments.paper import CASES
 

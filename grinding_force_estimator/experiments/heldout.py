@@ -35,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.dataset import load_trials, manifest_hash
-from grinding_force_estimator.facts import fuse
-from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE
-from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import load_trials, manifest_hash
+from grinding_force_estimator.training.facts import fuse
+from grinding_force_estimator.training.windows import DEFAULT_TRAIN_STRIDE
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.io import atomic
 from grinding_force_estimator.progress import every
@@ -139,7 +139,7 @@ def _key(*parts):
 def train_models(data_dir, seed, settings, model_dir, progress=_progress):
     """Train (or reuse) every model of ``settings['models']`` on ``data_dir``: ``{name:
     Estimator}``; model files in ``model_dir`` keyed by data, settings and seed."""
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     est = {}
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)

@@ -4,9 +4,9 @@ pipeline on Data1/Data3 simulated without per-trial randomisation (not in the pa
 import time
 from pathlib import Path
 
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.experiments.common import rounded
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic

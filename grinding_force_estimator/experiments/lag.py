@@ -1,5 +1,5 @@
 """The lag experiment: the step response of every model on force-step trials (1.5 N <-> 4 N),
-relative to the reference sensor (:func:`grinding_force_estimator.lag.step_response`)."""
+relative to the reference sensor (:func:`evaluation.lag.step_response`)."""
 
 import time
 from pathlib import Path
@@ -63,8 +63,8 @@ def lag_experiment(cache_dir, paths, quick, progress=to_stderr):
     'steps'}}`` plus ``'trials'``, ``'period_s'``, ``'seeds'``; ``series`` the first trial's
     signals for :func:`lag_figure`.
     """
-    from grinding_force_estimator.lag import step_response
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.evaluation.lag import step_response
+    from grinding_force_estimator.estimator.model_file import load_model
     trials = lag_trials(cache_dir, quick, progress)
     result = {'trials': len(trials), 'period_s': LAG_PERIOD_S,
               'seeds': [t['seed'] for t in trials]}

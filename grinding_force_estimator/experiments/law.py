@@ -12,12 +12,12 @@ releases shipped.
 
 from pathlib import Path
 
-from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
-from grinding_force_estimator.dataset import load_trials
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.training import trainer as T
+from grinding_force_estimator.training.dataset import load_trials
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.paper import CASES
-from grinding_force_estimator.facts import fuse
+from grinding_force_estimator.training.facts import fuse
 from grinding_force_estimator.progress import every
 
 LAW_MODEL, LAW_FUSED = 'cnn_ms_law', 'fused_law'
@@ -49,7 +49,7 @@ def train(data_dir, air_dir, settings, models_dir, progress):
     """Train :data:`LAW_MODEL` (``training.LAW``; the quick run: ``settings['epochs']`` if
     fewer) with the in-air windows and wrap it in :data:`LAW_FUSED`. Returns ``(paths {name:
     Path}, training {name: summary})``."""
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     trials = load_trials(data_dir, split='train')
     config = T.LAW.replace(epochs=min(T.LAW.epochs, settings['epochs']), seed=settings['seed'],
                            batch_size=settings['batch_size'], stride=settings['train_stride'],
@@ -78,9 +78,9 @@ def train(data_dir, air_dir, settings, models_dir, progress):
 def _reusable(path, data_dir, air_dir, config):
     """The training metadata of ``path`` if it was trained on these data with ``config``."""
     from grinding_force_estimator import settings as S
-    from grinding_force_estimator.dataset import manifest_hash
+    from grinding_force_estimator.training.dataset import manifest_hash
     from grinding_force_estimator.errors import ModelFileError
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     if not Path(path).is_file():
         return None
     try:
@@ -96,7 +96,7 @@ def _reusable(path, data_dir, air_dir, config):
 def per_level(data_dir, paths, stride):
     """Per-level RMSE and mean bias [N] of :data:`COMPARED` on the calibration dataset's test
     trials (:func:`evaluation.per_level`; JSON keys are the levels as strings)."""
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     trials = load_trials(data_dir, split='test')
     ests = {m: load_model(paths[m]) for m in COMPARED}
     result = E.evaluate_trials(ests, trials, stride=stride)

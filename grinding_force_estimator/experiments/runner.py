@@ -11,9 +11,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grinding_force_estimator.dataset import load_trials
-from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.dataset import load_trials
+from grinding_force_estimator.training.windows import DEFAULT_TRAIN_STRIDE
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \

@@ -8,10 +8,11 @@ reads them)."""
 import hashlib
 from pathlib import Path
 
-from grinding_force_estimator.dataset import manifest_hash, read_manifest
+from grinding_force_estimator.training.dataset import manifest_hash, read_manifest
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.io import atomic
-from grinding_force_estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model
+from grinding_force_estimator.estimator.model_file import SHIPPED_DEFAULT, SHIPPED_MS, load_model
+from grinding_force_estimator.estimator.model_file import save_model
 
 
 def _report(target, est, results, dirs, settings, name):
@@ -40,7 +41,7 @@ def ship_model(paths, results, dirs, settings, ship_dir, ms_name, fused_name='fu
     out = {}
     for name, file_name in ((ms_name, SHIPPED_MS), (fused_name, SHIPPED_DEFAULT)):
         est = load_model(paths[name])
-        target = est.save(ship_dir / file_name)
+        target = save_model(ship_dir / file_name, est)
         rep = _report(target, est, results, dirs, settings, name)
         atomic.write_json(target.with_suffix('.report.json'), rep)
         out[file_name] = rep['sha256']

@@ -7,12 +7,12 @@ import multiprocessing
 import sys
 from pathlib import Path
 
-from grinding_force_estimator.dataset import (entry_fields, load_trials, manifest_hash,
+from grinding_force_estimator.training.dataset import (entry_fields, load_trials, manifest_hash,
                                               read_manifest, split_validation, with_labels)
-from grinding_force_estimator.facts import fuse
-from grinding_force_estimator.windows import cached_window_set
-from grinding_force_estimator import evaluation as E
-from grinding_force_estimator import training as T
+from grinding_force_estimator.training.facts import fuse
+from grinding_force_estimator.training.windows import cached_window_set
+from grinding_force_estimator.evaluation import evaluate as E
+from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.cases import REPORT_MODELS
 from grinding_force_estimator.experiments.common import fmt_n
@@ -110,7 +110,7 @@ SUMMARY_KEYS = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'param
 def reusable(out, spec, data_dir, settings, air_dir=None):
     """The training summary of an existing model file trained exactly as asked, else None."""
     from grinding_force_estimator.errors import ModelFileError
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     if not Path(out).is_file():
         return None
     try:
@@ -144,7 +144,7 @@ def pool(jobs):
 
 def _eval_job(job):
     """Worker: evaluate a set of model files on one dataset's test trials."""
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     ests = {name: load_model(path) for name, path in job['models'].items()}
     trials = load_trials(job['data_dir'], split='test')
     result, series = E.evaluate_trials(ests, trials, stride=job['stride'], keep_series=True)
@@ -182,7 +182,7 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
             progress(f'[reproduce] trained {name}: train RMSE '
                      f'{fmt_n(info["train_rmse"])}, val RMSE {fmt_n(info["val_rmse"])} '
                      f'({info["train_wall_time_s"]:.0f} s)')
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     fused, fmeta = fuse(load_model(paths[AIR_MODEL]), data1, train_trials,
                           settings['train_stride'], progress=progress)
     paths['fused'] = models_dir / 'fused.npz'

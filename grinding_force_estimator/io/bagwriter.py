@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import BagError, InputError
-from grinding_force_estimator.io import atomic, bags as _bags, topics
+from grinding_force_estimator.io import atomic, series as _series, topics
 from grinding_force_estimator.io.mcapfile import McapWriter, Payloads
 from grinding_force_estimator.io.topics import STRING_TYPE, WRENCH_TYPE
 
@@ -143,7 +143,7 @@ class BagWriter:
         if topic in self._topics:
             return
         try:
-            text, rihs = _bags.msgdef(msgtype) if definition is None else \
+            text, rihs = _series.msgdef(msgtype) if definition is None else \
                 (definition, _rihs_or_empty(msgtype))
             if self._rb is not None:
                 conn = self._rb.add_connection(topic, msgtype, msgdef=text,
@@ -224,7 +224,7 @@ class BagWriter:
             raise InputError(f'{self.path}: the metadata was written already')
         self.add_topic(topics.METADATA, STRING_TYPE)
         self.write({topics.METADATA: (np.array([int(log_ns)]),
-                                     Payloads(items=[_bags._encode_string(text)]))})
+                                     Payloads(items=[_series.encode_string(text)]))})
 
     def close(self):
         """Finish the bag and install it at :attr:`path`; returns the Path."""
@@ -273,7 +273,7 @@ class BagWriter:
 
 def _rihs_or_empty(msgtype):
     try:
-        return _bags.msgdef(msgtype)[1]
+        return _series.msgdef(msgtype)[1]
     except Exception:  # noqa: BLE001 - a type the Jazzy typestore does not know
         return ''
 
@@ -287,7 +287,7 @@ def _check_series(series, non_empty=False):
         _check_topic(topic)
         if topic == topics.METADATA:
             raise InputError(f'topic {topic!r} is reserved for the trial metadata')
-        if not isinstance(s, _bags.WrenchSeries):
+        if not isinstance(s, _series.WrenchSeries):
             raise InputError(f'series[{topic!r}] is a {type(s).__name__}, expected '
                              'WrenchSeries')
 

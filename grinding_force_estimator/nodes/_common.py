@@ -2,7 +2,7 @@
 compute-time recorder, scheduling, the executor and the Jazzy entry point.
 
 rclpy is imported inside the functions, so that importing this module stays cheap. The
-nodes' logic is pure (:mod:`grinding_force_estimator.pipeline`, ``control``); this is glue.
+nodes' logic is pure (:mod:`estimator.pipeline`, ``control``); this is glue.
 """
 
 import functools

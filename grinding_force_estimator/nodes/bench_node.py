@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from grinding_force_estimator.estimator.model_file import save_model
 
 #: The nodes measured, in this order: the targets' baseline, the cheapest relay, the estimator.
 KINDS = ('relay', 'raw_relay', 'estimator')
@@ -248,8 +249,8 @@ def _compute_times(statuses, rate):
 def hot_step_p50_us(model_path, n=3000):
     """``EstimatorPipeline.step`` p50 [us] back to back in this process, on the samples the
     publisher sends (for information: warm caches, no callbacks in between)."""
-    from grinding_force_estimator.model_file import load_model
-    from grinding_force_estimator.pipeline import EstimatorPipeline
+    from grinding_force_estimator.estimator.model_file import load_model
+    from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
     pipe = EstimatorPipeline(load_model(model_path))
     times = []
     for i in range(n):
@@ -268,8 +269,8 @@ def benchmark_model(model_path=None):
 
     Returns ``(path, tmpdir or None, note)``; keep ``tmpdir`` alive while the node runs.
     """
-    from grinding_force_estimator.model_file import shipped_model_path
-    from grinding_force_estimator.network import build_estimator
+    from grinding_force_estimator.estimator.model_file import shipped_model_path
+    from grinding_force_estimator.training.network import build_estimator
     if model_path is not None:
         return str(model_path), None, ''
     shipped = shipped_model_path()
@@ -277,7 +278,7 @@ def benchmark_model(model_path=None):
         return str(shipped), None, ''
     tmp = tempfile.TemporaryDirectory()
     path = str(Path(tmp.name) / 'cnn_ms_untrained.npz')
-    build_estimator('cnn_ms', seed=0).save(path)
+    save_model(path, build_estimator('cnn_ms', seed=0))
     return path, tmp, 'shipped model absent: an untrained cnn_ms TDNN (same compute cost)'
 
 

@@ -209,7 +209,7 @@ def decode(op, t_from_ns, t_to_ns):
             continue
         raws = [r for r, _ in items]
         log = np.array([t for _, t in items], np.int64)
-        s = bags._decode_wrenches(raws, log, key, 'recording')
+        s = bags.decode_payloads(raws, log, key, 'recording')
         out[key] = s
     st = op.raw['state']
     n = len(st)

@@ -318,7 +318,7 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
     estimate = res['filtered'][:, 2]
     if feedback == 'conventional':
         # the controller's own 5 Hz low-pass of the raw wrist force, recomputed (same filter)
-        from grinding_force_estimator.filters import LowPassFilter
+        from grinding_force_estimator.estimator.filters import LowPassFilter
         s = series['wrist']
         before = s.stamps_ns < t_path
         lp = LowPassFilter(5.0, 1000.0)

@@ -14,7 +14,7 @@ diagnostics name them as resolved):
 * pub ``~/validity`` diagnostic_msgs/DiagnosticArray, reliable, depth ``output_depth``, one per
   output: the input's header (stamp and frame_id, so it matches its wrench by stamp) and one
   status: level OK when the output is the model's estimate, WARN otherwise, ``message`` the
-  reason (:data:`~grinding_force_estimator.pipeline.REASONS`: ``ok``, ``warming_up``, ...),
+  reason (:data:`~estimator.pipeline.REASONS`: ``ok``, ``warming_up``, ...),
   ``name`` ``<node>: estimate validity``, ``hardware_id`` the input's frame_id.
 * pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s, one
   status named ``<fully qualified node name>: force estimation``, ``hardware_id`` the sensor
@@ -43,7 +43,7 @@ from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, dec
                                                     diagnostics_qos, publish_diagnostics,
                                                     run_node, status, until_shutdown)
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
-from grinding_force_estimator.pipeline import REASONS, EstimatorPipeline, PipelineConfig
+from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, PipelineConfig
 
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
@@ -114,7 +114,7 @@ class EstimatorParts:
         from std_msgs.msg import Float64
         from std_srvs.srv import Trigger
         from grinding_force_estimator import settings as S
-        from grinding_force_estimator.model_file import load_model, shipped_model_path
+        from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
 
         ns = self.node_settings
         config = PipelineConfig(**{name: self.get_parameter(name).value

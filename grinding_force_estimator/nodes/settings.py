@@ -2,7 +2,7 @@
 tests read them without rclpy).
 
 * force_estimator: :class:`EstimatorNodeSettings` + the estimator's
-  :class:`~grinding_force_estimator.pipeline.PipelineConfig`.
+  :class:`~grinding_force_estimator.estimator.pipeline.PipelineConfig`.
 * impedance_controller: :class:`~grinding_force_estimator.control.config.ControllerConfig` +
   :class:`ControllerNodeSettings`.
 * fake_ft_sensor: :class:`FakeSensorSettings`.
@@ -125,7 +125,7 @@ def _header(node, what, classes):
 def _files():
     """``{node name: (groups, header)}`` of the three parameter files, in ``config/``."""
     from grinding_force_estimator.control.config import ControllerConfig
-    from grinding_force_estimator.pipeline import PipelineConfig
+    from grinding_force_estimator.estimator.pipeline import PipelineConfig
     return {
         'force_estimator': ((EstimatorNodeSettings(), PipelineConfig()), _header(
             'force_estimator', 'the estimator',

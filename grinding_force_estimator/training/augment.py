@@ -107,7 +107,7 @@ class SpectralShift:
         [N] (the law fitted to them); None when ``max_shift_bands`` is 0."""
         if not max_shift_bands:
             return None
-        from grinding_force_estimator.features import band_edges_hz
+        from grinding_force_estimator.estimator.features import band_edges_hz
         centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
         return cls(max_shift_bands, law_fit(x, y, centres), centres,
                    dominant_band(x, first_band(centres)), seed)

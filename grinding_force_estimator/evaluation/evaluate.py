@@ -1,14 +1,14 @@
 """Evaluation: RMSE, MAE and maximum error against the labels over test contact phases.
 
 Every model is scored on the same samples: the window end indices of
-:func:`grinding_force_estimator.training.contact_end_indices` (the grid ``511 + stride * j``
+:func:`training.trainer.contact_end_indices` (the grid ``511 + stride * j``
 inside the contact phase of each test trial, independent of the model) and the same labels
 (the reference force.z at those samples, or the tared wrist sensor's). Window models estimate
 from the 512 samples ending there (the features of :func:`~.training.features_at`, the network
 in blocks of :data:`BLOCK` grid points from the trial's first); the stateful kinds
 (``runtime.STATEFUL_KINDS``: the low-pass baseline and the fused estimator) run over the whole
 trial from its first sample as the node's stream does
-(:class:`~grinding_force_estimator.batch_pipeline.BatchPipeline`'s raw estimate) and are read
+(:class:`~estimator.batch_pipeline.BatchPipeline`'s raw estimate) and are read
 at those samples.
 
 A trial is fed in chunks (:class:`TrialScorer`): :func:`evaluate_dataset` (``gfe evaluate``)
@@ -21,11 +21,12 @@ import math
 
 import numpy as np
 
-from grinding_force_estimator.dataset import (entry_fields, manifest_labels, manifest_path,
-                                              read_manifest)
+from grinding_force_estimator.training.dataset import (entry_fields, manifest_labels,
+                                                       manifest_path, read_manifest)
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.runtime import STATEFUL_KINDS
-from grinding_force_estimator.windows import features_at
+from grinding_force_estimator.evaluation.metrics import Errors
+from grinding_force_estimator.estimator.runtime import STATEFUL_KINDS, check_rate, stream_rate_hz
+from grinding_force_estimator.training.windows import features_at
 
 #: Evaluation stride [samples]: every sample of the contact phase.
 DEFAULT_EVAL_STRIDE = 1
@@ -36,55 +37,20 @@ BLOCK = 4096
 LABEL_MARGIN = 2000
 
 
-def metrics(estimate, reference):
-    """``{'rmse', 'mae', 'max_error', 'bias', 'n'}`` of ``estimate - reference`` [N]."""
-    acc = _Errors()
-    acc.add(np.asarray(estimate, np.float64) - np.asarray(reference, np.float64))
-    return acc.metrics()
-
-
-class _Errors:
-    """Running sums of errors [N] (pooled metrics without keeping the errors)."""
-
-    def __init__(self):
-        self.n, self.sq, self.ab, self.sum, self.max = 0, 0.0, 0.0, 0.0, 0.0
-
-    def add(self, e):
-        if e.size:
-            self.n += int(e.size)
-            self.sq += float(np.sum(e * e))
-            self.ab += float(np.sum(np.abs(e)))
-            self.sum += float(np.sum(e))
-            self.max = max(self.max, float(np.max(np.abs(e))))
-
-    def merge(self, other):
-        self.n += other.n
-        self.sq += other.sq
-        self.ab += other.ab
-        self.sum += other.sum
-        self.max = max(self.max, other.max)
-
-    def metrics(self):
-        if self.n == 0:
-            return {'rmse': None, 'mae': None, 'max_error': None, 'bias': None, 'n': 0}
-        return {'rmse': math.sqrt(self.sq / self.n), 'mae': self.ab / self.n,
-                'max_error': self.max, 'bias': self.sum / self.n, 'n': self.n}
-
-
 class TrialScorer:
     """Estimates of several models at one trial's evaluation grid, fed the trial in chunks.
 
     ``estimators`` ``{name: Estimator}``, ``contact_ns`` (start, end) [ns], ``stride``,
     ``window`` (the grid's, 512). :meth:`add` ``stamps_ns``, wrench ``values`` ``[shape=(n,
     6)]`` (force.z the input; the other axes may be zeros) and the ``labels`` [N]; :meth:`finish`
-    returns ``{name: _Errors}`` and, with ``keep``, the grid series ``(end, reference,
+    returns ``{name: Errors}`` and, with ``keep``, the grid series ``(end, reference,
     {name: estimate})``.
     """
 
     def __init__(self, estimators, contact_ns, stride=DEFAULT_EVAL_STRIDE, window=512,
                  keep=False):
-        from grinding_force_estimator.batch_pipeline import BatchPipeline
-        from grinding_force_estimator.pipeline import PipelineConfig
+        from grinding_force_estimator.estimator.batch_pipeline import BatchPipeline
+        from grinding_force_estimator.estimator.pipeline import PipelineConfig
         if stride < 1:
             raise InputError(f'stride must be >= 1, got {stride}')
         self.contact_ns, self.stride, self.window, self.keep = contact_ns, stride, window, keep
@@ -101,7 +67,7 @@ class TrialScorer:
                     raise InputError(f'model {name!r} has window {est.feature_config.window}; '
                                      f'the evaluation grid uses {window}')
                 self._configs.setdefault(est.feature_config, []).append((name, est))
-        self.errors = {name: _Errors() for name in self.names}
+        self.errors = {name: Errors() for name in self.names}
         self._n = 0                             # samples fed
         self._fz = np.empty(0)                  # force.z from global index _fz0 on
         self._fz0 = 0
@@ -223,7 +189,7 @@ def trial_estimates(estimators, trial, stride=DEFAULT_EVAL_STRIDE, window=512):
 def _combine(per_trial_errors, names, what):
     if not per_trial_errors:
         raise InputError(f'no contact-phase windows in the {what}')
-    overall = {name: _Errors() for name in names}
+    overall = {name: Errors() for name in names}
     result = {name: {'trials': {}} for name in names}
     for trial, errs in per_trial_errors.items():
         for name in names:
@@ -340,7 +306,7 @@ def _flush(scorer, labels, t0, w_st, w_v, r_st, r_z, hist, final):
     ready = n if final else max(0, n - LABEL_MARGIN)
     if ready == 0:
         return w_st, w_v, r_st, r_z, hist
-    from grinding_force_estimator.dataset import tared_sensor_label
+    from grinding_force_estimator.training.dataset import tared_sensor_label
     # the buffer starts at the trial's start or LABEL_MARGIN samples before the first label,
     # and ends at the trial's end or LABEL_MARGIN samples after the last
     buf = np.concatenate([hist, w_v[:, 2]])
@@ -351,8 +317,6 @@ def _flush(scorer, labels, t0, w_st, w_v, r_st, r_z, hist, final):
 
 
 def _check_rate(estimators, stamps, bag_dir):
-    from grinding_force_estimator.replay import stream_rate_hz
-    from grinding_force_estimator.runtime import check_rate
     rate = stream_rate_hz(stamps)
     for est in estimators.values():
         ok, msg = check_rate(est, rate)

@@ -10,7 +10,7 @@ Per bag, two passes over its chunks (bounded memory, any length):
 1. **Survey** (:func:`survey_bag`): the input rate (refused when it is not the model's, before
    any other work), gaps, repeated or older stamps (dropped, counted), non-finite samples and
    saturation (refused), and the level traces of the six axes; then
-   :func:`grinding_force_estimator.contacts.detect` finds the contacts (refused when none).
+   :func:`training.contacts.detect` finds the contacts (refused when none).
 2. **Trials** (:func:`_write_trials`): one trial bag per contact, from the middle of the air
    before it to the middle of the air after it (not across a gap), with the package's topic
    names (``/ft_sensor/wrench``, ``/worktable/wrench`` when there is a reference, and the
@@ -34,8 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator import contacts as C
+from grinding_force_estimator.training import contacts as C
 from grinding_force_estimator.errors import BagError, GfeError, InputError
+from grinding_force_estimator.estimator.runtime import check_rate, stream_rate_hz
 from grinding_force_estimator.io import atomic, bags, topics
 
 FORMAT = 'gfe-dataset/1'
@@ -81,8 +82,6 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
     """Pass 1 over one bag (see the module docstring); raises :class:`InputError` /
     :class:`BagError` for what cannot serve: a wrong rate, no contact, a saturated or
     non-finite signal, no reference topic with ``labels='reference'``."""
-    from grinding_force_estimator.replay import stream_rate_hz
-    from grinding_force_estimator.runtime import check_rate
     fc = estimator.feature_config
     with bags.open_bag(path, require=(wrench_topic,), wrench=(wrench_topic,)) as reader:
         has_ref = bool(reference_topic and reader.counts.get(reference_topic))
@@ -362,8 +361,8 @@ def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=top
     """Build the dataset directory ``out`` from recorded bags (module docstring); returns the
     manifest dict. Raises :class:`InputError`/:class:`BagError` naming the bag for what cannot
     serve; nothing is left at ``out`` then."""
-    from grinding_force_estimator.model_file import load_model, shipped_model_path
-    from grinding_force_estimator.pipeline import PipelineConfig
+    from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
+    from grinding_force_estimator.estimator.pipeline import PipelineConfig
     log = log or sys.stderr
     if labels not in LABELS:
         raise InputError(f'labels={labels!r}: expected one of {LABELS}')

@@ -25,15 +25,17 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator import settings
-from grinding_force_estimator.dataset import (LABELS, contact_end_indices, load_trials,
+from grinding_force_estimator.training.dataset import (LABELS, contact_end_indices, load_trials,
                                               manifest_hash, split_validation, with_labels)
 from grinding_force_estimator.errors import ConfigError, GfeError, InputError
-from grinding_force_estimator.facts import fuse, training_extras
-from grinding_force_estimator.forward import Normalisation, default_arch
+from grinding_force_estimator.training.facts import fuse, training_extras
+from grinding_force_estimator.estimator.forward import Normalisation, default_arch
 from grinding_force_estimator.progress import to_stderr
-from grinding_force_estimator.runtime import KINDS, Estimator, feature_config_for
+from grinding_force_estimator.estimator.runtime import KINDS, Estimator, feature_config_for
 from grinding_force_estimator.settings import setting
-from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE, WindowSet, cached_window_set
+from grinding_force_estimator.training.windows import (DEFAULT_TRAIN_STRIDE, WindowSet,
+                                                       cached_window_set)
+from grinding_force_estimator.estimator.model_file import save_model
 
 #: Centred-framing padding of the spectral models (see :func:`model_feature_config`).
 PAD_MODES = ('reflect', 'constant')
@@ -136,8 +138,9 @@ def train_arrays(kind, feature_config, x, y, x_val=None, y_val=None, config=PAPE
     if config.shift_bands and feature_config.representation != 'ms':
         raise ConfigError(f'shift_bands applies to log-mel models, not {kind!r}')
     import torch
-    from grinding_force_estimator.augment import SpectralShift
-    from grinding_force_estimator.network import build_network, count_parameters, weights_of
+    from grinding_force_estimator.training.augment import SpectralShift
+    from grinding_force_estimator.training.network import (build_network, count_parameters,
+                                                           weights_of)
     torch.set_num_threads(config.threads)
     norm = fit_normalisation(x, y, raw=feature_config.representation == 'raw')
     arch = default_arch(kind, feature_config.shape)
@@ -243,7 +246,7 @@ def train_on_dataset(data_dir, kind, config=None, trials=None, cache=True, progr
 
     ``trials``: preloaded training trials (else read from the bags). ``kind='fused'`` trains
     the CNN+MS network exactly as 'cnn_ms' (or takes the trained cnn_ms model file
-    ``from_model``) and wraps it with :func:`~grinding_force_estimator.facts.fuse`.
+    ``from_model``) and wraps it with :func:`~grinding_force_estimator.training.facts.fuse`.
     ``air_data``: a dataset of in-air recordings (e.g.
     :func:`grinding_force_estimator.experiments.air.air_dataset`: the tool moving in the air,
     spindle on) whose every window is added as well (implies ``air_windows``). Raises
@@ -255,7 +258,7 @@ def train_on_dataset(data_dir, kind, config=None, trials=None, cache=True, progr
         if trials is None:
             trials = load_trials(data_dir, split='train')
         if from_model is not None:
-            from grinding_force_estimator.model_file import load_model
+            from grinding_force_estimator.estimator.model_file import load_model
             ms_est = load_model(from_model)
             if ms_est.kind != 'cnn_ms':
                 raise ConfigError(f'--from {str(from_model)!r} is a {ms_est.kind!r} model; a '
@@ -348,6 +351,6 @@ def train_on_dataset(data_dir, kind, config=None, trials=None, cache=True, progr
 def save_trained(est, training, out):
     """Write the model file (atomic); returns its path."""
     try:
-        return est.save(out, training=training)
+        return save_model(out, est, training=training)
     except OSError as exc:
         raise GfeError(f'cannot write model file {str(out)!r}: {exc}') from None

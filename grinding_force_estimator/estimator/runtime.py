@@ -27,11 +27,12 @@ import math
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
-from grinding_force_estimator.features import (FeatureConfig, StreamingWindow, as_windows,
-                                               features, features_of_signal)
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.forward import Forward, default_arch
-from grinding_force_estimator.fusion import BiasObserver, FusionConfig, config_from_training
+from grinding_force_estimator.estimator.features import (FeatureConfig, StreamingWindow,
+                                                         as_windows, features, features_of_signal)
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.forward import Forward, default_arch
+from grinding_force_estimator.estimator.fusion import (BiasObserver, FusionConfig,
+                                                       config_from_training)
 
 KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all',
          'fused')
@@ -223,11 +224,6 @@ class Estimator:
         """A fresh :class:`EstimatorStream` (online, one sample at a time)."""
         return EstimatorStream(self, lowpass_cutoff_hz, max_deviation_n)
 
-    def save(self, path, training=None):
-        """Write the model file (:func:`grinding_force_estimator.model_file.save_model`)."""
-        from grinding_force_estimator.model_file import save_model
-        return save_model(path, self, training=training)
-
 
 class EstimatorStream:
     """Online estimation: :meth:`push` one sample [N], get the estimate or None in warm-up.
@@ -358,7 +354,7 @@ class EstimatorStream:
 def make_fused(ms_estimator, fusion=None):
     """A fused estimator around a trained CNN+MS model (same weights and features).
 
-    ``fusion`` defaults to :func:`grinding_force_estimator.fusion.config_from_training` of the
+    ``fusion`` defaults to :func:`estimator.fusion.config_from_training` of the
     MS model's training metadata: the force range of its training labels, the offset
     deadband from its validation RMSE and the tuned settling and steadiness settings.
     """
@@ -373,6 +369,14 @@ def make_fused(ms_estimator, fusion=None):
     return Estimator('fused', ms_estimator.feature_config, ms_estimator.weights,
                      ms_estimator.normalisation, meta=meta, arch=ms_estimator.arch,
                      fusion=fusion)
+
+
+def stream_rate_hz(stamps_ns):
+    """The sample rate of a stream from its header stamps [Hz]: 1e9 / the median positive
+    interval (robust to gaps and repeated stamps); NaN with fewer than two intervals."""
+    d = np.diff(np.asarray(stamps_ns, dtype=np.int64))
+    d = d[d > 0]
+    return 1e9 / float(np.median(d)) if d.size else float('nan')
 
 
 def check_rate(estimator, rate_hz, tolerance=0.05):

@@ -1,6 +1,6 @@
 """The torch modules of the networks: training only (serving is :mod:`~.forward`, numpy).
 
-:func:`build_network` turns the layer sequence of :func:`grinding_force_estimator.forward.layers`
+:func:`build_network` turns the layer sequence of :func:`estimator.forward.layers`
 into a ``torch.nn.Sequential``, so torch and numpy share one description of every architecture;
 :func:`weights_of` and :func:`load_weights` move the parameters between the two.
 """
@@ -8,7 +8,7 @@ into a ``torch.nn.Sequential``, so torch and numpy share one description of ever
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.forward import Normalisation, default_arch, layers
+from grinding_force_estimator.estimator.forward import Normalisation, default_arch, layers
 
 
 def _torch():
@@ -84,7 +84,7 @@ def build_estimator(kind, feature_config=None, arch=None, normalisation=None, me
                     seed=0):
     """A fresh (untrained) estimator of ``kind``; networks are initialised from ``seed``
     (torch's default initialisation, as training starts)."""
-    from grinding_force_estimator.runtime import Estimator, feature_config_for
+    from grinding_force_estimator.estimator.runtime import Estimator, feature_config_for
     torch = _torch()
     feature_config = feature_config or feature_config_for(kind)
     meta = dict(meta or {})

@@ -58,8 +58,8 @@ FALSE_ALARM = 0.01
 
 def _model_constants(feature_config=None):
     """(lower band edge [Hz], window [s], frame [s]) of the model's features."""
-    from grinding_force_estimator.features import band_edges_hz
-    from grinding_force_estimator.runtime import feature_config_for
+    from grinding_force_estimator.estimator.features import band_edges_hz
+    from grinding_force_estimator.estimator.runtime import feature_config_for
     fc = feature_config if feature_config is not None else feature_config_for('cnn_ms')
     edges = band_edges_hz(fc)[fc.kept_bands]
     return float(edges[0, 0]), fc.window / fc.sample_rate_hz, fc.frame / fc.sample_rate_hz

@@ -1,8 +1,8 @@
 """Bag replay: the force_estimator node's output for a recorded bag, computed offline.
 
 * :func:`estimate_series` - what the node publishes for a whole wrist series, under exactly
-  the node's policy (:class:`~grinding_force_estimator.batch_pipeline.BatchPipeline`, the
-  vectorised form of the node's :class:`~grinding_force_estimator.pipeline.EstimatorPipeline`;
+  the node's policy (:class:`~grinding_force_estimator.estimator.batch_pipeline.BatchPipeline`, the
+  vectorised form of the node's :class:`~estimator.pipeline.EstimatorPipeline`;
   the bag's log times stand in for the arrival clock).
 * :func:`replay_offline` - ``gfe replay BAG --out OUT``: read a bag (rosbag2 mcap/sqlite3
   directory or bare .mcap) a chunk at a time, estimate, and write a new bag with every input
@@ -10,7 +10,7 @@
   window inside the pipeline, so the output does not depend on the chunk size).
 
 The stream's rate is checked against the model's before any work
-(:func:`~grinding_force_estimator.runtime.check_rate`): a stream at another rate is refused
+(:func:`~estimator.runtime.check_rate`): a stream at another rate is refused
 unless ``allow_rate_mismatch`` (then every output is the documented low-pass fallback, reason
 ``rate_mismatch``). Publishing a bag over ROS (``gfe replay --publish``) lives with the nodes
 (:mod:`grinding_force_estimator.nodes.bag_player`).
@@ -22,11 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.batch_pipeline import BatchPipeline, run
+from grinding_force_estimator.estimator.batch_pipeline import BatchPipeline, run
 from grinding_force_estimator.errors import BagError, ConfigError, InputError
 from grinding_force_estimator.io import bags, cdr, topics
+from grinding_force_estimator.evaluation.metrics import Errors
 from grinding_force_estimator.progress import Bar
-from grinding_force_estimator.pipeline import PipelineConfig
+from grinding_force_estimator.estimator.pipeline import PipelineConfig
+from grinding_force_estimator.estimator.runtime import check_rate, stream_rate_hz
 
 #: Processes for the features and the network: both cores of the machine this is measured on
 #: (2: a second process computes half of every long stretch of windows; threads do not help,
@@ -57,14 +59,6 @@ def estimate_series(estimator, stamps_ns, values, frame_id='ft_sensor', config=N
     return run(estimator, stamps_ns, values, frame_id, config, log_ns)
 
 
-def stream_rate_hz(stamps_ns):
-    """The sample rate of a stream from its header stamps [Hz]: 1e9 / the median positive
-    interval (robust to gaps and repeated stamps); NaN with fewer than two intervals."""
-    d = np.diff(np.asarray(stamps_ns, dtype=np.int64))
-    d = d[d > 0]
-    return 1e9 / float(np.median(d)) if d.size else float('nan')
-
-
 def check_stream_rate(estimator, stamps_ns, source, allow=False, log=None):
     """Check a stream's rate (from its first stamps) against ``estimator``'s before any work.
 
@@ -72,7 +66,6 @@ def check_stream_rate(estimator, stamps_ns, source, allow=False, log=None):
     found, the rate the model needs and what would happen, unless ``allow`` (then the same is
     printed to ``log`` as a warning).
     """
-    from grinding_force_estimator.runtime import check_rate
     log = log or sys.stderr
     rate = stream_rate_hz(stamps_ns)
     ok, msg = check_rate(estimator, rate)
@@ -114,9 +107,8 @@ class _Reference:
     estimates and for every output."""
 
     def __init__(self, topic):
-        from grinding_force_estimator.evaluation import _Errors
         self.topic = topic
-        self.valid, self.all = _Errors(), _Errors()
+        self.valid, self.all = Errors(), Errors()
         self._r = (np.empty(0, np.int64), np.empty(0))
         self._o = (np.empty(0, np.int64), np.empty(0), np.empty(0, bool))
         self._t0 = None
@@ -171,7 +163,7 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
     also gives the RMSE of the output force.z against it. Returns a summary dict (counts of
     samples, outputs, estimates and fallback outputs, the reasons, the input rate).
     """
-    from grinding_force_estimator.model_file import load_model, shipped_model_path
+    from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
     log = log or sys.stderr
     t_start = time.perf_counter()
     out = Path(out)
@@ -199,7 +191,7 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
         bar = Bar('replay', n_wrist, span_s / max(n_wrist, 1), log) if show else None
         pool = None
         if workers == 2 and span_s >= POOL_MIN_S and estimator.kind != 'lpf':
-            from grinding_force_estimator.batch_pipeline import window_pool
+            from grinding_force_estimator.estimator.batch_pipeline import window_pool
             pool = window_pool(model_path)
         pipe = BatchPipeline(estimator, config, pool=pool)
         scoring = _Reference(reference_topic) if reference_topic and reference_topic != \

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.dataset import Trial
+from grinding_force_estimator.training.dataset import Trial
 from grinding_force_estimator.io import atomic, topics
 
 

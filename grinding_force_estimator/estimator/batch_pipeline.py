@@ -1,32 +1,32 @@
 """The force_estimator node's pipeline over arrays, a chunk at a time: what replay runs.
 
 :class:`BatchPipeline` gives, for a stream of wrench samples fed in chunks of any size, what
-feeding :meth:`~grinding_force_estimator.pipeline.EstimatorPipeline.step` sample by sample gives
+feeding :meth:`~estimator.pipeline.EstimatorPipeline.step` sample by sample gives
 (the node's path, which stays the per-sample implementation): for every input sample the same
-output or none, the same self-diagnosis reason (:data:`~grinding_force_estimator.pipeline.
+output or none, the same self-diagnosis reason (:data:`~estimator.pipeline.
 REASONS`) and the same counters; the values agree to rounding (below 1e-12 N, tested).
 
 How it stays equal, policy by policy:
 
 * Input guard and silence: the arrival gaps and, for stamps that only increase, the gaps,
   frame changes and missing samples are computed with numpy; a chunk with a repeated or
-  older stamp runs the very :class:`~grinding_force_estimator.pipeline.InputGuard` sample by
+  older stamp runs the very :class:`~estimator.pipeline.InputGuard` sample by
   sample. Accepted samples between two resets form a *segment* (a reset, a silence or the
   first sample starts one).
 * Low-passes (force.z, the pass-through axes, the lateral force of the validity monitor, the
   fused estimator's slow low-pass): :meth:`LowPassFilter.filter` continued from the last
   output, which is bit-identical to :meth:`LowPassFilter.update` (tested).
 * Rate check: the on-rate intervals of the last second as a sliding count per segment; a
-  reset clears the mismatch flag, as :meth:`~grinding_force_estimator.pipeline.RateCheck.reset`
+  reset clears the mismatch flag, as :meth:`~estimator.pipeline.RateCheck.reset`
   does.
 * The window models: the features of every window are bit-identical to the stream's
-  (:func:`~grinding_force_estimator.features.features_of_signal`); the network runs on
+  (:func:`~grinding_force_estimator.estimator.features.features_of_signal`); the network runs on
   batches of :data:`BATCH` windows counted from the segment's first window, so a batch is the
   same batch whatever the chunking. A one-window product (the node) and a batch product round
   differently in the BLAS: that is the only difference (< 1e-12 N). Windows of an open
   segment that do not fill a batch wait for the next chunk; the samples after them too.
 * The fused estimator's bias observer is sequential: a plain loop over floats through the
-  same :class:`~grinding_force_estimator.fusion.BiasObserver`.
+  same :class:`~grinding_force_estimator.estimator.fusion.BiasObserver`.
 
 Output is bit for bit the same whatever the chunk size (tested across chunk boundaries and
 gaps), because nothing depends on where a chunk ends.
@@ -38,9 +38,9 @@ import time
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.features import band_edges_hz, features_of_signal
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.pipeline import REASONS, EstimatorPipeline, InputGuard, \
+from grinding_force_estimator.estimator.features import band_edges_hz, features_of_signal
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, InputGuard, \
     PipelineConfig
 
 #: Windows per network batch, counted from each segment's first window (batches of 32-128
@@ -555,7 +555,7 @@ _WORKER = {}
 
 
 def _worker_init(model_path):
-    from grinding_force_estimator.model_file import load_model
+    from grinding_force_estimator.estimator.model_file import load_model
     _WORKER['estimator'] = load_model(model_path)
 
 

@@ -9,7 +9,7 @@ replay runs the same policy over a whole bag. Everything the node decides lives 
   back, frame changes).
 * :class:`RateCheck` - the input rate from the stamps against the model's.
 * :class:`EstimatorPipeline` - guard + silence check (arrival clock injected) + rate check +
-  :class:`~grinding_force_estimator.runtime.EstimatorStream` + self-diagnosis + fallback +
+  :class:`~estimator.runtime.EstimatorStream` + self-diagnosis + fallback +
   warm-up + pass-through + decimation + the tare.
 """
 
@@ -17,9 +17,9 @@ import dataclasses
 import math
 
 from grinding_force_estimator import settings
-from grinding_force_estimator.diagnosis import ValidityConfig, ValidityMonitor
+from grinding_force_estimator.estimator.diagnosis import ValidityConfig, ValidityMonitor
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.settings import setting
 
 WARMUP_MODES = ('lowpass', 'none')
@@ -249,7 +249,7 @@ class EstimatorPipeline:
       is the fallback (``warmup='lowpass'``) or nothing (``'none'``).
     * ``decimation=k``: every k-th output after a (re)start is published, the first one
       included; every sample is still estimated, so the output does not depend on the phase.
-    * Self-diagnosis (:class:`~grinding_force_estimator.diagnosis.ValidityMonitor` with the
+    * Self-diagnosis (:class:`~estimator.diagnosis.ValidityMonitor` with the
       model's training ranges and the plausibility bound) plus ``saturated`` and
       ``rate_mismatch``: :attr:`reason` (one of :data:`REASONS`) and :attr:`valid` after each
       step; :attr:`reason_counts` counts them. Not valid -> ``invalid_output``.

@@ -27,8 +27,8 @@ import math
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.features import band_edges_hz
-from grinding_force_estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.features import band_edges_hz
+from grinding_force_estimator.estimator.filters import LowPassFilter
 
 REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'implausible', 'no_contact',
            'lateral_motion')

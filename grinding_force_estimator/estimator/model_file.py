@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, ModelFileError
-from grinding_force_estimator.features import FeatureConfig
-from grinding_force_estimator.forward import Normalisation, arch_input, default_arch
-from grinding_force_estimator.fusion import FusionConfig
+from grinding_force_estimator.estimator.features import FeatureConfig
+from grinding_force_estimator.estimator.forward import Normalisation, arch_input, default_arch
+from grinding_force_estimator.estimator.fusion import FusionConfig
 from grinding_force_estimator.io import atomic
-from grinding_force_estimator.runtime import Estimator, check_kind, feature_config_for
+from grinding_force_estimator.estimator.runtime import Estimator, check_kind, feature_config_for
 
 FORMAT = 'grinding_force_estimator.model'
 FORMAT_VERSION = 2
@@ -152,7 +152,7 @@ def _read_torch(path):
 
 
 def load_model(path):
-    """Load a model file into an :class:`~grinding_force_estimator.runtime.Estimator`,
+    """Load a model file into an :class:`~grinding_force_estimator.estimator.runtime.Estimator`,
     refusing anything that does not fit (see the module docstring)."""
     path = Path(path)
     if not path.is_file():
@@ -215,7 +215,7 @@ def _share_dir():
             return share
     except Exception:  # ament index absent or package not installed through colcon
         pass
-    return Path(__file__).resolve().parent.parent / 'models'
+    return Path(__file__).resolve().parents[2] / 'models'
 
 
 def shipped_model_path(name=SHIPPED_DEFAULT):

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.dataset import (air_end_indices, contact_end_indices,
+from grinding_force_estimator.training.dataset import (air_end_indices, contact_end_indices,
                                               manifest_hash)
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.features import features_of_signal
+from grinding_force_estimator.estimator.features import features_of_signal
 from grinding_force_estimator.io import atomic
 
 #: Training stride [samples]: one window every 64 ms of contact phase (neighbours overlap by

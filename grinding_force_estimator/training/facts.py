@@ -3,20 +3,21 @@
 :func:`training_extras` measures on the training data what the node's self-diagnosis and the
 fused estimator's gate need (label range, spindle frequency range, lateral force, the network's
 in-air level); :func:`fuse` wraps a trained CNN+MS model in the fused estimator with the
-:class:`~grinding_force_estimator.fusion.FusionConfig` of :func:`fused_config`.
+:class:`~grinding_force_estimator.estimator.fusion.FusionConfig` of :func:`fused_config`.
 """
 
 import time
 
 import numpy as np
 
-from grinding_force_estimator.dataset import load_trials, manifest_hash, split_validation, \
-    with_labels
+from grinding_force_estimator.training.dataset import (load_trials, manifest_hash,
+                                                       split_validation, with_labels)
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.filters import LowPassFilter
-from grinding_force_estimator.runtime import make_fused
+from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.progress import to_stderr
-from grinding_force_estimator.windows import DEFAULT_TRAIN_STRIDE, cached_window_set, features_at
+from grinding_force_estimator.training.windows import (DEFAULT_TRAIN_STRIDE, cached_window_set,
+                                                       features_at)
 
 
 #: Lowest contact gate of a fused model [N] (see :func:`fused_config`).
@@ -32,14 +33,14 @@ def training_extras(est, trials, ws, config, stride):
 
     ``label_min_n`` / ``label_max_n`` [N]: range of the training labels ``ws.y``;
     ``spindle_hz_range`` [Hz]: 1st-99th percentile of
-    :func:`grinding_force_estimator.diagnosis.dominant_frequency_hz` over the training windows
+    :func:`estimator.diagnosis.dominant_frequency_hz` over the training windows
     (log-mel models only); ``lateral_max_n`` [N]: 99th percentile of the 5 Hz low-passed wrist
     ``|(fx, fy)|`` over the training contact phases (when the trials carry ``wrist_xy``);
     ``air_level_n`` [N]: the network's median output on the in-air windows ending in the
     :data:`AIR_SPAN_NS` before contact (``metadata['contact_start_ns']``, else the contact
     phase's start; log-mel models only). Missing facts are None.
     """
-    from grinding_force_estimator.diagnosis import dominant_frequency_hz
+    from grinding_force_estimator.estimator.diagnosis import dominant_frequency_hz
     out = {'label_min_n': None, 'label_max_n': None, 'spindle_hz_range': None,
            'lateral_max_n': None, 'air_level_n': None}
     if len(ws):
@@ -77,14 +78,14 @@ def fused_config(extras, sample_rate_hz=1000.0):
     """The :class:`FusionConfig` of a fused model from its training facts ``extras``
     (:func:`training_extras` plus the MS model's ``val_rmse`` and ``label_p1_n``).
 
-    :func:`grinding_force_estimator.fusion.config_from_training` (force range of the training
+    :func:`estimator.fusion.config_from_training` (force range of the training
     labels, offset deadband from the validation RMSE, tuned steadiness and settling), with the
     contact gate ``max(0.5, air_level_n + 0.3)``, but at most the 1st percentile of the
     training labels (and at least :data:`MIN_CONTACT_GATE_N`), so that every trained force
     level can teach the bias (a contact-only network reads about 1.1 N in the air on Data1,
     above the lowest trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
     """
-    from grinding_force_estimator.fusion import config_from_training
+    from grinding_force_estimator.estimator.fusion import config_from_training
     return config_from_training(extras, sample_rate_hz, contact_threshold_n=contact_gate_n(
         extras.get('air_level_n'), extras.get('label_p1_n')))
 

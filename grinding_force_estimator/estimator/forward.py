@@ -1,7 +1,7 @@
 """The networks' architecture and their numpy forward pass (no torch).
 
 :func:`layers` is the one description of an architecture: the layer sequence that
-:mod:`grinding_force_estimator.network` builds in torch for training and that
+:mod:`grinding_force_estimator.training.network` builds in torch for training and that
 :class:`Forward` evaluates in numpy for serving. The parameters are named as in the torch
 ``nn.Sequential`` (``'<layer index>.weight'``, ``'<layer index>.bias'``).
 
@@ -30,7 +30,7 @@ import threading
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, ModelFileError
-from grinding_force_estimator.linalg import row_step
+from grinding_force_estimator.estimator.linalg import row_step
 
 # ----- architecture -------------------------------------------------------------------------
 def default_arch(kind, feature_shape):

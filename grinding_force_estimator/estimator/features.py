@@ -9,7 +9,7 @@ signal: the frames that lie inside a window are shared by its neighbours and com
 and :class:`StreamingWindow` (one sample at a time: only the frames that changed). They agree
 bit for bit (tested). Everything here is numpy; no torch or scipy at run time.
 
-The settings are a :class:`~grinding_force_estimator.feature_config.FeatureConfig` (the paper's
+The settings are a :class:`~estimator.feature_config.FeatureConfig` (the paper's
 by default: 1 kHz, 512 samples, frame 256, hop 32, Hann, 64 HTK mel bands, bands 1-5 and 51-64
 dropped -> 17 x 45).
 
@@ -33,10 +33,10 @@ from functools import lru_cache
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.feature_config import (
+from grinding_force_estimator.estimator.feature_config import (
     DEFAULT_CONFIG, MEL_NORMS, PAD_MODES, REPRESENTATIONS, FeatureConfig, band_edges_hz,
     dct_matrix, hann_window, hz_to_mel, mel_filterbank, mel_to_hz, stft_bins)
-from grinding_force_estimator.linalg import blocks_rowwise, matmul_rowwise, padded_rows
+from grinding_force_estimator.estimator.linalg import blocks_rowwise, matmul_rowwise, padded_rows
 
 __all__ = ['DEFAULT_CONFIG', 'MEL_NORMS', 'PAD_MODES', 'REPRESENTATIONS', 'FeatureConfig',
            'StreamingWindow', 'as_windows', 'band_edges_hz', 'features', 'features_of_signal',

@@ -1,0 +1,1 @@
+"""Scoring estimators: metrics per trial and per level, offline replay, step response."""
