@@ -473,20 +473,3 @@ class McapFile:
                                            for o, s in zip(off.tolist(), size.tolist())])
             out[cid] = (log_ns, payloads)
         return out
-
-
-def read_all(path):
-    """Every message of an MCAP file as ``{topic: (log_ns, Payloads)}`` (tests and tools;
-    reads the whole file)."""
-    f = McapFile(path)
-    try:
-        parts = {}
-        for ci in f.chunks:
-            for cid, (t, p) in f.read_chunk(ci, set(f.channels)).items():
-                parts.setdefault(f.channels[cid][0], []).append((t, p))
-        return {topic: (np.concatenate([t for t, _ in v]),
-                        Payloads.concatenate([p for _, p in v])) for topic, v in parts.items()}
-    finally:
-        f.close()
-
-

@@ -310,10 +310,6 @@ class GrindingSim:
             m.actuator_biasprm[self._a_spin, 2] = 0.0
 
     # ------------------------------------------------------------------ state
-    def _position(self):
-        q = self.data.qpos
-        return np.array([q[0], q[1], q[2]])
-
     def tare(self, physical_wrench=None) -> None:
         """Zero the wrist: ``wrist_true`` becomes the physical wrench minus ``physical_wrench``
         (6,) [N, Nm] (default: the mean physical wrench of the last 128 ms, which averages the
