@@ -18,6 +18,7 @@ values within :data:`RANGE_REL_TOL` of its edges, as rclpy does for a parameter'
 
 import dataclasses
 import math
+import numbers
 
 from grinding_force_estimator.errors import ConfigError
 
@@ -89,7 +90,7 @@ def _check_range(where, value, spec):
 
 
 def _check_float(where, value, spec):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ConfigError(f'{where}={value!r}: must be a number')
     value = float(value)
     if math.isnan(value) or (math.isinf(value) and not spec.allow_inf):
@@ -111,8 +112,12 @@ def check(name, value, spec, owner=''):
         if spec.length is not None and len(value) != spec.length:
             raise ConfigError(f'{where}={value!r}: must have {spec.length} values')
         return tuple(_check_float(f'{where}[{i}]', v, spec) for i, v in enumerate(value))
+    if spec.choices is not None and value is None and None in spec.choices:
+        return None
     if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+            value = int(value)
+        else:
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:

@@ -15,14 +15,18 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 
+#: Reruns of a DDS test (GFE_DDS_RERUNS=0 to see every first failure).
+DDS_RERUNS = int(os.environ.get('GFE_DDS_RERUNS', '1'))
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests over DDS with real 1 kHz nodes are timing-sensitive on a shared 2-core machine
-    (a scheduling hiccup can trip a 20 ms watchdog or drop a best-effort sample): they get up
-    to two reruns (pytest-rerunfailures). A deterministic failure still fails three times."""
-    import pytest
+    (a scheduling hiccup can trip a 20 ms watchdog or drop a best-effort sample): they get
+    one rerun (pytest-rerunfailures). Every test that needed it is named at the end of the
+    run, so a regression that passes on the rerun does not go unseen."""
     for item in items:
-        if item.get_closest_marker('ros') is not None:
-            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
+        if DDS_RERUNS and item.get_closest_marker('ros') is not None:
+            item.add_marker(pytest.mark.flaky(reruns=DDS_RERUNS, reruns_delay=2))
 
 
 _RERUNS = []
@@ -38,11 +42,13 @@ def pytest_runtest_logreport(report):
 
 def pytest_terminal_summary(terminalreporter):
     if _RERUNS:
-        terminalreporter.section('why the rerun attempts failed')
+        terminalreporter.section('DDS tests that needed a rerun')
         for nodeid, lines in _RERUNS:
-            terminalreporter.write_line(nodeid)
+            terminalreporter.write_line(f'RERUN {nodeid}')
             for line in lines:
                 terminalreporter.write_line('    ' + line[:300])
+        terminalreporter.write_line(f'{len(_RERUNS)} test(s) passed or failed only after a '
+                                    'rerun: look at them before trusting this run')
 
 
 # ----- shared fixtures: the fused model kind's training and evaluation tests ------------------

@@ -128,7 +128,9 @@ def test_signal_errors():
     ({'hop': 0}, 'hop=0'),
     ({'n_mels': 256, 'drop_high': 100}, r'mel bands \[.*\] \(1-based\) contain no FFT bin'),
     ({'representation': 'wavelet'}, "representation='wavelet'"),
-    ({'window': 512.0}, 'window=512.0: must be an integer'),
+    ({'window': 512.5}, 'window=512.5: must be an integer'),
+    ({'hop': 300}, r'hop=300: must be in 1..frame'),
+    ({'mel_norm': 'htk'}, "mel_norm='htk': expected one of"),
     ({'sample_rate_hz': float('nan')}, 'must be a finite number'),
 ])
 def test_bad_config_raises(kwargs, match):

@@ -15,7 +15,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.settings import setting
 
 REPRESENTATIONS = ('ms', 'stft', 'mfcc', 'raw')
 PAD_MODES = ('constant', 'reflect')
@@ -103,74 +105,48 @@ class FeatureConfig:
     Validates itself on construction and raises :class:`ConfigError` naming the bad value.
     """
 
-    sample_rate_hz: float = 1000.0   #: input sample rate [Hz]
-    window: int = 512                #: samples per estimate (the last ``window`` samples)
-    frame: int = 256                 #: STFT frame length = FFT size [samples]
-    hop: int = 32                    #: STFT hop [samples]
-    n_mels: int = 64                 #: number of HTK-mel bands over fmin..fmax
-    fmin_hz: float = 0.0             #: lower edge of the mel filterbank [Hz]
-    fmax_hz: float = 500.0           #: upper edge of the mel filterbank [Hz]
-    power: float = 2.0               #: exponent of the STFT magnitude (2: power)
-    center: bool = True              #: centred framing (pad frame // 2 on both sides)
-    pad_mode: str = 'constant'       #: padding for centred framing: 'constant' (zeros), 'reflect'
-    mel_norm: object = None          #: None (triangle peak 1) or 'slaney' (unit area)
-    drop_low: int = 5                #: lowest mel bands dropped (drift lives there)
-    drop_high: int = 14              #: highest mel bands dropped
-    representation: str = 'ms'       #: 'ms', 'stft', 'mfcc' or 'raw'
-    n_mfcc: int = 20                 #: MFCC coefficients kept (representation 'mfcc')
-    raw_decimation: int = 2          #: averaging factor for 'raw' (2: 256 samples at 2 ms)
-    log_floor: float = 1e-10         #: added before the log [N^2]
+    sample_rate_hz: float = setting(1000.0, 'Input sample rate [Hz]', low=1.0)
+    window: int = setting(512, 'Samples per estimate: the last window samples', low=2)
+    frame: int = setting(256, 'STFT frame length = FFT size [samples]', low=2)
+    hop: int = setting(32, 'STFT hop [samples]', low=1)
+    n_mels: int = setting(64, 'HTK-mel bands over fmin_hz..fmax_hz', low=1)
+    fmin_hz: float = setting(0.0, 'Lower edge of the mel filterbank [Hz]', low=0.0)
+    fmax_hz: float = setting(500.0, 'Upper edge of the mel filterbank [Hz]', low=0.0)
+    power: float = setting(2.0, 'Exponent of the STFT magnitude (2: power)', low=1e-6)
+    center: bool = setting(True, 'Centred framing (frame // 2 padded on both sides)')
+    pad_mode: str = setting('constant', 'Padding of centred framing: constant = zeros',
+                            choices=PAD_MODES)
+    mel_norm: str = setting(None, 'None: triangles of peak 1; slaney: unit area',
+                            choices=MEL_NORMS, kind=str)
+    drop_low: int = setting(5, 'Lowest mel bands dropped (drift lives there)', low=0)
+    drop_high: int = setting(14, 'Highest mel bands dropped', low=0)
+    representation: str = setting('ms', 'Feature kind', choices=REPRESENTATIONS)
+    n_mfcc: int = setting(20, 'MFCC coefficients kept (representation mfcc)', low=1)
+    raw_decimation: int = setting(
+        2, 'Averaging factor of the raw representation (2: 256 samples at 2 ms)', low=1)
+    log_floor: float = setting(1e-10, 'Added to the mel power before the log [N^2]',
+                               low=1e-300)
 
     def __post_init__(self):
+        settings.validate(self)
+
         def bad(name, why):
             raise ConfigError(f'FeatureConfig.{name}={getattr(self, name)!r}: {why}')
 
-        for name in ('window', 'frame', 'hop', 'n_mels', 'drop_low', 'drop_high', 'n_mfcc',
-                     'raw_decimation'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                bad(name, 'must be an integer')
-        for name in ('sample_rate_hz', 'fmin_hz', 'fmax_hz', 'power', 'log_floor'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
-                    or not np.isfinite(value):
-                bad(name, 'must be a finite number')
-        if self.sample_rate_hz <= 0:
-            bad('sample_rate_hz', 'must be > 0')
-        if self.frame < 2:
-            bad('frame', 'must be >= 2')
         if self.window < self.frame:
             bad('window', f'must be >= frame ({self.frame})')
-        if not 1 <= self.hop <= self.frame:
+        if self.hop > self.frame:
             bad('hop', f'must be in 1..frame ({self.frame})')
-        if self.n_mels < 1:
-            bad('n_mels', 'must be >= 1')
-        if self.fmin_hz < 0:
-            bad('fmin_hz', 'must be >= 0')
         if self.fmax_hz > self.sample_rate_hz / 2:
             bad('fmax_hz', f'must be <= Nyquist ({self.sample_rate_hz / 2} Hz)')
         if self.fmax_hz <= self.fmin_hz:
             bad('fmax_hz', f'must be > fmin_hz ({self.fmin_hz})')
-        if self.power <= 0:
-            bad('power', 'must be > 0')
-        if self.log_floor <= 0:
-            bad('log_floor', 'must be > 0')
-        if self.pad_mode not in PAD_MODES:
-            bad('pad_mode', f'must be one of {PAD_MODES}')
-        if self.mel_norm not in MEL_NORMS:
-            bad('mel_norm', f'must be one of {MEL_NORMS}')
-        if self.representation not in REPRESENTATIONS:
-            bad('representation', f'must be one of {REPRESENTATIONS}')
-        if not isinstance(self.center, bool):
-            bad('center', 'must be a bool')
-        if self.drop_low < 0 or self.drop_high < 0:
-            bad('drop_low' if self.drop_low < 0 else 'drop_high', 'must be >= 0')
         if self.drop_low + self.drop_high >= self.n_mels:
             bad('drop_low', f'drop_low + drop_high ({self.drop_low} + {self.drop_high}) leaves '
                 f'no band of n_mels={self.n_mels}')
-        if not 1 <= self.n_mfcc <= self.n_mels:
+        if self.n_mfcc > self.n_mels:
             bad('n_mfcc', f'must be in 1..n_mels ({self.n_mels})')
-        if self.raw_decimation < 1 or self.window % self.raw_decimation:
+        if self.window % self.raw_decimation:
             bad('raw_decimation', f'must be >= 1 and divide window ({self.window})')
         if self.center and self.pad_mode == 'reflect' and self.window <= self.frame // 2:
             bad('window', 'reflect padding needs window > frame // 2')
@@ -212,11 +188,7 @@ class FeatureConfig:
         """Build from :meth:`to_dict` output; unknown keys raise :class:`ConfigError`."""
         if not isinstance(data, dict):
             raise ConfigError(f'feature config must be a dict, got {type(data).__name__}')
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f'unknown feature config keys {unknown}')
-        return cls(**data)
+        return settings.from_mapping(cls, data, 'feature config keys')
 
     def replace(self, **changes):
         """A copy with ``changes`` applied (validated)."""
