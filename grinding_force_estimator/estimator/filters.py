@@ -14,6 +14,10 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
 
+#: The F/T low-pass cut-off [Hz]: the conventional filter and the paper's baseline; every
+#: default cut-off of the package is this one.
+FT_LOWPASS_HZ = 5.0
+
 
 def _positive(name, value):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or \
@@ -31,7 +35,7 @@ class LowPassFilter:
 
     __slots__ = ('cutoff_hz', 'sample_rate_hz', 'a', 'b', 'y', '_initial')
 
-    def __init__(self, cutoff_hz=5.0, sample_rate_hz=1000.0, initial=None):
+    def __init__(self, cutoff_hz=FT_LOWPASS_HZ, sample_rate_hz=1000.0, initial=None):
         self.cutoff_hz = _positive('cutoff_hz', cutoff_hz)
         self.sample_rate_hz = _positive('sample_rate_hz', sample_rate_hz)
         if cutoff_hz >= sample_rate_hz / 2:

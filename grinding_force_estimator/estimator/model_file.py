@@ -30,6 +30,7 @@ import numpy as np
 from grinding_force_estimator.errors import ConfigError, ModelFileError
 from grinding_force_estimator.estimator.features import FeatureConfig
 from grinding_force_estimator.estimator.forward import Normalisation, arch_input, default_arch
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ
 from grinding_force_estimator.estimator.fusion import FusionConfig
 from grinding_force_estimator.io import atomic
 from grinding_force_estimator.estimator.runtime import Estimator, check_kind, feature_config_for
@@ -178,7 +179,7 @@ def load_model(path):
                                  f'{expected!r}, file has {feature_config.representation!r}')
         if kind == 'lpf':
             return Estimator(kind, feature_config, meta=meta,
-                             lpf_cutoff_hz=meta.get('lpf_cutoff_hz', 5.0))
+                             lpf_cutoff_hz=meta.get('lpf_cutoff_hz', FT_LOWPASS_HZ))
         arch = meta['arch']
         if arch_input(arch) != arch_input(default_arch(kind, feature_config.shape)):
             raise ModelFileError(f'{str(path)!r}: architecture input {arch_input(arch)} does '

@@ -29,7 +29,7 @@ import numpy as np
 from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
 from grinding_force_estimator.estimator.features import (FeatureConfig, StreamingWindow,
                                                          as_windows, features, features_of_signal)
-from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.forward import Forward, default_arch
 from grinding_force_estimator.estimator.fusion import (BiasObserver, FusionConfig,
                                                        config_from_training)
@@ -40,8 +40,6 @@ KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_m
 NETWORK_KINDS = KINDS[1:]
 #: Kinds whose estimate depends on the whole history, not only on the last window.
 STATEFUL_KINDS = ('lpf', 'fused')
-#: Cut-off of the low-pass baseline, the warm-up output and the fallback [Hz].
-DEFAULT_LOWPASS_HZ = 5.0
 
 
 def check_kind(kind):
@@ -80,7 +78,7 @@ class Estimator:
     """
 
     def __init__(self, kind, feature_config, weights=None, normalisation=None, meta=None,
-                 arch=None, lpf_cutoff_hz=DEFAULT_LOWPASS_HZ, fusion=None):
+                 arch=None, lpf_cutoff_hz=FT_LOWPASS_HZ, fusion=None):
         self.kind = check_kind(kind)
         if not isinstance(feature_config, FeatureConfig):
             raise ConfigError(f'feature_config must be a FeatureConfig, got '
@@ -247,7 +245,7 @@ class EstimatorStream:
         kind = estimator.kind
         fs = estimator.sample_rate_hz
         cutoff = estimator.lpf_cutoff_hz if kind in STATEFUL_KINDS else \
-            (DEFAULT_LOWPASS_HZ if lowpass_cutoff_hz is None else lowpass_cutoff_hz)
+            (FT_LOWPASS_HZ if lowpass_cutoff_hz is None else lowpass_cutoff_hz)
         self._lpf = LowPassFilter(cutoff, fs)
         self._ring = None if kind == 'lpf' else StreamingWindow(estimator.feature_config)
         self._forward = estimator.forward

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ
 from grinding_force_estimator.io import topics
 
 
@@ -33,7 +34,7 @@ LABELS = ('reference', 'tared-sensor')
 
 #: Zero-phase low-pass of the tared-sensor labels: 2nd-order Butterworth [Hz], run forwards
 #: and backwards (``scipy.signal.filtfilt``; offline, so no lag).
-TARED_LABEL_CUTOFF_HZ = 5.0
+TARED_LABEL_CUTOFF_HZ = FT_LOWPASS_HZ
 
 
 # ----- trials and datasets ------------------------------------------------------------------
