@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements-dev.txt setup.py | sha256su
 BIN := $(VENV)/bin
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench reproduce clean
+.PHONY: venv test test-fast demo bench reproduce clean
 
 venv: $(STAMP)
 
@@ -20,6 +20,10 @@ $(STAMP): requirements-dev.txt setup.py
 
 test: venv
 	$(BIN)/python -m pytest test $(PYTEST_ARGS)
+
+# The inner loop: no DDS, no slow test, both cores (pytest-xdist).
+test-fast: venv
+	$(BIN)/python -m pytest test -q -m 'not ros and not slow' -n 2 -p no:cacheprovider $(PYTEST_ARGS)
 
 demo: venv
 	$(BIN)/gfe demo
