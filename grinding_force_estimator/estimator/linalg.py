@@ -1,16 +1,15 @@
 """Matrix products that stay on the calling thread (features and the numpy network), and
 products whose rows do not depend on how many rows there are (the features).
 
-OpenBLAS spreads larger products over its own threads (measured with OpenBLAS 0.3.31: 0.86 M
-multiply-adds stay on the calling thread, 1.0 M do not), which on a shared 2-core machine, and
-next to our own worker threads, costs several times the CPU it saves.
+OpenBLAS spreads larger products over its own threads, which next to our own worker threads
+costs more CPU than it saves; the measured limit is in docs/DEVELOPING.md.
 """
 
 import functools
 
 import numpy as np
 
-#: Multiply-adds per matrix product: half the measured limit above, leaving a margin.
+#: Multiply-adds per matrix product: half of where OpenBLAS starts its threads.
 MATMUL_MACS = 1 << 19
 
 
@@ -34,13 +33,10 @@ def blocks_rowwise(a, b, out):
     are computed and ignored): each row of the result is then the same bit for bit whatever
     the number of rows and wherever the row sits.
 
-    A plain BLAS product is not: OpenBLAS (0.3.31) takes other kernels, with another
-    summation order, for one row (gemv), for the last rows of a product and above the size
-    where it splits over threads, so a frame projected alone (the 1 kHz stream) and the same
-    frame inside a batch (training, replay) differed in the last bit. Products of one fixed
-    shape use one kernel for every row (measured: equal for any row count, offset and
-    alignment). Cost: about half a full BLAS product on this machine (the blocks stay on the
-    calling thread), and 16 rows where the stream needs 1-9.
+    A plain BLAS product is not: OpenBLAS takes other kernels, with another summation order,
+    for one row (gemv) and for the last rows of a product, so a frame projected alone (the
+    1 kHz stream) and inside a batch (training, replay) would differ in the last bit. Products
+    of one fixed shape use one kernel for every row (test/test_linalg.py).
     """
     return [functools.partial(np.matmul, a[r:r + ROW_BLOCK], b, out=out[r:r + ROW_BLOCK])
             for r in range(0, a.shape[0], ROW_BLOCK)]

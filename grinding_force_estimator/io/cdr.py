@@ -1,7 +1,7 @@
 """Little-endian XCDR1 (plain CDR) of the package's messages, without rclpy: the one CDR module.
 
-rclpy's conversion between CDR bytes and Python message objects costs several hundred
-microseconds per message on the shared 2-core host; the nodes therefore subscribe with
+rclpy's conversion between CDR bytes and Python message objects costs more per message than
+the estimator's whole step; the nodes therefore subscribe with
 ``raw=True`` and publish ``bytes``, and this module encodes/decodes the four message types of
 the loop with :mod:`struct` (pure Python, no message objects, no rclpy import). The bag tools
 use the same layout vectorised with numpy (:func:`encode_wrenches`, :func:`decode_wrenches`:
@@ -22,8 +22,8 @@ DDS may pad a payload to 4 bytes); big-endian or otherwise unsupported encapsula
 truncated or inconsistent buffers raise :class:`~grinding_force_estimator.errors.InputError`.
 
 Decoders return plain Python ints/floats/str. For the per-sample path the estimator uses
-:func:`wrench_header` (stamp, frame bytes and data offset in one call) and patches its output
-in place with :func:`patch_wrench_fz` on a ``bytearray`` copy of the input.
+:func:`wrench_header` (stamp, frame bytes and data offset in one call) and writes its output
+into a ``bytearray`` copy of the input with :func:`patch_wrench`.
 """
 
 import struct

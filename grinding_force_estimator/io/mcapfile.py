@@ -1,9 +1,8 @@
 """MCAP files (ros2 profile) read and written a chunk at a time, with numpy.
 
-Why not the per-message readers and writers: rosbags' and mcap's ``write``/``add_message`` cost
-3-4 us per message and their readers about as much (measured on this 2-core machine), which is
-35-45 s for the 10.8 million messages of one hour of a 1 kHz replay (wrist, reference, output),
-more than half of the whole 72 s budget of 50x real time. Here every record of a chunk is built
+Why not the per-message readers and writers: at a few microseconds per message they alone
+would take more than half of the time budget of an hour-long 1 kHz replay (docs/DEVELOPING.md,
+measurements). Here every record of a chunk is built
 or parsed as rows of a uint8 array: message records of a fixed-size payload are one
 ``(n, 31 + size)`` array, the message indexes are arrays of ``(log_time, offset)`` pairs.
 

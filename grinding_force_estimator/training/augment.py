@@ -14,10 +14,7 @@ random fraction of bands and moves its label along the frequency-force law by th
 amount (the law fitted to the training windows by :func:`law_fit`, in Hz). Every band in
 reach of the shift then sees training data with the label the law gives it.
 
-Measured on held-out force levels (issue 13, ``docs/calibration.md``): the shift took the
-held-out RMSE from 1.39 N to 0.35 N; a global input normalisation, a band-smoothness penalty
-on the first layer, weight decay, early stopping on held-out levels and a random gain of the
-log power each left it at 0.88-1.31 N or made it worse, and were removed.
+Why the shift, and what else was tried on held-out force levels: docs/calibration.md.
 """
 
 import math

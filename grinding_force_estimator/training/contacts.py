@@ -40,8 +40,7 @@ Every constant derives from the model's features or from the recording's own noi
   force steps within it); the end is the last sample above the post-contact air level (median
   of the following window) plus ``k_lo sigma``.
 
-Measured on 24 simulated contacts at 0.5-6.5 N (``test/test_contacts.py``): every start and end
-within 50 ms of the simulator's true contact times (typically within 16 ms).
+Accuracy against the simulator's true contact times: ``test/test_contacts.py``.
 """
 
 import dataclasses
