@@ -35,6 +35,29 @@
     # Age of the force: stamps = robot state stamp - force stamp (one clock), wall = time since it
     # arrived (one of stamps, wall; read-only)
     watchdog_clock: 'stamps'
+    # A control step whose force is older than this (watchdog_clock) is held: the carrier kept
+    # where it is, the path paused, no force feedback; a robot state more than this after the
+    # previous one (stamps) is late too [s] (range [0.001, 10.0]; read-only)
+    max_input_age: 0.01
+    # Window of the late-step check [s] (range [0.01, 60.0]; read-only)
+    late_window: 1.0
+    # More late (held or missed) control periods than this fraction of late_window -> retract
+    # (range [0.0, 1.0]; read-only)
+    max_late_fraction: 0.25
+    # Largest speed of the position command: targets, paths and retracts are followed at most this
+    # fast [m/s] (range [1e-06, 10.0]; read-only)
+    max_speed: 0.05
+    # A carrier speed (any axis) above this in force control -> retract [m/s] (range [0.0001,
+    # 100.0]; read-only)
+    velocity_limit: 0.1
+    # A carrier farther than this (any axis) from its position command in force control -> retract
+    # [m] (range [0.0001, 10.0]; read-only)
+    max_position_error: 0.02
+    # Position commands are clipped to workspace_low..workspace_high, x, y, z [m] (3 values;
+    # read-only)
+    workspace_low: [-0.5, -0.5, -0.05]
+    # Upper corner of the workspace, x, y, z [m] (3 values; read-only)
+    workspace_high: [0.5, 0.5, 0.5]
     # Retract target above the z at the trip [m] (range [0.0, 0.5]; read-only)
     retract_distance: 0.005
     # Speed along ~/path [m/s] (range [1e-06, 1.0]; changeable at run time)

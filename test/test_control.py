@@ -149,6 +149,14 @@ NODE_PARAMETERS = [
     ('force_limit_n', 30.0, (0.1, 1000.0), True, None),
     ('watchdog_timeout', 0.015, (0.001, 10.0), True, None),
     ('watchdog_clock', 'stamps', None, True, ('stamps', 'wall')),
+    ('max_input_age', 0.01, (0.001, 10.0), True, None),
+    ('late_window', 1.0, (0.01, 60.0), True, None),
+    ('max_late_fraction', 0.25, (0.0, 1.0), True, None),
+    ('max_speed', 0.05, (1e-6, 10.0), True, None),
+    ('velocity_limit', 0.1, (1e-4, 100.0), True, None),
+    ('max_position_error', 0.02, (1e-4, 10.0), True, None),
+    ('workspace_low', [-0.5, -0.5, -0.05], None, True, None),
+    ('workspace_high', [0.5, 0.5, 0.5], None, True, None),
     ('retract_distance', 0.005, (0.0, 0.5), True, None),
     ('feed_rate', 0.005, (1e-6, 1.0), False, None),
     ('force_command', 0.0, (0.0, 1000.0), True, None),
@@ -174,7 +182,7 @@ def test_controller_config_keeps_the_node_parameters():
     specs = settings.specs(ControllerConfig)
     assert all(spec.description and spec.node for _, _, spec in specs)
     assert {name: spec.length for name, _, spec in specs if spec.kind is tuple} == \
-        {'kp': 3, 'kd': 3, 'kf': 3, 'inertia': 3}
+        {'kp': 3, 'kd': 3, 'kf': 3, 'inertia': 3, 'workspace_low': 3, 'workspace_high': 3}
 
 
 def test_controller_config_yaml_is_the_defaults():

@@ -260,7 +260,10 @@ def test_refused_inputs_are_counted_and_reported(make_node):
                        'watchdog trips', 'force limit trips', 'non-finite inputs',
                        'malformed inputs', 'clamped force commands',
                        'missed states (caught up)', 'state gaps (filters restarted)',
-                       'out-of-order states']
+                       'out-of-order states', 'skipped queued states',
+                       'held steps (stale force)', 'late periods', 'late fraction (window)',
+                       'late-step trips', 'velocity trips', 'position error trips',
+                       'last retract reason']
     assert v['mode'] == 'waiting' and math.isnan(v['force [N]'])
     assert v['force age [s]'] == math.inf
     good = encode_wrench(T0, 'ft_sensor', [0.0, 0.0, 1.0, 0.0, 0.0, 0.0])

@@ -201,9 +201,9 @@ def test_watchdog_boundary_to_the_nanosecond(age_ns, mode):
     assert r.m.force_age_ns() == age_ns
 
 
-def test_watchdog_trips_inside_caught_up_periods_at_their_own_stamps():
-    """States lost: the state 10 ms after one 10 ms after the last force runs the 9 missed
-    periods first; the trip is at the period 16 ms after the force, not at the state."""
+def test_watchdog_trips_at_the_state_after_lost_ones():
+    """States lost: the state 10 ms after one 10 ms after the last force is one update over
+    the 10 periods; the trip is at that state (20 ms after the force), retracting from it."""
     r = Robot()
     r.states(5, force=2.0)
     t_force = r.stamp
@@ -211,7 +211,7 @@ def test_watchdog_trips_inside_caught_up_periods_at_their_own_stamps():
     assert r.m.mode == CONTROL and r.m.missed_states == 9
     cmd = r.state(k=r.k + 10)
     assert r.m.mode == RETRACT and r.m.missed_states == 18
-    assert [(t.reason, t.stamp_ns - t_force) for t in cmd.transitions] == [(WATCHDOG, 16 * MS)]
+    assert [(t.reason, t.stamp_ns - t_force) for t in cmd.transitions] == [(WATCHDOG, 20 * MS)]
 
 
 def test_force_stamped_more_than_1_s_ahead_counts_as_none():
@@ -302,11 +302,12 @@ def test_transition_messages_and_levels():
 
 
 @pytest.mark.parametrize('mode, health', [
-    ('waiting', ('WARN', 'waiting for force and robot state')),
+    ('waiting', ('WARN', 'waiting for the force (robot state arriving)')),
     ('control', ('OK', 'force control')),
     ('retract watchdog', ('ERROR', 'retracting: watchdog')),
     ('retract force limit', ('ERROR', 'retracting: force limit')),
-    ('hold', ('WARN', 'holding after a retract: send a target, path or force')),
+    ('hold', ('WARN', 'holding after a retract (watchdog): send a target, path or '
+                      'force')),
 ])
 def test_health_per_mode(mode, health):
     assert reach(mode).m.health() == health
@@ -315,7 +316,7 @@ def test_health_per_mode(mode, health):
 def test_law_inputs_follow_the_mode():
     """The commands equal an ImpedanceController fed (F, F_cmd) in control and (0, 0) in
     every other mode, with the position command each mode implies."""
-    r = Robot(force_command=6.0)
+    r = Robot(force_command=6.0, max_input_age=0.015, max_speed=10.0)    # no held step, slew
     law = ImpedanceController(r.m.config.gains())
     expected = []
     pos = r.pos.copy()
@@ -467,10 +468,11 @@ def test_force_limit_latch_holds_until_below_80_percent(limit):
     assert r.m.mode == HOLD and r.m.limit_trips == 1
 
 
-def test_catch_up_runs_missed_periods_on_interpolated_positions():
-    """A lost state: the law runs one update per missed period on positions linearly
-    between the two states, so it sees one period per update (same result as the
-    reference law fed those positions)."""
+def test_lost_states_are_one_update_over_their_periods():
+    """A lost state: the law runs one update spanning the missed periods (the robot held the
+    last command that long), equal to the reference law's update with ``periods=3``; not
+    one update per missed period on made-up positions, whose commands never reached the
+    robot (the DOB integrated them: wind-up)."""
     r = Robot()
     law = ImpedanceController(r.m.config.gains())
     p = np.array([0.0, 0.0, 0.0])
@@ -482,9 +484,7 @@ def test_catch_up_runs_missed_periods_on_interpolated_positions():
     q = np.array([0.0, 0.0, 0.0003])
     r.m.on_force(2.0, _ns(7))
     cmd = r.m.step(_ns(7), q)                         # 3 periods after _ns(4): 2 missed
-    for i in (1, 2):
-        law.update(p + (q - p) * (i / 3), 2.0, p, 0.0)
-    assert np.array_equal(cmd.force, law.update(q, 2.0, p, 0.0))
+    assert np.array_equal(cmd.force, law.update(q, 2.0, p, 0.0, periods=3))
     assert r.m.missed_states == 2 and r.m.state_gaps == 0
 
 

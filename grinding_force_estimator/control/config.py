@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from grinding_force_estimator import settings
 from grinding_force_estimator.control.impedance import ImpedanceGains
+from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.settings import setting
 
@@ -76,6 +77,26 @@ class ControllerConfig:
     watchdog_clock: str = _param(
         'stamps', 'Age of the force: stamps = robot state stamp - force stamp (one clock), '
         'wall = time since it arrived', choices=WATCHDOG_CLOCKS)
+    max_input_age: float = _param(
+        0.01, 'A control step whose force is older than this (watchdog_clock) is held: the '
+        'carrier kept where it is, the path paused, no force feedback; a robot state more than '
+        'this after the previous one (stamps) is late too [s]', low=0.001, high=10.0)
+    late_window: float = _param(1.0, 'Window of the late-step check [s]', low=0.01, high=60.0)
+    max_late_fraction: float = _param(
+        0.25, 'More late (held or missed) control periods than this fraction of late_window '
+        '-> retract', low=0.0, high=1.0)
+    max_speed: float = _param(
+        0.05, 'Largest speed of the position command: targets, paths and retracts are '
+        'followed at most this fast [m/s]', low=1e-6, high=10.0)
+    velocity_limit: float = _param(0.1, 'A carrier speed (any axis) above this in force '
+                                   'control -> retract [m/s]', low=1e-4, high=100.0)
+    max_position_error: float = _param(
+        0.02, 'A carrier farther than this (any axis) from its position command in force '
+        'control -> retract [m]', low=1e-4, high=10.0)
+    workspace_low: tuple = _param((-0.5, -0.5, -0.05), 'Position commands are clipped to '
+                                  'workspace_low..workspace_high, x, y, z [m]', length=3)
+    workspace_high: tuple = _param((0.5, 0.5, 0.5), 'Upper corner of the workspace, x, y, z '
+                                   '[m]', length=3)
     retract_distance: float = _param(0.005, 'Retract target above the z at the trip [m]',
                                      low=0.0, high=0.5)
     feed_rate: float = _param(0.005, 'Speed along ~/path [m/s]', low=1e-6, high=1.0,
@@ -86,6 +107,10 @@ class ControllerConfig:
 
     def __post_init__(self):
         settings.validate(self)
+        for lo, hi in zip(self.workspace_low, self.workspace_high):
+            if not lo < hi:
+                raise ConfigError(f'workspace_low={self.workspace_low!r} must be below '
+                                  f'workspace_high={self.workspace_high!r} on every axis')
         self.gains()     # validates kp, kd, kf, inertia and the cutoffs against the period
         if self.force_source == 'raw':      # the node only builds this filter for raw force
             LowPassFilter(self.raw_lowpass_hz, 1.0 / self.period)
@@ -107,6 +132,11 @@ class ControllerConfig:
     def watchdog_timeout_ns(self) -> int:
         """The watchdog's timeout [ns]."""
         return int(round(self.watchdog_timeout * 1e9))
+
+    @property
+    def max_input_age_ns(self) -> int:
+        """The held-step bound [ns]."""
+        return int(round(self.max_input_age * 1e9))
 
     @property
     def max_catch_up_periods(self) -> int:

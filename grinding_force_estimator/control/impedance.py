@@ -148,13 +148,26 @@ class ImpedanceController:
             raise InputError(f'{name} must be finite, got {a.tolist()!r}')
         return a
 
-    def update(self, position, force_z, position_command, force_command_z) -> np.ndarray:
-        """One control period.
+    def update(self, position, force_z, position_command, force_command_z,
+               periods=1) -> np.ndarray:
+        """One control update.
 
         position: carrier position [m] (3,); force_z: measured pressing force [N] (positive =
-        pressing); position_command [m] (3,); force_command_z [N]. Returns the actuator force
-        [N] (3,) for the x, y, z slides, finite and clamped to +-force_limit_n.
+        pressing); position_command [m] (3,); force_command_z [N]; periods: control periods
+        since the last update (int >= 1; > 1 when robot states were missed). Returns the
+        actuator force [N] (3,) for the x, y, z slides, finite and clamped to
+        +-force_limit_n.
+
+        An update over ``n = periods`` periods takes the last command as applied during all of
+        them (the robot holds its last command): the velocity is the mean one, ``(p - p_prev)
+        / (n T)``, and both low-passes advance by ``n T`` for that held input (coefficient
+        ``1 - exp(-w n T)``). So the DOB integrates the commands that were applied, never
+        ``n`` hypothetical ones: no wind-up across missed states. ``n = 1`` is the law above,
+        bit for bit.
         """
+        if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) \
+                or periods < 1:
+            raise InputError(f'periods must be an integer >= 1, got {periods!r}')
         p = self._vec('position', position)
         pc = self._vec('position_command', position_command)
         f = float(force_z)
@@ -164,13 +177,22 @@ class ImpedanceController:
         if not math.isfinite(fc):
             raise InputError(f'force_command_z must be finite, got {force_command_z!r}')
         t = self.gains.period_s
-        v_raw = (p - self._p_prev) / t
-        self._p_prev = p
         lv = self._lpf_v
-        v_f = np.array([lv[0].update(v_raw[0]), lv[1].update(v_raw[1]), lv[2].update(v_raw[2])])
+        if periods == 1:
+            v_raw = (p - self._p_prev) / t
+            v_f = np.array([lv[0].update(v_raw[0]), lv[1].update(v_raw[1]),
+                            lv[2].update(v_raw[2])])
+            a_dob = self._a_dob
+        else:
+            v_raw = (p - self._p_prev) / (periods * t)
+            for lp, x in zip(lv, v_raw):    # held input for n periods: y += (1 - a^n)(x - y)
+                lp.y = lp.y + (1.0 - lp.a ** periods) * (x - lp.y)
+            v_f = np.array([lv[0].y, lv[1].y, lv[2].y])
+            a_dob = 1.0 - math.exp(-self._g * t * periods)
+        self._p_prev = p
         # disturbance observer: d_hat = M g v - LPF(u_prev + M g v)
         mgv = self._m * self._g * v_raw
-        self._lpf += self._a_dob * (self._u_prev + mgv - self._lpf)
+        self._lpf += a_dob * (self._u_prev + mgv - self._lpf)
         self.d_hat = mgv - self._lpf
         f_err = np.array([0.0, 0.0, f - fc])
         f_imp = self._kp * (pc - p) - self._kd * v_f + self._kf * f_err

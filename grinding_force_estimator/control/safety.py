@@ -58,6 +58,7 @@ one period per update; longer -> the law restarts at the new position with the c
 (``state_gaps``). Either way one :class:`Command` per state, stamped with its stamp.
 """
 
+import collections
 import math
 from typing import NamedTuple
 
@@ -74,6 +75,9 @@ WAITING, CONTROL, RETRACT, HOLD = 'waiting', 'control', 'retract', 'hold'
 MODES = (WAITING, CONTROL, RETRACT, HOLD)
 #: Why a retract started (:attr:`SafetyController.retract_reason`).
 WATCHDOG, FORCE_LIMIT = 'watchdog', 'force limit'
+LATE_STEPS, VELOCITY_LIMIT, POSITION_ERROR = 'late steps', 'velocity limit', 'position error'
+#: Every retract reason.
+REASONS = (WATCHDOG, FORCE_LIMIT, LATE_STEPS, VELOCITY_LIMIT, POSITION_ERROR)
 #: A force-limit retract clears below this fraction of ``force_limit_n``.
 LIMIT_CLEAR_FRACTION = 0.8
 #: The force age [ns] when there is no usable force (none yet, or stamped far ahead).
@@ -139,8 +143,20 @@ class SafetyController:
         self._max_steps = config.max_catch_up_periods
         self._limit = config.force_limit_n
         self._clear_below = LIMIT_CLEAR_FRACTION * config.force_limit_n
+        self._max_age_ns = config.max_input_age_ns
+        self._gap_periods = max(1, int(round(config.max_input_age / config.period)))
+        self._window_ns = int(round(config.late_window * 1e9))
+        self._window_periods = max(1, int(round(config.late_window / config.period)))
+        self._late = collections.deque()        # (stamp_ns, late periods) in the window
+        self._late_sum = 0
+        self._step_m = config.max_speed * config.period     # command travel per period [m]
+        self._low = np.array(config.workspace_low)
+        self._high = np.array(config.workspace_high)
         self.mode = WAITING
         self.retract_reason = ''
+        self.last_retract_reason = ''
+        self.setpoint = None
+        self.hold_position = None
         self.force = None
         self.force_stamp_ns = None
         self._force_arrival_ns = None
@@ -153,6 +169,8 @@ class SafetyController:
         self._transitions = []
         self.nonfinite = self.clamped = self.watchdog_trips = self.limit_trips = 0
         self.missed_states = self.state_gaps = self.out_of_order_states = 0
+        self.held_steps = self.late_periods = self.late_trips = 0
+        self.velocity_trips = self.position_error_trips = 0
 
     # ----- inputs between robot states
     def on_force(self, force_n, stamp_ns, arrival_ns=None):
@@ -196,7 +214,7 @@ class SafetyController:
             self.nonfinite += 1
             raise InputError(f'ignored non-finite target {p.tolist()}')
         self.follower = None
-        self.position_command = p
+        self.position_command = self._clip(p)
         return self._end_hold('target')
 
     def on_path(self, points):
@@ -209,8 +227,16 @@ class SafetyController:
             raise InputError('ignored a path with non-finite points')
         if self.position_command is None:
             raise InputError('path ignored: no robot state yet')
-        self.follower = PathFollower(self.position_command, pts, self.config.feed_rate)
+        self.follower = PathFollower(self.position_command, pts,
+                                     min(self.config.feed_rate, self.config.max_speed))
         return self._end_hold('path')
+
+    def _clip(self, p):
+        """``p`` (3,) [m] within the workspace (counted in ``clamped`` when it was not)."""
+        q = np.minimum(np.maximum(p, self._low), self._high)
+        if not np.array_equal(q, p):
+            self.clamped += 1
+        return q
 
     # ----- one robot state
     def step(self, stamp_ns, position, velocity=(), now_ns=None):
@@ -231,62 +257,130 @@ class SafetyController:
             raise InputError('step needs now_ns with watchdog_clock wall')
         if self.stamp_ns is None:
             self.law.reset(pos, self._last_u)
-            self.position_command = pos.copy()
-            self._p_last = pos
-            steps = 1
+            self.position_command = self._clip(pos)
+            self.setpoint = self.position_command.copy()
+            periods = 1
         else:
             dt = stamp_ns - self.stamp_ns
             if dt <= 0:
                 self.out_of_order_states += 1
                 return None
-            steps = max(1, (dt + self._period_ns // 2) // self._period_ns)
+            periods = max(1, (dt + self._period_ns // 2) // self._period_ns)
         self._transitions = []
         self.stamp_ns = stamp_ns
-        if steps > self._max_steps:
+        if periods > self._gap_periods:     # the robot ran on the last command that long
+            self._count_late(stamp_ns, periods - 1)
+        if periods > self._max_steps:
             self.state_gaps += 1
             self.law.reset(pos, self._last_u)
-            steps = 1
-        elif steps > 1:
-            self.missed_states += steps - 1
-            p0 = self._p_last
-            for i in range(1, steps):
-                self._period(stamp_ns - (steps - i) * self._period_ns,
-                             p0 + (pos - p0) * (i / steps), pos, now_ns)
-        self._p_last = pos
-        u = self._period(stamp_ns, pos, pos, now_ns)
+            periods = 1
+        elif periods > 1:
+            self.missed_states += periods - 1
+        u = self._period(stamp_ns, pos, periods, now_ns)
         return Command(stamp_ns, u, self.mode, tuple(self._transitions))
 
-    def _period(self, stamp_ns, pos, pos_now, now_ns):
-        """One control period at ``pos`` [m] (``pos_now``: the latest state's, where a retract
-        starts); returns the actuator force [N] (3,) or None."""
-        if self.follower is not None:
-            self.position_command = self.follower.advance(self._period_s)
-        fresh = self._age_ns(stamp_ns, now_ns) <= self._timeout_ns
+    def _count_late(self, stamp_ns, periods):
+        """``periods`` control periods were late at ``stamp_ns``; drops what left the window."""
+        late = self._late
+        late.append((stamp_ns, periods))
+        self._late_sum += periods
+        self.late_periods += periods
+        while late and late[0][0] <= stamp_ns - self._window_ns:
+            self._late_sum -= late.popleft()[1]
+
+    @property
+    def late_fraction(self):
+        """Late (held or missed) control periods in the last ``late_window`` as a fraction of
+        the window's periods (at most 1), as of the last robot state."""
+        if self.stamp_ns is not None:
+            late = self._late
+            while late and late[0][0] <= self.stamp_ns - self._window_ns:
+                self._late_sum -= late.popleft()[1]
+        return min(1.0, self._late_sum / self._window_periods)
+
+    def _period(self, stamp_ns, pos, periods, now_ns):
+        """One control update at ``pos`` [m] spanning ``periods`` control periods; returns the
+        actuator force [N] (3,) or None."""
+        age = self._age_ns(stamp_ns, now_ns)
+        fresh = age <= self._timeout_ns
         mode = self.mode
         if mode == RETRACT:
-            if self.retract_reason == FORCE_LIMIT and self.force is not None and \
-                    self.force < self._clear_below and fresh:
-                self._end_retract(stamp_ns)
-            elif self.retract_reason == WATCHDOG and fresh:
+            reason = self.retract_reason
+            if reason == FORCE_LIMIT:
+                if self.force is not None and self.force < self._clear_below and fresh:
+                    self._end_retract(stamp_ns)
+            elif fresh and (reason != LATE_STEPS
+                            or self.late_fraction <= 0.5 * self.config.max_late_fraction):
                 self._end_retract(stamp_ns)
         elif mode == CONTROL and not fresh:
-            self._start_retract(stamp_ns, pos_now, WATCHDOG)
+            self._start_retract(stamp_ns, pos, WATCHDOG)
             self.watchdog_trips += 1
         elif mode == WAITING and fresh:
             self._change(stamp_ns, CONTROL, 'fresh force', 'debug',
                          'force and robot state: force control')
         if self.mode in (CONTROL, HOLD) and self.force > self._limit:
-            self._start_retract(stamp_ns, pos_now, FORCE_LIMIT)
+            self._start_retract(stamp_ns, pos, FORCE_LIMIT)
             self.limit_trips += 1
+        held = self.mode == CONTROL and age > self._max_age_ns
+        if held:
+            # a stale force: keep the carrier where it is, pause the path, no force feedback
+            # (nothing integrates the old force error, the contact force stays as it is)
+            if self.hold_position is None:
+                self.hold_position = pos.copy()
+            self.held_steps += 1
+            self._count_late(stamp_ns, periods)
+        else:
+            self.hold_position = None
+            if self.follower is not None:
+                self.position_command = self._clip(self.follower.advance(
+                    self._period_s * periods))
+            self._slew(periods)
         if self.mode == CONTROL:
-            u = self.law.update(pos, self.force, self.position_command, self.force_command)
+            self._check_motion(stamp_ns, pos)
+        if self.mode == CONTROL and held:
+            u = self.law.update(pos, 0.0, self.hold_position, 0.0, periods)
+        elif self.mode == CONTROL:
+            u = self.law.update(pos, self.force, self.setpoint, self.force_command, periods)
         else:       # waiting / retract / hold: position only, no force feedback
-            u = self.law.update(pos, 0.0, self.position_command, 0.0)
+            u = self.law.update(pos, 0.0, self.setpoint, 0.0, periods)
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
             self.nonfinite += 1         # the law never gives this; never publish it
             return None
         self._last_u = u
         return u
+
+    def _slew(self, periods):
+        """Move the law's setpoint toward the position command, at most ``max_speed``."""
+        d = self.position_command - self.setpoint
+        step = self._step_m * periods
+        dist = float(np.sqrt(d @ d))
+        self.setpoint = self.position_command.copy() if dist <= step \
+            else self.setpoint + d * (step / dist)
+
+    def _check_motion(self, stamp_ns, pos):
+        """Force control: too many late periods, too fast, or too far from the setpoint ->
+        retract."""
+        c = self.config
+        if self.late_fraction > c.max_late_fraction:
+            self.late_trips += 1
+            self._start_retract(stamp_ns, pos, LATE_STEPS,
+                                f'{self._late_sum} of the last {self._window_periods} control '
+                                f'periods late (inputs older than {c.max_input_age:g} s)')
+            return
+        v = self.law.velocity
+        speed = max(abs(v[0]), abs(v[1]), abs(v[2]))
+        if speed > c.velocity_limit:
+            self.velocity_trips += 1
+            self._start_retract(stamp_ns, pos, VELOCITY_LIMIT,
+                                f'carrier at {speed:.3f} m/s > {c.velocity_limit:g} m/s')
+            return
+        ref = self.hold_position if self.hold_position is not None else self.setpoint
+        err = float(np.max(np.abs(pos - ref)))
+        if err > c.max_position_error:
+            self.position_error_trips += 1
+            self._start_retract(stamp_ns, pos, POSITION_ERROR,
+                                f'carrier {err * 1000:.1f} mm from its command > '
+                                f'{c.max_position_error * 1000:g} mm')
 
     def _age_ns(self, stamp_ns, now_ns):
         if self.force_stamp_ns is None:
@@ -315,13 +409,16 @@ class SafetyController:
         self._transitions.append(t)
         return t
 
-    def _start_retract(self, stamp_ns, pos, reason):
-        self.retract_reason = reason
+    def _start_retract(self, stamp_ns, pos, reason, why=''):
+        self.retract_reason = self.last_retract_reason = reason
         self.follower = None
-        self.position_command = np.array([pos[0], pos[1],
-                                          pos[2] + self.config.retract_distance])
-        self._change(stamp_ns, RETRACT, reason, 'error', f'{reason}: stop pushing, retracting '
-                     f'to z={self.position_command[2]:.4f} m')
+        self.hold_position = None
+        self.position_command = self._clip(np.array([pos[0], pos[1],
+                                                     pos[2] + self.config.retract_distance]))
+        self.setpoint = np.array(pos, dtype=float)     # from where the carrier is, slewed
+        why = f' ({why})' if why else ''
+        self._change(stamp_ns, RETRACT, reason, 'error', f'{reason}{why}: stop pushing, '
+                     f'retracting to z={self.position_command[2]:.4f} m')
 
     def _end_retract(self, stamp_ns):
         reason = self.retract_reason
@@ -337,12 +434,39 @@ class SafetyController:
         self.mode = CONTROL
         return t
 
-    def health(self):
-        """``(level, message)`` of the diagnostics: 'OK' | 'WARN' | 'ERROR'."""
+    def health(self, now_ns=None):
+        """``(level, message)`` of the diagnostics: 'OK' | 'WARN' | 'ERROR'. ``now_ns``: the
+        caller's monotonic clock [ns] (the force's age before the first robot state and with
+        ``watchdog_clock: wall``). Waiting says what is missing: the robot state, the force,
+        or a fresh force (how old the force is against the robot state)."""
         if self.mode == RETRACT:
             return 'ERROR', f'retracting: {self.retract_reason}'
         if self.mode == WAITING:
-            return 'WARN', 'waiting for force and robot state'
+            return 'WARN', self._waiting_for(now_ns)
         if self.mode == HOLD:
-            return 'WARN', 'holding after a retract: send a target, path or force'
+            return 'WARN', (f'holding after a retract ({self.last_retract_reason}): send a '
+                            'target, path or force')
+        if self.hold_position is not None:
+            return 'WARN', (f'force control, step held: the force is older than '
+                            f'max_input_age {self.config.max_input_age:g} s')
         return 'OK', 'force control'
+
+    def _waiting_for(self, now_ns):
+        if self.force_stamp_ns is None and self.stamp_ns is None:
+            return 'waiting for force and robot state'
+        if self.stamp_ns is None:
+            return 'waiting for the robot state (force arriving)'
+        if self.force_stamp_ns is None:
+            return 'waiting for the force (robot state arriving)'
+        clock = self.config.watchdog_clock
+        if not self._wall and self.force_stamp_ns - self.stamp_ns >= AHEAD_NS:
+            return (f'waiting for a usable force: its stamp is '
+                    f'{(self.force_stamp_ns - self.stamp_ns) / 1e9:.3f} s ahead of the robot '
+                    'state (the two clocks disagree?)')
+        age = self.force_age_ns(now_ns)
+        if age == NEVER_NS:
+            return 'waiting for a fresh force (its age is unknown)'
+        what = 'older than the robot state' if clock == 'stamps' else 'since it arrived'
+        return (f'waiting for a fresh force: force and robot state arrive, but the force is '
+                f'{age / 1e9:.3f} s {what} (> watchdog_timeout {self.config.watchdog_timeout:g}'
+                f' s, watchdog_clock {clock})')

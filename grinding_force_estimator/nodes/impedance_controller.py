@@ -37,6 +37,16 @@ of the limit) the node holds the retract height in position only until a new tar
 force command. Force commands are clamped to ``[0, force_limit_n]``; the actuator force to
 ``actuator_limit_n``. Non-finite inputs are ignored and counted; a non-finite command is never
 published. Each transition is logged (retract ERROR, cleared WARN, resume INFO).
+
+Late inputs (a busy host): a step whose force is older than ``max_input_age`` is held (the
+carrier kept where it is, the path paused, no force feedback, nothing integrates the stale
+force); robot states lost while the node was late are one law update over their periods
+(no wind-up); a backlog of queued states is skipped to the newest. More than
+``max_late_fraction`` of the periods in ``late_window`` late -> retract (reason ``late
+steps``); a carrier faster than ``velocity_limit`` or farther than ``max_position_error`` from
+its command -> retract; the position command moves at most ``max_speed`` and stays in the
+workspace box. The diagnostics count held steps, late periods and each trip, and say what a
+waiting node waits for.
 """
 
 import dataclasses
@@ -81,7 +91,7 @@ class ImpedanceControllerNode(_node_base()):
         self.config = declare_settings(self, ControllerConfig, apply=self._set_parameter)
         self.executor_priority = declare_settings(self, ControllerNodeSettings).thread_priority
         self.safety = SafetyController(self.config)
-        self.commands = self.malformed = 0
+        self.commands = self.malformed = self.skipped_states = 0
         self._state_names, self._state_idx = None, None
         self._out = WrenchEncoder('carrier')
         self._state_rate = RateMeter()
@@ -174,8 +184,18 @@ class ImpedanceControllerNode(_node_base()):
 
     # ----- control step, one per robot state message
     def _on_state(self, raw):
-        """Raw CDR JointState (``raw=True``): one control step (plus missed ones)."""
-        self._state_rate.count += 1
+        """Raw CDR JointState (``raw=True``): one control step on the newest robot state.
+
+        States queued behind this one (the node was late: descheduled, a stalled vCPU) are
+        taken first and only the newest is controlled on (one law update spanning the missed
+        periods), so that a backlog is not answered state by state with commands for robot
+        states that are already past; they are counted as ``skipped_states``."""
+        queued = []
+        drain(self._state_sub, queued.append)
+        if queued:
+            self.skipped_states += len(queued)
+            raw = queued[-1]
+        self._state_rate.count += 1 + len(queued)
         drain(self._force_sub, self._on_force)
         try:
             stamp_ns, _, names, position, velocity, _ = decode_joint_state(raw)
@@ -213,7 +233,7 @@ class ImpedanceControllerNode(_node_base()):
         return pos, vel
 
     def _on_diagnostics(self):
-        level, message = self.safety.health()
+        level, message = self.safety.health(time.monotonic_ns())
         publish_diagnostics(self, self._diag_pub, [status(
             f'{self.get_name()}: impedance control', 'carrier', level, message,
             self.diagnostic_values())])
@@ -233,7 +253,14 @@ class ImpedanceControllerNode(_node_base()):
                 'clamped force commands': s.clamped,
                 'missed states (caught up)': s.missed_states,
                 'state gaps (filters restarted)': s.state_gaps,
-                'out-of-order states': s.out_of_order_states}
+                'out-of-order states': s.out_of_order_states,
+                'skipped queued states': self.skipped_states,
+                'held steps (stale force)': s.held_steps,
+                'late periods': s.late_periods,
+                'late fraction (window)': s.late_fraction,
+                'late-step trips': s.late_trips, 'velocity trips': s.velocity_trips,
+                'position error trips': s.position_error_trips,
+                'last retract reason': s.last_retract_reason}
 
 
 def main(args=None):
