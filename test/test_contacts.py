@@ -1,6 +1,8 @@
-"""Contact detection from the force level: within 50 ms of the simulator's true contact times
-over 24 contacts at 0.5-6.5 N (light ones included), steps within a contact, nothing in the
-air; streaming (chunked) traces equal a whole-signal trace."""
+"""Contact detection from the force level against the simulator's true contact times over 24
+contacts at 0.5-6.5 N (light ones included): starts within 12 ms, ends from 28 ms early to
+10 ms late (measured: starts -4..+6 ms, ends -18..0 ms; the end is found on the falling
+force, a few ms before the tool leaves); steps within a contact, nothing in the air;
+streaming (chunked) traces equal a whole-signal trace."""
 
 import numpy as np
 import pytest
@@ -9,7 +11,9 @@ import sim_signals
 from grinding_force_estimator.training import contacts as C
 from grinding_force_estimator.errors import InputError
 
-TOLERANCE_NS = 50_000_000
+#: Allowed detection error [ms]: start +-, end (early, late).
+START_TOLERANCE_MS = 12
+END_TOLERANCE_MS = (-28, 10)
 
 
 def _errors(trial, det):
@@ -19,7 +23,8 @@ def _errors(trial, det):
             for c, t in zip(det.contacts, true)]
 
 
-def test_contacts_within_50_ms_over_24_contacts():
+@pytest.mark.slow
+def test_contact_times_over_24_contacts():
     errors, levels = [], []
     # seeds not used while designing the detector (those were 100-105 and 300-305)
     for k, lv in enumerate(sim_signals.DETECTION_LEVELS):
@@ -30,11 +35,13 @@ def test_contacts_within_50_ms_over_24_contacts():
         # the level is the held force (the contacts hold one level each)
         np.testing.assert_allclose([c.level_n for c in det.contacts], lv, rtol=0.15,
                                    atol=0.12)
-    err = np.abs(np.array(errors)) / 1e6
+    err = np.array(errors) / 1e6
     assert len(errors) >= 20 and min(levels) < 0.6 and max(levels) > 6.0
-    assert err.max() <= TOLERANCE_NS / 1e6, err.round(0).tolist()
-    print(f'{len(errors)} contacts: |start error| max {err[:, 0].max():.0f} ms, |end error| '
-          f'max {err[:, 1].max():.0f} ms')
+    assert np.abs(err[:, 0]).max() <= START_TOLERANCE_MS, err[:, 0].round(0).tolist()
+    lo, hi = END_TOLERANCE_MS
+    assert lo <= err[:, 1].min() and err[:, 1].max() <= hi, err[:, 1].round(0).tolist()
+    # no systematic shift either way
+    assert abs(err[:, 0].mean()) <= 3 and -12 <= err[:, 1].mean() <= -2, err.mean(axis=0)
 
 
 def test_force_steps_and_several_levels_in_one_contact():
