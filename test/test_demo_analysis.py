@@ -66,6 +66,24 @@ def test_summary_table_one_line_per_run():
     runs = [_run('conventional', 0.0, 0.12, 54.0), _run('estimated', 2.0, 0.5, 48.0)]
     runs[1]['real_time_factor'] = None
     lines = summary_table(runs).splitlines()
-    assert len(lines) == 4 and all(ln.count('|') == 15 for ln in lines)
+    assert len(lines) == 4 and all(ln.count('|') == 18 for ln in lines)
     assert lines[2].startswith('| conventional_0.0 | conventional | 0 | 0.120 | -0.120 |')
     assert '| 48.0 |' in lines[3] and '| - |' in lines[3]
+
+
+def test_max_force_over_the_path_and_its_target():
+    """The largest reference force along the path (touch-downs too) against the command:
+    a busy host's overshoot shows, the target is <= 1.5 x the command."""
+    cfg = DemoConfig(**SHORT)
+    data, mask = recording(cfg, cfg.force_command_n, 0.0)
+    m, _ = analyse(data, cfg)
+    assert m['max_force_n'] == pytest.approx(cfg.force_command_n)
+    sel = data.stamps_ns >= data.path_start_ns
+    data.reference[sel.nonzero()[0][5], 2] = 12.5               # one spike, outside contact
+    m, _ = analyse(data, cfg)
+    assert m['max_force_n'] == 12.5 and m['max_force_ratio'] == pytest.approx(12.5 / 3.0)
+    runs = [dict(_run('estimated', 0.0, 0.1, 50.0), max_force_ratio=1.2)]
+    assert check_targets(runs, cfg)['max_force_ratio_max'] == \
+        {'value': 1.2, 'limit': '<= 1.5', 'ok': True}
+    runs.append(dict(_run('estimated', 0.0, 0.1, 50.0), max_force_ratio=m['max_force_ratio']))
+    assert check_targets(runs, cfg)['max_force_ratio_max']['ok'] is False

@@ -39,3 +39,16 @@ def test_path_and_its_duration_follow_the_letter_and_the_feed():
     assert slow.path_duration_s() == pytest.approx(2 * three.path_duration_s())
     d = three.to_dict()
     assert d['preston_params'] == three.preston_params.to_dict() and d['strokes'] == 3
+
+
+def test_select_runs_picks_and_repeats_by_name():
+    from grinding_force_estimator.demo.config import select_runs
+    cfg = DemoConfig()
+    assert select_runs(cfg) == runs_for(cfg)
+    got = select_runs(cfg, ['estimated_no_offset'], 3)
+    assert [r['name'] for r in got] == [f'estimated_no_offset_{i}' for i in (1, 2, 3)]
+    assert all(r['feedback'] == 'estimated' and r['offset_n'] == 0.0 for r in got)
+    with pytest.raises(ConfigError, match=r"runs \['estimated'\]: expected names among"):
+        select_runs(cfg, ['estimated'])
+    with pytest.raises(ConfigError, match='repeat=0: must be an integer >= 1'):
+        select_runs(cfg, None, 0)

@@ -52,6 +52,18 @@ def test_scoped_environ_sets_the_variables_only_inside_the_block(monkeypatch):
     assert key not in os.environ
 
 
+def test_busy_loops_run_inside_the_block_and_are_stopped_after():
+    from grinding_force_estimator.errors import ConfigError
+    with demo_run.BusyLoops(2) as busy:
+        pids = [p.pid for p in busy.procs]
+        assert len(pids) == 2 and all(p.poll() is None for p in busy.procs)
+        assert all(demo_run._cpu_s(pid) is not None for pid in pids)
+    assert busy.procs == [] and all(demo_run._cpu_s(pid) is None for pid in pids)
+    with pytest.raises(ConfigError, match='busy=-1: must be an integer 0..64'):
+        demo_run.RosRunner(busy=-1)
+    assert demo_run.RosRunner(busy=2).notes(DemoConfig())[0].startswith('BUSY: 2 busy-loop')
+
+
 def test_fill_takes_the_previous_sample_for_a_lost_one():
     a = np.array([[1.0, 2.0], [np.nan, np.nan], [3.0, 4.0], [np.nan, 5.0]])
     np.testing.assert_array_equal(demo_operator.fill(a), [[1, 2], [1, 2], [3, 4], [3, 4]])

@@ -19,8 +19,9 @@ Writes to --out (default results/demo):
 Model: --model FILE (default: the shipped models/fused.npz, the node's default; with
 --estimator ms the shipped models/cnn_ms.npz; a CNN+MS file is wrapped in the fused
 estimator). --offline runs the same scenario in-process without ROS (a reference for the
-physics). Progress on stderr; the table and the
-paths of the pictures on stdout. See docs/demo.md."""
+physics). --busy N starts N busy loops beside every run (the loop on a busy PC); --only and
+--repeat pick and repeat runs (e.g. --busy 2 --only estimated_no_offset --repeat 5). Progress
+on stderr; the table and the paths of the pictures on stdout. See docs/demo.md."""
 
 
 def add_arguments(p):
@@ -51,6 +52,14 @@ def add_arguments(p):
                    help='the simulator waits for the command of each state: stable on an '
                         'overloaded host, but NOT real time (the summary says so)')
     p.add_argument('--no-bags', action='store_true', help='do not write the run bags')
+    p.add_argument('--busy', type=int, default=0, metavar='N',
+                   help='start N busy-loop processes (yes > /dev/null) beside every run: the '
+                        'loop on a busy PC (default 0)')
+    p.add_argument('--only', default=None, metavar='RUN[,RUN]',
+                   help='only these runs (conventional_no_offset, estimated_no_offset, '
+                        'conventional_offset_<N>N, estimated_offset_<N>N)')
+    p.add_argument('--repeat', type=int, default=1, metavar='K',
+                   help='run each selected run K times in a row (default 1)')
 
 
 def run(args):
@@ -58,7 +67,8 @@ def run(args):
     import time
 
     from grinding_force_estimator.demo.analysis import summary_table
-    from grinding_force_estimator.demo.config import DemoConfig
+    from grinding_force_estimator.errors import ConfigError
+    from grinding_force_estimator.demo.config import DemoConfig, select_runs
     from grinding_force_estimator.demo.offline import OfflineRunner
     from grinding_force_estimator.demo.session import run_demo
 
@@ -67,12 +77,17 @@ def run(args):
                      feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
                      offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
                      seed=args.seed, lockstep=args.lockstep)
+    only = args.only.split(',') if args.only is not None else None
+    runs = select_runs(cfg, only, args.repeat)
     if args.offline:
+        if args.busy:
+            raise ConfigError('--busy needs the loop over DDS, not --offline')
         runner = OfflineRunner()
     else:
         from grinding_force_estimator.nodes.demo_run import RosRunner
-        runner = RosRunner()
-    doc = run_demo(args.out, cfg, model_path=args.model, runner=runner, bags=not args.no_bags)
+        runner = RosRunner(busy=args.busy)
+    doc = run_demo(args.out, cfg, model_path=args.model, runner=runner, bags=not args.no_bags,
+                   runs=runs)
     print(summary_table(doc['runs']))
     print()
     for k, t in doc['targets'].items():

@@ -47,6 +47,10 @@ def analyse(data, config, extent_m=None):
     m.update(_err_stats(fb[ok] - ref[mask][ok], 'feedback_'))
     m['mean_force_n'] = float(ref[mask].mean()) if mask.any() else None
     sel = data.stamps_ns >= data.path_start_ns
+    # the largest contact force anywhere along the path (touch-downs included) [N]
+    m['max_force_n'] = float(ref[sel].max()) if sel.any() else None
+    m['max_force_ratio'] = m['max_force_n'] / config.force_command_n \
+        if m['max_force_n'] is not None else None
     if extent_m is None:
         xs = np.concatenate([s[:, 0] for s in path.strokes])
         ys = np.concatenate([s[:, 1] for s in path.strokes])
@@ -93,6 +97,10 @@ def check_targets(runs, config):
     if all(v is not None for v in late):
         out['late_steps_fraction_max'] = {'value': max(late), 'limit': '< 0.01',
                                           'ok': max(late) < 0.01}
+    peak = [r.get('max_force_ratio') for r in runs]
+    if runs and all(v is not None for v in peak):
+        out['max_force_ratio_max'] = {'value': max(peak), 'limit': '<= 1.5',
+                                      'ok': max(peak) <= 1.5}
     return out
 
 
@@ -105,8 +113,9 @@ def summary_table(runs):
     """The Markdown table of the runs (one line each)."""
     head = ('| run | feedback | offset [N] | RMSE [N] | mean err [N] | max err [N] | '
             'feedback RMSE [N] | mean depth [um] | depth std [um] | max depth [um] | RTF | '
-            'late steps | watchdog trips | host steal [s] |')
-    lines = [head, '|' + '---|' * 14]
+            'late steps | watchdog trips | host steal [s] | max force [N] | held steps | '
+            'retract |')
+    lines = [head, '|' + '---|' * 17]
     for r in runs:
         lines.append(
             f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | {fmt(r['rmse_n'])} | "
@@ -115,5 +124,7 @@ def summary_table(runs):
             f"{fmt(r['depth_std_um'], '.1f')} | {fmt(r['depth_map_max_um'], '.1f')} | "
             f"{fmt(r.get('real_time_factor'))} | "
             f"{fmt(r.get('late_steps_fraction'), '.2%')} | "
-            f"{fmt(r.get('watchdog_trips'), 'd')} | {fmt(r.get('host_steal_s'), '.2f')} |")
+            f"{fmt(r.get('watchdog_trips'), 'd')} | {fmt(r.get('host_steal_s'), '.2f')} | "
+            f"{fmt(r.get('max_force_n'), '.2f')} | {fmt(r.get('controller_held_steps'), 'd')} "
+            f"| {r.get('controller_retract') or '-'} |")
     return '\n'.join(lines)

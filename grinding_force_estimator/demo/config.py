@@ -116,6 +116,24 @@ def runs_for(config):
     return out
 
 
+def select_runs(config, only=None, repeat=1):
+    """The run specs of :func:`runs_for`, only those named in ``only`` (a sequence of names,
+    None: all four), each ``repeat`` times (>= 1; names get ``_1``, ``_2``, ... when
+    repeated). Unknown names raise :class:`ConfigError` listing the known ones."""
+    specs = runs_for(config)
+    names = [sp['name'] for sp in specs]
+    if only is not None:
+        bad = [n for n in only if n not in names]
+        if bad or not only:
+            raise ConfigError(f'runs {list(only)!r}: expected names among {names}')
+        specs = [sp for sp in specs if sp['name'] in only]
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+        raise ConfigError(f'repeat={repeat!r}: must be an integer >= 1')
+    if repeat == 1:
+        return specs
+    return [dict(sp, name=f'{sp["name"]}_{i + 1}') for sp in specs for i in range(repeat)]
+
+
 @dataclass
 class RunData:
     """One run's recording at 1 kHz on the simulator's stamps (n samples).

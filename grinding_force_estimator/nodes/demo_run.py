@@ -290,6 +290,20 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
     stats['watchdog_trips'] = int(trips[-1][1]) if trips else None
     stats['force_limit_trips'] = int(limit[-1][1]) if limit else None
     stats['commands_per_step'] = float(np.isfinite(res['command'][:, 2]).mean())
+    for key, stat in (('held steps (stale force)', 'controller_held_steps'),
+                      ('late periods', 'controller_late_periods'),
+                      ('skipped queued states', 'controller_skipped_states')):
+        v = _diag_values(op, 'impedance_controller', key, t_diag)
+        stats[stat] = int(v[-1][1] - v[0][1]) if len(v) >= 2 else None
+    trips = {}
+    for key in ('late-step trips', 'velocity trips', 'position error trips'):
+        v = _diag_values(op, 'impedance_controller', key)
+        trips[key] = int(v[-1][1]) if v else None
+    stats['controller_trips'] = trips
+    reasons = [kv.get('last retract reason', '') for t, name, kv in op.diagnostics
+               if name.startswith('impedance_controller') and t >= t_diag]
+    # the safety layer's reaction during the path ('' = none): the grind stopped cleanly
+    stats['controller_retract'] = next((r for r in reversed(reasons) if r), '')
     missed = _diag_values(op, 'impedance_controller', 'missed states (caught up)', t_diag)
     gaps = _diag_values(op, 'impedance_controller', 'state gaps (filters restarted)', t_diag)
     stats['controller_missed_states'] = int(missed[-1][1] - missed[0][1]) if missed else None
@@ -334,19 +348,54 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
     return data
 
 
+class BusyLoops:
+    """``n`` busy-loop processes (``yes > /dev/null``, normal priority, each in its own
+    session) for the duration of a ``with`` block: the "busy PC" of ``gfe demo --busy N``.
+    Stopped by their PIDs (SIGTERM, then SIGKILL) on exit, also on errors."""
+
+    def __init__(self, n):
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 64:
+            raise ConfigError(f'busy={n!r}: must be an integer 0..64 (busy-loop processes)')
+        self.n = n
+        self.procs = []
+
+    def __enter__(self):
+        for _ in range(self.n):
+            self.procs.append(subprocess.Popen(['yes'], stdout=subprocess.DEVNULL,
+                                               stderr=subprocess.DEVNULL,
+                                               start_new_session=True))
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+        self.procs = []
+        return False
+
+
 class RosRunner:
     """Runs each of the demo's runs over DDS with :func:`run_ros` (``gfe demo``).
 
     ``domain_id`` (default: a random one per run) and ``timeout_s`` go to :func:`run_ros`;
+    ``busy``: busy-loop processes running beside each run (:class:`BusyLoops`, 0: none);
     ``last_operator`` is the operator of the latest run, kept for post-mortem debugging of a
     failed run (closed; its recording and diagnostics stay readable).
     """
 
     mode = 'ros'
 
-    def __init__(self, domain_id=None, timeout_s=60.0):
+    def __init__(self, domain_id=None, timeout_s=60.0, busy=0):
+        BusyLoops(busy)             # checks the number
         self.domain_id = domain_id
         self.timeout_s = timeout_s
+        self.busy = busy
         self.last_operator = None
 
     def _keep(self, op):
@@ -354,18 +403,25 @@ class RosRunner:
 
     def run(self, config, spec, model_file, out_dir, progress):
         """One run of ``spec`` (``{'name', 'feedback', 'offset_n'}``): :class:`RunData`."""
-        return run_ros(config, spec['feedback'], spec['offset_n'], model_file, out_dir,
-                       spec['name'], progress=progress, domain_id=self.domain_id,
-                       timeout_s=self.timeout_s, on_operator=self._keep)
+        with BusyLoops(self.busy):
+            data = run_ros(config, spec['feedback'], spec['offset_n'], model_file, out_dir,
+                           spec['name'], progress=progress, domain_id=self.domain_id,
+                           timeout_s=self.timeout_s, on_operator=self._keep)
+        data.stats['busy_loops'] = self.busy
+        return data
 
     def label(self, config):
         """The summary's ``mode``: 'ros' or 'ros lockstep'."""
         return self.mode + (' lockstep' if config.lockstep else '')
 
     def notes(self, config):
-        """Notes the summary leads with (lockstep: the run is not real time)."""
+        """Notes the summary leads with (lockstep: the run is not real time; busy loops)."""
+        out = []
+        if self.busy:
+            out.append(f'BUSY: {self.busy} busy-loop process(es) (yes > /dev/null, normal '
+                       'priority) ran beside every run')
         if not config.lockstep:
-            return []
-        return ['LOCKSTEP: the simulator waited for the command of each state, so the loop '
+            return out
+        return out + ['LOCKSTEP: the simulator waited for the command of each state, so the loop '
                 'delay is one step whatever the host load, and the run is NOT real time '
                 '(real-time factor and late steps as measured)']
