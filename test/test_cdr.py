@@ -68,14 +68,16 @@ def test_wrench_byte_exact_and_round_trip(frame_len):
     assert cdr.decode_wrench(mine) == (stamp_ns, frame, tuple(values))
     back = deserialize_message(mine, WrenchStamped)
     assert back.header.frame_id == frame and back.wrench.torque.z == values[5]
-    # the in-place patch changes force.z only
+    # the in-place patch changes the wrench only
     buf = bytearray(theirs)
     s, fb, data_off = cdr.wrench_header(buf)
     assert (s, fb, data_off) == (stamp_ns, frame.encode(), off)
-    cdr.patch_wrench_fz(buf, data_off, -7.25)
+    new = [v + 1.25 for v in values]
+    cdr.patch_wrench(buf, data_off, new)
     patched = deserialize_message(bytes(buf), WrenchStamped)
-    assert patched.wrench.force.z == -7.25 and patched.wrench.force.y == values[1]
-    assert patched.header.frame_id == frame and patched.wrench.torque.x == values[3]
+    assert patched.wrench.force.z == new[2] and patched.wrench.force.y == new[1]
+    assert patched.header.frame_id == frame and patched.wrench.torque.x == new[3]
+    assert (patched.header.stamp.sec, patched.header.stamp.nanosec) == divmod(stamp_ns, 10 ** 9)
     enc = cdr.WrenchEncoder(frame)
     assert enc.encode(stamp_ns, *values) == mine
 
@@ -107,18 +109,12 @@ def test_joint_state_byte_exact_and_round_trip(seed):
     assert enc.encode(stamp_ns, *arrays) == mine
 
 
-def test_float64_and_bool_byte_exact():
-    from rclpy.serialization import deserialize_message, serialize_message
-    from std_msgs.msg import Bool, Float64
+def test_float64_byte_exact():
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
     for v in (0.0, -1.5, 1e300, math.pi):
         assert cdr.encode_float64(v) == serialize_message(Float64(data=v))
         assert cdr.decode_float64(serialize_message(Float64(data=v))) == v
-    for v in (True, False):
-        theirs = serialize_message(Bool(data=v))
-        mine = cdr.encode_bool(v)
-        assert mine[:5] == theirs[:5] and len(mine) == len(theirs) == 8
-        assert cdr.decode_bool(theirs) is v
-        assert deserialize_message(mine, Bool).data is v
 
 
 def test_truncated_big_endian_and_malformed_buffers_are_refused():

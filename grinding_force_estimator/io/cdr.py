@@ -12,7 +12,7 @@ sizes or frames) is left to rosbags' deserialiser by :mod:`grinding_force_estima
   6 float64 (force x, y, z [N], torque x, y, z [N m]) aligned to 8.
 * ``sensor_msgs/JointState``: header, string[] name, float64[] position [m], velocity [m/s],
   effort, each sequence a uint32 count then the (8-aligned when not empty) values.
-* ``std_msgs/Float64``, ``std_msgs/Bool``.
+* ``std_msgs/Float64``.
 
 Layout rules: a 4-byte encapsulation header ``00 01 00 00`` (CDR little endian); every
 primitive is aligned to its size counted from the byte after that header; a string is a uint32
@@ -151,19 +151,9 @@ def decode_wrench(buf):
     return stamp_ns, frame.decode(errors='replace'), _F64x6.unpack_from(buf, off)
 
 
-def patch_wrench_fz(buf, data_offset, value):
-    """Overwrite ``force.z`` [N] of the WrenchStamped in ``buf`` (a bytearray) in place."""
-    _F64.pack_into(buf, data_offset + FZ_OFFSET, value)
-
-
 def patch_wrench(buf, data_offset, values):
     """Overwrite all six wrench values of the WrenchStamped in ``buf`` in place."""
     _F64x6.pack_into(buf, data_offset, *values)
-
-
-def patch_stamp(buf, stamp_ns):
-    """Overwrite the header stamp [ns] of a Header-first message in ``buf`` in place."""
-    _STAMP.pack_into(buf, 4, *_split_ns(stamp_ns))
 
 
 class WrenchEncoder:
@@ -285,8 +275,6 @@ class JointStateEncoder:
 
 # ----- std_msgs ------------------------------------------------------------------------------
 _FLOAT64_FMT = struct.Struct('<4sd')
-_BOOL_TRUE = ENCAP_LE + b'\x01\x00\x00\x00'
-_BOOL_FALSE = ENCAP_LE + b'\x00\x00\x00\x00'
 
 
 def encode_float64(value):
@@ -300,19 +288,6 @@ def decode_float64(buf):
     if len(buf) < 12:
         raise InputError(f'Float64 CDR of {len(buf)} bytes is truncated (needs 12)')
     return _F64.unpack_from(buf, 4)[0]
-
-
-def encode_bool(value):
-    """std_msgs/Bool CDR ``bytes`` (8 bytes: padded to 4 like Fast DDS)."""
-    return _BOOL_TRUE if value else _BOOL_FALSE
-
-
-def decode_bool(buf):
-    """std_msgs/Bool CDR -> bool."""
-    _check_encap(buf)
-    if len(buf) < 5:
-        raise InputError(f'Bool CDR of {len(buf)} bytes is truncated (needs 5)')
-    return buf[4] != 0
 
 
 # ----- WrenchStamped arrays (the bag tools) --------------------------------------------------
