@@ -41,9 +41,13 @@ def test_dataset_from_recorded_bags(recorded, tmp_path, capsys):
     out = tmp_path / 'ds'
     assert gfe(['dataset', *[str(p) for p, _ in recorded], '--out', str(out),
                 '--wrench-topic', WRENCH, '--reference-topic', REF]) == 0
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    out_text, err = captured.out, captured.err      # the result on stdout, progress on stderr
+    assert f'gfe dataset: wrote {out}: 9 trials' in out_text and 'wrote' not in err, captured
     for p, _ in recorded:
-        assert f'{p}: ' in err and '1000.0 Hz' in err and '3 contacts, 3 trials' in err, err
+        assert f'{p}: ' in out_text and '1000.0 Hz' in out_text and \
+            '3 contacts, 3 trials' in out_text, out_text
+        assert f'writing the 3 trials of {p}' in err and '3 contacts' not in err, err
         png = out / 'plots' / f'{p.name}.png'
         assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     manifest = json.loads((out / 'manifest.json').read_text())
@@ -176,9 +180,9 @@ def test_a_gap_inside_a_contact_skips_it_and_is_reported(recorded, tmp_path, cap
     out = tmp_path / 'ds'
     assert gfe(['dataset', str(bag), '--out', str(out), '--wrench-topic', WRENCH,
                 '--labels', 'tared-sensor']) == 0
-    err = capsys.readouterr().err
-    assert '1 gaps (longest 200 ms)' in err and 'contact 1:' in err and \
-        'skipped: a 200 ms gap inside' in err, err
+    found = capsys.readouterr().out
+    assert '1 gaps (longest 200 ms)' in found and 'contact 1:' in found and \
+        'skipped: a 200 ms gap inside' in found, found
     names = [e['name'] for e in json.loads((out / 'manifest.json').read_text())['trials']]
     assert names == ['gappy_c00', 'gappy_c02']
     # an existing directory that is not a dataset is never replaced

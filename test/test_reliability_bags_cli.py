@@ -204,13 +204,13 @@ def test_replay_drops_and_counts_nan_like_the_node(dataset, model_file, tmp_path
     _nan(bag, topics.WRIST, 900, axis=4)           # an Inf-free NaN on a torque axis
     out = tmp_path / 'out.mcap'
     assert gfe(['replay', str(bag), '--out', str(out), '--model', str(model_file)]) == 0
-    err = capsys.readouterr().err
+    summary = capsys.readouterr().out               # the result on stdout
     data = bags.read_bag(out, require=(topics.WRIST, topics.FILTERED))
     wrist, filt = data.series[topics.WRIST], data.series[topics.FILTERED]
     assert wrist.non_finite_rows.tolist() == [700, 900]     # input kept as recorded
     assert len(filt) == len(wrist) - 2 and filt.non_finite_rows.size == 0
     assert not np.isin([wrist.stamps_ns[700], wrist.stamps_ns[900]], filt.stamps_ns).any()
-    assert '2 samples without output (2 dropped: 2 non-finite' in err, err
+    assert '2 samples without output (2 dropped: 2 non-finite' in summary, summary
 
 
 #: How the NaN cases fail today (strict: a fix makes them XPASS -> drop the mark).

@@ -196,7 +196,9 @@ def test_replay_of_a_recorded_bag_copies_every_topic(tmp_path, recording, writer
     bag = sim_signals.write_foreign(tmp_path / 'rec', writer, (TOPIC, t['stamps'], t['wrist']))
     out = tmp_path / 'out'
     assert gfe(['replay', str(bag), '--out', str(out), '--wrench-topic', TOPIC]) == 0
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.out                  # the summary is the result: stdout
+    assert 'outputs' not in captured.err, captured.err
     est = load_model(shipped_model_path())
     ref, pipe = _step_reference(est, t['stamps'], t['wrist'], t['stamps'] + 200_000)
     assert f"{t['stamps'].size} outputs: {pipe.reason_counts['ok']} estimates, " \
@@ -231,11 +233,13 @@ def test_replay_refuses_another_rate_or_writes_the_fallback_when_asked(tmp_path,
     assert not out.exists() and not any(p.name.startswith('.out') for p in tmp_path.iterdir())
     assert gfe(['replay', str(bag), '--out', str(out), '--wrench-topic', TOPIC,
                 '--allow-rate-mismatch']) == 0
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err, summary = captured.err, captured.out       # warnings on stderr, the result on stdout
     n = t['stamps'][::every].size
     assert f'WARNING {bag} topic {TOPIC}: the stream is at {rate:.1f} Hz' in err
-    assert f'{n} outputs: 0 estimates, {n} low-pass fallback (' in err and 'rate_mismatch' \
-        in err and "WARNING: none of the" in err, err
+    assert "WARNING: none of the" in err and 'WARNING' not in summary, captured
+    assert f'{n} outputs: 0 estimates, {n} low-pass fallback (' in summary and \
+        'rate_mismatch' in summary, summary
 
 
 def test_streamed_replay_is_the_same_whatever_the_chunk_and_counts_gaps(tmp_path, recording):
@@ -272,5 +276,5 @@ def test_summary_scores_the_output_against_a_reference_topic(tmp_path, recording
     assert ref['n_outputs'] == e.size and ref['n_estimates'] == s['estimates'] > 0
     assert ref['rmse_outputs'] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
     assert f"against the reference /force_plate/wrench: RMSE {ref['rmse_estimates']:.4f} N " \
-           f"over the {s['estimates']} valid estimates" in summary_text(s)
+           f"over the model's {s['estimates']} valid estimates" in summary_text(s)
     assert replay_offline(bag, tmp_path / 'o2', wrench_topic=TOPIC)['reference'] is None

@@ -12,7 +12,8 @@ gfe dataset BAG... --out DIR [--wrench-topic T] [--reference-topic T] [--labels 
   Labels: 'reference' (default) needs the reference topic in every bag; 'tared-sensor' labels
   with the wrist sensor itself, zero-phase low-passed, for bags recorded right after a tare
   in the air (docs/calibration.md); train and evaluate then use it by default.
-  Prints per bag what it found: rate, gaps, contacts with their durations and force levels.
+  Prints per bag what it found (on stdout, once the dataset is written; progress on stderr):
+  rate, gaps, contacts with their durations and force levels.
   Refuses (exit 2, nothing written) a bag at another rate than the model's, one with no
   contact, a saturated or clipped one, or one with NaN samples.
   The node reads the same wrist topic by remapping, e.g. for /netft_data:
@@ -43,6 +44,7 @@ def add_arguments(parser):
 
 
 def run(args):
+    import sys
     from grinding_force_estimator.training import bag_dataset as D
     from grinding_force_estimator.errors import ConfigError
     if args.test_every < 0:
@@ -50,5 +52,5 @@ def run(args):
     D.build_dataset(args.bags, args.out, wrench_topic=args.wrench_topic,
                     reference_topic=args.reference_topic, labels=args.labels,
                     model_path=args.model, storage=args.storage, overwrite=args.overwrite,
-                    test_every=args.test_every)
+                    test_every=args.test_every, report=sys.stdout)
     return 0

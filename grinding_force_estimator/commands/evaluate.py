@@ -8,8 +8,8 @@ trials of a dataset directory: RMSE, MAE and maximum absolute error [N], per tri
 (all samples pooled), and RMSE and mean bias per force level (the trials' commanded level; a
 model that recognises its training levels shows biases between them). Samples: every
 STRIDE-th window end (default 1: every sample) in the contact phase, the same for every
-model. The trials' rate is checked against the model's first. Prints a summary; --json writes
-everything.
+model. The trials' rate is checked against the model's first. Prints a summary on stdout
+(notes on stderr); --json writes everything.
 """
 
 

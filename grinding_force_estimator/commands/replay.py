@@ -14,8 +14,9 @@ Offline:  gfe replay BAG --out OUTBAG [--model FILE] [--storage mcap|sqlite3]
   on error.
   The input rate is checked first: a stream that is not at the model's rate (e.g. a 100 Hz
   sensor for a 1 kHz model) is refused, because every output would be the low-pass fallback;
-  --allow-rate-mismatch writes that fallback anyway. The summary counts the outputs that are
-  the model's estimate and those that are the fallback, with the reasons.
+  --allow-rate-mismatch writes that fallback anyway. The summary (on stdout; progress and
+  warnings on stderr) counts the outputs that are the model's estimate and those that are the
+  fallback, with the reasons, and with a reference topic gives the RMSE of each apart.
   The node reads the same topic by remapping its input, e.g. for a sensor on /netft_data:
     ros2 run grinding_force_estimator force_estimator --ros-args \\
         -r ft_sensor/wrench:=/netft_data -p model_path:=model.npz
@@ -78,5 +79,7 @@ def run(args):
         output_topic=args.output_topic, reference_topic=args.reference_topic,
         allow_rate_mismatch=args.allow_rate_mismatch,
         workers=args.workers, progress={'auto': None, 'on': True, 'off': False}[args.progress])
-    print(replay.summary_text(summary), file=sys.stderr)
+    for line in replay.summary_warnings(summary):
+        print(line, file=sys.stderr)
+    print(replay.summary_text(summary))       # the result on stdout, warnings on stderr
     return 0

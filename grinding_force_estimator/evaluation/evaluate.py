@@ -260,7 +260,8 @@ def _score_bag(estimators, bag_dir, contact_ns, stride, wrench_topic, reference_
     w_st, w_v = np.empty(0, np.int64), np.empty((0, 6))      # wrist samples not yet scored
     r_st, r_z = np.empty(0, np.int64), np.empty(0)           # reference samples kept
     hist = np.empty(0)                                       # force.z before w (labels)
-    with bags.open_bag(bag_dir, require=need, wrench=need) as reader:
+    options = {wrench_topic: '--wrench-topic', reference_topic: '--reference-topic'}
+    with bags.open_bag(bag_dir, require=need, wrench=need, options=options) as reader:
         rate_checked = False
         for ch in reader.chunks(list(need), max_messages=chunk):
             for topic, tc in ch.items():
@@ -273,7 +274,7 @@ def _score_bag(estimators, bag_dir, contact_ns, stride, wrench_topic, reference_
                                      'trial')
                 if topic == wrench_topic:
                     if not rate_checked:
-                        _check_rate(estimators, s.stamps_ns, bag_dir)
+                        _check_rate(estimators, s.stamps_ns, bag_dir, topic)
                         rate_checked = True
                     t0 = int(s.stamps_ns[0]) if t0 is None else t0
                     w_st = np.concatenate([w_st, s.stamps_ns])
@@ -316,12 +317,13 @@ def _flush(scorer, labels, t0, w_st, w_v, r_st, r_z, hist, final):
     return w_st[ready:], w_v[ready:], r_st, r_z, hist
 
 
-def _check_rate(estimators, stamps, bag_dir):
+def _check_rate(estimators, stamps, bag_dir, topic):
     rate = stream_rate_hz(stamps)
     for est in estimators.values():
         ok, msg = check_rate(est, rate)
         if not ok:
-            raise InputError(f'trial bag {str(bag_dir)!r}: {msg}; refusing the trial')
+            raise InputError(f'trial bag {str(bag_dir)!r} topic {topic}: {msg}; refusing the '
+                             'trial')
 
 
 # ----- per force level ------------------------------------------------------------------------

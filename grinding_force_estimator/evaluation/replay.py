@@ -103,12 +103,12 @@ class _Pending:
 
 class _Reference:
     """The published force.z against a reference topic, streamed: the reference's force.z
-    interpolated onto the output stamps (as training does); running error sums for the valid
-    estimates and for every output."""
+    interpolated onto the output stamps (as training does); running error sums for the model's
+    valid estimates, for the other outputs (the fallback, invalid estimates) and for all."""
 
     def __init__(self, topic):
         self.topic = topic
-        self.valid, self.all = Errors(), Errors()
+        self.valid, self.other, self.all = Errors(), Errors(), Errors()
         self._r = (np.empty(0, np.int64), np.empty(0))
         self._o = (np.empty(0, np.int64), np.empty(0), np.empty(0, bool))
         self._t0 = None
@@ -138,13 +138,15 @@ class _Reference:
         e = oz[:n] - ref
         self.all.add(e)
         self.valid.add(e[ov[:n]])
+        self.other.add(e[~ov[:n]])
         keep = max(0, int(np.searchsorted(rs, st[n - 1], side='right')) - 1)
         self._r = (rs[keep:], rz[keep:])
         self._o = (st[n:], oz[n:], ov[n:])
 
     def summary(self):
-        v, a = self.valid.metrics(), self.all.metrics()
+        v, o, a = self.valid.metrics(), self.other.metrics(), self.all.metrics()
         return {'topic': self.topic, 'rmse_estimates': v['rmse'], 'n_estimates': v['n'],
+                'rmse_others': o['rmse'], 'n_others': o['n'],
                 'rmse_outputs': a['rmse'], 'n_outputs': a['n']}
 
 
@@ -180,7 +182,8 @@ def replay_offline(bag, out, model_path=None, storage='mcap', overwrite=False, c
                           'process)')
     config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
     out_storage = 'mcap-file' if out.suffix == '.mcap' else storage
-    with bags.open_bag(bag, require=(wrench_topic,), wrench=(wrench_topic,)) as reader:
+    with bags.open_bag(bag, require=(wrench_topic,), wrench=(wrench_topic,),
+                       options={wrench_topic: '--wrench-topic'}) as reader:
         first = next(reader.chunks([wrench_topic], max_messages=min(chunk, 20000)))
         rate = check_stream_rate(estimator, first[wrench_topic].wrenches().stamps_ns,
                                  f'{bag} topic {wrench_topic}', allow_rate_mismatch, log)
@@ -290,8 +293,10 @@ def _summary(bag, out, estimator, pipe, samples, rate, topic_list):
 
 
 def summary_text(s):
-    """The replay summary for people: outputs split into estimates and fallback with the
-    reasons counted, and a warning when no output is the model's estimate."""
+    """The replay summary for people (the result, for stdout): outputs split into estimates and
+    fallback with the reasons counted and, with a reference topic, the RMSE of what was scored
+    (the model's valid estimates apart from the other outputs). Warnings:
+    :func:`summary_warnings`."""
     fb = ', '.join(f'{k} {v}' for k, v in s['fallback_reasons'].items())
     inv = s['invalid_estimates']
     lines = [f"{s['bag']} -> {s['out']}: model {s['model']}, input {s['rate_hz']:g} Hz "
@@ -305,11 +310,37 @@ def summary_text(s):
                  f'resets, {s["silences"]} silences; topics {", ".join(s["topics"])}')
     ref = s.get('reference')
     if ref and ref['n_outputs']:
-        est = (f"RMSE {ref['rmse_estimates']:.4f} N over the {ref['n_estimates']} valid "
-               'estimates, ' if ref['n_estimates'] else '')
-        lines.append(f"  against the reference {ref['topic']}: {est}RMSE "
-                     f"{ref['rmse_outputs']:.4f} N over all {ref['n_outputs']} outputs")
-    if s['outputs'] and s['estimates'] + s['invalid_estimates'] == 0:
-        lines.append(f"WARNING: none of the {s['outputs']} outputs is the model's estimate: "
-                     f"every one is the low-pass fallback ({fb})")
+        lines += _reference_lines(s, ref, fb)
     return '\n'.join(lines)
+
+
+def _reference_lines(s, ref, fb):
+    """What the RMSE against the reference scored: the model's estimates and the others."""
+    head = f"  against the reference {ref['topic']}: "
+    n_est, n_oth = ref['n_estimates'], ref['n_others']
+    inv = s['invalid_estimates']
+    others = (f"{s['fallback']} low-pass fallback, {inv} invalid estimates" if inv else
+              'low-pass fallback') + (f': {fb}' if fb else '')
+    if n_est == 0:
+        what = (f"were the low-pass fallback ({fb}); the RMSE below is the fallback's"
+                if not inv else f"were the fallback or invalid estimates ({others}); the RMSE "
+                'below is theirs')
+        return [head + f"no output was the model's {'valid ' if inv else ''}estimate: all "
+                f'{n_oth} {what}',
+                f"    RMSE {ref['rmse_outputs']:.4f} N over those {n_oth} outputs"]
+    lines = [head + f"RMSE {ref['rmse_estimates']:.4f} N over the model's {n_est} valid "
+             'estimates']
+    if n_oth:
+        lines.append(f"    RMSE {ref['rmse_others']:.4f} N over the {n_oth} other outputs "
+                     f"({others}); RMSE {ref['rmse_outputs']:.4f} N over all "
+                     f"{ref['n_outputs']} outputs")
+    return lines
+
+
+def summary_warnings(s):
+    """The warnings of a replay summary (for stderr): none of the outputs is the model's."""
+    fb = ', '.join(f'{k} {v}' for k, v in s['fallback_reasons'].items())
+    if s['outputs'] and s['estimates'] + s['invalid_estimates'] == 0:
+        return [f"WARNING: none of the {s['outputs']} outputs is the model's estimate: "
+                f"every one is the low-pass fallback ({fb})"]
+    return []

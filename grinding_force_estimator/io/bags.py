@@ -83,28 +83,43 @@ class TopicChunk:
                                 self.topic, self.path)
 
 
+#: Storage plugins of a rosbag2 directory this reader reads, and the metadata versions.
+READ_STORAGES = {'mcap': '.mcap', 'sqlite3': '.db3'}
+METADATA_VERSIONS = (1, 9)
+#: Keys of ``rosbag2_bagfile_information`` rosbags needs (versions 1-3 may lack some).
+_METADATA_KEYS = ('relative_file_paths', 'topics_with_message_count', 'message_count',
+                  'duration', 'starting_time')
+
+
+def _reindex(path, storage=None):
+    return (f'recreate metadata.yaml with `ros2 bag reindex {path}'
+            + (f' -s {storage}' if storage else '') + '` (ROS 2 Humble or later)')
+
+
+@dataclasses.dataclass
+class _Bag:
+    """What a bag path is: ``files`` to open (a rosbag2 directory: ``[directory]``), the
+    ``storage`` ('mcap', 'sqlite3' for a rosbag2 directory or a bare .db3, 'mcap-file') and
+    for a rosbag2 directory its parsed metadata ``info``."""
+
+    files: list
+    storage: str
+    info: dict = None
+
+
 def _resolve(path):
-    """(files to open, storage name) of a bag path."""
+    """The :class:`_Bag` of a bag path; BagError for what cannot be read, saying what to do."""
     if not path.exists():
         raise BagError(f'{path}: no such bag (directory or .mcap file)')
     if path.is_dir():
-        meta = path / 'metadata.yaml'
-        if meta.exists():
-            try:
-                text = meta.read_text()
-            except OSError as exc:
-                raise BagError(f'{path}: cannot read metadata.yaml: {exc}') from exc
-            found = re.search(r'storage_identifier:\s*[\'"]?(\w+)', text)
-            return path, found.group(1) if found else 'unknown'
-        mcaps = sorted(path.glob('*.mcap'))
-        if len(mcaps) == 1:
-            return mcaps[0], 'mcap-file'
-        raise BagError(f'{path}: not a rosbag2 directory (no metadata.yaml'
-                       f'{"" if not mcaps else f", {len(mcaps)} .mcap files"})')
+        if (path / 'metadata.yaml').exists():
+            info, storage = _metadata(path)
+            return _Bag([path], storage, info)
+        return _bare_directory(path)
     if path.suffix == '.mcap':
-        return path, 'mcap-file'
+        return _Bag([path], 'mcap-file')
     if path.suffix == '.db3':
-        return path, 'sqlite3'
+        return _Bag([path], 'sqlite3')
     try:
         with open(path, 'rb') as f:
             ros1 = f.read(13) == b'#ROSBAG V2.0\n'
@@ -116,23 +131,107 @@ def _resolve(path):
     raise BagError(f'{path}: not a bag (expected a rosbag2 directory or a .mcap file)')
 
 
-def _mcap_files(open_path, storage):
-    """The .mcap files of a bag for the chunked reader, or None (use rosbags)."""
-    if storage == 'mcap-file':
-        return [open_path]
-    if storage != 'mcap':
-        return None
+def _bare_directory(path):
+    """A directory without metadata.yaml: its one storage file, or its .mcap files read as the
+    parts of one split bag (checked not to overlap in time when opened)."""
+    mcaps, db3s = sorted(path.glob('*.mcap')), sorted(path.glob('*.db3'))
+    if mcaps and db3s:
+        raise BagError(f'{path}: no metadata.yaml, and both .mcap and .db3 files '
+                       f'{[p.name for p in mcaps + db3s]}: pass the bag file to read itself')
+    if mcaps:
+        return _Bag(mcaps, 'mcap-file')
+    if len(db3s) == 1:
+        return _Bag(db3s, 'sqlite3')
+    if db3s:
+        raise BagError(f'{path}: no metadata.yaml, and {len(db3s)} .db3 files '
+                       f'{[p.name for p in db3s]}: the parts of a split sqlite3 bag are read '
+                       f'together only through metadata.yaml; {_reindex(path, "sqlite3")}, '
+                       'or pass one .db3 file')
+    raise BagError(f'{path}: not a rosbag2 directory (no metadata.yaml, no .mcap or .db3 file)')
+
+
+def _metadata(path):
+    """``(info, storage)`` of a rosbag2 directory's metadata.yaml, refused (BagError) with a
+    message of its own for what rosbags cannot read: another metadata version, an empty or
+    unknown storage plugin, a serialization format other than cdr, missing keys or files."""
     import yaml
+    meta = path / 'metadata.yaml'
     try:
-        info = yaml.safe_load((open_path / 'metadata.yaml').read_text())
-        info = info['rosbag2_bagfile_information']
-        if info.get('compression_mode') or info.get('compression_format'):
-            return None             # file or message compression: rosbags knows it
-        files = [open_path / Path(p).name for p in info['relative_file_paths']]
-    except Exception:   # noqa: BLE001 - anything odd: let rosbags read (or refuse) it
+        info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+        if not isinstance(info, dict):
+            raise TypeError(type(info).__name__)
+    except OSError as exc:
+        raise BagError(f'{path}: cannot read metadata.yaml: {exc}') from exc
+    except Exception as exc:  # noqa: BLE001 - YAML syntax, not a mapping, no top-level key
+        raise BagError(f'{path}: metadata.yaml is not rosbag2 metadata (no '
+                       f'rosbag2_bagfile_information mapping: {type(exc).__name__}: {exc}); '
+                       f'{_reindex(path)}') from exc
+    version = info.get('version')
+    lo, hi = METADATA_VERSIONS
+    if not isinstance(version, int) or isinstance(version, bool) or not lo <= version <= hi:
+        newer = isinstance(version, int) and version > hi
+        raise BagError(f'{path}: metadata version {version!r} not supported: this reader takes '
+                       f'rosbag2 metadata versions {lo}-{hi} (ROS 2 Jazzy writes {hi})'
+                       + ('; convert the bag with `ros2 bag convert` of ROS 2 Jazzy, or try a '
+                          'newer rosbags (pip install -U rosbags)' if newer else
+                          f'; {_reindex(path)}'))
+    missing = [k for k in _METADATA_KEYS if k not in info]
+    if missing:
+        raise BagError(f'{path}: metadata version {version} not supported: metadata.yaml lacks '
+                       f'{missing}; {_reindex(path)}')
+    names = [Path(str(p)).name for p in info.get('relative_file_paths') or ()]
+    storage = info.get('storage_identifier')
+    suffixes = sorted({Path(n).suffix for n in names})
+    guess = next((s for s, x in READ_STORAGES.items() if suffixes == [x]), None)
+    if storage not in READ_STORAGES:
+        what = 'empty' if storage in (None, '') else f'{storage!r} unknown'
+        raise BagError(f'{path}: storage plugin {what} (storage_identifier {storage!r} in '
+                       'metadata.yaml): this reader reads mcap and sqlite3 bags'
+                       + (f'; the files {names} are {guess}: set "storage_identifier: {guess}" '
+                          f'or {_reindex(path, guess)}' if guess else
+                          f'; the files are {names}: convert the bag to mcap with '
+                          '`ros2 bag convert`'))
+    formats = {}
+    for t in info.get('topics_with_message_count') or ():
+        tm = (t or {}).get('topic_metadata') or {}
+        fmt = tm.get('serialization_format', 'cdr')
+        if fmt != 'cdr':
+            formats.setdefault(fmt, []).append(tm.get('name'))
+    if formats:
+        raise BagError(f'{path}: unsupported serialization format '
+                       + ', '.join(f'{f!r} (topics {ts})' for f, ts in sorted(formats.items()))
+                       + ': this reader decodes cdr, what ROS 2 records')
+    lost = [n for n in names if not (path / n).is_file()]
+    if lost:
+        raise BagError(f'{path}: files listed in metadata.yaml are missing: {lost}')
+    mode = str(info.get('compression_mode') or '').lower()
+    fmt = info.get('compression_format') or None
+    if mode not in ('', 'none') and fmt != 'zstd':
+        raise BagError(f'{path}: unsupported {mode} compression {fmt!r} (zstd is read)')
+    return info, storage
+
+
+def _mcap_files(bag):
+    """The .mcap files of a bag for the chunked reader, or None (use rosbags)."""
+    if bag.storage == 'mcap-file':
+        return bag.files
+    if bag.storage != 'mcap':
         return None
+    info, root = bag.info, bag.files[0]
+    if info.get('compression_mode') or info.get('compression_format'):
+        return None             # file or message compression: rosbags knows it
+    files = [root / Path(str(p)).name for p in info['relative_file_paths']]
     return files if files and all(f.suffix == '.mcap' and f.is_file() for f in files) \
         else None
+
+
+#: rosbags' request to report an issue: not for our users (the bag is what is unusual).
+_REPORT = re.compile(r'[;,.]?\s*please report (an )?issue\.?', re.IGNORECASE)
+
+
+def _reason(exc):
+    """``Type: message`` of a storage library's exception, without any "please report"."""
+    return f'{type(exc).__name__}: {_REPORT.sub("", str(exc)).strip()}'
 
 
 class BagReader:
@@ -146,63 +245,92 @@ class BagReader:
 
     def __init__(self, path):
         self.path = Path(path)
-        self._open_path, self.storage = _resolve(self.path)
+        bag = _resolve(self.path)
+        self.storage = bag.storage
         self._files = None
-        self._rosbags = None
+        self._rosbags = []
         self._metadata = None
         try:
-            files = _mcap_files(self._open_path, self.storage)
+            files = _mcap_files(bag)
             if files is not None:
                 try:
                     self._open_fast(files)
                 except McapUnusable:
                     self._close_files()
             if self._files is None:
-                self._open_rosbags()
+                self._open_rosbags(bag.files)
+            self._check_encodings()
+            if len(bag.files) > 1:
+                self._check_split(bag.files)
         except BagError:
             self.close()
             raise
         except Exception as exc:  # rosbags/sqlite3/mcap/zstd errors: corrupt or truncated
             self.close()
             raise BagError(f'{self.path}: cannot read the bag (truncated or corrupt?): '
-                           f'{type(exc).__name__}: {exc}') from exc
+                           f'{_reason(exc)}') from exc
 
     # -- opening
     def _open_fast(self, files):
         self._files = []
         for f in files:
             self._files.append(McapFile(f))
-        self.types, self.counts, self.msgdefs = {}, {}, {}
+        self.types, self.counts, self.msgdefs, self._encodings = {}, {}, {}, {}
         self._channels = []                 # per file: {channel id: topic}
-        starts, ends = [], []
+        self._spans = []                    # per file: (first, last log time) or None
         for mf in self._files:
             chans = {}
-            for cid, (topic, msgtype, _enc, data, _menc) in mf.channels.items():
+            for cid, (topic, msgtype, _enc, data, menc) in mf.channels.items():
                 chans[cid] = topic
                 self.types.setdefault(topic, set()).add(msgtype)
                 self.counts[topic] = self.counts.get(topic, 0) + mf.counts.get(cid, 0)
                 self.msgdefs.setdefault(topic, (msgtype, bytes(data).decode(errors='replace')))
+                self._encodings.setdefault(menc, []).append(topic)
             self._channels.append(chans)
-            if mf.start_ns is not None:
-                starts.append(mf.start_ns)
-                ends.append(mf.end_ns)
-        self.message_count = sum(self.counts.values())
-        self.start_ns = min(starts) if starts else None
-        self.end_ns = max(ends) if ends else None
+            self._spans.append(None if mf.start_ns is None else (mf.start_ns, mf.end_ns))
+        self._totals()
 
-    def _open_rosbags(self):
+    def _open_rosbags(self, files):
         from rosbags.rosbag2 import Reader
-        self._rosbags = Reader(self._open_path)
-        self._rosbags.open()
-        r = self._rosbags
-        self.types, self.counts, self.msgdefs = {}, {}, {}
-        for c in r.connections:
-            self.types.setdefault(c.topic, set()).add(c.msgtype)
-            self.counts[c.topic] = self.counts.get(c.topic, 0) + c.msgcount
-            self.msgdefs.setdefault(c.topic, (c.msgtype, c.msgdef.data))
-        self.message_count = r.message_count
-        self.start_ns = r.start_time if r.message_count else None
-        self.end_ns = r.end_time - 1 if r.message_count else None
+        self.types, self.counts, self.msgdefs, self._encodings = {}, {}, {}, {}
+        self._spans = []
+        for f in files:
+            r = Reader(f)
+            r.open()
+            self._rosbags.append(r)
+            for c in r.connections:
+                self.types.setdefault(c.topic, set()).add(c.msgtype)
+                self.counts[c.topic] = self.counts.get(c.topic, 0) + c.msgcount
+                self.msgdefs.setdefault(c.topic, (c.msgtype, c.msgdef.data))
+                fmt = getattr(c.ext, 'serialization_format', 'cdr')
+                self._encodings.setdefault(fmt, []).append(c.topic)
+            self._spans.append((r.start_time, r.end_time - 1) if r.message_count else None)
+        self._totals()
+
+    def _totals(self):
+        self.message_count = sum(self.counts.values())
+        spans = [s for s in self._spans if s is not None]
+        self.start_ns = min(a for a, _ in spans) if spans else None
+        self.end_ns = max(b for _, b in spans) if spans else None
+
+    def _check_encodings(self):
+        other = {f: sorted(set(ts)) for f, ts in self._encodings.items() if f != 'cdr'}
+        if other:
+            raise BagError(f'{self.path}: unsupported serialization format '
+                           + ', '.join(f'{f!r} (topics {ts})' for f, ts in sorted(other.items()))
+                           + ': this reader decodes cdr, what ROS 2 records')
+
+    def _check_split(self, files):
+        """Several .mcap files of a directory without metadata.yaml are read as the parts of
+        one split bag: refused when their log times overlap (separate recordings)."""
+        parts = sorted((s, f.name) for s, f in zip(self._spans, files) if s is not None)
+        for (a, fa), (b, fb) in zip(parts, parts[1:]):
+            if b[0] <= a[1]:
+                raise BagError(
+                    f'{self.path}: no metadata.yaml and {len(files)} .mcap files read as the '
+                    f'parts of one split bag, but {fa} and {fb} overlap in time '
+                    f'({(a[1] - b[0]) / 1e9:.3f} s): separate recordings, not one bag; pass '
+                    'each .mcap file as a bag of its own')
 
     def _close_files(self):
         for f in self._files or ():
@@ -212,12 +340,12 @@ class BagReader:
     def close(self):
         """Release the files."""
         self._close_files()
-        if self._rosbags is not None:
+        for r in self._rosbags:
             try:
-                self._rosbags.close()
+                r.close()
             except Exception:  # noqa: BLE001 - closing a broken bag
                 pass
-            self._rosbags = None
+        self._rosbags = []
 
     def __enter__(self):
         return self
@@ -227,16 +355,19 @@ class BagReader:
         return False
 
     # -- checks
-    def check(self, require=(), wrench=()):
+    def check(self, require=(), wrench=(), options=None):
         """Raise :class:`BagError` for an empty bag, a topic of ``require`` that is missing or
         has no messages, a topic of ``wrench`` (or ``require``) that is not WrenchStamped, or
-        a metadata topic that is not a std_msgs/String."""
+        a metadata topic that is not a std_msgs/String. ``options`` ``{topic: command-line
+        option}`` (e.g. ``{'/netft_data': '--wrench-topic'}``): what a missing topic's
+        message suggests."""
         if not self.types or self.message_count == 0:
             raise BagError(f'{self.path}: the bag is empty (no messages)')
+        taken = set(require) | set(wrench)
         for topic in require:
             if topic not in self.types:
-                raise BagError(f'{self.path}: required topic {topic!r} is missing; the bag has '
-                               f'{sorted(self.types)}')
+                raise BagError(f'{self.path}: required topic {topic!r} is missing; '
+                               + self.topic_hint((options or {}).get(topic), taken))
         for topic in dict.fromkeys(tuple(require) + tuple(wrench)):
             types = self.types.get(topic, set())
             if types and types != {WRENCH_TYPE}:
@@ -253,6 +384,24 @@ class BagReader:
     def wrench_topics(self):
         """The WrenchStamped topics of the bag, sorted."""
         return sorted(t for t, ty in self.types.items() if ty == {WRENCH_TYPE})
+
+    def topic_hint(self, option=None, taken=()):
+        """For a message about a missing WrenchStamped topic: the bag's topics, which of them
+        are WrenchStamped (those not in ``taken``, the topics already in use) and, with
+        ``option`` (e.g. ``'--wrench-topic'``), the option that picks one."""
+        free = [t for t in self.wrench_topics() if t not in set(taken)]
+        text = f'the bag has {sorted(self.types)}'
+        if not free:
+            used = any(t in self.types for t in taken)
+            return text + f'; {"no other" if used else "none"} is a {WRENCH_TYPE}'
+        if len(free) == 1:
+            text += f'; its only {WRENCH_TYPE} topic is {free[0]!r}'
+        else:
+            text += f'; its {WRENCH_TYPE} topics are {free}'
+        if option:
+            text += f': pass {option} {free[0]}' if len(free) == 1 else \
+                f': pass {option} with one of them'
+        return text
 
     @property
     def metadata(self):
@@ -282,7 +431,7 @@ class BagReader:
             raise
         except Exception as exc:  # noqa: BLE001 - decoder/storage errors of a damaged bag
             raise BagError(f'{self.path}: cannot read the bag (truncated or corrupt?): '
-                           f'{type(exc).__name__}: {exc}') from exc
+                           f'{_reason(exc)}') from exc
 
     def _chunk(self, topic, times, payloads):
         msgtype = next(iter(self.types[topic]))
@@ -348,12 +497,18 @@ class BagReader:
             if piece:
                 yield piece
 
+    def _rosbags_messages(self, wanted):
+        """``(connection, log time, raw)`` of the ``wanted`` topics, the files one after
+        another in time order (the parts of a split bag do not overlap: :meth:`_check_split`)."""
+        order = sorted(range(len(self._rosbags)), key=lambda k: self._spans[k] or (0, 0))
+        for k in order:
+            r = self._rosbags[k]
+            yield from r.messages(connections=[c for c in r.connections if c.topic in wanted])
+
     def _rosbags_chunks(self, wanted, max_messages):
-        r = self._rosbags
-        conns = [c for c in r.connections if c.topic in wanted]
         buf = {}
         n = 0
-        for conn, log, raw in r.messages(connections=conns):
+        for conn, log, raw in self._rosbags_messages(wanted):
             times, raws = buf.setdefault(conn.topic, ([], []))
             times.append(log)
             raws.append(raw)
@@ -380,12 +535,12 @@ def _parse_metadata(chunk, path):
     return metadata
 
 
-def open_bag(path, require=(), wrench=()):
+def open_bag(path, require=(), wrench=(), options=None):
     """Open ``path`` for chunked reading and :meth:`BagReader.check` it (close it, or use it
-    as a context manager)."""
+    as a context manager); ``options`` ``{topic: command-line option}`` for the messages."""
     reader = BagReader(path)
     try:
-        reader.check(require, wrench)
+        reader.check(require, wrench, options)
         if reader.counts.get(topics.METADATA):
             reader.metadata     # noqa: B018 - parse it now: a bad one is refused up front
     except BaseException:

@@ -83,13 +83,14 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
     :class:`BagError` for what cannot serve: a wrong rate, no contact, a saturated or
     non-finite signal, no reference topic with ``labels='reference'``."""
     fc = estimator.feature_config
-    with bags.open_bag(path, require=(wrench_topic,), wrench=(wrench_topic,)) as reader:
+    with bags.open_bag(path, require=(wrench_topic,), wrench=(wrench_topic,),
+                       options={wrench_topic: '--wrench-topic'}) as reader:
         has_ref = bool(reference_topic and reader.counts.get(reference_topic))
         if labels == 'reference' and not has_ref:
-            raise InputError(f'{path}: no reference topic {reference_topic!r} (the bag has '
-                             f'{sorted(reader.types)}); pass --reference-topic, or '
-                             '--labels tared-sensor to label with the tared wrist sensor '
-                             '(docs/calibration.md)')
+            raise InputError(f'{path}: no reference topic {reference_topic!r}; '
+                             + reader.topic_hint('--reference-topic', {wrench_topic})
+                             + '; or pass --labels tared-sensor to label with the tared wrist '
+                             'sensor (docs/calibration.md)')
         if has_ref:
             reader.check(wrench=(reference_topic,))
         trace = last = frame = first = None
@@ -103,9 +104,9 @@ def survey_bag(path, wrench_topic, reference_topic, estimator, labels, max_gap_s
                 rate = stream_rate_hz(s.stamps_ns)
                 ok, msg = check_rate(estimator, rate)
                 if not ok:
-                    raise InputError(f'{path}: {msg}; refusing the bag (a dataset for this '
-                                     f'model must be recorded at {estimator.sample_rate_hz:g} '
-                                     'Hz)')
+                    raise InputError(f'{path} topic {wrench_topic}: {msg}; refusing the bag '
+                                     '(a dataset for this model must be recorded at '
+                                     f'{estimator.sample_rate_hz:g} Hz)')
                 trace = C.LevelTrace(estimator.sample_rate_hz, fc)
                 frame = s.frame_id
             bad = s.non_finite_rows
@@ -357,13 +358,15 @@ def survey_text(s, plans, skipped):
 
 def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=topics.REFERENCE,
                   labels='reference', model_path=None, storage='mcap', overwrite=False,
-                  test_every=TEST_EVERY, saturation_n=None, log=None):
+                  test_every=TEST_EVERY, saturation_n=None, log=None, report=None):
     """Build the dataset directory ``out`` from recorded bags (module docstring); returns the
     manifest dict. Raises :class:`InputError`/:class:`BagError` naming the bag for what cannot
-    serve; nothing is left at ``out`` then."""
+    serve; nothing is left at ``out`` then. Progress goes to ``log`` (default stderr); what was
+    found per bag and written, once the dataset is in place, to ``report`` (default ``log``)."""
     from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
     from grinding_force_estimator.estimator.pipeline import PipelineConfig
     log = log or sys.stderr
+    report = report or log
     if labels not in LABELS:
         raise InputError(f'labels={labels!r}: expected one of {LABELS}')
     if not bag_paths:
@@ -399,7 +402,8 @@ def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=top
         tmp.mkdir()
         (tmp / 'plots').mkdir()
         for s, plans, skipped in surveys:
-            print(survey_text(s, plans, skipped), file=log, flush=True)
+            print(f'gfe dataset: writing the {len(plans)} trials of {s.path}', file=log,
+                  flush=True)
             entries += _write_trials(s, plans, tmp, wrench_topic, reference_topic, storage,
                                      labels)
             plot_survey(s, plans, skipped, tmp / 'plots' / f'{s.path.name}.png')
@@ -413,6 +417,9 @@ def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=top
             'trials': entries}
         atomic.write_text(tmp / 'manifest.json', json.dumps(manifest, indent=1) + '\n')
     n_test = sum(e['split'] == 'test' for e in entries)
+    for s, plans, skipped in surveys:
+        print(survey_text(s, plans, skipped), file=report)
     print(f'gfe dataset: wrote {out}: {len(entries)} trials ({len(entries) - n_test} train, '
-          f'{n_test} test) from {len(bag_paths)} bags, labels {labels}', file=log)
+          f'{n_test} test) from {len(bag_paths)} bags, labels {labels}', file=report,
+          flush=True)
     return manifest
