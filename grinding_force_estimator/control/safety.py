@@ -358,10 +358,10 @@ class SafetyController:
             else self.setpoint + d * (step / dist)
 
     def _check_motion(self, stamp_ns, pos):
-        """Force control: too many late periods, too fast, or too far from the setpoint ->
-        retract."""
+        """Force control: too many late periods while pressing (force command > 0), too
+        fast, or too far from the setpoint -> retract."""
         c = self.config
-        if self.late_fraction > c.max_late_fraction:
+        if self.force_command > 0 and self.late_fraction > c.max_late_fraction:   # grinding
             self.late_trips += 1
             self._start_retract(stamp_ns, pos, LATE_STEPS,
                                 f'{self._late_sum} of the last {self._window_periods} control '
