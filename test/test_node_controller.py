@@ -383,3 +383,59 @@ def test_bad_gains_exit_non_zero(tmp_path):
     finally:
         stop_process(proc)
     assert code == 1 and 'kf[2] must be > 0' in node_log(proc), node_log(proc)
+
+
+@pytest.mark.ros
+def test_diagnostics_say_what_a_waiting_controller_waits_for_over_dds():
+    """Issue 21 item 7: force and robot state both arrive over DDS, but the force is stamped
+    2 s before the states (another clock): the controller stays waiting (the force is not
+    fresh) and its /diagnostics say so, with the age; they said 'waiting for force and robot
+    state' before. Then a fresh force: force control, status OK."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from conftest_ros import Collector
+    from grinding_force_estimator.nodes.impedance_controller import ImpedanceControllerNode
+    session = RosSession('controller_waiting_test')
+    try:
+        node = ImpedanceControllerNode(context=session.context, parameter_overrides=[
+            Parameter('diagnostics_period', value=0.1)])
+        session.add_node(node)
+        n = session.node
+        pub_state = n.create_publisher(JointState, 'carrier/state', QoSProfile(depth=100))
+        pub_force = n.create_publisher(WrenchStamped, 'ft_sensor/wrench_filtered',
+                                       QoSProfile(depth=100))
+        diag = Collector(session, DiagnosticArray, '/diagnostics')
+        assert session.spin_until(lambda: pub_state.get_subscription_count() > 0
+                                  and pub_force.get_subscription_count() > 0
+                                  and diag.sub.get_publisher_count() > 0, timeout=30)
+
+        def status_after(force_offset_ns, k0):
+            for k in range(k0, k0 + 300):
+                t = T0 + k * MS
+                pub_force.publish(encode_wrench(t - force_offset_ns, 'ft_sensor',
+                                                [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+                pub_state.publish(encode_joint_state(t, '', ['x', 'y', 'z'], [0.0] * 3,
+                                                     [0.0] * 3))
+                session.executor.spin_once(timeout_sec=0)
+            stamp = T0 + (k0 + 299) * MS
+            assert session.spin_until(lambda: node.safety.stamp_ns == stamp, timeout=10)
+            diag.take()
+            assert session.spin_until(lambda: len(diag.messages) > 0, timeout=10)
+            (st,) = [s for arr in diag.take() for s in arr.status
+                     if s.name.startswith('impedance_controller')]
+            return st, {kv.key: kv.value for kv in st.values}
+
+        st, kv = status_after(2_000 * MS, 0)
+        assert kv['mode'] == 'waiting' and float(kv['state rate [Hz]']) > 0
+        assert float(kv['force rate [Hz]']) > 0 and float(kv['force age [s]']) == 2.0
+        assert st.level == DiagnosticStatus.WARN and st.message == (
+            'waiting for a fresh force: force and robot state arrive, but the force is 2.000 s '
+            'older than the robot state (> watchdog_timeout 0.015 s, watchdog_clock stamps)')
+        st, kv = status_after(0, 300)
+        assert kv['mode'] == 'control' and st.level == DiagnosticStatus.OK
+        assert st.message == 'force control'
+    finally:
+        session.close()
