@@ -5,7 +5,7 @@ import pytest
 from scipy.signal import lfilter
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.evaluation.lag import step_response
+from grinding_force_estimator.evaluation.lag import HOLD_S, step_response
 
 
 def _square(n=8000, period=2000, lo=1.5, hi=4.0):
@@ -50,3 +50,37 @@ def test_skips_steps_without_estimate_and_validates():
         step_response(np.zeros(10), np.zeros(11), [0, 5])
     with pytest.raises(InputError, match='at least two increasing'):
         step_response(np.zeros(10), np.zeros(10), [5])
+
+
+def test_a_brief_excursion_is_not_the_crossing():
+    cmd, steps = _square()
+    a = np.exp(-1 / 50.0)
+    ref = lfilter([1 - a], [1, -a], cmd, zi=[a * cmd[0]])[0]
+    est = np.r_[np.full(100, ref[0]), ref[:-100]]            # 100 ms late
+    spiked = est.copy()
+    for s in steps[1:]:                                      # a 10 ms jump to the new level
+        spiked[s + 5:s + 15] = cmd[s]
+    clean, r = step_response(ref, est, steps), step_response(ref, spiked, steps)
+    assert clean['delay_90_s'] == pytest.approx(0.100, abs=0.002)
+    assert r['delay_90_s'] == pytest.approx(clean['delay_90_s'], abs=1e-9)
+    assert r['delay_50_s'] == pytest.approx(clean['delay_50_s'], abs=1e-9)
+    # held for longer than HOLD_S it is the response
+    held = est.copy()
+    for s in steps[1:]:
+        held[s + 5:s + 5 + int(2 * HOLD_S * 1000)] = cmd[s]
+    assert step_response(ref, held, steps)['delay_90_s'] < 0.0
+
+
+def test_medians_means_and_every_step():
+    cmd, steps = _square(n=10000)
+    a = np.exp(-1 / 50.0)
+    ref = lfilter([1 - a], [1, -a], cmd, zi=[a * cmd[0]])[0]
+    est = ref.copy()
+    lags = [40, 60, 200, 50]                                 # one odd step
+    for s, lag in zip(steps[1:], lags):
+        est[s:s + 2000] = np.r_[np.full(lag, ref[s - 1]), ref[s:s + 2000 - lag]]
+    r = step_response(ref, est, steps)
+    per = [row['delay_50_s'] for row in r['per_step']]
+    assert r['steps'] == 4 and per == pytest.approx([x / 1000 for x in lags], abs=0.002)
+    assert r['delay_50_s'] == pytest.approx(0.055, abs=0.002)          # the median
+    assert r['mean']['delay_50_s'] == pytest.approx(0.0875, abs=0.002)

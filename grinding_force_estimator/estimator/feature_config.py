@@ -19,6 +19,8 @@ from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.settings import setting
 
+#: The F/T sample rate the method and every default assume [Hz] (the paper's 1 kHz).
+SAMPLE_RATE_HZ = 1000.0
 REPRESENTATIONS = ('ms', 'stft', 'mfcc', 'raw')
 PAD_MODES = ('constant', 'reflect')
 MEL_NORMS = (None, 'slaney')
@@ -105,7 +107,7 @@ class FeatureConfig:
     Validates itself on construction and raises :class:`ConfigError` naming the bad value.
     """
 
-    sample_rate_hz: float = setting(1000.0, 'Input sample rate [Hz]', low=1.0)
+    sample_rate_hz: float = setting(SAMPLE_RATE_HZ, 'Input sample rate [Hz]', low=1.0)
     window: int = setting(512, 'Samples per estimate: the last window samples', low=2)
     frame: int = setting(256, 'STFT frame length = FFT size [samples]', low=2)
     hop: int = setting(32, 'STFT hop [samples]', low=1)

@@ -5,13 +5,22 @@ shape it), so every number is relative to the reference sensor's own response to
 command step: ``delay_50_s = t50(estimate) - t50(reference)``, likewise at 90 %. Each signal is
 normalised by its own settled levels before and after the step (the mean of the last 20 % of
 each interval), so that a constant offset, which is the subject of the accuracy tables, does not
-count as lag here. Overshoot: the largest excursion beyond the signal's own final level, as a
-fraction of its step size.
+count as lag here. A crossing counts once the signal has stayed beyond the fraction for
+:data:`HOLD_S` (a brief excursion, e.g. a bias decision switching, is not the response).
+Overshoot: the largest excursion beyond the signal's own final level, as a fraction of its step
+size. Summaries are medians over the steps (robust to one odd step) with the means beside
+them, and every step's values are returned.
 """
 
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
+
+#: How long a signal must stay beyond a fraction of the step for the crossing to count [s].
+HOLD_S = 0.02
+#: The per-step values summarised.
+KEYS = ('delay_50_s', 'delay_90_s', 'overshoot')
 
 
 def _levels(x, start, stop):
@@ -19,23 +28,36 @@ def _levels(x, start, stop):
     return float(np.mean(x[stop - max(1, n // 5):stop]))
 
 
-def _crossing(x, start, stop, a, b, frac):
-    """First index in [start, stop) where x has moved ``frac`` of the way from a to b."""
+def _crossing(x, start, stop, a, b, frac, hold):
+    """First index in [start, stop) from which x stays at least ``frac`` of the way from a to
+    b for ``hold`` samples (or to ``stop``)."""
     if b == a:
         return None
-    prog = (x[start:stop] - a) / (b - a)
-    hit = np.flatnonzero(prog >= frac)
+    beyond = (x[start:stop] - a) / (b - a) >= frac
+    if not beyond.any():
+        return None
+    idx = np.arange(beyond.size)
+    below = np.flatnonzero(~beyond)
+    nxt = np.searchsorted(below, idx)           # where the run beyond starting at idx ends
+    if below.size:
+        run_end = np.where(nxt < below.size, below[np.minimum(nxt, below.size - 1)],
+                           beyond.size)
+    else:
+        run_end = np.full(beyond.size, beyond.size)
+    ok = beyond & ((run_end - idx >= hold) | (run_end == beyond.size))
+    hit = np.flatnonzero(ok)
     return None if hit.size == 0 else start + int(hit[0])
 
 
-def step_response(reference, estimate, step_indices, sample_rate_hz=1000.0):
+def step_response(reference, estimate, step_indices, sample_rate_hz=SAMPLE_RATE_HZ):
     """Lag metrics of ``estimate`` against ``reference`` over the command steps.
 
     ``reference``, ``estimate``: per-sample force [N] ``[shape=(n,)]`` on the same time base
     (NaN where the estimate is not available); ``step_indices``: sample index of each command
     step (the interval of step ``k`` runs to step ``k + 1``; the first step needs a settled
-    interval before it). Returns a dict: ``delay_50_s``, ``delay_90_s`` (mean over steps),
-    ``overshoot`` (mean fraction), ``steps`` (how many were measured), ``per_step`` list.
+    interval before it). Returns a dict: ``delay_50_s``, ``delay_90_s`` [s] and ``overshoot``
+    (fraction): medians over the steps; ``mean`` the same keys as means; ``steps`` (how many
+    were measured); ``per_step`` every step's values.
     """
     reference = np.asarray(reference, dtype=np.float64)
     estimate = np.asarray(estimate, dtype=np.float64)
@@ -46,6 +68,7 @@ def step_response(reference, estimate, step_indices, sample_rate_hz=1000.0):
     if len(steps) < 2 or any(b <= a for a, b in zip(steps, steps[1:])):
         raise InputError(f'step_indices={steps}: need at least two increasing indices')
     bounds = steps + [reference.size]
+    hold = max(1, int(round(HOLD_S * sample_rate_hz)))
     per_step = []
     for k in range(1, len(steps)):
         prev, start, stop = bounds[k - 1], bounds[k], bounds[k + 1]
@@ -54,8 +77,8 @@ def step_response(reference, estimate, step_indices, sample_rate_hz=1000.0):
         row = {}
         for name, x in (('reference', reference), ('estimate', estimate)):
             a, b = _levels(x, prev, start), _levels(x, start, stop)
-            t50 = _crossing(x, start, stop, a, b, 0.5)
-            t90 = _crossing(x, start, stop, a, b, 0.9)
+            t50 = _crossing(x, start, stop, a, b, 0.5, hold)
+            t90 = _crossing(x, start, stop, a, b, 0.9, hold)
             over = np.max((x[start:stop] - b) * np.sign(b - a)) / abs(b - a) if b != a else 0.0
             row[name] = (t50, t90, max(0.0, float(over)))
         if None in row['reference'][:2] or None in row['estimate'][:2]:
@@ -66,9 +89,15 @@ def step_response(reference, estimate, step_indices, sample_rate_hz=1000.0):
             'overshoot': row['estimate'][2],
             'reference_rise_50_s': (row['reference'][0] - start) / sample_rate_hz,
         })
+    return summarise(per_step)
+
+
+def summarise(per_step):
+    """Medians (and under ``mean`` the means) of :data:`KEYS` over ``per_step`` rows."""
     if not per_step:
-        return {'delay_50_s': None, 'delay_90_s': None, 'overshoot': None, 'steps': 0,
+        return {**dict.fromkeys(KEYS), 'mean': dict.fromkeys(KEYS), 'steps': 0,
                 'per_step': []}
-    mean = {k: float(np.mean([s[k] for s in per_step])) for k in per_step[0]}
-    return {'delay_50_s': mean['delay_50_s'], 'delay_90_s': mean['delay_90_s'],
-            'overshoot': mean['overshoot'], 'steps': len(per_step), 'per_step': per_step}
+    values = {k: np.array([s[k] for s in per_step], dtype=np.float64) for k in KEYS}
+    return {**{k: float(np.median(v)) for k, v in values.items()},
+            'mean': {k: float(np.mean(v)) for k, v in values.items()},
+            'steps': len(per_step), 'per_step': per_step}

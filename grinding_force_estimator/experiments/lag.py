@@ -59,11 +59,11 @@ def lag_experiment(cache_dir, paths, quick, progress=to_stderr):
     """Step response of every model on the force-step trials (:func:`lag.step_response`
     against the reference force, at the command steps; every step pooled).
 
-    Returns ``(report['lag'], series)``: ``{model: {'delay_50_s', 'delay_90_s', 'overshoot',
-    'steps'}}`` plus ``'trials'``, ``'period_s'``, ``'seeds'``; ``series`` the first trial's
+    Returns ``(report['lag'], series)``: ``{model: {'delay_50_s', 'delay_90_s', 'overshoot'
+    (medians over the steps), 'mean' (the means), 'steps', 'per_step'}}`` plus ``'trials'``, ``'period_s'``, ``'seeds'``; ``series`` the first trial's
     signals for :func:`lag_figure`.
     """
-    from grinding_force_estimator.evaluation.lag import step_response
+    from grinding_force_estimator.evaluation.lag import KEYS, step_response, summarise
     from grinding_force_estimator.estimator.model_file import load_model
     trials = lag_trials(cache_dir, quick, progress)
     result = {'trials': len(trials), 'period_s': LAG_PERIOD_S,
@@ -80,11 +80,9 @@ def lag_experiment(cache_dir, paths, quick, progress=to_stderr):
                 series[name] = full
             r = step_response(t['reference'][:stop], full[:stop], t['steps'])
             rows += r['per_step']
-        if rows:
-            result[name] = {key: rounded(float(np.mean([row[key] for row in rows])))
-                            for key in ('delay_50_s', 'delay_90_s', 'overshoot')}
-        else:
-            result[name] = {'delay_50_s': None, 'delay_90_s': None, 'overshoot': None}
-        result[name]['steps'] = len(rows)
+        s = summarise(rows)
+        result[name] = {**{k: rounded(s[k]) for k in KEYS},
+                        'mean': {k: rounded(s['mean'][k]) for k in KEYS}, 'steps': s['steps'],
+                        'per_step': [{k: rounded(row[k]) for k in KEYS} for row in rows]}
         progress(f'[lag] {name}: {result[name]}')
     return result, series

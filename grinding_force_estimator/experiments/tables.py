@@ -79,14 +79,20 @@ def tables_markdown(report):
                          f'{num(z["cnn_ms_tared_sensor"])} | {num(z["ratio"])} |')
     lag = report.get('lag')
     if lag:
+        medians = any('mean' in lag[m] for m in LAG_MODELS)
         lines += ['', f'## Lag: force steps 1.5 N <-> 4 N every {lag["period_s"]:g} s '
-                  f'({lag["trials"]} trials), relative to the reference sensor', '',
-                  '| model | delay 50 % [s] | delay 90 % [s] | overshoot | steps |',
+                  f'({lag["trials"]} trials), relative to the reference sensor', '']
+        if medians:
+            lines += ['Medians over the steps (means in parentheses); a crossing counts once '
+                      'the signal stays beyond it for 20 ms.', '']
+        lines += ['| model | delay 50 % [s] | delay 90 % [s] | overshoot | steps |',
                   '|---|---|---|---|---|']
         for m in LAG_MODELS:
             z = lag[m]
-            lines.append(f'| {MODEL_TITLES[m]} | {num(z["delay_50_s"])} | '
-                         f'{num(z["delay_90_s"])} | {num(z["overshoot"])} | {z["steps"]} |')
+            mean = z.get('mean') or {}
+            cells = [f'{num(z[k])} ({num(mean.get(k))})' if mean else num(z[k])
+                     for k in ('delay_50_s', 'delay_90_s', 'overshoot')]
+            lines.append(f'| {MODEL_TITLES[m]} | {" | ".join(cells)} | {z["steps"]} |')
     h = report.get('hysteresis')
     if h:
         lines += ['', '## Hysteresis test (nine alternating 100 N pushes)', '',
