@@ -47,8 +47,9 @@ def test_contact_times_over_24_contacts():
 def test_force_steps_and_several_levels_in_one_contact():
     t = sim_signals.profile_trial(((1.5, 4.5), (6.0, 0.8), 0.5), 821, hold_s=1.5)
     det = C.detect_signal(t['stamps'], t['wrist'], 1000.0)
-    err = np.abs(np.array(_errors(t, det)))
-    assert err.max() <= TOLERANCE_NS, err / 1e6
+    err = np.array(_errors(t, det)) / 1e6
+    assert np.abs(err[:, 0]).max() <= START_TOLERANCE_MS, err
+    assert END_TOLERANCE_MS[0] <= err[:, 1].min() and err[:, 1].max() <= END_TOLERANCE_MS[1], err
 
 
 def test_nothing_in_the_air():

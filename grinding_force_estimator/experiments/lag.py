@@ -60,8 +60,8 @@ def lag_experiment(cache_dir, paths, quick, progress=to_stderr):
     against the reference force, at the command steps; every step pooled).
 
     Returns ``(report['lag'], series)``: ``{model: {'delay_50_s', 'delay_90_s', 'overshoot'
-    (medians over the steps), 'mean' (the means), 'steps', 'per_step'}}`` plus ``'trials'``, ``'period_s'``, ``'seeds'``; ``series`` the first trial's
-    signals for :func:`lag_figure`.
+    (medians over the steps), 'mean' (the means), 'steps', 'per_step'}}`` plus ``'trials'``,
+    ``'period_s'``, ``'seeds'``; ``series`` the first trial's signals for :func:`lag_figure`.
     """
     from grinding_force_estimator.evaluation.lag import KEYS, step_response, summarise
     from grinding_force_estimator.estimator.model_file import load_model
