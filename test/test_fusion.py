@@ -258,11 +258,11 @@ def test_restart_keeps_what_was_learned():
 
 
 @pytest.mark.parametrize('kw, match', [
-    ({'settle_samples': 0}, r'settle_samples=0: must be an integer'),
+    ({'settle_samples': 0}, r'settle_samples=0: must be >= 1'),
     ({'settle_samples': 2.5}, r'settle_samples=2.5'),
-    ({'offset_deadband_n': -0.1}, r'offset_deadband_n=-0.1: must be a finite number >= 0'),
+    ({'offset_deadband_n': -0.1}, r'offset_deadband_n=-0.1: must be >= 0'),
     ({'offset_deadband_n': math.inf}, r'offset_deadband_n=inf'),
-    ({'offset_fade_s': -1.0}, r'offset_fade_s=-1.0: must be a finite number >= 0'),
+    ({'offset_fade_s': -1.0}, r'offset_fade_s=-1.0: must be >= 0'),
     ({'offset_fade_s': math.inf}, r'offset_fade_s=inf'),
 ])
 def test_new_settings_are_validated(kw, match):
@@ -323,6 +323,7 @@ def test_in_air_learning_only_when_enabled():
     assert FusionConfig.from_dict(c.to_dict()) == c
     assert FusionConfig().to_dict()['air_learning_max_n'] is None
     from grinding_force_estimator.estimator import fusion as F
-    assert F.config_from_training({'air_windows': True}).air_learning_max_n == \
-        F.AIR_LEARNING_MAX_N
+    air = F.config_from_training({'air_windows': True})     # reads ~0 N in the air
+    assert air.air_zero and air.offset_deadband_n == 0.0
+    assert not F.config_from_training({'air_windows': False}).air_zero
     assert F.config_from_training({'air_windows': False}).air_learning_max_n == -math.inf

@@ -106,9 +106,9 @@ def test_fused_model_of_an_air_trained_network_learns_in_the_air(syn_data, tmp_p
     est, tr = T.train_on_dataset(syn_data, 'fused', air_windows=True, epochs=1, cache=False,
                                  progress=lambda m: None)
     assert tr['air_windows'] is True
-    assert est.fusion.air_learning_max_n == F.AIR_LEARNING_MAX_N
+    assert est.fusion.air_zero and not F.config_from_training({}).air_zero
     # no validation trials in this tiny dataset: no val RMSE, hence no deadband
     assert tr['val_rmse'] is None and est.fusion.offset_deadband_n == 0.0
     plain, _ = T.train_on_dataset(syn_data, 'fused', epochs=1, cache=False,
                                   progress=lambda m: None)
-    assert plain.fusion.air_learning_max_n == -float('inf')
+    assert plain.fusion.air_learning_max_n == -float('inf') and not plain.fusion.air_zero

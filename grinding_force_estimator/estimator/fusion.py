@@ -60,10 +60,13 @@ The fusion state is pure Python floats so that the online stream and the batch p
 same arithmetic (tested equal).
 """
 
+import collections
 import dataclasses
 import math
 
+from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.settings import setting
 
 #: Offset deadband = this many times the MS model's validation RMSE [N] (see
 #: :func:`offset_deadband_from_validation`).
@@ -77,44 +80,96 @@ DEADBAND_PER_VAL_RMSE = 4.0
 #: 0.68 N). For the Data1 model 2 was worse in d) (0.173 against 0.110 N: the XY motion's MS
 #: error, which its validation does not show, then passed as an offset).
 DEADBAND_PER_VAL_RMSE_SHIFTED = 2.0
+#: The drift rate is taken from two zeros at least this far apart [s].
+AIR_RATE_MIN_S = 2.0
+#: Without an earlier zero, the rate is the slope within one air phase of at least this [s]
+#: (5 Hz low-passed noise of about 0.01 N: a slope error of a few mN/s over 0.5 s).
+AIR_SLOPE_MIN_S = 0.5
+#: The touch-down check starts after this many air samples (their mean is the reference).
+AIR_JUMP_MIN_SAMPLES = 20
 
 
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
-    """Settings of the bias observer (stored in the fused model file)."""
+    """Settings of the bias observer (stored in the fused model file). ``air_zero`` selects
+    the re-calibrating observer (module docstring); off, the contact-only Kalman filter."""
 
-    lpf_cutoff_hz: float = 5.0        #: conventional low-pass of the wrist force [Hz]
-    slow_cutoff_hz: float = 0.5       #: slower low-pass for the steadiness gate [Hz]
-    bias_tau_s: float = 4.0           #: time constant of the converged bias observer [s]
-    ms_sigma_n: float = 0.3           #: MS model error standard deviation [N]
-    initial_sigma_n: float = 3.0      #: prior standard deviation of the bias [N]
-    contact_threshold_n: float = 0.5  #: learn only above this MS estimate [N]
-    steady_band_n: float = 0.3        #: learn only while |lp5 - lp0.5| is below this [N]
-    air_margin_n: float = 0.3         #: contact = MS estimate above its tared in-air level + this
-    force_min_n: float = -math.inf    #: trained force range (MS estimates outside: no learning)
-    force_max_n: float = math.inf
-    sample_rate_hz: float = 1000.0    #: [Hz]
-    #: consecutive gate-open samples before learning; they form one averaged update [samples]
-    settle_samples: int = 1
-    #: learned deviations from the trusted zero below this are not applied, above 2x in full [N]
-    offset_deadband_n: float = 0.0
-    #: also learn while the MS estimate is at most this (in the air; -inf: never) [N]
-    air_learning_max_n: float = -math.inf
-    #: a change of the offset decision (after the first) fades in/out over this time [s]:
-    #: about the 5 Hz low-pass's own settling time (6 time constants, 6 / (2 pi 5 Hz) = 0.19
-    #: s), so the estimate moves no faster than after a real force step of the same size
-    offset_fade_s: float = 0.2
+    lpf_cutoff_hz: float = setting(
+        5.0, 'Conventional low-pass of the wrist force: the output is it minus the bias [Hz]',
+        low=0.01, high=400.0)
+    slow_cutoff_hz: float = setting(
+        0.5, 'Slower low-pass of the wrist force for the steadiness gate [Hz]', low=0.001,
+        high=400.0)
+    bias_tau_s: float = setting(
+        4.0, 'Time constant of the converged contact-only bias filter [s]', low=1e-3,
+        high=1e4)
+    ms_sigma_n: float = setting(0.3, 'MS model error standard deviation [N]', low=1e-6,
+                                high=100.0)
+    initial_sigma_n: float = setting(3.0, 'Prior standard deviation of the bias [N]',
+                                     low=1e-6, high=1e3)
+    contact_threshold_n: float = setting(
+        0.5, 'Contact-only filter: learn only above this MS estimate [N]', low=-1e3, high=1e3)
+    steady_band_n: float = setting(
+        0.3, 'Learn only while |5 Hz low-pass - slow low-pass| is below this [N]', low=1e-6,
+        high=1e3)
+    air_margin_n: float = setting(
+        0.3, 'Contact-only filter: contact = MS estimate above its tared in-air level + this '
+        '[N]', low=0.0, high=1e3)
+    force_min_n: float = setting(
+        -math.inf, 'Trained force range, low end: no learning from MS estimates below [N]',
+        allow_inf=True)
+    force_max_n: float = setting(
+        math.inf, 'Trained force range, high end: no learning from MS estimates above [N]',
+        allow_inf=True)
+    sample_rate_hz: float = setting(1000.0, 'Input rate [Hz]', low=1.0, high=1e5)
+    settle_samples: int = setting(
+        1, 'Contact-only filter: consecutive gate-open samples before the first learning; '
+        'they form one averaged update [samples]', low=1, high=10_000_000)
+    offset_deadband_n: float = setting(
+        0.0, 'Contact-only filter: learned deviations from the trusted zero below this are '
+        'not applied, above 2x in full [N]', low=0.0, high=1e3)
+    air_learning_max_n: float = setting(
+        -math.inf, 'Contact-only filter: also learn while the MS estimate is at most this '
+        '(-inf: never) [N]', allow_inf=True)
+    offset_fade_s: float = setting(
+        0.2, 'Contact-only filter: a change of the offset decision fades over this time: the '
+        "5 Hz low-pass's settling time, so no faster than a real step [s]", low=0.0,
+        high=1e3)
+    air_zero: bool = setting(
+        False, 'Re-calibrate online: re-zero in every air phase, re-fit the MS law at each '
+        'touch-down, track drift in contact with a rate state (module docstring)')
+    air_ms_max_n: float = setting(
+        0.2, 'Air = MS estimate at most this: the spindle free-running (the in-air MS model '
+        'reads about 0 N there, 0.5 N of contact about 0.4 N) [N]', low=-1e3, high=1e3)
+    air_jump_n: float = setting(
+        0.2, 'In the air, the low-pass leaving the air mean by more than this is a touch-down '
+        'the 512 ms MS window has not seen yet: the air phase ends [N]', low=1e-3, high=1e3)
+    air_guard_s: float = setting(
+        0.15, 'The last samples of an air phase this long are not used for its zero (a '
+        'touch-down begins before the jump is seen) [s]', low=0.0, high=10.0)
+    air_min_s: float = setting(
+        0.2, 'An air phase gives a zero only after this much usable air [s]', low=0.001,
+        high=60.0)
+    refit_s: float = setting(
+        1.5, 'Steady contact after a zero that labels the MS law scale (low-pass minus the '
+        'fresh zero against the MS estimate) [s]', low=0.001, high=600.0)
+    refit_min_n: float = setting(
+        0.5, 'Re-fit the law only at forces above this: below, the scale is noise [N]',
+        low=0.0, high=1e3)
+    scale_min: float = setting(
+        0.5, 'Lowest re-fitted law scale (MS estimate / force; friction 0.3 on a 0.5 law: '
+        '0.6) [-]', low=0.01, high=100.0)
+    scale_max: float = setting(
+        2.0, 'Highest re-fitted law scale [-]', low=0.01, high=100.0)
+    track_tau_s: float = setting(
+        8.0, 'Time constant of the in-contact drift tracker (critically damped, bias and '
+        'rate): a ramp is followed without lag, MS noise averaged over this [s]', low=0.01,
+        high=1e4)
+    max_rate_n_per_s: float = setting(
+        0.3, 'Largest drift rate the tracker believes [N/s]', low=0.0, high=100.0)
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ConfigError(f'FusionConfig.{f.name}={v!r}: must be a number')
-        for name in ('lpf_cutoff_hz', 'slow_cutoff_hz', 'bias_tau_s', 'ms_sigma_n',
-                     'initial_sigma_n', 'steady_band_n', 'sample_rate_hz'):
-            if not getattr(self, name) > 0 or math.isinf(getattr(self, name)):
-                raise ConfigError(f'FusionConfig.{name}={getattr(self, name)!r}: must be a '
-                                  'finite number > 0')
+        settings.validate(self)
         if self.lpf_cutoff_hz >= self.sample_rate_hz / 2:
             raise ConfigError(f'FusionConfig.lpf_cutoff_hz={self.lpf_cutoff_hz!r}: must be '
                               'below Nyquist')
@@ -122,25 +177,19 @@ class FusionConfig:
             raise ConfigError(f'FusionConfig force range [{self.force_min_n}, '
                               f'{self.force_max_n}] is empty')
         s = self.settle_samples
-        if s != int(s) or not 1 <= s <= 10 * self.sample_rate_hz:
+        if s > 10 * self.sample_rate_hz:
             raise ConfigError(f'FusionConfig.settle_samples={s!r}: must be an integer in '
                               f'[1, {10 * self.sample_rate_hz:g}] (at most 10 s)')
-        object.__setattr__(self, 'settle_samples', int(s))
-        d = self.offset_deadband_n
-        if not 0 <= d < math.inf:
-            raise ConfigError(f'FusionConfig.offset_deadband_n={d!r}: must be a finite '
-                              'number >= 0')
-        if not 0 <= self.offset_fade_s < math.inf:
-            raise ConfigError(f'FusionConfig.offset_fade_s={self.offset_fade_s!r}: must be a '
-                              'finite number >= 0')
+        if self.scale_min > self.scale_max:
+            raise ConfigError(f'FusionConfig scale range [{self.scale_min}, '
+                              f'{self.scale_max}] is empty')
+        if self.air_zero and self.offset_deadband_n > 0:
+            raise ConfigError(f'FusionConfig.offset_deadband_n={self.offset_deadband_n!r}: '
+                              'the re-calibrating observer (air_zero) applies every bias')
 
     def to_dict(self):
         """JSON-serialisable dict (infinite bounds become None)."""
-        d = dataclasses.asdict(self)
-        for k in ('force_min_n', 'force_max_n', 'air_learning_max_n'):
-            if math.isinf(d[k]):
-                d[k] = None
-        return d
+        return settings.to_dict(self)
 
     @classmethod
     def from_dict(cls, data):
@@ -150,12 +199,10 @@ class FusionConfig:
         if unknown:
             raise ConfigError(f'unknown fusion config keys {unknown}')
         data = dict(data)
-        if data.get('force_min_n') is None:
-            data['force_min_n'] = -math.inf
-        if data.get('force_max_n') is None:
-            data['force_max_n'] = math.inf
-        if data.get('air_learning_max_n', 0.0) is None:
-            data['air_learning_max_n'] = -math.inf
+        for key, inf in (('force_min_n', -math.inf), ('force_max_n', math.inf),
+                         ('air_learning_max_n', -math.inf)):
+            if key in data and data[key] is None:
+                data[key] = inf
         return cls(**data)
 
 
@@ -182,7 +229,7 @@ class BiasObserver:
 
     #: Reasons the gate is closed (reported by :attr:`state`).
     STATES = ('learning', 'warming_up', 'no_contact', 'out_of_range', 'unsteady', 'settling',
-              'implausible')
+              'implausible', 'air', 'air_zero', 'touch_down', 'no_zero', 'refit')
 
     def __init__(self, config=FusionConfig(), initial_bias_n=0.0, max_deviation_n=math.inf):
         #: the gate also needs ``|y_lp - y_ms - raw_bias| <= max_deviation_n`` [N]: a larger
@@ -194,6 +241,13 @@ class BiasObserver:
         k_inf = 1.0 / (config.bias_tau_s * config.sample_rate_hz)
         self._r = config.ms_sigma_n ** 2
         self._q = self._r * k_inf ** 2 / (1.0 - k_inf)
+        fs = config.sample_rate_hz
+        w = 1.0 / (config.track_tau_s * fs)     # tracker: s^2 + 2 w s + w^2 per sample
+        self._alpha, self._beta = 2.0 * w, w * w * fs
+        self._air_guard = int(round(config.air_guard_s * fs))
+        self._air_min = max(1, int(round(config.air_min_s * fs)))
+        self._air_slope_min = int(round(AIR_SLOPE_MIN_S * fs))
+        self._refit_n = max(1, int(round(config.refit_s * fs)))
         self.reset(initial_bias_n)
 
     def reset(self, bias_n=0.0, sigma_n=None):
@@ -214,12 +268,27 @@ class BiasObserver:
         if not hasattr(self, 'air_level_n'):
             #: MS estimate in the air recorded by :meth:`tare` [N] (None: not tared)
             self.air_level_n = None
+        #: re-calibrating observer (``air_zero``): drift rate [N/s], law scale (MS estimate
+        #: above its air level per newton), the MS air level [N], zeros taken, the sample
+        #: count at the last zero, and whether the law is re-fitted at the next contact
+        self.rate = 0.0
+        self.scale = 1.0
+        self.ms_air_n = 0.0
+        self.zeros = 0
+        self.last_zero_sample = None
+        self.refit_pending = False
+        self._k = 0
+        self._last_zero = None
+        self._fit = [0.0, 0.0, 0]
+        self._air_reset()
 
     def restart(self):
         """Warm up again (e.g. after an input gap) keeping everything learned."""
         self._run = 0
         self._z_sum = 0.0
         self.state = 'warming_up'
+        if self.config.air_zero:
+            self._air_reset()
 
     def tare(self, y_lp, y_ms=None):
         """Zero force now (tool in the air): bias = the low-passed reading ``y_lp`` [N].
@@ -228,6 +297,18 @@ class BiasObserver:
         the previous one). The bias is then trusted as a measurement of the MS model's
         accuracy (standard deviation ``ms_sigma_n``).
         """
+        if self.config.air_zero:
+            self.raw_bias = self.reference_bias = float(y_lp)
+            self.rate = 0.0
+            self._air_reset()
+            self._last_zero = (float(y_lp), self._k)
+            self.zeros += 1
+            self.last_zero_sample = self._k
+            self.refit_pending = True
+            self._fit = [0.0, 0.0, 0]
+            if y_ms is not None:
+                self.ms_air_n = self.air_level_n = float(y_ms)
+            return
         self.reset(float(y_lp), self.config.ms_sigma_n)
         if y_ms is not None:
             self.air_level_n = float(y_ms)
@@ -236,7 +317,7 @@ class BiasObserver:
     def bias(self):
         """The applied bias [N]: the raw bias weighted by the offset decision (module
         docstring)."""
-        if self.config.offset_deadband_n <= 0.0:
+        if self.config.offset_deadband_n <= 0.0:   # always so with air_zero
             return self.raw_bias
         if self._w <= 0.0:
             return self.reference_bias
@@ -282,6 +363,8 @@ class BiasObserver:
     def update(self, y_lp, y_slow, y_ms):
         """One sample: low-passed force, slow low-pass, MS estimate (None in warm-up) [N]."""
         c = self.config
+        if c.air_zero:
+            return self._update_air(y_lp, y_slow, y_ms)
         self.p += self._q
         if y_ms is None:
             self.state = 'warming_up'
@@ -321,6 +404,129 @@ class BiasObserver:
         return y_lp - self.bias
 
 
+    # ----- the re-calibrating observer (``air_zero``) -----------------------------------------
+    def _air_reset(self):
+        """Forget the current air phase (its samples, the touch-down block)."""
+        self._air_fifo = collections.deque()
+        self._air_all = [0.0, 0]            # sum and count of every sample of the phase
+        self._air_sum = [0.0, 0.0, 0.0, 0, 0.0, 0.0]  # committed: sums lp, ms, k, count,
+        # k^2, lp k (the zero and its slope by least squares)
+        self._air_blocked = False
+
+    def _air_zero_now(self):
+        """The zero of the committed air samples, if there are enough: (zero [N], MS air
+        level [N], mean sample index) or None."""
+        s_lp, s_ms, s_k, n, s_kk, s_lk = self._air_sum
+        if n < self._air_min:
+            return None
+        return s_lp / n, s_ms / n, s_k / n
+
+    def _air_slope(self):
+        """The least-squares drift rate of the committed air samples [N/s] (None: too few)."""
+        s_lp, _, s_k, n, s_kk, s_lk = self._air_sum
+        if n < self._air_slope_min:
+            return None
+        var = s_kk - s_k * s_k / n
+        return (s_lk - s_lp * s_k / n) / var * self.config.sample_rate_hz
+
+    def _end_air(self):
+        """Close an air phase: its zero becomes the trusted one, the drift rate is the change
+        since the last zero, and the law is re-fitted at the next contact."""
+        z = self._air_zero_now()
+        slope = self._air_slope()
+        self._air_reset()
+        if z is None:
+            return
+        zero, ms_air, k_mean = z
+        c = self.config
+        dt = None if self._last_zero is None else \
+            (k_mean - self._last_zero[1]) / c.sample_rate_hz
+        if dt is not None and dt >= AIR_RATE_MIN_S:     # the drift since the last zero
+            r = (zero - self._last_zero[0]) / dt
+            self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
+        elif slope is not None:         # no earlier zero: the slope within this air phase
+            self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, slope))
+        self._last_zero = (zero, k_mean)
+        self.raw_bias = zero + self.rate * (self._k - k_mean) / c.sample_rate_hz
+        self.reference_bias = zero
+        self.ms_air_n = ms_air
+        self.zeros += 1
+        self.last_zero_sample = self._k
+        self.p = (c.ms_sigma_n * 0.1) ** 2
+        self._fit = [0.0, 0.0, 0]
+        self.refit_pending = True
+
+    def _update_air(self, y_lp, y_slow, y_ms):
+        c = self.config
+        self._k += 1
+        self.raw_bias += self.rate / c.sample_rate_hz
+        self.p += self._q
+        air = y_ms is not None and y_ms <= c.air_ms_max_n
+        if air and not self._air_blocked:
+            s_all, n_all = self._air_all
+            if n_all >= AIR_JUMP_MIN_SAMPLES and abs(y_lp - s_all / n_all) > c.air_jump_n:
+                self._end_air()                 # a touch-down the MS has not seen yet
+                self._air_blocked = True
+                self.state = 'touch_down'
+                return y_lp - self.raw_bias
+            self._air_all = [s_all + y_lp, n_all + 1]
+            self._air_fifo.append((y_lp, y_ms, self._k))
+            if len(self._air_fifo) > self._air_guard:
+                lp, ms, k = self._air_fifo.popleft()
+                a = self._air_sum
+                self._air_sum = [a[0] + lp, a[1] + ms, a[2] + k, a[3] + 1, a[4] + k * k,
+                                 a[5] + lp * k]
+            z = self._air_zero_now()
+            if z is None:
+                self.state = 'air'
+            else:                               # the running zero, carried to now
+                self.raw_bias = z[0] + self.rate * (self._k - z[2]) / c.sample_rate_hz
+                self.state = 'air_zero'
+            return y_lp - self.raw_bias
+        if not air:
+            if self._air_all[1]:
+                self._end_air()
+            self._air_blocked = False
+        if y_ms is None:
+            self.state = 'warming_up'
+            return y_lp - self.raw_bias
+        if air:                                 # blocked: touch-down not yet seen by the MS
+            self.state = 'touch_down'
+            return y_lp - self.raw_bias
+        if self._last_zero is None:
+            self.state = 'no_zero'
+            return y_lp - self.raw_bias
+        if abs(y_lp - y_slow) > c.steady_band_n:
+            self.state = 'unsteady'
+            return y_lp - self.raw_bias
+        if not c.force_min_n <= y_ms <= c.force_max_n:
+            self.state = 'out_of_range'
+            return y_lp - self.raw_bias
+        force = y_lp - self.raw_bias
+        if self.refit_pending:
+            if force < c.refit_min_n:
+                self.state = 'no_contact'
+                return force
+            f = self._fit
+            self._fit = [f[0] + (y_ms - self.ms_air_n), f[1] + force, f[2] + 1]
+            self.state = 'refit'
+            if self._fit[2] >= self._refit_n:
+                s = self._fit[0] / self._fit[1]
+                self.scale = max(c.scale_min, min(c.scale_max, s))
+                self.refit_pending = False
+            return force
+        f_ms = (y_ms - self.ms_air_n) / self.scale
+        e = force - f_ms
+        if abs(e) > self.max_deviation_n:
+            self.state = 'implausible'
+            return force
+        self.raw_bias += self._alpha * e
+        r = self.rate + self._beta * e
+        self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
+        self.state = 'learning'
+        return y_lp - self.raw_bias
+
+
 #: Tuned fused settings (Data1 training/validation split only, the validation trials also
 #: shifted by +-2 N in software; docs/reproduction.md): a wider steadiness band lets the bias
 #: start learning before the contact phase at high forces; a short settling keeps one
@@ -351,6 +557,12 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
         ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         return float(v) if ok else default
 
+    if training.get('air_windows') is True:     # reads ~0 N in the air: re-calibrate online
+        kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
+                  air_zero=True, force_min_n=num('label_min_n', -math.inf),
+                  force_max_n=num('label_max_n', math.inf))
+        kw.update(overrides)
+        return FusionConfig(**kw)
     kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
               settle_samples=TUNED_SETTLE_SAMPLES,
               offset_deadband_n=offset_deadband_from_validation(

@@ -183,13 +183,14 @@ class Estimator:
         return features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk,
                                   workers=workers, apply=self.predict_features)
 
-    def fused_trace(self, signal, initial_bias_n=0.0, max_deviation_n=math.inf):
+    def fused_trace(self, signal, initial_bias_n=0.0, max_deviation_n=math.inf, ms=None):
         """Run the fused estimator over a signal; every intermediate, per sample.
 
         Returns a dict of arrays ``[shape=(n,)]``: ``estimate``, ``bias`` (applied),
         ``raw_bias`` (the Kalman state before the offset decision), ``bias_sigma``,
         ``lowpass``, ``ms`` (NaN during the MS warm-up) and ``state`` (index into
-        :attr:`BiasObserver.STATES`).
+        :attr:`BiasObserver.STATES`). ``ms``: this model's :meth:`ms_signal` of ``signal``
+        when already computed (``[shape=(n - window + 1,)]`` or NaN-led ``[shape=(n,)]``).
         """
         if self.kind != 'fused':
             raise ConfigError(f'fused_trace needs a fused model, this one is {self.kind!r}')
@@ -200,9 +201,10 @@ class Estimator:
         lp = LowPassFilter(c.lpf_cutoff_hz, c.sample_rate_hz).filter(signal)
         slow = LowPassFilter(c.slow_cutoff_hz, c.sample_rate_hz).filter(signal)
         w = self.feature_config.window
-        ms = np.full(signal.size, np.nan)
+        given, ms = ms, np.full(signal.size, np.nan)
         if signal.size >= w:
-            ms[w - 1:] = self.ms_signal(signal)
+            ms[w - 1:] = self.ms_signal(signal) if given is None else \
+                np.asarray(given, dtype=np.float64)[-(signal.size - w + 1):]
         obs = BiasObserver(c, initial_bias_n, max_deviation_n)
         n = signal.size
         est, bias, raw, sigma = (np.empty(n) for _ in range(4))

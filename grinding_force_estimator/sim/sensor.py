@@ -20,6 +20,14 @@ force.z (the pressing axis) only:
   (``hysteresis_lowpass_hz``)
   of force.z; the vibration ``f - f_lp`` passes through unchanged, so stuck plays do not damp
   the AC gain (a 200 Hz vibration keeps its amplitude to well under 1 %).
+* Hysteresis under the grinding load: a second set of plays with small radii
+  ``load_hysteresis_radii_n`` (0.5-2 N) and ``sum(w_i r_i) = load_hysteresis_residual_n``
+  (scaled like the large plays; 0 = off): every contact moves them, so the zero after a
+  contact and the slope within one differ from the tare's (what the large plays, stuck at
+  grinding loads, cannot do).
+* Thermal drift with load: ``thermal_n_per_n * f`` reached through a first-order lag
+  ``thermal_tau_s`` (the bridge heats under load and cools in the air; 0.15 N/N with 60 s gives
+  0.3-1 N after a minute at 2-6 N).
 * Creep: first order (``creep_tau_s``); under a constant load F the reading creeps by
   ``creep_fraction * F`` after 30 min (0.1 % of full scale at full-scale load).
 * Warm-up drift ``A (1 - exp(-t / warmup_tau_s))``; ``A`` drawn per trial in
@@ -28,7 +36,9 @@ force.z (the pressing axis) only:
   correlation time ``random_walk_tau_s``.
 * Linear drift ``drift_rate_n_per_s * t``; software offset ``offset_n`` (Data2); the tare
   weight ``tare_weight_n`` (Data3): a weight present when :meth:`FTSensorModel.tare` zeroes the
-  sensor, so that every later reading is low by exactly that much.
+  sensor, so that every later reading is low by exactly that much. A physical tare mass is
+  part of the true load instead (:func:`tare_mass_load`): the plays, creep and thermal state
+  see it hang and come off.
 
 every axis:
 
@@ -38,7 +48,8 @@ every axis:
   torque axes use ``noise_n * torque_scale_m`` [Nm] and ``quantisation_n * torque_scale_m``.
 * Saturation of the force axes at ``+-full_scale_n``.
 
-Reading: ``quantise(gain * (true + hysteresis + creep) + drifts + noise - tare_bias) + offset``,
+Reading: ``quantise(gain * (true + hysteresis + creep + thermal) + drifts + noise - tare_bias)
++ offset``,
 then clipped. The filters (low-pass, creep, random walk) assume the nominal 1 ms sample period;
 the warm-up and linear drift use the stamps.
 
@@ -106,6 +117,14 @@ class SensorParams:
     """Slow linear ramp added to force.z [N/s]."""
     tare_weight_n: float = 0.0
     """Weight present at tare time [N] (Data3): afterwards force.z reads low by this much."""
+    load_hysteresis_residual_n: float = 0.0
+    """Residual of the small plays after a load beyond 2x their largest radius [N] (0: off)."""
+    load_hysteresis_radii_n: tuple = (0.5, 1.0, 2.0)
+    """Radii of the small plays that grinding loads move [N], strictly increasing."""
+    thermal_n_per_n: float = 0.0
+    """Thermal drift with load: reading error per newton of load, settled [N/N] (0: off)."""
+    thermal_tau_s: float = 60.0
+    """Time constant of the thermal drift with load [s]."""
     randomise: bool = True
 
     def __post_init__(self):
@@ -117,29 +136,31 @@ class SensorParams:
             if f.name == 'randomise':
                 if not isinstance(value, bool):
                     bad(f.name, value, 'must be a bool')
-            elif f.name == 'hysteresis_radii_n':
+            elif f.name in ('hysteresis_radii_n', 'load_hysteresis_radii_n'):
                 continue
             elif isinstance(value, bool) or not isinstance(value, (int, float)):
                 bad(f.name, value, 'must be a real number')
             elif not math.isfinite(value):
                 bad(f.name, value, 'must be finite')
-        radii = self.hysteresis_radii_n
-        if isinstance(radii, list):     # e.g. from JSON metadata
-            radii = tuple(radii)
-            object.__setattr__(self, 'hysteresis_radii_n', radii)
-        if (not isinstance(radii, tuple) or len(radii) == 0
-                or not all(isinstance(r, (int, float)) and not isinstance(r, bool)
-                           and math.isfinite(r) and r > 0 for r in radii)
-                or any(b <= a for a, b in zip(radii, radii[1:]))):
-            bad('hysteresis_radii_n', radii,
-                'must be a non-empty tuple of positive, strictly increasing radii [N]')
+        for name in ('load_hysteresis_radii_n', 'hysteresis_radii_n'):
+            radii = getattr(self, name)
+            if isinstance(radii, list):     # e.g. from JSON metadata
+                radii = tuple(radii)
+                object.__setattr__(self, name, radii)
+            if (not isinstance(radii, tuple) or len(radii) == 0
+                    or not all(isinstance(r, (int, float)) and not isinstance(r, bool)
+                               and math.isfinite(r) and r > 0 for r in radii)
+                    or any(b <= a for a, b in zip(radii, radii[1:]))):
+                bad(name, radii,
+                    'must be a non-empty tuple of positive, strictly increasing radii [N]')
         nonneg = ('hysteresis_residual_n', 'hysteresis_spread', 'creep_fraction',
-                  'random_walk_sigma_n', 'noise_n', 'quantisation_n')
+                  'random_walk_sigma_n', 'noise_n', 'quantisation_n',
+                  'load_hysteresis_residual_n')
         for name in nonneg:
             if getattr(self, name) < 0:
                 bad(name, getattr(self, name), 'must be >= 0')
         positive = ('creep_tau_s', 'full_scale_n', 'warmup_tau_s', 'random_walk_tau_s',
-                    'torque_scale_m')
+                    'torque_scale_m', 'thermal_tau_s')
         for name in positive:
             if getattr(self, name) <= 0:
                 bad(name, getattr(self, name), 'must be > 0')
@@ -159,11 +180,18 @@ class SensorParams:
         if self.hysteresis_residual_n * len(radii) / sum(radii) > 0.5:
             bad('hysteresis_residual_n', self.hysteresis_residual_n,
                 f'too large for radii {radii}: sum of play weights would exceed 0.5')
+        small = self.load_hysteresis_radii_n
+        if self.load_hysteresis_residual_n * len(small) / sum(small) > 0.5:
+            bad('load_hysteresis_residual_n', self.load_hysteresis_residual_n,
+                f'too large for radii {small}: sum of play weights would exceed 0.5')
+        if abs(self.thermal_n_per_n) > 0.5:
+            bad('thermal_n_per_n', self.thermal_n_per_n, 'must satisfy |thermal_n_per_n| <= 0.5')
 
     def to_dict(self):
         """JSON-ready dict of the fields (radii as a list)."""
         d = dataclasses.asdict(self)
         d['hysteresis_radii_n'] = list(d['hysteresis_radii_n'])
+        d['load_hysteresis_radii_n'] = list(d['load_hysteresis_radii_n'])
         return d
 
     @classmethod
@@ -181,6 +209,18 @@ class SensorParams:
         """Nominal play weights ``[shape=(len(radii),)]``, ``sum(w * r) = residual``."""
         radii = np.asarray(self.hysteresis_radii_n, dtype=np.float64)
         return np.full(radii.shape, self.hysteresis_residual_n / radii.sum())
+
+    def play_radii_and_weights(self):
+        """Every play the model runs: radii and nominal weights ``[shape=(m,)]``, the large
+        plays first, then the small load plays when their residual is above 0."""
+        radii = np.asarray(self.hysteresis_radii_n, dtype=np.float64)
+        weights = self.play_weights()
+        if self.load_hysteresis_residual_n > 0:
+            small = np.asarray(self.load_hysteresis_radii_n, dtype=np.float64)
+            radii = np.concatenate([radii, small])
+            weights = np.concatenate([weights, np.full(
+                small.shape, self.load_hysteresis_residual_n / small.sum())])
+        return radii, weights
 
 
 def _clamp_scan(lo, hi, y0):
@@ -236,8 +276,9 @@ class FTSensorModel:
             self.hysteresis_scale = 1.0
             self.gain = np.full(6, 1.0 + p.gain_error)
             self.warmup_amplitude_n = float(p.warmup_amplitude_n)
-        self._radii = np.asarray(p.hysteresis_radii_n, dtype=np.float64)
-        self._weights = p.play_weights() * self.hysteresis_scale
+        self._radii, self._weights = p.play_radii_and_weights()
+        self._weights = self._weights * self.hysteresis_scale
+        self._th_a = math.exp(-SAMPLE_PERIOD_S / p.thermal_tau_s)
         self._lp_a = math.exp(-2.0 * math.pi * p.hysteresis_lowpass_hz * SAMPLE_PERIOD_S)
         self._creep_a = math.exp(-SAMPLE_PERIOD_S / p.creep_tau_s)
         self._creep_k = p.creep_fraction / -math.expm1(-_CREEP_REFERENCE_S / p.creep_tau_s)
@@ -259,6 +300,7 @@ class FTSensorModel:
         self._plays = np.full(self._radii.shape, z)  # play operator outputs [N]
         self._play_ref = z                           # relaxed load the plays started from [N]
         self._creep = self._creep_k * z              # creep settled on the initial load [N]
+        self._thermal = self.params.thermal_n_per_n * z   # thermal state, settled [N]
         self._walk = float(self._walk_rng.standard_normal()) * self.params.random_walk_sigma_n
         self._initialised = True
 
@@ -293,7 +335,7 @@ class FTSensorModel:
         for i in range(len(self._radii)):
             e_h = e_h + self._weights[i] * (plays[i] - self._play_ref)
         det = w.copy()
-        det[2] = z + e_h + self._creep
+        det[2] = z + e_h + self._creep + self._thermal
         det = det * self.gain
         t_s = 0.0 if self._t0_ns is None else (self._last_ns - self._t0_ns) * 1e-9
         det[2] += float(self._drift_at(t_s)) + self._walk
@@ -329,11 +371,13 @@ class FTSensorModel:
             e_h = e_h + float(self._weights[i]) * (y - self._play_ref)
         ac = self._creep_a
         creep = ((1.0 - ac) * self._creep_k) * z + ac * self._creep
+        at = self._th_a
+        thermal = ((1.0 - at) * p.thermal_n_per_n) * z + at * self._thermal
         aw = self._walk_a
         walk = self._walk_b * float(self._walk_rng.standard_normal(1)[0]) + aw * self._walk
         t_s = np.array([(stamp - self._t0_ns) * 1e-9])
         out = w.copy()
-        out[2] = z + e_h + creep
+        out[2] = z + e_h + creep + thermal
         out = out * self.gain
         out[2] += float(self._drift_at(t_s)[0]) + walk
         out += self._noise_rng.standard_normal((1, 6))[0] * self._noise_sigma
@@ -345,6 +389,7 @@ class FTSensorModel:
         np.clip(out[:3], -fs, fs, out=out[:3])
         self._lp = lp
         self._creep = creep
+        self._thermal = thermal
         self._walk = walk
         self._last_ns = stamp
         return out
@@ -392,13 +437,16 @@ class FTSensorModel:
 
         ac = self._creep_a
         creep, _ = lfilter([(1.0 - ac) * self._creep_k], [1.0, -ac], z, zi=[ac * self._creep])
+        at = self._th_a
+        thermal, _ = lfilter([(1.0 - at) * p.thermal_n_per_n], [1.0, -at], z,
+                             zi=[at * self._thermal])
         aw = self._walk_a
         walk, _ = lfilter([self._walk_b], [1.0, -aw], self._walk_rng.standard_normal(n),
                           zi=[aw * self._walk])
 
         t_s = (stamps - self._t0_ns) * 1e-9
         out = w.copy()
-        out[:, 2] = z + e_h + creep
+        out[:, 2] = z + e_h + creep + thermal
         out = out * self.gain
         out[:, 2] += self._drift_at(t_s) + walk
         out += self._noise_rng.standard_normal((n, 6)) * self._noise_sigma
@@ -412,9 +460,26 @@ class FTSensorModel:
         self._lp = float(lp[-1])
         self._plays = plays[-1].copy()
         self._creep = float(creep[-1])
+        self._thermal = float(thermal[-1])
         self._walk = float(walk[-1])
         self._last_ns = int(stamps[-1])
         return out
+
+
+def tare_mass_load(n, tare_index, mass_kg, remove_s=0.5, ramp_s=0.3, g=9.81):
+    """Force.z [N] ``[shape=(n,)]`` of a mass hanging on the tool while the sensor is tared:
+    ``-mass_kg * g`` (it pulls the tool down, against the pressing axis) from the start, taken
+    off ``remove_s`` after sample ``tare_index`` over a ``ramp_s`` cosine ramp, 0 after. Add it
+    to the true wrench (a load, not a subtraction): the plays, creep and thermal state see the
+    mass come off, and as the tare took its pull for zero, later readings are high by it."""
+    if not 0 <= tare_index <= n:
+        raise ConfigError(f'tare_index={tare_index!r}: must be in [0, {n}]')
+    if not math.isfinite(mass_kg) or mass_kg < 0:
+        raise ConfigError(f'mass_kg={mass_kg!r}: must be a finite mass >= 0 [kg]')
+    k = np.arange(n) * SAMPLE_PERIOD_S
+    t_off = tare_index * SAMPLE_PERIOD_S + remove_s
+    q = np.clip((k - t_off) / ramp_s, 0.0, 1.0) if ramp_s > 0 else (k >= t_off) * 1.0
+    return -mass_kg * g * (0.5 + 0.5 * np.cos(np.pi * q))
 
 
 def _push_profile(peak_n, pushes, rest_s=0.6, ramp_s=0.4, hold_s=0.1):
