@@ -7,7 +7,9 @@ frame ``worktable``, optionally the estimator output :data:`topics.FILTERED`) an
 pressing force is positive ``force.z`` on every topic. See ``docs/bags.md``.
 
 * Reading: :func:`open_bag` returns a :class:`BagReader` (a rosbag2 directory with mcap or
-  sqlite3 storage, or a bare ``.mcap``); :meth:`BagReader.chunks` yields the messages of
+  sqlite3 storage, a bare ``.mcap`` or ``.db3``, or a directory of them without metadata.yaml:
+  see ``docs/bags.md``); metadata.yaml is checked first, so that what rosbags cannot read gets
+  a message saying what it is; :meth:`BagReader.chunks` yields the messages of
   chosen topics in log-time order, about ``max_messages`` at a time, as :class:`TopicChunk`
   arrays, so a bag of any length is read in bounded memory. MCAP files with a summary are
   read with :mod:`~grinding_force_estimator.io.mcapfile` (whole chunks as numpy arrays, only
@@ -220,7 +222,7 @@ def _mcap_files(bag):
     info, root = bag.info, bag.files[0]
     if info.get('compression_mode') or info.get('compression_format'):
         return None             # file or message compression: rosbags knows it
-    files = [root / Path(str(p)).name for p in info['relative_file_paths']]
+    files = [root / Path(str(p)).name for p in info.get('relative_file_paths') or ()]
     return files if files and all(f.suffix == '.mcap' and f.is_file() for f in files) \
         else None
 
