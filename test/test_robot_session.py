@@ -98,7 +98,7 @@ def test_robot_session_to_a_model_as_good_as_the_simulators(session, trained, ca
     out = root / 'replayed'
     assert gfe(['replay', str(session['bags'][0]), '--out', str(out), '--wrench-topic', TOPIC,
                 '--model', str(robot)]) == 0
-    assert 'estimates' in capsys.readouterr().err
+    assert 'estimates' in capsys.readouterr().out      # the summary: stdout
     n = session['trials']['trial_0']['stamps'].size
     assert len(bags.read_bag(out, require=(topics.FILTERED,)).series[
         topics.FILTERED]) == n
