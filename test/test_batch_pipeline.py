@@ -73,7 +73,7 @@ def _reference(est, config, stamps, values, frames, arrival):
         if z is None:
             continue
         v[2] = z
-        if config.passthrough == 'lowpass':
+        if pipe.others_held:            # the node's rule: low-passed, or held while saturated
             v[0], v[1], v[3], v[4], v[5] = pipe.others
         idx.append(i)
         out.append(v)
@@ -126,7 +126,9 @@ def test_equals_the_node_pipeline_sample_by_sample(kind, config):
     seen = {k for k, v in ref.reason_counts.items() if v}
     want = {'ok', 'no_contact', 'saturated', 'rate_mismatch'}
     if kind != 'lpf':
-        want |= {'warming_up', 'spindle_out_of_range'}
+        want.add('warming_up')
+    if kind != 'lpf' and config != 'saturation-low':     # there the 90 Hz part saturates
+        want.add('spindle_out_of_range')
     if config == 'invalid-none-implausible' and kind != 'lpf':
         want.add('implausible')
     assert want <= seen, seen

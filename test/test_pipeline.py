@@ -209,19 +209,66 @@ def test_tare_refuses_stale_unsettled_or_missing_input_and_says_why(cnn):
     pipe = EstimatorPipeline(cnn, _open(tare_max_age=0.1))
     with pytest.raises(InputError, match='no input sample since the last reset'):
         pipe.tare(0)
-    stamps, values = _signal(300)
-    arrivals = np.arange(300, dtype=np.int64) * MS
+    stamps, values = _signal(700)
+    arrivals = np.arange(700, dtype=np.int64) * MS
     _run(pipe, stamps[:100], values[:100], arrivals=arrivals[:100])
     with pytest.raises(InputError, match=r'only 100 samples since the last reset; the '
                                          r'low-pass settles after 191'):
         pipe.tare(int(arrivals[99]))
-    _run(pipe, stamps[100:], values[100:], arrivals=arrivals[100:])
+    _run(pipe, stamps[100:300], values[100:300], arrivals=arrivals[100:300])
+    with pytest.raises(InputError, match=r'cannot tell whether the tool is in contact until '
+                                         r'the window is full \(512 samples'):
+        pipe.tare(int(arrivals[299]))
+    _run(pipe, stamps[300:], values[300:], arrivals=arrivals[300:])
     with pytest.raises(InputError, match=r'newest input sample is 43\.000 s old '
                                          r'\(tare_max_age 0\.1 s\)'):
-        pipe.tare(int(arrivals[-1]) + 43 * 10 ** 9)
-    zero = pipe.tare(int(arrivals[-1]) + 50 * MS)
+        pipe.tare(int(arrivals[-1]) + 43 * 10 ** 9, force=True)
+    zero = pipe.tare(int(arrivals[-1]) + 50 * MS, force=True)   # untrained: MS is arbitrary
     assert zero == pytest.approx(LowPassFilter(5.0, 1000.0).filter(values[:, 2])[-1], abs=1e-9)
     assert pipe.bias_n == zero and pipe.fallback() == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize('fused', [False, True])
+def test_tare_in_contact_is_refused_unless_forced(shipped_ms, fused):
+    """Issue 21 item 2: 3.4 N of contact (the vibration says so), ~/tare used to answer
+    "tared: bias 3.40 N" and publish 0 N from then on."""
+    est = make_fused(shipped_ms) if fused else shipped_ms
+    pipe = EstimatorPipeline(est)
+    _run(pipe, *_vibration(3.4, n=1500, hz=230.0))
+    reading, thr = pipe.contact_evidence()
+    assert reading == pipe.stream.last_ms and reading > 3.0 and thr < 1.0
+    with pytest.raises(InputError, match=r'tare refused: the tool is in contact \(the MS '
+                                         r'estimate \(vibration\) 3\.\d\d N >= contact '
+                                         r'threshold 0\.\d\d N\)'):
+        pipe.tare()
+    assert pipe.bias_n == 0.0                       # nothing changed
+    zero = pipe.tare(force=True)                    # the operator's override
+    assert zero == pytest.approx(pipe.stream.lowpass, abs=1e-12) and zero > 3.0
+    # in the air (the spindle free-running at 310 Hz): accepted
+    air = EstimatorPipeline(est)
+    _run(air, *_vibration(1.25, n=1500, hz=310.0))
+    assert air.contact_evidence()[0] < thr
+    assert air.tare() == pytest.approx(air.stream.lowpass, abs=1e-12)
+
+
+def test_tare_of_the_low_pass_baseline_judges_its_estimate():
+    from grinding_force_estimator.estimator.runtime import Estimator, feature_config_for
+    pipe = EstimatorPipeline(Estimator('lpf', feature_config_for('lpf')))
+    stamps, values = _vibration(0.25, n=400)
+    _run(pipe, stamps, values)
+    assert pipe.tare() == pytest.approx(pipe.stream.lowpass, abs=1e-12)
+    _run(pipe, *_vibration(0.25 + 0.31, n=400))   # a new contact of 0.31 N over the new zero
+    with pytest.raises(InputError, match=r'in contact \(its estimate 0\.3\d N'):
+        pipe.tare()
+
+
+def test_tare_while_saturated_is_refused_even_forced(cnn):
+    stamps, values = _signal(800)
+    values[700:, 2] = 5000.0
+    pipe = EstimatorPipeline(cnn, _open())
+    _run(pipe, stamps, values)
+    with pytest.raises(InputError, match=r'saturated \(\|force\| > saturation_n 1000\.0 N\)'):
+        pipe.tare(force=True)
 
 
 def test_one_tare_for_node_and_stream_sets_the_fused_in_air_level(shipped_ms):
@@ -270,11 +317,68 @@ def test_run_time_settings_apply_and_read_only_ones_are_refused(cnn):
 def test_saturation_gives_the_fallback(cnn):
     stamps, values = _signal(900)
     values[700:, 0] = 80.0
-    pipe = EstimatorPipeline(cnn, PipelineConfig(saturation_n=50))
+    pipe = EstimatorPipeline(cnn, PipelineConfig(saturation_n=50, passthrough='raw'))
     _, out, reasons = _run(pipe, stamps, values)
     assert reasons[800] == 'saturated' and pipe.saturated == 200
-    lp = LowPassFilter(5.0, 1000.0).filter(values[:, 2])
-    np.testing.assert_allclose(out[700:], lp[700:], rtol=0, atol=1e-9)
+    assert pipe.saturation_events == 1 and pipe.saturating and pipe.others_held
+    held = LowPassFilter(5.0, 1000.0).filter(values[:700, 2])[-1]
+    np.testing.assert_array_equal(out[700:], held)    # the last clean low-pass, held
+    assert pipe.others == list(values[699, [0, 1, 3, 4, 5]])
+
+
+@pytest.mark.parametrize('fused', [False, True])
+def test_saturated_samples_never_leave_the_range_nor_poison_the_state(shipped_ms, fused):
+    """Issue 21 item 3: 1e9 N on force.z for 0.5 s gave force.z up to 1e9 N and still 154 N
+    half a second after the input was back."""
+    est = make_fused(shipped_ms) if fused else shipped_ms
+    stamps, values = _vibration(3.0, n=3000)
+    values[1000:1500, 2] = 1e9
+    values[1200:1300, 1] = -1e9                   # the other axes too
+    pipe = EstimatorPipeline(est, PipelineConfig(passthrough='lowpass'))
+    outs, others, reasons = [], [], []
+    for s_, v in zip(stamps.tolist(), values.tolist()):
+        outs.append(pipe.step(s_, 'ft_sensor', v))
+        others.append(list(pipe.others))
+        reasons.append(pipe.reason)
+    outs, others = np.array(outs), np.array(others)
+    assert np.abs(outs).max() <= 1000.0 and np.abs(others).max() <= 1000.0
+    clean = np.r_[0:1000, 1500:3000]
+    lp = LowPassFilter(5.0, 1000.0).filter(values[clean, 2])
+    bias = pipe.bias_n
+    # held during the saturation, the clean low-pass right from the first sample back
+    np.testing.assert_allclose(outs[1000:1500], lp[999] - bias, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(outs[1500:2011], lp[1000:1511] - bias, rtol=0, atol=1e-9)
+    lp_fx = LowPassFilter(5.0, 1000.0).filter(values[clean, 0])
+    np.testing.assert_allclose(others[1000:1500, 0], lp_fx[999], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(others[1500:, 0], lp_fx[1000:], rtol=0, atol=1e-12)
+    # invalid while saturated and for window - 1 = 511 clean samples after it, then valid
+    assert set(reasons[1000:2011]) == {'saturated'} and reasons[2011] != 'saturated'
+    assert pipe.saturated == 500 and pipe.saturation_events == 1 and not pipe.saturating
+    assert reasons[-1] == 'ok' and abs(outs[-1] - 3.0) < 1.0
+    # the batch executor says the same
+    from grinding_force_estimator.estimator.batch_pipeline import run
+    idx, b_out, b_pipe = run(est, stamps, values, config=pipe.config, chunk=700)
+    np.testing.assert_allclose(b_out[:, 2], outs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b_out[:, [0, 1, 3, 4, 5]], others, rtol=0, atol=1e-12)
+    assert b_pipe.saturation_events == 1 and b_pipe.reason_counts == pipe.reason_counts
+
+
+def test_the_published_force_is_clamped_to_the_saturation_limit(shipped_ms):
+    """An estimate or fallback beyond +-saturation_n (a bias, a network) is clamped to it."""
+    stamps, values = _vibration(3.0, n=1500)
+    pipe = EstimatorPipeline(shipped_ms, PipelineConfig(saturation_n=4.5))
+    pipe.stream.tare_offset_n = -2.0              # the fallback reads 5 N
+    _, out, _ = _run(pipe, stamps, values)
+    assert out.max() == 4.5 and pipe.saturated == 0
+
+
+def test_saturation_publishes_nothing_with_invalid_output_none(cnn):
+    stamps, values = _signal(900)
+    values[700:750, 2] = -2e3
+    pipe = EstimatorPipeline(cnn, PipelineConfig(invalid_output='none'))
+    idx, _, reasons = _run(pipe, stamps, values)
+    assert not set(range(700, 750)) & set(idx.tolist())
+    assert reasons[700:750] == ['saturated'] * 50
 
 
 def test_a_reset_clears_the_rate_mismatch_until_the_new_stream_shows_one(cnn):

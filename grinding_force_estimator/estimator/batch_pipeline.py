@@ -32,16 +32,16 @@ Output is bit for bit the same whatever the chunk size (tested across chunk boun
 gaps), because nothing depends on where a chunk ends.
 """
 
-import math
 import time
 
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
-from grinding_force_estimator.estimator.features import band_edges_hz, features_of_signal
+from grinding_force_estimator.estimator.diagnosis import dominant_bands
+from grinding_force_estimator.estimator.features import features_of_signal
 from grinding_force_estimator.estimator.filters import LowPassFilter
-from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, InputGuard, \
-    PipelineConfig
+from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, \
+    PipelineConfig, SaturationCheck
 
 #: Windows per network batch, counted from each segment's first window (batches of 32-128
 #: windows measured 2x faster per window than 256-4096 here: their activations stay in cache).
@@ -50,36 +50,29 @@ BATCH = 128
 #: interior frames it shares with its neighbour, so longer chunks cost less per window.
 FEATURE_CHUNK = 2048
 _R = {name: i for i, name in enumerate(REASONS)}
-_GUARD_COUNTERS = ('accepted', 'resets', 'gaps', 'jumps_back', 'frame_changes', 'nonfinite',
-                   'out_of_order', 'missing')
+#: the five other axes (fx, fy, tx, ty, tz) among the six
+_OTHERS = [0, 1, 3, 4, 5]
 
 
-def _lowpass(f, x, y_prev):
-    """``f.update`` over ``x`` from the output ``y_prev`` (None: seeded with ``x[0]``) as one
-    :meth:`LowPassFilter.filter` call; returns ``(y, last)``."""
-    if x.size == 0:
-        return x.copy(), y_prev
-    if y_prev is None:
-        y = np.empty_like(x)
-        y[0] = x[0]
-        if x.size > 1:
-            y[1:] = LowPassFilter(f.cutoff_hz, f.sample_rate_hz, initial=x[0]).filter(x[1:])
-    else:
-        y = LowPassFilter(f.cutoff_hz, f.sample_rate_hz, initial=y_prev).filter(x)
-    return y, float(y[-1])
+def _spread(clean_values, clean, carry):
+    """Rows ``[shape=(n, ...)]``: ``clean_values`` at the ``clean`` rows, each other row the
+    value of the last clean row before it (``carry`` before the first)."""
+    n = clean.size
+    full = np.empty((n,) + clean_values.shape[1:])
+    full[clean] = clean_values
+    last = np.maximum.accumulate(np.where(clean, np.arange(n), -1))
+    full = full[np.maximum(last, 0)]
+    full[last < 0] = carry
+    return full
 
 
 class _Segment:
     """State of the open segment (accepted samples since the last reset)."""
 
     def __init__(self):
-        self.k = 0                 # samples in the segment
+        self.k = 0                 # clean samples in the segment (the state's samples)
         self.j_done = 0            # windows whose estimate is known
-        self.fz = np.empty(0)      # force.z of samples k >= j_done
-        self.lp = self.slow = self.lat = None
-        self.others = [None] * 5
-        self.on = np.empty(0, bool)    # on-rate flags of the last intervals (<= rate window)
-        self.prev_stamp = None
+        self.fz = np.empty(0)      # clean force.z of the state samples k >= j_done
         self.count = 0             # outputs since the reset (decimation)
         self.pend = None           # stage-2 arrays of the samples not yet finalised
 
@@ -93,39 +86,38 @@ class BatchPipeline:
     ``record_reasons``: keep every accepted sample's reason (:meth:`reasons`);
     ``record_estimates``: keep the stream's raw estimate of every accepted sample
     (:meth:`take_estimates`: what :meth:`EstimatorStream.push` returns, NaN in the warm-up of
-    a window model; the evaluation reads it). After any call the
+    a window model and for a saturated sample; the evaluation reads it). After any call the
     counters equal :class:`EstimatorPipeline`'s after the same samples: :attr:`guard` (an
     :class:`InputGuard`), :attr:`outputs`, :attr:`invalid`, :attr:`saturated`,
-    :attr:`silences`, :attr:`reason_counts`, :attr:`rate_mismatches`, :attr:`ready`.
+    :attr:`saturation_events`, :attr:`silences`, :attr:`reason_counts`,
+    :attr:`rate_mismatches`, :attr:`ready`.
+
+    The policy objects are :class:`EstimatorPipeline`'s own (guard, silence, rate,
+    saturation and validity checks, the bias observer), run through their vectorised methods;
+    this class only cuts the input into segments and network batches.
     """
 
     def __init__(self, estimator, config=None, workers=1, record_reasons=False, pool=None,
                  record_estimates=False):
         config = config or PipelineConfig(sample_rate_hz=estimator.sample_rate_hz)
-        ref = EstimatorPipeline(estimator, config)      # validates; holds the constants
+        ref = EstimatorPipeline(estimator, config)      # validates; holds the policy
         self.estimator, self.config, self.workers = estimator, config, workers
-        self.guard = ref.guard
-        rate = ref.rate
-        self._period, self._tol = rate.period_ns, rate._tol_ns
-        self._rate_n, self._rate_min = rate._n, rate._min
+        self.guard, self._silence, self._rate = ref.guard, ref.silence, ref.rate
+        self._sat, self._monitor = ref.saturation, ref.monitor
         self.plausibility_n = ref.plausibility_n
-        self._silence_ns = int(round(config.max_silence * 1e9))
         fs = config.sample_rate_hz
         self._f_lp = LowPassFilter(ref.stream.lowpass_cutoff_hz, fs)
-        self._f_others = LowPassFilter(config.lowpass_cutoff_hz, fs)
-        self._f_lat = LowPassFilter(config.lowpass_cutoff_hz, fs)
+        self._f_others = [LowPassFilter(config.lowpass_cutoff_hz, fs) for _ in _OTHERS]
         self._observer = ref.stream.observer
         self._f_slow = None
         if self._observer is not None:
             c = estimator.fusion
             self._f_slow = LowPassFilter(c.slow_cutoff_hz, c.sample_rate_hz)
-        self._vc = ref.monitor.config
-        fc = estimator.feature_config
-        self._centres = None
-        if estimator.kind != 'lpf' and fc.representation == 'ms':
-            self._centres = band_edges_hz(fc)[fc.kept_bands, 1]
-        self._window = None if estimator.kind == 'lpf' else fc.window
-        self.outputs = self.invalid = self.saturated = self.silences = 0
+        self._dominant = estimator.kind != 'lpf' and \
+            estimator.feature_config.representation == 'ms'
+        self._window = None if estimator.kind == 'lpf' else ref.window
+        self._others_last = np.zeros(len(_OTHERS))     # EstimatorPipeline.others (held)
+        self.outputs = self.invalid = 0
         self.reason_counts = dict.fromkeys(REASONS, 0)
         #: published outputs that are the model's valid estimate
         self.estimates = 0
@@ -134,10 +126,7 @@ class BatchPipeline:
         self.invalid_estimates = 0
         #: the reasons of the published low-pass fallback outputs (warm-up included)
         self.fallback_reasons = dict.fromkeys(REASONS, 0)
-        self.rate_mismatches = 0
-        self._mismatch = False
         self._fed = 0
-        self._last_arrival = None
         self._silence_pending = False
         self._seg = None
         self._record = [] if record_reasons else None
@@ -147,6 +136,26 @@ class BatchPipeline:
         self._t_window = 0.0        # seconds per window here, measured
 
     # ----- public ------------------------------------------------------------------------
+    @property
+    def silences(self):
+        """Silences on the arrival clock."""
+        return self._silence.silences
+
+    @property
+    def saturated(self):
+        """Saturated input samples."""
+        return self._sat.samples
+
+    @property
+    def saturation_events(self):
+        """Transitions into saturation."""
+        return self._sat.events
+
+    @property
+    def rate_mismatches(self):
+        """Transitions into a rate mismatch."""
+        return self._rate.mismatches
+
     @property
     def ready(self):
         """True once the window is full after the last start or reset (the node's
@@ -158,10 +167,11 @@ class BatchPipeline:
 
     def counters(self):
         """The counters as a dict (guard counters prefixed ``guard_``)."""
-        out = {f'guard_{k}': getattr(self.guard, k) for k in _GUARD_COUNTERS}
+        out = {f'guard_{k}': v for k, v in self.guard.counters().items()}
         out.update(outputs=self.outputs, invalid=self.invalid, saturated=self.saturated,
-                   silences=self.silences, rate_mismatches=self.rate_mismatches,
-                   ready=self.ready, reasons=dict(self.reason_counts))
+                   saturation_events=self.saturation_events, silences=self.silences,
+                   rate_mismatches=self.rate_mismatches, ready=self.ready,
+                   reasons=dict(self.reason_counts))
         return out
 
     def reasons(self):
@@ -208,7 +218,7 @@ class BatchPipeline:
             for a, b in zip(bounds[:-1], bounds[1:]):
                 if starts[a]:
                     self._close(out)
-                    self._seg = _Segment()
+                    self._start_segment()
                 sel = acc[a:b]
                 self._extend(sel + base, stamps[sel], values[sel], out)
         return self._collect(out)
@@ -220,68 +230,16 @@ class BatchPipeline:
         self._close(out)
         return self._collect(out)
 
-    # ----- stage 1: silence and the input guard --------------------------------------------
+    # ----- stage 1: silence and the input guard: where the segments start -------------------
     def _guard(self, stamps, values, frame_id, arrival):
         """Accepted sample indices (into the chunk) and whether each starts a segment."""
         n = stamps.shape[0]
-        g = self.guard
         finite = np.isfinite(values).all(axis=1)
-        silent = np.zeros(n, bool)
-        if arrival is not None and n:
-            prev = np.empty(n, np.int64)
-            prev[1:] = arrival[:-1]
-            prev[0] = arrival[0] if self._last_arrival is None else self._last_arrival
-            silent = arrival - prev > self._silence_ns
-            self._last_arrival = int(arrival[-1])
-            self.silences += int(silent.sum())
-        frames = [frame_id] * n if isinstance(frame_id, str) else list(frame_id)
-        if len(frames) != n:
+        silent = np.zeros(n, bool) if arrival is None else self._silence.check_many(arrival)
+        frames = frame_id if isinstance(frame_id, str) else list(frame_id)
+        if not isinstance(frames, str) and len(frames) != n:
             raise InputError(f'{len(frames)} frame ids for {n} samples')
-        fi = np.flatnonzero(finite)
-        sf = stamps[fi]
-        last = g.last_stamp_ns
-        dt = np.diff(sf, prepend=sf[:1] if last is None else np.int64(last)) \
-            if fi.size else sf
-        regular = fi.size == 0 or (np.all(dt[1:] > 0) and (last is None or dt[0] > 0))
-        if regular:
-            acc = fi
-            reset = np.zeros(fi.size, bool)
-            if fi.size:
-                gap = dt > g.max_gap_ns
-                fr = np.asarray([frames[i] for i in fi.tolist()], dtype=object) \
-                    if not isinstance(frame_id, str) else None
-                if fr is not None:
-                    prevf = np.empty(fi.size, dtype=object)
-                    prevf[1:] = fr[:-1]
-                    prevf[0] = fr[0] if g.frame_id is None else g.frame_id
-                    change = fr != prevf
-                    g.frame_id = fr[-1]
-                else:
-                    change = np.zeros(fi.size, bool)
-                    change[0] = g.frame_id is not None and frame_id != g.frame_id
-                    g.frame_id = frame_id
-                if last is None:
-                    gap[0] = change[0] = False
-                late = (dt > g._late_ns) & ~gap
-                g.missing += int(((dt[late] + g.sample_period_ns // 2)
-                                  // g.sample_period_ns - 1).sum())
-                reset = gap | change
-                g.gaps += int(gap.sum())
-                g.frame_changes += int(change.sum())
-                g.resets += int(reset.sum())
-                g.accepted += int(fi.size)
-                g.last_stamp_ns = int(sf[-1])
-            g.nonfinite += int(n - fi.size)
-        else:           # a repeated or older stamp: the guard itself, sample by sample
-            acc_l, reset_l = [], []
-            check = g.check
-            for i, (s, f, ok) in enumerate(zip(stamps.tolist(), frames, finite.tolist())):
-                a = check(s, f, ok)
-                if a <= InputGuard.RESET:
-                    acc_l.append(i)
-                    reset_l.append(a == InputGuard.RESET)
-            acc = np.asarray(acc_l, np.int64)
-            reset = np.asarray(reset_l, bool)
+        acc, reset = self.guard.check_many(stamps, frames, finite)
         # a silence resets before its sample is checked, dropped or not
         cum = np.cumsum(silent)
         before = np.concatenate([[0], cum[acc[:-1]]]) if acc.size else cum[:0]
@@ -297,32 +255,42 @@ class BatchPipeline:
             self._silence_pending = True
         return acc, starts
 
+    def _start_segment(self):
+        """A reset (EstimatorPipeline.reset): the policy state of a new segment."""
+        self._seg = _Segment()
+        self._rate.reset()
+        self._sat.reset()
+        self._monitor.reset()
+        for f in [self._f_lp, self._f_slow] + self._f_others:
+            if f is not None:
+                f.reset()
+
     # ----- stage 2: per-sample arrays of a segment piece --------------------------------------
     def _extend(self, idx, stamps, values, out):
         seg = self._seg
-        m = idx.size
-        k = seg.k + np.arange(m)
-        fz = values[:, 2]
-        p = {'idx': idx, 'values': values, 'k': k}
-        p['lp'], seg.lp = _lowpass(self._f_lp, fz, seg.lp)
+        codes = self._sat.check_many(values)
+        clean = codes != SaturationCheck.SATURATED
+        vc = values[clean]
+        fz = vc[:, 2]
+        p = {'idx': idx, 'values': values, 'k': seg.k + np.cumsum(clean) - 1, 'clean': clean,
+             'held': codes == SaturationCheck.HELD}
+        y = self._f_lp.y
+        p['lp'] = _spread(self._f_lp.update_many(fz), clean, np.nan if y is None else y)
         if self._f_slow is not None:
-            p['slow'], seg.slow = _lowpass(self._f_slow, fz, seg.slow)
-        hyp = np.fromiter(map(math.hypot, values[:, 0].tolist(), values[:, 1].tolist()),
-                          np.float64, m)
-        p['lat'], seg.lat = _lowpass(self._f_lat, hyp, seg.lat)
+            p['slow'] = _spread(self._f_slow.update_many(fz), clean, np.nan)
+        p['lat'] = _spread(self._monitor.lateral_many(vc[:, 0], vc[:, 1]), clean, np.nan)
         if self.config.passthrough == 'lowpass':
-            oth = np.empty((m, 5))
-            for j, col in enumerate((0, 1, 3, 4, 5)):
-                oth[:, j], seg.others[j] = _lowpass(self._f_others,
-                                                    np.ascontiguousarray(values[:, col]),
-                                                    seg.others[j])
-            p['others'] = oth
-        s = self.config.saturation_n
-        p['sat'] = (np.abs(fz) > s) | (np.abs(values[:, 0]) > s) | (np.abs(values[:, 1]) > s)
-        p['mismatch'] = self._rate(seg, stamps)
-        p['ms'] = np.full(m, np.nan)
-        p['dom'] = np.zeros(m, np.int64)
-        seg.k += m
+            oc = np.column_stack([f.update_many(vc[:, col])
+                                  for f, col in zip(self._f_others, _OTHERS)])
+        else:
+            oc = vc[:, _OTHERS]
+        p['others'] = _spread(oc, clean, self._others_last)
+        if idx.size:
+            self._others_last = p['others'][-1].copy()
+        p['mismatch'] = self._rate.update_many(stamps)
+        p['ms'] = np.full(idx.size, np.nan)
+        p['dom'] = np.full(idx.size, -1, np.int64)
+        seg.k += int(clean.sum())
         if seg.pend is None:
             seg.pend = p
         else:
@@ -333,31 +301,6 @@ class BatchPipeline:
             self._windows(seg, avail // BATCH * BATCH if avail > 0 else 0)
         self._finalise(seg, out, final=False)
 
-    def _rate(self, seg, stamps):
-        """Rate-mismatch flag per sample (RateCheck.update's result)."""
-        m = stamps.size
-        flags = np.empty(m, bool)
-        if seg.prev_stamp is None:
-            flags[0] = False               # a reset: the new stream's rate is not known yet
-            dts = np.diff(stamps)
-            first = 1
-        else:
-            dts = np.diff(stamps, prepend=np.int64(seg.prev_stamp))
-            first = 0
-        seg.prev_stamp = int(stamps[-1])
-        on = np.abs(dts - self._period) <= self._tol
-        allon = np.concatenate([seg.on, on])
-        c = np.concatenate([[0], np.cumsum(allon)])
-        pos = seg.on.size + np.arange(on.size) + 1       # intervals so far, incl. this one
-        count = np.minimum(pos, self._rate_n)
-        on_count = c[pos] - c[pos - count]
-        flags[first:] = (count >= self._rate_min) & (2 * on_count < count)
-        seg.on = allon[-self._rate_n:]
-        prev = np.concatenate([[self._mismatch], flags[:-1]])
-        self.rate_mismatches += int((flags & ~prev).sum())
-        self._mismatch = bool(flags[-1])
-        return flags
-
     # ----- stage 3: the network over aligned batches ------------------------------------------
     def _windows(self, seg, count):
         """Estimates of windows ``j_done .. j_done + count - 1`` into the pending samples."""
@@ -366,7 +309,7 @@ class BatchPipeline:
         w = self._window
         j0 = seg.j_done
         sig = seg.fz[:count + w - 1]
-        dominant = self._centres is not None
+        dominant = self._dominant
         if self._pool is not None and count >= 2 * FEATURE_CHUNK:
             # the later part in the worker process, the first here; split at a batch
             # boundary, so the batches are the same as in one piece. This process also does
@@ -389,9 +332,11 @@ class BatchPipeline:
         else:
             res = window_estimates(self.estimator, sig, dominant, self.workers)
         pend = seg.pend
-        rows = np.arange(count) + (w - 1) + j0 - pend['k'][0]
+        clean_rows = np.flatnonzero(pend['clean'])       # their k: consecutive
+        rows = clean_rows[np.arange(count) + (w - 1) + j0 - pend['k'][clean_rows[0]]]
         pend['ms'][rows] = res[:, 0]
-        pend['dom'][rows] = res[:, 1].astype(np.int64)
+        if dominant:
+            pend['dom'][rows] = res[:, 1].astype(np.int64)
         seg.j_done = j0 + count
         seg.fz = seg.fz[count:]
 
@@ -417,22 +362,28 @@ class BatchPipeline:
             return
         cur = {key: v[:n] for key, v in p.items()}
         seg.pend = {key: v[n:] for key, v in p.items()} if n < p['k'].size else None
-        k, lp = cur['k'], cur['lp']
-        full = np.ones(n, bool) if w is None else k >= w - 1
-        ms = cur['ms']
+        k, lp, clean = cur['k'], cur['lp'], cur['clean']
+        full = clean if w is None else clean & (k >= w - 1)     # the stream's window_full
+        ms = np.where(cur['held'], np.nan, cur['ms'])          # no MS over a splice
+        dev = None
         if self._observer is not None:
-            est, bias, raw = self._fused(cur, full)
+            est, bias, raw = self._fused(cur, full, ms)
             fb = lp - bias
-            dev = np.where(full, np.abs(ms - (lp - raw)), np.nan)
+            dev = np.abs(ms - (lp - raw))
         elif w is None:                      # the low-pass: its output is the estimate
-            est = lp - 0.0
-            fb = est
-            dev = None
+            fb = lp - 0.0
+            est = np.where(clean, fb, np.nan)
         else:
             est = ms
             fb = lp - 0.0
-            dev = np.where(full, np.abs(ms - (lp - 0.0)), np.nan)
-        reason = self._reasons(cur, full, est, dev)
+            dev = np.abs(ms - (lp - 0.0))
+        reason = np.full(n, _R['saturated'], np.int64)
+        band = np.where(np.isnan(ms), -1, cur['dom'])
+        reason[clean] = self._monitor.reasons_many(
+            np.where(full, est, np.nan)[clean], band[clean], cur['lat'][clean],
+            np.full(n, np.nan)[clean] if dev is None else dev[clean], self.plausibility_n)
+        reason[cur['held']] = _R['saturated']
+        reason[cur['mismatch']] = _R['rate_mismatch']
         if self._estimates is not None:
             self._estimates.append((cur['idx'], est.copy()))
         if self._record is not None:
@@ -440,7 +391,6 @@ class BatchPipeline:
         rc = np.bincount(reason, minlength=len(REASONS))
         for i, name in enumerate(REASONS):
             self.reason_counts[name] += int(rc[i])
-        self.saturated += int(cur['sat'].sum())
         cfg = self.config
         ok = reason == _R['ok']
         warm = reason == _R['warming_up']
@@ -451,77 +401,49 @@ class BatchPipeline:
         if cfg.warmup == 'lowpass':
             has |= warm
         mode = cfg.invalid_output
-        if mode == 'fallback':
+        use_est = np.zeros(n, bool)
+        if mode != 'none':
             has |= bad
-        elif mode == 'estimate':
-            rm = reason == _R['rate_mismatch']
-            use_est = bad & ~rm
+        if mode == 'estimate':          # never at a wrong rate or saturated (the fallback)
+            use_est = bad & (reason != _R['rate_mismatch']) & (reason != _R['saturated'])
             value = np.where(use_est, est, value)
-            has |= (bad & rm) | (use_est & full if w is not None and self._observer is None
-                                 else use_est)
+        has &= ~np.isnan(value)
         # decimation: every k-th output since the reset, the first one included
         order = np.cumsum(has) - 1 + seg.count
         seg.count += int(has.sum())
         pub = has & (order % cfg.decimation == 0)
         self.outputs += int(pub.sum())
-        fallback = pub & ~ok
-        if mode == 'estimate':
-            self.invalid_estimates += int((pub & use_est).sum())
-            fallback &= ~use_est
+        fallback = pub & ~ok & ~use_est
+        self.invalid_estimates += int((pub & use_est).sum())
         rp = np.bincount(reason[fallback], minlength=len(REASONS))
         for i, name in enumerate(REASONS):
             self.fallback_reasons[name] += int(rp[i])
         self.estimates += int((pub & ok).sum())
         sel = np.flatnonzero(pub)
         vals = cur['values'][sel].copy()
-        vals[:, 2] = value[sel]
-        if cfg.passthrough == 'lowpass':
-            vals[:, [0, 1, 3, 4, 5]] = cur['others'][sel]
+        s = cfg.saturation_n
+        vals[:, 2] = np.clip(value[sel], -s, s)
+        held = np.ones(sel.size, bool) if cfg.passthrough == 'lowpass' else ~clean[sel]
+        vals[np.ix_(np.flatnonzero(held), _OTHERS)] = cur['others'][sel[held]]
         out.append((cur['idx'][sel], vals, ok[sel]))
 
-    def _fused(self, cur, full):
-        """The bias observer over the samples (a plain loop): estimate, applied and raw bias."""
+    def _fused(self, cur, full, ms):
+        """The bias observer over the clean samples (a plain loop): estimate (NaN for a
+        saturated sample), applied and raw bias."""
         obs = self._observer
         n = cur['k'].size
-        est, bias, raw = np.empty(n), np.empty(n), np.empty(n)
+        est, bias, raw = np.full(n, np.nan), np.empty(n), np.empty(n)
         upd = obs.update
-        starts = (cur['k'] == 0).tolist()
-        ms_l = [None if not f else m for f, m in zip(full.tolist(), cur['ms'].tolist())]
-        for i, (a, s, m, st) in enumerate(zip(cur['lp'].tolist(), cur['slow'].tolist(), ms_l,
-                                              starts)):
-            if st:
-                obs.restart()
-            est[i] = upd(a, s, m)
+        rows = zip(cur['clean'].tolist(), (cur['k'] == 0).tolist(), cur['lp'].tolist(),
+                   cur['slow'].tolist(), np.where(full, ms, np.nan).tolist())
+        for i, (c, st, a, s, m) in enumerate(rows):
+            if c:
+                if st:
+                    obs.restart()
+                est[i] = upd(a, s, None if m != m else m)
             bias[i] = obs.bias
             raw[i] = obs.raw_bias
         return est, bias, raw
-
-    def _reasons(self, cur, full, est, dev):
-        """The reason code per sample (ValidityMonitor.update, then saturated, then rate)."""
-        c = self._vc
-        n = full.size
-        reason = np.full(n, _R['ok'], np.int64)
-        decided = ~full
-        reason[decided] = _R['warming_up']
-        if self._centres is not None:
-            f = self._centres[cur['dom']]
-            out_r = full & ~((c.spindle_hz_min - c.frequency_margin_hz <= f)
-                             & (f <= c.spindle_hz_max + c.frequency_margin_hz))
-            reason[out_r & ~decided] = _R['spindle_out_of_range']
-            decided |= out_r
-        if dev is not None:
-            imp = full & (np.nan_to_num(dev, nan=-np.inf) > self.plausibility_n)
-            reason[imp & ~decided] = _R['implausible']
-            decided |= imp
-        with np.errstate(invalid='ignore'):
-            noc = full & (est < c.contact_threshold_n)
-        reason[noc & ~decided] = _R['no_contact']
-        decided |= noc
-        lat = full & (cur['lat'] > c.lateral_max_n + c.lateral_margin_n)
-        reason[lat & ~decided] = _R['lateral_motion']
-        reason[cur['sat']] = _R['saturated']
-        reason[cur['mismatch']] = _R['rate_mismatch']
-        return reason
 
     def _collect(self, out):
         """``(index, values)`` of the outputs; :attr:`last_valid` says which are the model's
@@ -544,7 +466,7 @@ def window_estimates(estimator, signal, dominant, workers=1):
             part = feats[b:b + BATCH]
             res[b:b + BATCH, 0] = estimator.predict_features(part)
             if dominant:
-                res[b:b + BATCH, 1] = np.argmax(part.mean(axis=1), axis=-1)
+                res[b:b + BATCH, 1] = dominant_bands(part)
         return res
 
     return features_of_signal(signal, estimator.feature_config, dtype=np.float64,

@@ -71,6 +71,13 @@ class ValidityConfig:
         return cls(**kw)
 
 
+def dominant_bands(feats):
+    """Index into the kept bands of the band with the most log energy summed over the frames:
+    ``feats`` ``[shape=(..., 17, 45)]`` -> int ``[shape=(...)]`` (the batch form of
+    :meth:`ValidityMonitor.update`'s, bit for bit the same reduction)."""
+    return np.add.reduce(np.asarray(feats), axis=-2).argmax(axis=-1)
+
+
 def dominant_frequency_hz(feats, feature_config):
     """Centre frequency [Hz] of the kept mel band with the most mean log energy.
 
@@ -81,11 +88,24 @@ def dominant_frequency_hz(feats, feature_config):
         raise ConfigError('dominant_frequency_hz needs log-mel features (representation '
                           f"'ms'), got {feature_config.representation!r}")
     centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
-    return centres[np.argmax(np.asarray(feats).mean(axis=-2), axis=-1)]
+    return centres[dominant_bands(feats)]
+
+
+_CODE = {name: i for i, name in enumerate(REASONS)}
 
 
 class ValidityMonitor:
-    """Per-sample validity of an estimate; see the module docstring for the checks."""
+    """Validity of an estimate; see the module docstring for the checks. :meth:`update` per
+    sample (the node), :meth:`lateral_many` + :meth:`reasons_many` for a chunk (replay):
+    the same reasons, tested.
+
+    Each check's bounds are inclusive of the trained range: a dominant frequency ``f`` is in
+    range when ``spindle_hz_min - frequency_margin_hz <= f <= spindle_hz_max +
+    frequency_margin_hz``; ``implausible`` when ``deviation > plausibility_n``; ``no_contact``
+    when ``estimate < contact_threshold_n``; ``lateral_motion`` when the low-passed lateral
+    force ``> lateral_max_n + lateral_margin_n``. The lateral force is low-passed at
+    ``lateral_cutoff_hz`` [Hz].
+    """
 
     def __init__(self, config=ValidityConfig(), feature_config=None, lateral_cutoff_hz=5.0,
                  sample_rate_hz=1000.0):
@@ -94,8 +114,19 @@ class ValidityMonitor:
         self._centres = None
         if feature_config is not None and feature_config.representation == 'ms':
             self._centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
+            self._centre_list = self._centres.tolist()
+            self._sum = np.empty(self._centres.size)
         self._lateral = LowPassFilter(lateral_cutoff_hz, sample_rate_hz)
+        c = config
+        self._f_lo = c.spindle_hz_min - c.frequency_margin_hz
+        self._f_hi = c.spindle_hz_max + c.frequency_margin_hz
+        self._lat_hi = c.lateral_max_n + c.lateral_margin_n
         self.reset()
+
+    @property
+    def lateral_cutoff_hz(self):
+        """Cut-off of the lateral force's low-pass [Hz]."""
+        return self._lateral.cutoff_hz
 
     def reset(self):
         """Forget the lateral low-pass state and the last result."""
@@ -117,24 +148,56 @@ class ValidityMonitor:
 
         Returns the reason string (``'ok'`` when valid).
         """
-        c = self.config
         lateral = self._lateral.update(math.hypot(fx, fy))
         if estimate_n is None:
             self.reason = 'warming_up'
-            return self.reason
+            return 'warming_up'
         if feats is not None and self._centres is not None:
-            f = float(self._centres[int(np.argmax(feats.mean(axis=0)))])
+            np.add.reduce(feats, axis=0, out=self._sum)
+            f = self._centre_list[self._sum.argmax()]
             self.frequency_hz = f
-            if not (c.spindle_hz_min - c.frequency_margin_hz <= f
-                    <= c.spindle_hz_max + c.frequency_margin_hz):
+            if not self._f_lo <= f <= self._f_hi:
                 self.reason = 'spindle_out_of_range'
                 return self.reason
         if deviation_n is not None and deviation_n > plausibility_n:
             self.reason = 'implausible'
-        elif estimate_n < c.contact_threshold_n:
+        elif estimate_n < self.config.contact_threshold_n:
             self.reason = 'no_contact'
-        elif lateral > c.lateral_max_n + c.lateral_margin_n:
+        elif lateral > self._lat_hi:
             self.reason = 'lateral_motion'
         else:
             self.reason = 'ok'
         return self.reason
+
+    def lateral_many(self, fx, fy):
+        """The low-passed lateral force [N] ``[shape=(n,)]`` of :meth:`update` over ``fx``,
+        ``fy`` ``[shape=(n,)]`` [N], continuing (and advancing) the filter's state."""
+        hyp = np.fromiter(map(math.hypot, fx.tolist(), fy.tolist()), np.float64, fx.size)
+        return self._lateral.update_many(hyp)
+
+    def reasons_many(self, estimate_n, band, lateral_n, deviation_n, plausibility_n):
+        """:meth:`update`'s reasons as codes (indices into :data:`REASONS`) ``[shape=(n,)]``:
+        ``estimate_n`` [N] (NaN: warming up), ``band`` the :func:`dominant_bands` index (< 0:
+        no features), ``lateral_n`` from :meth:`lateral_many` [N], ``deviation_n`` [N] (NaN:
+        not checked), all ``[shape=(n,)]``; ``plausibility_n`` [N]."""
+        n = estimate_n.shape[0]
+        code = np.full(n, _CODE['ok'], np.int64)
+        with np.errstate(invalid='ignore'):
+            checks = [(np.isnan(estimate_n), 'warming_up')]
+            if self._centres is not None:
+                f = self._centres[np.maximum(band, 0)]
+                checks.append(((band >= 0) & ~((self._f_lo <= f) & (f <= self._f_hi)),
+                               'spindle_out_of_range'))
+            checks += [(deviation_n > plausibility_n, 'implausible'),
+                       (estimate_n < self.config.contact_threshold_n, 'no_contact'),
+                       (lateral_n > self._lat_hi, 'lateral_motion')]
+        decided = np.zeros(n, bool)
+        for mask, name in checks:       # the first failing check is the reason
+            code[mask & ~decided] = _CODE[name]
+            decided |= mask
+        if n:
+            self.reason = REASONS[code[-1]]
+            has = np.flatnonzero(band >= 0) if self._centres is not None else ()
+            if len(has):
+                self.frequency_hz = float(self._centres[band[has[-1]]])
+        return code

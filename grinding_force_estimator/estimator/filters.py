@@ -60,6 +60,25 @@ class LowPassFilter:
         self.y = x if y is None else self.a * y + self.b * x
         return self.y
 
+    def update_many(self, x):
+        """:meth:`update` over the 1-D signal ``x`` (finite, not checked), as one
+        :meth:`filter` call continued from the state; returns the outputs
+        ``[shape=(n,)]`` and leaves the state at the last one (bit-identical to
+        :meth:`update` sample by sample, tested)."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.size == 0:
+            return x.copy()
+        if self.y is None:
+            y = np.empty_like(x)
+            y[0] = x[0]
+            if x.size > 1:
+                y[1:] = LowPassFilter(self.cutoff_hz, self.sample_rate_hz,
+                                      initial=x[0]).filter(x[1:])
+        else:
+            y = LowPassFilter(self.cutoff_hz, self.sample_rate_hz, initial=self.y).filter(x)
+        self.y = float(y[-1])
+        return y
+
     def filter(self, x, axis=-1):
         """Filter a whole signal ``x`` along ``axis`` from the initial state (seeded with its
         first sample when there is none); the filter's own state is not changed.

@@ -331,9 +331,12 @@ class EstimatorStream:
             self.tare_offset_n = y
         return self.bias_n
 
-    def push(self, sample):
+    def push(self, sample, use_ms=True):
         """Add one sample [N]; return the estimate [N] or None while warming up.
 
+        ``use_ms=False``: store the sample but compute no MS estimate, its window is not to be
+        trusted (it joins the two sides of a saturation): window models return None, the
+        fused estimator its output without an MS estimate (:attr:`last_ms` None).
         Non-finite samples raise :class:`InputError` and are not stored.
         """
         y_lp = self._lpf.update(sample)
@@ -341,7 +344,7 @@ class EstimatorStream:
             return y_lp - self.tare_offset_n
         self._ring.push(sample)
         ms = feats = None
-        if self._ring.full:
+        if use_ms and self._ring.full:
             feats = self._ring.features(copy=False)
             ms = float(self._forward(feats[None])[0])
         self.last_ms = ms
