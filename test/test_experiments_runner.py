@@ -68,7 +68,9 @@ def test_quick_report_schema_and_files(quick):
     assert r['settings']['eval_stride'] == runner.QUICK['eval_stride']
     assert set(r['timings']) == {'simulate_s', 'train_features_s', 'train_s', 'evaluate_s',
                                  'hysteresis_s', 'lag_s', 'figures_s', 'simulate_calibration_s',
-                                 'train_law_s', 'heldout_s'}
+                                 'train_law_s', 'heldout_s', 'drift_s'}
+    assert set(r['drift']['targets']) >= {'air_ratio_max', 'vs_cnn_ms_max'}
+    assert (out / 'fig_drift.png').stat().st_size > 0
     assert _finite(r['run_time_s']) and r['run_time_s'] >= sum(r['timings'].values()) - 1
     assert r['hysteresis']['trials'] >= 1 and _finite(r['hysteresis']['residual_mean_n'])
     for name in ('features', 'estimates', 'frequency_methods', 'low_band_deletion',

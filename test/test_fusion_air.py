@@ -118,3 +118,11 @@ def test_settings_round_trip_through_the_model_file_dict():
     assert FusionConfig.from_dict(c.to_dict()) == c
     assert FusionConfig().to_dict()['force_min_n'] is None
     assert math.isinf(FusionConfig.from_dict({'force_min_n': None}).force_min_n)
+
+
+def test_a_step_in_the_air_that_the_ms_never_confirms_starts_a_new_air_phase():
+    obs = BiasObserver(FusionConfig(air_zero=True))
+    lp = np.concatenate([np.zeros(1000), np.full(3000, 1.5)])     # a tare mass taken off
+    for a in lp:
+        obs.update(a, a, 0.03)
+    assert obs.state == 'air_zero' and obs.bias == pytest.approx(1.5, abs=1e-9)

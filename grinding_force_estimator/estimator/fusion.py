@@ -1,5 +1,25 @@
 """The fused estimator: accurate low-pass force with a bias learned from the drift-free MS model.
 
+**The re-calibrating observer** (``FusionConfig.air_zero``, the default for an MS model trained
+with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
+
+* *Air zero*: while the MS estimate is at most ``air_ms_max_n`` the spindle runs free, the
+  contact force is zero and ``y_lp`` is the sensor's error itself. ``b`` becomes the mean of
+  the air samples (all but the last ``air_guard_s``: a touch-down starts before it is seen),
+  carried to now with the drift rate. A jump of ``y_lp`` by more than ``air_jump_n`` ends the
+  air phase at once (a touch-down the 512 ms MS window does not show yet; if the MS still says
+  air :data:`AIR_BLOCK_S` later, a new air phase starts: a weight came off).
+* *Drift rate*: the change between two air zeros over their time apart (or, without an earlier
+  zero, the least-squares slope within one air phase).
+* *Law re-fit*: the first ``refit_s`` of steady contact after a zero label the MS law's
+  current scale (stone, material, wear): ``scale = sum(y_ms - ms_air) / sum(y_lp - b)``,
+  within ``[scale_min, scale_max]``; the bias does not learn meanwhile.
+* *Tracking*: afterwards ``b`` and the rate follow ``y_lp - (y_ms - ms_air) / scale`` through a
+  critically damped second-order filter of time constant ``track_tau_s`` (a ramp without lag),
+  only while steady and plausible (``max_deviation_n``).
+
+Below, the contact-only Kalman filter used without ``air_zero`` (the models shipped before).
+
 The wrist sensor's low-passed force ``y_lp`` [N] is accurate but carries the sensor's drift,
 hysteresis and offset error ``b`` (slow); the MS model's estimate ``y_ms`` [N] is drift-free but
 noisier, lags (512 ms window, spindle inertia) and is off by a per-trial error of its own
@@ -71,17 +91,14 @@ from grinding_force_estimator.settings import setting
 #: Offset deadband = this many times the MS model's validation RMSE [N] (see
 #: :func:`offset_deadband_from_validation`).
 DEADBAND_PER_VAL_RMSE = 4.0
-#: The same for an MS model trained with the spectral shift on data covering the force range
-#: (``training.LAW``; ``meta['training']['shift_bands'] > 0``). Its validation RMSE (0.34 N on
-#: the calibration data) is mostly per-trial bias (the friction spread over 0.4-7.5 N: bias rms
-#: 0.85x the RMSE, against 0.2-0.3x for a model of the five Data1 levels), so 4x put the
-#: decision at 2.7 N and left a 2 N offset uncorrected (fused RMSE in b) 1.93 N, 13 Data2
-#: trials; with 2: 0.32 N, switched on at 1.34 N, twice the largest per-trial bias measured,
-#: 0.68 N). For the Data1 model 2 was worse in d) (0.173 against 0.110 N: the XY motion's MS
-#: error, which its validation does not show, then passed as an offset).
+#: The same for an MS model trained with the spectral shift (its validation RMSE is mostly
+#: per-trial friction bias); how 4 and 2 were measured: docs/drift.md.
 DEADBAND_PER_VAL_RMSE_SHIFTED = 2.0
 #: The drift rate is taken from two zeros at least this far apart [s].
 AIR_RATE_MIN_S = 2.0
+#: After a jump in the air, a new air phase may start this much later if the MS still says
+#: air [s]: a touch-down shows in the MS estimate within about 0.5 s (window, spindle lag).
+AIR_BLOCK_S = 1.0
 #: Without an earlier zero, the rate is the slope within one air phase of at least this [s]
 #: (5 Hz low-passed noise of about 0.01 N: a slope error of a few mN/s over 0.5 s).
 AIR_SLOPE_MIN_S = 0.5
@@ -162,7 +179,7 @@ class FusionConfig:
     scale_max: float = setting(
         2.0, 'Highest re-fitted law scale [-]', low=0.01, high=100.0)
     track_tau_s: float = setting(
-        8.0, 'Time constant of the in-contact drift tracker (critically damped, bias and '
+        25.0, 'Time constant of the in-contact drift tracker (critically damped, bias and '
         'rate): a ramp is followed without lag, MS noise averaged over this [s]', low=0.01,
         high=1e4)
     max_rate_n_per_s: float = setting(
@@ -247,6 +264,8 @@ class BiasObserver:
         self._air_guard = int(round(config.air_guard_s * fs))
         self._air_min = max(1, int(round(config.air_min_s * fs)))
         self._air_slope_min = int(round(AIR_SLOPE_MIN_S * fs))
+        self._air_block = int(round(AIR_BLOCK_S * fs))
+        self._air_unblock_k = 0
         self._refit_n = max(1, int(round(config.refit_s * fs)))
         self.reset(initial_bias_n)
 
@@ -462,11 +481,14 @@ class BiasObserver:
         self.raw_bias += self.rate / c.sample_rate_hz
         self.p += self._q
         air = y_ms is not None and y_ms <= c.air_ms_max_n
+        if air and self._air_blocked and self._k >= self._air_unblock_k:
+            self._air_reset()       # the MS still says air: no touch-down (a weight came off)
         if air and not self._air_blocked:
             s_all, n_all = self._air_all
             if n_all >= AIR_JUMP_MIN_SAMPLES and abs(y_lp - s_all / n_all) > c.air_jump_n:
                 self._end_air()                 # a touch-down the MS has not seen yet
                 self._air_blocked = True
+                self._air_unblock_k = self._k + self._air_block
                 self.state = 'touch_down'
                 return y_lp - self.raw_bias
             self._air_all = [s_all + y_lp, n_all + 1]

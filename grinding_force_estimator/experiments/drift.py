@@ -73,7 +73,7 @@ ERRORS = {
     'offset_+0.5': {'offset_n': 0.5},
     'tare_mass_1.5': {'tare_mass_kg': 1.5 / 9.81},
     'hysteresis_100N': {'pushes': 9},
-    'load_hysteresis': {'load_hysteresis_residual_n': 0.3},
+    'load_hysteresis': {'load_hysteresis_residual_n': 0.1},
     'drift_0.02': {'drift_rate_n_per_s': 0.02},
     'drift_0.1': {'drift_rate_n_per_s': 0.1},
     'drift_-0.05': {'drift_rate_n_per_s': -0.05},
@@ -297,14 +297,112 @@ def check_settings(settings):
 
 
 def run(out_dir, quick=False, seed=TEST_SEED, progress=to_stderr, conditions=None,
-        figure=None):
-    """The matrix on fresh trials into ``out_dir/drift.json``; returns the report."""
+        figure_path=None):
+    """The matrix on fresh trials into ``out_dir/drift.json`` and ``drift.md`` (and the
+    figure at ``figure_path``); returns the report."""
     t0 = time.perf_counter()
     settings = check_settings(dict(QUICK if quick else FULL))
     ests = estimators()
     matrix = run_matrix(Path(out_dir) / 'cache', seed, settings, ests, conditions, progress)
     report = {'settings': dict(settings, seed=seed, quick=quick), 'matrix': matrix,
-              'fusion': ests['fused'].fusion.to_dict(),
+              'targets': targets(matrix), 'fusion': ests['fused'].fusion.to_dict(),
               'wall_time_s': round(time.perf_counter() - t0, 1)}
     atomic.write_json(Path(out_dir) / 'drift.json', report)
+    atomic.write_text(Path(out_dir) / 'drift.md', tables_markdown(report))
+    if figure_path is not None:
+        figure(figure_path, report)
     return report
+
+
+TITLES = {'lpf': '5 Hz low-pass', 'cnn_ms': 'CNN+MS', 'fused_legacy': 'fused (before)',
+          'fused': 'fused (re-calibrating)'}
+#: Issue 20's targets: RMSE ratio to clean, RMSE [N], |bias| [N]; clean vs low-pass ratio.
+TARGET_RATIO, TARGET_RMSE_N, TARGET_BIAS_N, TARGET_CLEAN_RATIO = 1.3, 0.15, 0.05, 1.05
+
+
+def targets(matrix):
+    """Each of issue 20's targets for the re-calibrating estimator: measured value(s), met."""
+    air = {c: v['fused'] for c, v in matrix.items() if CONDITIONS[c][2] == 'air'}
+    worst_ratio = max(v.get('ratio', 0.0) for v in air.values())
+    worst_rmse = max(v['rmse'] for v in air.values())
+    worst_bias = max(abs(v['bias']) for v in air.values())
+    clean = [c for c in ('clean', 'mu_0.3-0.6/clean') if c in matrix]
+    clean_ratio = max(matrix[c]['fused']['rmse'] / matrix[c]['lpf']['rmse'] for c in clean) \
+        if clean else None
+    vs_ms = max(v['fused']['rmse'] / v['cnn_ms']['rmse'] for v in matrix.values())
+    long = {c: v['fused']['rmse'] for c, v in matrix.items() if CONDITIONS[c][2] == 'long'}
+    return {
+        'air_ratio_max': {'value': worst_ratio, 'target': TARGET_RATIO,
+                          'met': worst_ratio <= TARGET_RATIO},
+        'air_rmse_max_n': {'value': worst_rmse, 'target': TARGET_RMSE_N,
+                           'met': worst_rmse <= TARGET_RMSE_N},
+        'air_abs_bias_max_n': {'value': worst_bias, 'target': TARGET_BIAS_N,
+                               'met': worst_bias <= TARGET_BIAS_N},
+        'clean_vs_lowpass_max': {'value': clean_ratio, 'target': TARGET_CLEAN_RATIO,
+                                 'met': clean_ratio is not None
+                                 and clean_ratio <= TARGET_CLEAN_RATIO},
+        'vs_cnn_ms_max': {'value': vs_ms, 'target': 1.0, 'met': vs_ms <= 1.0},
+        'long_contact_floor_n': {'value': long, 'target': 'stated', 'met': None},
+    }
+
+
+def tables_markdown(report, title_level='##'):
+    """The matrix as Markdown: RMSE / mean bias [N] (ratio to own clean) and the 95 % interval
+    of the RMSE over trials, one row per condition; then the targets."""
+    s = report['settings']
+    names = list(ESTIMATORS)
+    lines = [f'{title_level} Drift immunity: sensor conditions x estimators (issue 20)', '',
+             f"Fresh trials (seed {s['seed']}, {'quick' if s['quick'] else 'full'} run): "
+             f"{s['trials']} trials of {s['contacts']} contacts of {s['contact_s']:g} s with "
+             f"1 s of air between them, levels over 0.5-6.5 N around force commands "
+             f"1.5/3.5/5.5 N; the long contact {s['long_s']:g} s without air. Cell: RMSE / "
+             'mean bias [N] (ratio to the same estimator\'s clean RMSE on the same trials) '
+             '[95 % bootstrap interval of the RMSE over trials]. Settings chosen on the '
+             f'development seed {DEV_SEED} only.', '',
+             '| condition | ' + ' | '.join(TITLES[n] for n in names) + ' |',
+             '|---|' + '---|' * len(names)]
+    for cond, cells in report['matrix'].items():
+        row = []
+        for n in names:
+            c = cells[n]
+            r = '' if c.get('ratio') is None else f" ({c['ratio']:.2f}x)"
+            row.append(f"{c['rmse']:.3f} / {c['bias']:+.3f}{r} "
+                       f"[{c['rmse_ci'][0]:.3f}, {c['rmse_ci'][1]:.3f}]")
+        lines.append(f'| {cond} | ' + ' | '.join(row) + ' |')
+    t = report.get('targets') or {}
+    if t:
+        lines += ['', '| target (re-calibrating fused) | measured | target | met |',
+                  '|---|---|---|---|']
+        for k, v in t.items():
+            val = v['value']
+            val = ', '.join(f'{a} {b:.3f} N' for a, b in val.items()) \
+                if isinstance(val, dict) else ('-' if val is None else f'{val:.3f}')
+            met = '-' if v['met'] is None else ('yes' if v['met'] else 'no')
+            lines.append(f"| {k} | {val} | {v['target']} | {met} |")
+    return '\n'.join(lines) + '\n'
+
+
+def figure(path, report):
+    """A PNG: RMSE per condition (log scale) for each estimator, with the 95 % intervals."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    conds = list(report['matrix'])
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.35 * len(conds)), 4.0))
+    width = 0.8 / len(ESTIMATORS)
+    for j, name in enumerate(ESTIMATORS):
+        x = np.arange(len(conds)) + (j - 1.5) * width
+        v = np.array([report['matrix'][c][name]['rmse'] for c in conds])
+        lo = np.array([report['matrix'][c][name]['rmse_ci'][0] for c in conds])
+        hi = np.array([report['matrix'][c][name]['rmse_ci'][1] for c in conds])
+        ax.bar(x, v, width, label=TITLES[name], yerr=[v - lo, hi - v], capsize=1.5)
+    ax.axhline(TARGET_RMSE_N, color='k', lw=0.8, ls='--', label=f'{TARGET_RMSE_N} N target')
+    ax.set_yscale('log')
+    ax.set_xticks(np.arange(len(conds)))
+    ax.set_xticklabels(conds, rotation=70, ha='right', fontsize=7)
+    ax.set_ylabel('RMSE [N]')
+    ax.legend(fontsize=7, ncol=5)
+    fig.tight_layout()
+    atomic.save_figure(fig, path, dpi=120, bbox_inches='tight')
+    plt.close(fig)
+    return Path(path).name

@@ -16,8 +16,8 @@ from grinding_force_estimator.training.windows import DEFAULT_TRAIN_STRIDE
 from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments.paper import CASES
-from grinding_force_estimator.experiments import air, cases, datasets, figures, friction, \
-    frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, train_eval, \
+from grinding_force_estimator.experiments import air, cases, datasets, drift, figures, \
+    friction, frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, train_eval, \
     zero_pad
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
@@ -127,6 +127,13 @@ def _heldout(r):
                                                    'wall_time_s')}}
 
 
+def _drift(r):
+    rep = drift.run(r.cache / 'drift', quick=r.quick, progress=r.progress,
+                    figure_path=r.out_dir / 'fig_drift.png')
+    return {'drift': {k: rep[k] for k in ('settings', 'matrix', 'targets', 'fusion',
+                                          'wall_time_s')}}
+
+
 def _settings(r):
     return {
         'paper': paper.PAPER,
@@ -185,6 +192,7 @@ STEPS = (
         'hysteresis_s'),
     Step('lag', _lag, 'lag_s'),
     Step('held-out levels', _heldout, 'heldout_s'),
+    Step('drift immunity', _drift, 'drift_s'),
     Step('figures', _figures, 'figures_s'),
     Step('ship', _ship),
 )

@@ -1,6 +1,6 @@
 """``tables.md``: the reproduction's tables beside the paper's, in the paper's layout."""
 
-from grinding_force_estimator.experiments import heldout, law
+from grinding_force_estimator.experiments import drift, heldout, law
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.cases import REPORT_MODELS
 from grinding_force_estimator.experiments.common import fmt_n, num
@@ -101,6 +101,8 @@ def tables_markdown(report):
                   f' N^2 (paper: mean 4.31 N, variance 1.54).']
     if report.get('law_model'):
         lines += law.tables_lines(report['law_model'])
+    if report.get('drift'):
+        lines += [''] + drift.tables_markdown(report['drift']).split('\n')
     if report.get('heldout_levels'):
         lines += [''] + heldout.tables_markdown(report['heldout_levels']).split('\n')
     lines += ['', '## The paper\'s claims on this run', '']
