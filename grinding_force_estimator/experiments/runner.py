@@ -17,8 +17,8 @@ from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.experiments import air, cases, datasets, drift, figures, \
-    friction, frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, train_eval, \
-    zero_pad
+    friction, frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, \
+    train_eval, zero_pad
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
