@@ -97,8 +97,8 @@ def test_streamed_evaluation_refuses_another_rate(tmp_path):
     half = {k: bags.WrenchSeries(v.stamps_ns[::2], v.values[::2], v.frame_id)
             for k, v in data.series.items()}
     bags.write_bag(bag, half, metadata=data.metadata, overwrite=True)
-    with pytest.raises(InputError, match=r"test_000': the stream is at 500\.0 Hz but the model "
-                                         r"'lpf' needs 1000 Hz"):
+    with pytest.raises(InputError, match=r"test_000' topic /ft_sensor/wrench: the stream is at "
+                                         r"500\.0 Hz but the model 'lpf' needs 1000 Hz"):
         E.evaluate_dataset({'m': build_estimator('lpf')}, ds)
 
 

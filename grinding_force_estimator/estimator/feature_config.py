@@ -21,6 +21,8 @@ from grinding_force_estimator.settings import setting
 
 #: The F/T sample rate the method and every default assume [Hz] (the paper's 1 kHz).
 SAMPLE_RATE_HZ = 1000.0
+#: Samples per estimate: the last 512 (512 ms at 1 kHz).
+WINDOW = 512
 REPRESENTATIONS = ('ms', 'stft', 'mfcc', 'raw')
 PAD_MODES = ('constant', 'reflect')
 MEL_NORMS = (None, 'slaney')
@@ -108,7 +110,7 @@ class FeatureConfig:
     """
 
     sample_rate_hz: float = setting(SAMPLE_RATE_HZ, 'Input sample rate [Hz]', low=1.0)
-    window: int = setting(512, 'Samples per estimate: the last window samples', low=2)
+    window: int = setting(WINDOW, 'Samples per estimate: the last window samples', low=2)
     frame: int = setting(256, 'STFT frame length = FFT size [samples]', low=2)
     hop: int = setting(32, 'STFT hop [samples]', low=1)
     n_mels: int = setting(64, 'HTK-mel bands over fmin_hz..fmax_hz', low=1)

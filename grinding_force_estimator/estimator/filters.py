@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 
 #: The F/T low-pass cut-off [Hz]: the conventional filter and the paper's baseline; every
 #: default cut-off of the package is this one.
@@ -35,7 +36,7 @@ class LowPassFilter:
 
     __slots__ = ('cutoff_hz', 'sample_rate_hz', 'a', 'b', 'y', '_initial')
 
-    def __init__(self, cutoff_hz=FT_LOWPASS_HZ, sample_rate_hz=1000.0, initial=None):
+    def __init__(self, cutoff_hz=FT_LOWPASS_HZ, sample_rate_hz=SAMPLE_RATE_HZ, initial=None):
         self.cutoff_hz = _positive('cutoff_hz', cutoff_hz)
         self.sample_rate_hz = _positive('sample_rate_hz', sample_rate_hz)
         if cutoff_hz >= sample_rate_hz / 2:

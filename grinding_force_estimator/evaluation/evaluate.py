@@ -24,6 +24,7 @@ import numpy as np
 from grinding_force_estimator.training.dataset import (entry_fields, manifest_labels,
                                                        manifest_path, read_manifest)
 from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.estimator.feature_config import WINDOW
 from grinding_force_estimator.evaluation.metrics import Errors
 from grinding_force_estimator.estimator.runtime import STATEFUL_KINDS, check_rate, stream_rate_hz
 from grinding_force_estimator.training.windows import features_at
@@ -47,7 +48,7 @@ class TrialScorer:
     {name: estimate})``.
     """
 
-    def __init__(self, estimators, contact_ns, stride=DEFAULT_EVAL_STRIDE, window=512,
+    def __init__(self, estimators, contact_ns, stride=DEFAULT_EVAL_STRIDE, window=WINDOW,
                  keep=False):
         from grinding_force_estimator.estimator.batch_pipeline import BatchPipeline
         from grinding_force_estimator.estimator.pipeline import PipelineConfig
@@ -175,7 +176,7 @@ def _values(trial):
     return v
 
 
-def trial_estimates(estimators, trial, stride=DEFAULT_EVAL_STRIDE, window=512):
+def trial_estimates(estimators, trial, stride=DEFAULT_EVAL_STRIDE, window=WINDOW):
     """Estimates of several models on one trial's evaluation samples.
 
     Returns ``(end_indices, reference [N], {name: estimate [N]})``; models sharing a feature

@@ -13,12 +13,12 @@ that sees more than the peak (the CNN+MS sees 45 bands x 17 frames) can do bette
 import numpy as np
 
 from grinding_force_estimator.errors import InputError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ, WINDOW
 from grinding_force_estimator.evaluation.evaluate import trial_level_n
 from grinding_force_estimator.evaluation.metrics import Errors
 from grinding_force_estimator.training.dataset import contact_end_indices, load_trials
 
 #: Window [samples], zero-padded FFT size and the band searched for the peak [Hz].
-WINDOW = 512
 NFFT = 8192
 PEAK_BAND_HZ = (20.0, 400.0)
 #: Degree of the map and stride of the scored windows [samples].
@@ -26,7 +26,7 @@ DEGREE = 3
 STRIDE = {'full': 25, 'quick': 100}
 
 
-def spectral_peak_hz(windows, sample_rate_hz=1000.0):
+def spectral_peak_hz(windows, sample_rate_hz=SAMPLE_RATE_HZ):
     """Frequency of the largest spectral line in :data:`PEAK_BAND_HZ` [Hz] ``[shape=(m,)]`` of
     ``windows`` ``[shape=(m, WINDOW)]`` (mean removed, Hann, zero-padded FFT, parabolic
     interpolation of the peak bin)."""

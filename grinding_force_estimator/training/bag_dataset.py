@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.training import contacts as C
+from grinding_force_estimator.training.dataset import LABELS
 from grinding_force_estimator.errors import BagError, GfeError, InputError
 from grinding_force_estimator.estimator.runtime import check_rate, stream_rate_hz
 from grinding_force_estimator.io import atomic, bags, topics
@@ -42,7 +43,6 @@ from grinding_force_estimator.io import atomic, bags, topics
 FORMAT = 'gfe-dataset/1'
 #: Every TEST_EVERY-th contact of the level-sorted contacts is a test trial.
 TEST_EVERY = 5
-LABELS = ('reference', 'tared-sensor')
 
 
 @dataclasses.dataclass
@@ -357,7 +357,7 @@ def survey_text(s, plans, skipped):
 
 
 def build_dataset(bag_paths, out, wrench_topic=topics.WRIST, reference_topic=topics.REFERENCE,
-                  labels='reference', model_path=None, storage='mcap', overwrite=False,
+                  labels=LABELS[0], model_path=None, storage='mcap', overwrite=False,
                   test_every=TEST_EVERY, saturation_n=None, log=None, report=None):
     """Build the dataset directory ``out`` from recorded bags (module docstring); returns the
     manifest dict. Raises :class:`InputError`/:class:`BagError` naming the bag for what cannot

@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ, WINDOW
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ
 from grinding_force_estimator.io import topics
 
 
-#: Label sources of ``gfe train --labels``: the reference sensor's force.z, or the wrist
-#: sensor's own force.z zero-phase low-passed (trials recorded right after taring; see
-#: ``docs/calibration.md``).
+#: Label sources of ``gfe train --labels`` (the first is the default): the reference sensor's
+#: force.z, or the wrist sensor's own force.z zero-phase low-passed (trials recorded right
+#: after taring; see ``docs/calibration.md``).
 LABELS = ('reference', 'tared-sensor')
 
 
@@ -64,7 +65,7 @@ class Trial:
         return self.metadata.get('z_command_mm')
 
 
-def contact_end_indices(trial, window=512, stride=1):
+def contact_end_indices(trial, window=WINDOW, stride=1):
     """Window end indices of ``trial``'s contact phase ``[shape=(m,)]`` int64.
 
     Indices ``i = window - 1 + stride * j`` with ``contact_ns[0] <= stamps_ns[i] <=
@@ -82,7 +83,7 @@ def contact_end_indices(trial, window=512, stride=1):
     return idx[(t >= start) & (t <= end)]
 
 
-def air_end_indices(trial, window=512, stride=1):
+def air_end_indices(trial, window=WINDOW, stride=1):
     """Window end indices before ``trial``'s contact phase ``[shape=(m,)]`` int64: the tool in
     the air, the touch-down and the force ramp (``gfe train --air-windows``).
 
@@ -149,7 +150,7 @@ def entry_fields(entry, path):
 
 
 def load_trial(bag_dir, name, split, contact_ns, metadata, wrench_topic=topics.WRIST,
-               reference_topic=topics.REFERENCE, labels='reference', sample_rate_hz=None):
+               reference_topic=topics.REFERENCE, labels=LABELS[0], sample_rate_hz=None):
     """Read one trial bag into a :class:`Trial` (reference interpolated onto wrist stamps).
 
     The bag is read a chunk at a time (:func:`~grinding_force_estimator.io.bags.read_bag`):
@@ -196,7 +197,7 @@ def load_trial(bag_dir, name, split, contact_ns, metadata, wrench_topic=topics.W
                  contact_ns=contact_ns, metadata=metadata, wrist_xy=wxy)
 
 
-def tared_sensor_label(wrist, sample_rate_hz=1000.0, cutoff_hz=TARED_LABEL_CUTOFF_HZ):
+def tared_sensor_label(wrist, sample_rate_hz=SAMPLE_RATE_HZ, cutoff_hz=TARED_LABEL_CUTOFF_HZ):
     """Labels from the wrist sensor itself: force.z [N] ``[shape=(n,)]`` zero-phase low-passed
     (2nd-order Butterworth at ``cutoff_hz``, forwards and backwards: ``filtfilt``).
 

@@ -5,12 +5,13 @@ from pathlib import Path
 
 import numpy as np
 
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.training.dataset import Trial
 from grinding_force_estimator.io import atomic, topics
 
 
 def synthetic_trial(name='synthetic', seconds=6.0, force_n=2.0, offset_n=0.0, seed=0,
-                    split='train', sample_rate_hz=1000.0):
+                    split='train', sample_rate_hz=SAMPLE_RATE_HZ):
     """A synthetic trial for tests and sanity checks (no simulator needed).
 
     The reference force [N] steps from 0 to about ``force_n`` at 1 s with slow wander; the wrist

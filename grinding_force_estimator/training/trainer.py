@@ -55,13 +55,13 @@ class TrainConfig:
                         'augmentation', low=0)
     threads: int = setting(1, 'torch CPU threads (fixed for reproducibility)', low=1, high=256)
     pad_mode: str = setting(
-        'reflect', 'STFT padding of the spectral models: reflect keeps a constant offset out of '
-        'every band but the lowest (zero padding leaks the force level into all of them)',
+        PAD_MODES[0], 'STFT padding of the spectral models: reflect keeps a constant offset out '
+        'of every band but the lowest (zero padding leaks the force level into all of them)',
         choices=PAD_MODES)
     drop_low: int = setting(-1, "Lowest mel bands removed (-1: the kind's own, 5 for MS)",
                             low=-1, high=63)
     labels: str = setting(
-        'reference', 'Label source: the reference sensor, or the wrist sensor itself, '
+        LABELS[0], 'Label source: the reference sensor, or the wrist sensor itself, '
         'zero-phase 5 Hz low-passed, in trials recorded right after taring (tared-sensor)',
         choices=LABELS)
     validation: bool = setting(True, 'Hold out one trial per z command for the validation '
@@ -206,7 +206,7 @@ def train_arrays(kind, feature_config, x, y, x_val=None, y_val=None, config=PAPE
     return est, info
 
 
-def model_feature_config(kind, drop_low=-1, pad_mode='reflect'):
+def model_feature_config(kind, drop_low=-1, pad_mode=PAD_MODES[0]):
     """Feature config of ``kind``: the paper's settings, ``drop_low`` lowest mel bands removed
     (-1 or None: the kind's own), and centred-framing padding ``pad_mode`` for the spectral
     kinds.

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grinding_force_estimator.training.dataset import (air_end_indices, contact_end_indices,
-                                              manifest_hash)
+from grinding_force_estimator.training.dataset import (LABELS, air_end_indices,
+                                                      contact_end_indices, manifest_hash)
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.estimator.features import features_of_signal
 from grinding_force_estimator.io import atomic
@@ -95,7 +95,7 @@ def window_set(trials, config, stride, air=False):
                      np.concatenate(es), [t.name for t in trials])
 
 
-def _cache_key(mhash, config, stride, trials, labels='reference', air=False):
+def _cache_key(mhash, config, stride, trials, labels=LABELS[0], air=False):
     """The cache key: manifest, feature config, stride, trial names, a hash of the trials'
     signals and labels (another wrench topic or label source is another key), ``air``."""
     signals = hashlib.sha256()
@@ -109,7 +109,7 @@ def _cache_key(mhash, config, stride, trials, labels='reference', air=False):
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def cached_window_set(data_dir, trials, config, stride, cache=True, labels='reference',
+def cached_window_set(data_dir, trials, config, stride, cache=True, labels=LABELS[0],
                       air=False):
     """:func:`window_set`, cached as ``DIR/.gfe_cache/windows-<key>.npz`` (key: manifest hash,
     feature config, stride, trial names, label source ``labels``: the trials' ``reference``
