@@ -71,6 +71,9 @@ def test_quick_report_schema_and_files(quick):
                                  'train_law_s', 'heldout_s', 'drift_s'}
     assert set(r['drift']['targets']) >= {'air_ratio_max', 'vs_cnn_ms_max'}
     assert (out / 'fig_drift.png').stat().st_size > 0
+    fl = r['frequency_floor']
+    assert _finite(fl['rmse']) and fl['rmse'] > 0 and fl['test_trials'] >= 1
+    assert all(_finite(v['rmse']) for v in fl['per_level'].values())
     assert _finite(r['run_time_s']) and r['run_time_s'] >= sum(r['timings'].values()) - 1
     assert r['hysteresis']['trials'] >= 1 and _finite(r['hysteresis']['residual_mean_n'])
     for name in ('features', 'estimates', 'frequency_methods', 'low_band_deletion',

@@ -17,8 +17,8 @@ from grinding_force_estimator.training import trainer as T
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.experiments.paper import CASES
 from grinding_force_estimator.experiments import air, cases, datasets, drift, figures, \
-    friction, frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, tared, \
-    train_eval, zero_pad
+    floor, friction, frequency, heldout, hysteresis, lag, law, low_band, paper, ship, tables, \
+    tared, train_eval, zero_pad
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.io import atomic
 
@@ -173,6 +173,8 @@ STEPS = (
     Step('training', _train, 'train_s'),
     Step('evaluation', _evaluate, 'evaluate_s'),
     Step('shipped models per level', _law_table),
+    Step('frequency floor', lambda r: {'frequency_floor': floor.frequency_floor(
+        r.dirs['calibration'], r.quick, r.progress)}),
     Step('cases a-d', lambda r: cases.error_tables(r.results)),
     Step('low-band deletion', lambda r: {'low_band_deletion':
                                          low_band.low_band_table(r.results)}),

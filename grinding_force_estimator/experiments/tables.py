@@ -1,6 +1,6 @@
 """``tables.md``: the reproduction's tables beside the paper's, in the paper's layout."""
 
-from grinding_force_estimator.experiments import drift, heldout, law
+from grinding_force_estimator.experiments import drift, floor, heldout, law
 from grinding_force_estimator.experiments.air import AIR_MODEL
 from grinding_force_estimator.experiments.cases import REPORT_MODELS
 from grinding_force_estimator.experiments.common import fmt_n, num
@@ -103,6 +103,8 @@ def tables_markdown(report):
         lines += law.tables_lines(report['law_model'])
     if report.get('drift'):
         lines += [''] + drift.tables_markdown(report['drift']).split('\n')
+    if report.get('frequency_floor'):
+        lines += floor.floor_lines(report['frequency_floor'])
     if report.get('heldout_levels'):
         lines += [''] + heldout.tables_markdown(report['heldout_levels']).split('\n')
     lines += ['', '## The paper\'s claims on this run', '']
