@@ -70,6 +70,7 @@ def windows():
     return config, ws
 
 
+@pytest.mark.slow
 def test_the_shift_changes_training_and_the_config_checks_its_settings(windows, tmp_path):
     config, ws = windows
     cfg = T.PAPER.replace(epochs=30, seed=0)

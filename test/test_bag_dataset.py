@@ -37,6 +37,7 @@ def _no_leftovers(path):
                                          for p in path.parent.iterdir())
 
 
+@pytest.mark.slow
 def test_dataset_from_recorded_bags(recorded, tmp_path, capsys):
     out = tmp_path / 'ds'
     assert gfe(['dataset', *[str(p) for p, _ in recorded], '--out', str(out),
@@ -121,6 +122,7 @@ def _with(values, index, value):
     return v
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', list(BAD) + ['no_contact', 'empty', 'missing_topic',
                                               'wrong_type', 'truncated'])
 def test_refuses_what_cannot_serve(recorded, tmp_path, capsys, case):

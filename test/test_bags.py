@@ -278,6 +278,7 @@ def signal():
     return sim_signals.profile_trial((1.0, 3.0), 401)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('writer', sim_signals.FOREIGN)
 def test_bags_of_other_writers_with_other_traffic(tmp_path, signal, writer):
     t = signal

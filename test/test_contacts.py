@@ -44,6 +44,7 @@ def test_contact_times_over_24_contacts():
     assert abs(err[:, 0].mean()) <= 3 and -12 <= err[:, 1].mean() <= -2, err.mean(axis=0)
 
 
+@pytest.mark.slow
 def test_force_steps_and_several_levels_in_one_contact():
     t = sim_signals.profile_trial(((1.5, 4.5), (6.0, 0.8), 0.5), 821, hold_s=1.5)
     det = C.detect_signal(t['stamps'], t['wrist'], 1000.0)
@@ -52,6 +53,7 @@ def test_force_steps_and_several_levels_in_one_contact():
     assert END_TOLERANCE_MS[0] <= err[:, 1].min() and err[:, 1].max() <= END_TOLERANCE_MS[1], err
 
 
+@pytest.mark.slow
 def test_nothing_in_the_air():
     air = sim_signals.air_trial(20.0, seed=9)
     det = C.detect_signal(air['stamps'], air['wrist'], 1000.0)

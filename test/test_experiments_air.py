@@ -1,11 +1,14 @@
 """The in-air recordings (experiments/air.py): in the air only, labelled 0 N, the spindle
 running and the tool moving, reused when the settings match."""
 
+import pytest
+
 from grinding_force_estimator.training.dataset import (air_end_indices, contact_end_indices,
                                                        load_trials)
 from grinding_force_estimator.experiments.air import air_dataset
 
 
+@pytest.mark.slow
 def test_air_dataset_is_in_air_only_labelled_zero_and_reused(tmp_path):
     out = air_dataset(tmp_path / 'air', trials=1, duration_s=3.0, seed=5,
                       progress=lambda m: None)

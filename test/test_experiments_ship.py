@@ -70,6 +70,7 @@ def _fresh_trial(dataset_settings, name):
                    metadata=r.metadata)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case,index', [('a', 0), ('a', -1), ('c', 2)])
 def test_shipped_model_reproduces_recorded_rmse(shipped, case, index):
     est, report = shipped
@@ -82,6 +83,7 @@ def test_shipped_model_reproduces_recorded_rmse(shipped, case, index):
     assert got['overall']['rmse'] == pytest.approx(want['rmse'], rel=REL_TOL, abs=ABS_TOL)
 
 
+@pytest.mark.slow
 def test_shipped_model_ignores_the_offset_that_fools_the_low_pass(shipped):
     """A fresh Data2 trial (2 N software offset after the tare), scored as the reproduction
     does. Measured on the first two such trials: the shipped model 0.29 and 0.36 N RMSE, the

@@ -190,6 +190,7 @@ def _step_reference(est, stamps, values, log_ns, frame='tool0'):
     return np.array(out), pipe
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('writer', ['rosbags-v9-sqlite3', 'mcap-ros2'])
 def test_replay_of_a_recorded_bag_copies_every_topic(tmp_path, recording, writer, capsys):
     t = recording

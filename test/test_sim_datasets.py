@@ -46,6 +46,7 @@ def test_dataset_layout_and_bag_round_trip(tmp_path, storage):
     assert r.stamps_ns[0] < meta['contact_start_ns'] < a < b == r.stamps_ns[-1]
 
 
+@pytest.mark.slow
 def test_same_seed_same_messages_and_cache(tmp_path):
     kw = dict(SMALL, z_commands_mm=(0.0,), progress=None)
     a = datasets.simulate_dataset('data1', tmp_path / 'a', jobs=2, **kw)
@@ -130,6 +131,7 @@ def test_continuous_levels_cover_the_bands_evenly():
     assert other != datasets.continuous_levels(s)
 
 
+@pytest.mark.slow
 def test_continuous_dataset(tmp_path):
     out = datasets.simulate_dataset('continuous', tmp_path / 'c', progress=None, **CONT)
     man = json.loads((out / 'manifest.json').read_text())

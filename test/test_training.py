@@ -68,6 +68,7 @@ def test_fit_normalisation_per_channel_and_scalar():
     assert len(r.input_mean) == 1 and r.input_mean[0] == pytest.approx(1.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_training_learns_and_is_deterministic():
     trials = [synthetic_trial(f't{i}', seconds=3.0, force_n=1 + i % 3, seed=i)
               for i in range(6)]
