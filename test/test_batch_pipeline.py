@@ -99,6 +99,8 @@ CONFIGS = {
     'invalid-estimate': {'invalid_output': 'estimate'},
     'invalid-none-implausible': {'invalid_output': 'none', 'plausibility_n': 0.3},
     'saturation-low': {'saturation_n': 4.0, 'max_gap': 0.02},
+    'cutoff-tolerance-silence': {'lowpass_cutoff_hz': 2.0, 'rate_tolerance': 0.5,
+                                 'max_silence': 0.3, 'passthrough': 'raw'},
 }
 
 

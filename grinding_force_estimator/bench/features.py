@@ -1,7 +1,9 @@
 """``gfe bench features``: per-window latency and batch speed of features + TDNN.
 
 Per window (what the node does for every sample): ``EstimatorStream.push`` = ring buffer +
-log-mel features + TDNN in numpy, on one thread, p50/p99 over ``--calls`` calls; side by side
+log-mel features + TDNN in numpy, and the node's whole ``EstimatorPipeline.step`` (input
+guard, rate and saturation checks, the stream, self-diagnosis, output policy), on one thread,
+p50/p99 over ``--calls`` calls; side by side
 in the same run, the reference a straightforward implementation would use:
 ``librosa.feature.melspectrogram`` + log + eager PyTorch TDNN on the same window.
 Batch: per-sample estimates (a window ending at every sample) over ``--seconds`` of 1 kHz signal
@@ -28,6 +30,26 @@ def _percentiles(samples_ns):
     us = np.asarray(samples_ns, dtype=np.float64) / 1e3
     return {'p50_us': float(np.percentile(us, 50)), 'p99_us': float(np.percentile(us, 99)),
             'mean_us': float(us.mean())}
+
+
+def step_latencies(est, signal, calls):
+    """``EstimatorPipeline.step`` times [ns] ``[shape=(calls,)]`` after the warm-up, on the
+    wrench samples ``(0.01, 0.02, signal[i], 0, 0, 0)`` at 1 kHz with an arrival clock (the
+    node's call), default settings."""
+    from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
+    pipe = EstimatorPipeline(est)
+    w = est.feature_config.window
+    values = [(0.01, 0.02, float(v), 0.0, 0.0, 0.0) for v in signal[:w - 1 + calls]]
+    period = int(round(1e9 / est.sample_rate_hz))
+    clock = time.perf_counter_ns
+    out = np.empty(calls, dtype=np.int64)
+    step = pipe.step
+    for i, v in enumerate(values):
+        t0 = clock()
+        step(1_000_000_000 + i * period, 'ft_sensor', v, t0)
+        if i >= w - 1:
+            out[i - w + 1] = clock() - t0
+    return out
 
 
 def run(args):
@@ -57,6 +79,9 @@ def run(args):
         t0 = clock()
         stream.push(v)
         ours[i] = clock() - t0
+
+    # the node's whole per-sample step (guard, rate, saturation, stream, validity, output)
+    steps = step_latencies(est, signal, args.calls)
 
     # reference: librosa + eager torch on the same windows
     import librosa
@@ -94,7 +119,8 @@ def run(args):
                           'wall_s': wall, 'x_real_time': args.seconds / wall,
                           'threads': workers}
 
-    per = {'ours': _percentiles(ours), 'reference_librosa_torch': _percentiles(ref)}
+    per = {'ours': _percentiles(ours), 'pipeline_step': _percentiles(steps),
+           'reference_librosa_torch': _percentiles(ref)}
     result = {
         'model': est.name, 'calls': args.calls, 'threads': 1,
         'per_window': per,
@@ -108,6 +134,8 @@ def run(args):
     result['targets'] = {
         'speedup_p50_at_least_10x': result['speedup_p50'] >= 10,
         'ours_p99_at_most_100us': per['ours']['p99_us'] <= 100,
+        'step_p50_at_most_25us': per['pipeline_step']['p50_us'] <= 25,
+        'step_p99_at_most_60us': per['pipeline_step']['p99_us'] <= 60,
         'batch_at_least_50x_real_time': max(batch[1]['x_real_time'],
                                             batch[2]['x_real_time']) >= 50,
     }
