@@ -206,7 +206,7 @@ def train_arrays(kind, feature_config, x, y, x_val=None, y_val=None, config=PAPE
     return est, info
 
 
-def model_feature_config(kind, drop_low=-1, pad_mode=PAD_MODES[0]):
+def model_feature_config(kind, drop_low=None, pad_mode=PAD_MODES[0]):
     """Feature config of ``kind``: the paper's settings, ``drop_low`` lowest mel bands removed
     (-1 or None: the kind's own), and centred-framing padding ``pad_mode`` for the spectral
     kinds.
