@@ -17,10 +17,13 @@
     input_depth: 50
     # Output queue depth [messages] (range [1, 100000]; read-only)
     output_depth: 100
-    # SCHED_FIFO priority of the node's executor thread, 0-99 (0: normal scheduling). Like
-    # ros2_control's thread_priority (50); needs an rtprio limit or CAP_SYS_NICE, else the node
-    # warns and runs normally (range [0, 99]; read-only)
+    # SCHED_FIFO priority of the node's input thread (the 1 kHz wait-set loop), 0-99 (0: normal
+    # scheduling). Like ros2_control's thread_priority (50); needs an rtprio limit or CAP_SYS_NICE,
+    # else the node warns and runs normally (range [0, 99]; read-only)
     thread_priority: 0
+    # CPU the input thread runs on (e.g. one kept free with isolcpus); -1: any. Not permitted or no
+    # such CPU: the node warns and runs unpinned (range [-1, 1023]; read-only)
+    input_cpu: -1
     # Expected input rate [Hz]; must equal the model's sample rate (range [1.0, 100000.0];
     # read-only)
     sample_rate_hz: 1000.0
@@ -33,7 +36,7 @@
     decimation: 1
     # The five other axes: raw = copied from the input, lowpass = low-passed at lowpass_cutoff_hz
     # (one of raw, lowpass; changeable at run time)
-    passthrough: 'raw'
+    passthrough: 'lowpass'
     # Cut-off of the pass-through low-pass, and of the warm-up and fallback low-pass of window
     # models (lpf and fused models use their own, from the model file) [Hz] (range [0.01, 400.0];
     # read-only)

@@ -79,7 +79,9 @@ def workspace(tmp_path_factory):
         pytest.skip('colcon is not installed in this Python environment')
     home = tmp_path_factory.mktemp('home')
     commands = readme_commands()
-    clone, rosdep, build = commands[:3]
+    source_ros, clone, rosdep, build = commands[:4]
+    # the ROS environment first (here _env stands in for it: this interpreter has rclpy)
+    assert source_ros == 'source /opt/ros/jazzy/setup.bash', source_ros
     assert rosdep == ('cd ~/ws && rosdep install --from-paths src --ignore-src -y '
                       '--dependency-types buildtool --dependency-types exec'), rosdep
     assert clone.startswith('mkdir -p ~/ws/src && cd ~/ws/src && git clone') \
@@ -98,7 +100,7 @@ def workspace(tmp_path_factory):
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:],
                                  'requirements-dev.txt has the colcon extensions it needs')
-    return home, commands[3:]
+    return home, commands[4:]
 
 
 def test_build_gives_the_installed_layout(workspace):

@@ -103,7 +103,7 @@ def test_estimator_launch_starts_the_estimator_only_with_its_arguments():
     assert _arguments(tree) == {
         'namespace': '', 'input_topic': 'ft_sensor/wrench',
         'output_topic': 'ft_sensor/wrench_filtered', 'params_file': '<expr>',
-        'model_path': '', 'use_sim_time': 'false'}
+        'model_path': '', 'use_sim_time': ''}
     nodes = _nodes(tree)
     assert list(nodes) == ['force_estimator']       # nothing else
     node = nodes['force_estimator']
@@ -112,9 +112,10 @@ def test_estimator_launch_starts_the_estimator_only_with_its_arguments():
     assert node['remappings'] == [
         ('ft_sensor/wrench', '<LaunchConfiguration input_topic>'),
         ('ft_sensor/wrench_filtered', "<LaunchConfiguration output_topic>")]
-    params = node['parameters']
-    for name in ('params_file', 'model_path', 'use_sim_time'):
-        assert f"arg('{name}')" in params, params
+    assert node['parameters'].startswith("[arg('params_file')]")     # the file first
+    source = ast.unparse(tree)
+    for name in ('model_path', 'use_sim_time'):
+        assert f"arg('{name}')" in source, name
     assert not _calls(tree, 'IncludeLaunchDescription')
 
 
@@ -154,6 +155,7 @@ _API = {
     'launch': {'LaunchDescription': ()},
     'launch.actions': {
         'DeclareLaunchArgument': ('default_value', 'description', 'choices'),
+        'OpaqueFunction': ('function', 'args', 'kwargs'),
         'GroupAction': ('scoped', 'forwarding', 'launch_configurations'),
         'IncludeLaunchDescription': ('launch_arguments',)},
     'launch.launch_description_sources': {'PythonLaunchDescriptionSource': ()},
@@ -169,6 +171,18 @@ _API = {
 }
 
 
+class _Context:
+    """A launch context: the launch arguments' values (defaults, then the command line)."""
+
+    def __init__(self, **values):
+        self.launch_configurations = values
+
+
+def _perform(self, context):
+    """``LaunchConfiguration.perform``: the argument's value in ``context``."""
+    return context.launch_configurations[self.args[0]]
+
+
 @pytest.fixture()
 def stand_ins(monkeypatch):
     for module, classes in _API.items():
@@ -176,6 +190,8 @@ def stand_ins(monkeypatch):
         for cls, allowed in classes.items():
             setattr(m, cls, _stand_in(cls, allowed))
         monkeypatch.setitem(sys.modules, module, m)
+    monkeypatch.setattr(sys.modules['launch.substitutions'].LaunchConfiguration, 'perform',
+                        _perform, raising=False)
     monkeypatch.setitem(sys.modules, 'launch_ros', types.ModuleType('launch_ros'))
 
 
@@ -193,12 +209,53 @@ def _flatten(entities):
             yield from _flatten(e.args[0])
 
 
-def test_generate_launch_description_builds(stand_ins):
+def _estimator_node(context_values):
+    """The Node the estimator launch starts with these launch arguments (the defaults plus
+    ``context_values``), via its OpaqueFunction as ``ros2 launch`` runs it."""
     est = _generate(ESTIMATOR)
     entities = list(_flatten(est.args[0]))
-    (node,) = [e for e in entities if type(e).__name__ == 'Node']
-    assert node.kwargs['executable'] == 'force_estimator'
     assert [type(e).__name__ for e in entities].count('DeclareLaunchArgument') == 6
+    defaults = {e.args[0]: e.kwargs['default_value'] for e in entities
+                if type(e).__name__ == 'DeclareLaunchArgument'}
+    context = _Context(**dict(defaults, **context_values))
+    (opaque,) = [e for e in entities if type(e).__name__ == 'OpaqueFunction']
+    (node,) = opaque.kwargs['function'](context)
+    assert type(node).__name__ == 'Node' and node.kwargs['executable'] == 'force_estimator'
+    return node, context
+
+
+def _value(x, context):
+    """A parameter value as launch_ros resolves it (stand-ins: ParameterValue,
+    LaunchConfiguration; anything else as it is)."""
+    kind = type(x).__name__
+    if kind == 'ParameterValue':
+        v = _value(x.args[0], context)
+        return v.lower() == 'true' if x.kwargs.get('value_type') is bool else v
+    if kind == 'LaunchConfiguration':
+        return _perform(x, context)
+    return x
+
+
+def _node_parameters(node, context):
+    """The parameters the node starts with: each entry of ``parameters`` in order, a file
+    (its ``'/**'`` key) or a dict, a later one overriding an earlier one (launch_ros)."""
+    import yaml
+    out = {}
+    for entry in node.kwargs['parameters']:
+        if isinstance(entry, dict):
+            out.update({k: _value(v, context) for k, v in entry.items()})
+        else:
+            with open(_value(entry, context)) as f:
+                out.update(yaml.safe_load(f)['/**']['ros__parameters'])
+    return out
+
+
+def test_generate_launch_description_builds(stand_ins):
+    node, context = _estimator_node({'params_file': str(REPO / 'config/force_estimator.yaml')})
+    params = _node_parameters(node, context)
+    assert params['model_path'] == '' and 'use_sim_time' not in params
+    node, context = _estimator_node({'params_file': str(REPO / 'config/force_estimator.yaml'),
+                                     'model_path': '/m.npz', 'use_sim_time': 'true'})
     p = node.kwargs['parameters'][1]
     assert p['model_path'].kwargs == {'value_type': str}
     assert p['use_sim_time'].kwargs == {'value_type': bool}
@@ -208,3 +265,22 @@ def test_generate_launch_description_builds(stand_ins):
     names = [type(e).__name__ for e in entities]
     assert names.count('Node') == 2 and names.count('IncludeLaunchDescription') == 1
     assert names.count('PushRosNamespace') == 1
+
+
+@pytest.mark.parametrize('given,expect', [
+    ({}, {'model_path': '/user/model.npz', 'use_sim_time': True}),
+    ({'model_path': '/cli/model.npz', 'use_sim_time': 'false'},
+     {'model_path': '/cli/model.npz', 'use_sim_time': False}),
+])
+def test_the_users_params_file_is_not_overridden_by_empty_arguments(stand_ins, tmp_path,
+                                                                    given, expect):
+    """A model_path (and use_sim_time) in the user's parameter file holds unless the launch
+    argument is given: an empty default passed after the file used to replace it, so the
+    shipped model ran instead of the user's."""
+    user = tmp_path / 'mine.yaml'
+    user.write_text("'/**':\n  ros__parameters:\n    model_path: /user/model.npz\n"
+                    '    use_sim_time: true\n    saturation_n: 300.0\n')
+    node, context = _estimator_node(dict(params_file=str(user), **given))
+    params = _node_parameters(node, context)
+    assert {k: params[k] for k in expect} == expect
+    assert params['saturation_n'] == 300.0

@@ -156,9 +156,9 @@ def test_default_model_path_and_run_time_parameters(session, model_file, monkeyp
     node = _node(session, model_file, model_path='', warmup='none')
     assert node.model_path == str(model_file) and node.pipeline.config.warmup == 'none'
     ok = node.set_parameters([Parameter('decimation', value=4),
-                              Parameter('passthrough', value='lowpass')])
+                              Parameter('passthrough', value='raw')])
     assert all(r.successful for r in ok)
-    assert node.pipeline.config.decimation == 4 and node.pipeline.config.passthrough == 'lowpass'
+    assert node.pipeline.config.decimation == 4 and node.pipeline.config.passthrough == 'raw'
     bad = node.set_parameters([Parameter('warmup', value='maybe')])
     assert not bad[0].successful and 'maybe' in bad[0].reason
     assert node.pipeline.config.warmup == 'none'

@@ -159,3 +159,89 @@ def test_configure_fails_with_the_reason_on_a_bad_model_file(tmp_path):
         s.close()
         code = stop_process(proc)
     assert code == 0, node_log(proc)
+
+
+def test_deactivate_while_the_sensor_streams_stops_cleanly(tmp_path):
+    """Deactivate (and activate again) three times while a publisher streams at ~1 kHz: the
+    node stays alive, logs no traceback, publishes nothing while inactive and again once
+    active. (Before: an executor callback for a message already taken read the destroyed
+    subscription, ``AttributeError: 'NoneType' object has no attribute 'handle'``, and the
+    process died, 2 of 3 tries.)"""
+    import threading
+    from geometry_msgs.msg import WrenchStamped
+    from lifecycle_msgs.msg import Transition
+    from rclpy.qos import QoSProfile
+    from grinding_force_estimator.io.cdr import encode_wrench
+    proc = start_node(MODULE, ['-p', 'input_reliability:=reliable', '-p', 'input_depth:=2000',
+                               '-p', 'max_silence:=10.0'], log_path=tmp_path / 'log')
+    s = RosSession('managed_stream')
+    stop = threading.Event()
+    try:
+        lc = Lifecycle(s)
+        assert lc.wait(), node_log(proc)
+        out = Collector(s, WrenchStamped, OUT, raw=True)
+        pub = s.node.create_publisher(WrenchStamped, 'ft_sensor/wrench', QoSProfile(depth=2000))
+        assert lc.transition(Transition.TRANSITION_CONFIGURE)
+
+        def stream():
+            i = 0
+            while not stop.is_set():
+                pub.publish(encode_wrench(1_000_000_000 + i * 1_000_000, 'ft_sensor',
+                                          [0.0, 0.0, 10.0 + (i % 7) * 0.1, 0.0, 0.0, 0.0]))
+                i += 1
+                time.sleep(0.001)
+        publisher = threading.Thread(target=stream, daemon=True)
+        publisher.start()
+        s.spin_in_background()
+        for _ in range(3):
+            assert lc.transition(Transition.TRANSITION_ACTIVATE)
+            n0 = len(out)
+            deadline = time.monotonic() + 30
+            while len(out) < n0 + 300 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(out) >= n0 + 300, (len(out), node_log(proc))
+            assert lc.transition(Transition.TRANSITION_DEACTIVATE)
+            assert lc.state() == 'inactive' and proc.poll() is None, node_log(proc)
+            time.sleep(0.3)
+            n1 = len(out)
+            time.sleep(0.5)
+            assert len(out) == n1       # nothing published while inactive
+        assert proc.poll() is None, node_log(proc)
+    finally:
+        stop.set()
+        s.close()
+        code = stop_process(proc)
+    log = node_log(proc)
+    assert code == 0, log
+    assert 'Traceback' not in log and 'Error' not in log, log
+
+
+def test_an_invalid_transition_is_refused_and_the_node_lives(tmp_path):
+    """activate after a failed configure (state unconfigured): refused with the reason, the
+    node keeps running and can still be configured. (Before: rclpy's state machine raised
+    RCLError in the service callback and the process ended.)"""
+    from lifecycle_msgs.msg import Transition
+    bad = tmp_path / 'bad.npz'
+    bad.write_bytes(b'not a model')
+    proc = start_node(MODULE, ['-p', f'model_path:={bad}'], log_path=tmp_path / 'log')
+    s = RosSession('managed_invalid')
+    try:
+        lc = Lifecycle(s)
+        assert lc.wait(), node_log(proc)
+        assert not lc.transition(Transition.TRANSITION_CONFIGURE)
+        assert not lc.transition(Transition.TRANSITION_ACTIVATE)
+        assert not lc.transition(Transition.TRANSITION_DEACTIVATE)
+        assert lc.state() == 'unconfigured' and proc.poll() is None, node_log(proc)
+        deadline = time.monotonic() + 10
+        while 'refused' not in node_log(proc) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "transition id 3 refused: not available in state 'unconfigured'" in \
+            node_log(proc), node_log(proc)
+        assert not lc.transition(Transition.TRANSITION_CONFIGURE)     # still answers
+        assert proc.poll() is None
+    finally:
+        s.close()
+        code = stop_process(proc)
+    log = node_log(proc)
+    assert code == 0, log
+    assert 'RCLError' not in log and 'Traceback' not in log, log

@@ -10,6 +10,7 @@ from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
 from grinding_force_estimator.evaluation.replay import estimate_series
+from grinding_force_estimator.estimator.model_file import save_model
 from grinding_force_estimator.estimator.runtime import make_fused
 
 from conftest_ros import Collector, RosSession
@@ -26,8 +27,8 @@ def model_files(tmp_path_factory):
     # untrained networks: the plausibility check (tested in test_pipeline.py) is kept out of
     # the way with a bound no signal here reaches
     training = {'spindle_hz_range': SPINDLE_RANGE, 'plausibility_n': 1e6}
-    return {'cnn_ms': ms.save(d / 'ms.npz', training=training),
-            'fused': make_fused(ms).save(d / 'fused.npz', training=training)}
+    return {'cnn_ms': save_model(d / 'ms.npz', ms, training=training),
+            'fused': save_model(d / 'fused.npz', make_fused(ms), training=training)}
 
 
 @pytest.fixture()
@@ -203,6 +204,13 @@ def test_tare_zeroes_the_fallback_and_bias_is_published(session, model_files, ki
     rig.publish(stamps[:2000], values[:2000], spin_every=25)
     rig.wait_outputs(2000)
     i = 2000                        # keep the sensor streaming while the service is called
+    # (the node works in its own thread: its newest sample must be recent when the request
+    # is served, not the one of the batch above, which this process's executor was still
+    # collecting the outputs of)
+    while rig.node.pipeline.guard.accepted < 2020 and i < 3000:
+        rig.pub.publish(encode_wrench(int(stamps[i]), 'ft_sensor', values[i].tolist()))
+        session.executor.spin_once(timeout_sec=0.001)
+        i += 1
     fut = tare.call_async(Trigger.Request())
     while not fut.done() and i < 3000:
         rig.pub.publish(encode_wrench(int(stamps[i]), 'ft_sensor', values[i].tolist()))

@@ -56,8 +56,11 @@ def test_offline_replay_writes_filtered_topic(tmp_path, model_file, estimator):
     np.testing.assert_allclose(filt.values[w:, 2], estimator.estimate_signal(fz), atol=1e-12)
     warm = LowPassFilter(5.0, 1000.0).filter(fz[:w])
     np.testing.assert_allclose(filt.values[:w, 2], warm, atol=1e-12)
-    np.testing.assert_array_equal(filt.values[:, [0, 1, 3, 4, 5]],
-                                  wrist.values[:, [0, 1, 3, 4, 5]])
+    # the other five axes low-passed (passthrough's default, as LowPassFilterWrench does)
+    for axis in (0, 1, 3, 4, 5):
+        np.testing.assert_allclose(filt.values[:, axis],
+                                   LowPassFilter(5.0, 1000.0).filter(wrist.values[:, axis]),
+                                   rtol=0, atol=1e-12)
 
 
 def test_offline_replay_errors_leave_no_output(tmp_path, model_file, capsys):

@@ -97,8 +97,8 @@ def declare_settings(node, cls, apply=None):
     saturation_n:=50``, ``kp: [700, 700, 150]`` in a YAML file) and at run time (``ros2 param
     set ... saturation_n 50``): the value is stored as a double, so ``ros2 param get``
     shows the type the parameter is declared with (read-only ones too). Run-time changes are
-    checked against the fields (:func:`settings_callback`) and handed to ``apply(name,
-    value)`` when given.
+    checked against the fields on set (:func:`settings_callback`) and handed to ``apply(name,
+    value)`` (when given) after rclpy accepted the whole change (:func:`settings_applier`).
     """
     doubles = {name for name, _, spec in S.specs(cls) if spec.node and spec.kind in (float,
                                                                                    tuple)}
@@ -124,31 +124,56 @@ def declare_settings(node, cls, apply=None):
             return [_as_double(p) if p.name in known else p for p in params]
         node.add_pre_set_parameters_callback(as_double)
     known |= doubles
-    node.add_on_set_parameters_callback(settings_callback((cls,), apply))
+    node.add_on_set_parameters_callback(settings_callback((cls,)))
+    if apply is not None:
+        node.add_post_set_parameters_callback(settings_applier(node, (cls,), apply))
     return cls(**values)
 
 
-def settings_callback(classes, apply=None):
+def _fields(classes):
+    return {name: spec for cls in classes for name, _, spec in S.specs(cls) if spec.node}
+
+
+def settings_callback(classes):
     """An on-set-parameters callback for the settings of ``classes``: every changed value is
-    checked against its field (:func:`grinding_force_estimator.settings.check`), then
-    ``apply(name, value)`` is called for each (when given); a refusal names the value.
-    Parameters of other classes pass untouched."""
+    checked against its field (:func:`grinding_force_estimator.settings.check`); a refusal
+    names the value. Nothing is applied here: rclpy may still refuse the change (another
+    callback, another value of the same batch), so values are applied only once the whole
+    change is accepted (:func:`settings_applier`). Parameters of other classes pass
+    untouched."""
     from rcl_interfaces.msg import SetParametersResult
-    fields = {name: spec for cls in classes for name, _, spec in S.specs(cls) if spec.node}
+    fields = _fields(classes)
 
     def callback(params):
-        checked = []
         try:
             for prm in params:
                 spec = fields.get(prm.name)
                 if spec is not None:
-                    checked.append((prm.name, S.check(prm.name, prm.value, spec)))
-            if apply is not None:
-                for name, value in checked:
-                    apply(name, value)
+                    S.check(prm.name, prm.value, spec)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+    return callback
+
+
+def settings_applier(node, classes, apply):
+    """A post-set-parameters callback (rclpy calls it after it accepted and stored the whole
+    change, as ros2/demos' ``set_parameters_callback`` example does): ``apply(name, value)``
+    for each parameter of ``classes`` in the change, ``value`` checked and coerced as on set
+    (an integer for a double taken as the double). An error here cannot refuse the change
+    any more: it is logged."""
+    fields = _fields(classes)
+
+    def callback(params):
+        for prm in params:
+            spec = fields.get(prm.name)
+            if spec is None:
+                continue
+            try:
+                apply(prm.name, S.check(prm.name, prm.value, spec))
+            except GfeError as exc:
+                node.get_logger().error(f'parameter {prm.name}={prm.value!r} accepted but '
+                                        f'not applied: {exc}')
     return callback
 
 

@@ -7,11 +7,12 @@ unchanged: ``relay`` with message objects and ``rclpy.spin`` as a typical Python
 ``raw_relay`` with raw bytes on the package's executor, for information) publishes
 ``/ft_sensor/wrench_filtered``; this process receives. The send time (CLOCK_MONOTONIC [ns],
 shared by all processes on the machine) travels in ``wrench.torque.z``, which the estimator
-passes through unchanged (``passthrough='raw'``); header stamps are a regular 1 ms sequence
-so the estimator's input guard sees a clean stream. Measured per run: lost messages,
-publish-to-receive latency p50/p99/max [ms], CPU time of the node process per message [us]
+passes through unchanged (run with ``passthrough:=raw``; the default low-passes it); header
+stamps are a regular 1 ms sequence so the estimator's input guard sees a clean stream.
+Measured per run: lost messages, publish-to-receive latency p50/p99/max [ms], CPU time of the
+node process per message [us]
 (/proc/<pid>/stat utime+stime over the run). Targets: estimator p99 <= 1.5x relay p99, CPU per
-message <= 2x relay's.
+message <= 0.5x relay's (:data:`CPU_TARGET`).
 
 The estimator also reports, from its own ``/diagnostics`` during the timed part, its compute
 time per message (``compute p50 [us]``: decoding, ``EstimatorPipeline.step``, publishing the
@@ -48,6 +49,8 @@ TOPIC_IN = '/ft_sensor/wrench'
 TOPIC_OUT = '/ft_sensor/wrench_filtered'
 TOPIC_VALIDITY = '/force_estimator/validity'
 DEPTH = 2000
+#: Target: the estimator's CPU per message at most this times the relay's, in the same run.
+CPU_TARGET = 0.5
 
 
 def add_arguments(parser):
@@ -167,7 +170,8 @@ def _run_one(kind, model_path, duration, rate, session):
         cmd = [py, '-m', 'grinding_force_estimator.nodes.force_estimator', '--ros-args',
                '-p', f'model_path:={model_path}', '-p', 'input_reliability:=reliable',
                '-p', f'input_depth:={DEPTH}', '-p', f'output_depth:={DEPTH}',
-               '-p', f'thread_priority:={session["thread_priority"]}']
+               '-p', f'thread_priority:={session["thread_priority"]}',
+               '-p', 'passthrough:=raw']      # torque.z carries the send time
     t_start = time.monotonic()
     node = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     recv_t, sent_t = session['recv'], session['sent']
@@ -353,10 +357,10 @@ def run(args):
         cpu_ratio = e['cpu_us_per_msg'] / r['cpu_us_per_msg']
         results.update({'p99_ratio': p99_ratio, 'cpu_ratio': cpu_ratio,
                         'p99_target_ok': bool(p99_ratio <= 1.5),
-                        'cpu_target_ok': bool(cpu_ratio <= 2.0)})
+                        'cpu_target_ok': bool(cpu_ratio <= CPU_TARGET)})
         print(f'estimator/relay: p99 latency {p99_ratio:.2f}x (target <= 1.5x: '
               f"{'met' if results['p99_target_ok'] else 'NOT met'}), CPU per message "
-              f"{cpu_ratio:.2f}x (target <= 2x: "
+              f"{cpu_ratio:.2f}x (target <= {CPU_TARGET:g}x: "
               f"{'met' if results['cpu_target_ok'] else 'NOT met'})")
     if 'raw_relay' in results and 'estimator' in results:
         raw, e = results['raw_relay'], results['estimator']

@@ -21,11 +21,14 @@ diagnostics name them as resolved):
   (the input's frame_id).
 * pub ``~/bias`` std_msgs/Float64 at 10 Hz; srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
 
-Per sample the callback gets the raw CDR bytes (``raw=True``), decodes them with
-:mod:`grinding_force_estimator.io.cdr`, runs :meth:`EstimatorPipeline.step` (input guard, ring
-buffer of 512 samples via ``EstimatorStream``, self-diagnosis, fallback, warm-up, decimation)
-and publishes the received bytes with ``force.z`` replaced, and the validity as the received
-header plus a prepared status: no message objects, no logging.
+The input is served by a thread of its own (:class:`~grinding_force_estimator.nodes.input_loop.
+InputLoop`: an rcl wait set, no executor; ``thread_priority`` and ``input_cpu`` apply to it), the
+executor keeps the timers, services and parameters. Per sample it gets the raw CDR bytes,
+decodes them with :mod:`grinding_force_estimator.io.cdr`, runs :meth:`EstimatorPipeline.step`
+(input guard, ring buffer of 512 samples via ``EstimatorStream``, self-diagnosis, fallback,
+warm-up, decimation) and publishes the received bytes with ``force.z`` replaced, and the
+validity as the received header plus a prepared status: no message objects, no logging
+(except on a change of state: ready, reset, rate mismatch).
 
 :class:`EstimatorParts` holds all of it; :class:`ForceEstimatorNode` starts it at once (the
 default), :mod:`grinding_force_estimator.nodes.force_estimator_managed` as a lifecycle node.
@@ -33,6 +36,7 @@ default), :mod:`grinding_force_estimator.nodes.force_estimator_managed` as a lif
 
 import struct
 import sys
+import threading
 import time
 
 from grinding_force_estimator.errors import InputError
@@ -42,12 +46,17 @@ from grinding_force_estimator.io.cdr import (FZ_OFFSET, encode_float64, patch_wr
 from grinding_force_estimator.nodes._common import (ComputeTimer, RateMeter, declare_settings,
                                                     diagnostics_qos, publish_diagnostics,
                                                     run_node, status, until_shutdown)
+from grinding_force_estimator.nodes.input_loop import InputLoop
 from grinding_force_estimator.nodes.settings import EstimatorNodeSettings
 from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, PipelineConfig
 
 NODE_NAME = 'force_estimator'
 _F64 = struct.Struct('<d')
-_DRAIN = 100          # most queued messages taken per executor wake-up
+#: Compute p99 above the sample period raises the "slow" warning at once; it is cleared only
+#: after this many diagnostics periods in a row with p99 below _SLOW_CLEAR x the period
+#: (hysteresis: a busy host's p99 hovering around the period must not flap the status).
+_SLOW_CLEAR_PERIODS = 5
+_SLOW_CLEAR = 0.8
 TOPIC_IN = topics.relative(topics.WRIST)
 TOPIC_OUT = topics.relative(topics.FILTERED)
 TOPIC_VALIDITY = '~/validity'
@@ -98,12 +107,17 @@ class EstimatorParts:
     def _declare(self):
         self.node_settings = declare_settings(self, EstimatorNodeSettings)
         declare_settings(self, PipelineConfig, apply=self._set_parameter)
-        self.executor_priority = self.node_settings.thread_priority
+        # thread_priority is the input thread's (InputLoop); the executor thread runs timers,
+        # services and parameters at normal priority
+        self.executor_priority = 0
+        # the input thread's batch vs. the executor's parameter changes, tare, diagnostics
+        self._lock = threading.Lock()
         self._entities = []
 
     def _set_parameter(self, name, value):
-        if self.pipeline is not None:   # unconfigured: _configure() reads the parameters
-            self.pipeline.set(name, value)
+        with self._lock:
+            if self.pipeline is not None:   # unconfigured: _configure() reads the parameters
+                self.pipeline.set(name, value)
 
     def _configure(self, lifecycle=False):
         """Load the model (:class:`ModelFileError` when it cannot), build the pipeline from the
@@ -150,6 +164,9 @@ class EstimatorParts:
         self._in_rate = RateMeter()
         self._out_rate = RateMeter()
         self._ready_logged = None
+        self._mismatch_logged = False
+        self._slow, self._fast_periods = False, 0
+        self._last_missing = self._last_gaps = 0
         self._frame_bytes, self._frame_id = None, ''
         self._validity_bodies = validity_bodies(f'{self.fqn}: estimate validity', '')
         self._header_end = _EMPTY_HEADER_END
@@ -172,8 +189,9 @@ class EstimatorParts:
         in_qos.durability = qos_profile_sensor_data.durability
         if ns.input_reliability == 'reliable':
             in_qos.reliability = ReliabilityPolicy.RELIABLE
-        self._sub = self.create_subscription(WrenchStamped, TOPIC_IN, self._on_wrench, in_qos,
-                                             raw=True)
+        self._sub = InputLoop(self, WrenchStamped, TOPIC_IN, in_qos, self._on_raw, self._lock,
+                              priority=ns.thread_priority, cpu=ns.input_cpu,
+                              name=f'{self.get_name()}_input')
 
     def _log_started(self):
         e, p = self.estimator, self.params
@@ -184,9 +202,11 @@ class EstimatorParts:
             f'warmup={p["warmup"]})')
 
     def _unsubscribe(self):
-        if self._sub is not None:
-            self.destroy_subscription(self._sub)
-            self._sub = None
+        """Stop the input thread (after the message under way) and destroy its subscription:
+        no sample is handled after this returns."""
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            sub.stop()
 
     def _release(self):
         self._unsubscribe()
@@ -195,26 +215,13 @@ class EstimatorParts:
         self._entities = []
         self.pipeline = self.estimator = None
 
-    # -- per message: keep short
-    @until_shutdown
-    def _on_wrench(self, raw):
-        """Raw CDR in (``raw=True``), raw CDR out: no message objects on the 1 kHz path.
+    def destroy_node(self):
+        self._unsubscribe()          # the input thread first: it publishes
+        return super().destroy_node()
 
-        Then takes what queued up meanwhile (up to ``_DRAIN`` messages) straight from the
-        subscription: a backlog (a burst, a CPU-starved moment) costs one executor wake-up
-        instead of one per message, so it is worked off faster. Order is unchanged.
-        """
-        self._on_raw(raw)
-        sub = self._sub
-        handle, msg_type = sub.handle, sub.msg_type
-        for _ in range(_DRAIN):
-            with handle:
-                info = handle.take_message(msg_type, True)
-            if info is None:
-                break
-            self._on_raw(info[0])
-
+    # -- per message (the input thread, under self._lock): keep short
     def _on_raw(self, raw):
+        """Raw CDR in, raw CDR out: no message objects on the 1 kHz path."""
         t0 = time.perf_counter_ns()
         self._in_rate.count += 1
         try:
@@ -244,6 +251,8 @@ class EstimatorParts:
             self._out_rate.count += 1
         if pipe.ready is not self._ready_logged:
             self._log_ready(pipe.ready)
+        if pipe.rate.mismatch is not self._mismatch_logged:
+            self._log_rate(pipe.rate.mismatch)
         self._timer.add(time.perf_counter_ns() - t0)
 
     def _new_frame(self, frame):
@@ -252,11 +261,32 @@ class EstimatorParts:
         self._validity_bodies = validity_bodies(f'{self.fqn}: estimate validity',
                                                 self._frame_id)
 
+    def _fallback_text(self):
+        pipe = self.pipeline
+        what = 'nothing' if pipe.config.invalid_output == 'none' else \
+            'the fallback (low-passed force.z)'
+        return (f'input rate {pipe.stamp_rate_hz:.0f} Hz (from stamps) is not the model\'s '
+                f'{pipe.config.sample_rate_hz:.0f} Hz: publishing {what}, not estimates '
+                '(validity rate_mismatch)')
+
+    def _log_rate(self, mismatch):
+        # Runs only when the rate mismatch starts or ends, not per message.
+        self._mismatch_logged = mismatch
+        if mismatch:
+            self.get_logger().warn(self._fallback_text() + ' until the rate is back')
+        elif self.pipeline.ready:
+            self.get_logger().info(
+                f'input rate back at {self.pipeline.stamp_rate_hz:.0f} Hz: publishing '
+                'estimates')
+
     def _log_ready(self, ready):
         # Runs only on a warm-up <-> ready transition, not per message.
         self._ready_logged = ready
         if ready:
-            self.get_logger().info('estimator ready: publishing estimates')
+            if self.pipeline.rate_mismatch:
+                self.get_logger().warn('estimator ready, but ' + self._fallback_text())
+            else:
+                self.get_logger().info('estimator ready: publishing estimates')
         elif self.pipeline.guard.accepted > 1:
             g = self.pipeline.guard
             self.get_logger().warn(
@@ -265,7 +295,19 @@ class EstimatorParts:
 
     # -- diagnostics
     def diagnostics_values(self):
-        """The /diagnostics key-values and level; also resets the per-period statistics."""
+        """The /diagnostics key-values and level; also resets the per-period statistics.
+
+        Levels: OK; WARN for warming up, an invalid estimate, a wrong input rate, non-finite or
+        saturated input, samples missing in the stamps, and for compute p99 above the sample
+        period (raised at once, cleared after ``_SLOW_CLEAR_PERIODS`` periods below
+        ``_SLOW_CLEAR`` x the period: a busy host's p99 around the period does not flap);
+        ERROR for samples lost (stamp gaps) while the compute is slow (the node fell behind)
+        and for a rate mismatch (the output is not the model's estimate).
+        """
+        with self._lock:
+            return self._diagnostics_values()
+
+    def _diagnostics_values(self):
         pipe = self.pipeline
         g = pipe.guard
         in_rate = self._in_rate.take()
@@ -298,11 +340,23 @@ class EstimatorParts:
             'rate mismatch': pipe.rate_mismatch,
             'bias [N]': pipe.bias_n,
         }
+        values['input thread errors'] = self._sub.errors if self._sub is not None else 0
         level, message = 'OK', 'estimating'
         problems = []
+        lost = g.missing - self._last_missing + g.gaps - self._last_gaps
+        self._last_missing, self._last_gaps = g.missing, g.gaps
         if n == 0:
             level, message = 'WARN', f'no input on {self._input_topic()}'
         else:
+            if p99 > period_us:
+                self._slow, self._fast_periods = True, 0
+            elif self._slow and p99 < _SLOW_CLEAR * period_us:
+                self._fast_periods += 1
+                if self._fast_periods >= _SLOW_CLEAR_PERIODS:
+                    self._slow = False
+            elif self._slow:
+                self._fast_periods = 0
+            values['compute slow'] = self._slow
             if not pipe.ready:
                 problems.append('warming up')
             if abs(in_rate - fs) > 0.2 * fs:
@@ -313,17 +367,19 @@ class EstimatorParts:
                 problems.append(f'saturated input (|force| > {pipe.config.saturation_n} N)')
             if pipe.ready and not pipe.valid:
                 problems.append(f'estimate invalid: {pipe.reason}')
+            if lost:
+                problems.append(f'{lost} samples missing (stamp gaps)')
+            if self._slow:
+                problems.insert(0, f'compute p99 {p99:.0f} us above the sample period '
+                                f'{period_us:.0f} us')
             if problems:
                 level, message = 'WARN', '; '.join(problems)
-            if p99 > period_us:     # the other problems stay in the message
+            if self._slow and lost:     # fell behind: samples lost
                 level = 'ERROR'
-                message = '; '.join([f'compute p99 {p99:.0f} us exceeds the sample period '
-                                     f'{period_us:.0f} us'] + problems)
+                message = 'samples lost, the node is too slow: ' + message
         if pipe.rate_mismatch:     # stays until the rate is back, input or not
             level = 'ERROR'
-            what = 'nothing' if pipe.config.invalid_output == 'none' else 'the fallback'
-            message = (f'input rate {pipe.stamp_rate_hz:.0f} Hz (from stamps) is '
-                       f"not the model's {fs:.0f} Hz: publishing {what}; " + message)
+            message = self._fallback_text() + '; ' + message
         self._last_nonfinite = g.nonfinite
         self._last_saturated = pipe.saturated
         return level, message, values
@@ -335,7 +391,8 @@ class EstimatorParts:
     @until_shutdown
     def _on_tare(self, request, response):
         try:
-            bias = self.pipeline.tare(time.perf_counter_ns())
+            with self._lock:
+                bias = self.pipeline.tare(time.perf_counter_ns())
         except InputError as exc:
             response.success, response.message = False, str(exc)
             return response

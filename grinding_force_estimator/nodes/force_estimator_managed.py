@@ -15,6 +15,15 @@ config/force_estimator.yaml``, then ``ros2 lifecycle set /force_estimator config
   ``inactive``).
 * ``cleanup``: frees the model, the pipeline and every topic, service and timer;
   ``shutdown`` from any state does the same.
+* a transition not available from the current state (``activate`` while unconfigured, e.g.
+  after a failed ``configure``): refused (``success: false``) with a warning naming the state
+  and the transitions it has; the node stays as it was. (rclpy's own LifecycleNode lets the
+  state machine's ``RCLError`` end the process.)
+
+The input is served by its own thread (:class:`~grinding_force_estimator.nodes.input_loop.
+InputLoop`); ``deactivate`` stops it and returns only after the sample under way, so nothing
+is handled or published after it (a callback of the executor could otherwise run for a message
+taken before the subscription was destroyed).
 
 Topics, parameters and diagnostics are the plain node's
 (:mod:`grinding_force_estimator.nodes.force_estimator`).
@@ -39,6 +48,36 @@ class ManagedForceEstimatorNode(EstimatorParts, _lifecycle_base()):
         super().__init__(node_name, **kwargs)
         self._declare()
         self._active = False
+        srv = getattr(self, '_service_change_state', None)
+        if srv is not None:
+            srv.callback = self._checked_change_state(srv.callback)
+
+    def _checked_change_state(self, change_state):
+        """``change_state`` (rclpy's ChangeState service callback) refusing a transition that
+        the current state does not have, instead of raising ``RCLError`` in the executor."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        def callback(request, response):
+            machine = self._state_machine
+            state = machine.current_state[1]
+            available = {t[0]: t[1] for t in machine.available_transitions}
+            t = request.transition
+            if (t.label and t.label not in available.values()) or \
+                    (not t.label and t.id not in available):
+                what = repr(t.label) if t.label else f'id {t.id}'
+                self.get_logger().warn(
+                    f'transition {what} refused: not available in state {state!r} '
+                    f'(available: {", ".join(sorted(available.values()))})')
+                response.success = False
+                return response
+            try:
+                return change_state(request, response)
+            except _rclpy.RCLError as exc:
+                self.get_logger().error(f'transition {t.label or t.id} failed in state '
+                                        f'{state!r}: {exc}')
+                response.success = False
+                return response
+        return callback
 
     def on_configure(self, state):
         from rclpy.lifecycle import TransitionCallbackReturn

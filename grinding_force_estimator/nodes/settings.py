@@ -50,7 +50,11 @@ class EstimatorNodeSettings:
                                read_only=True, cli=False)
     output_depth: int = setting(100, 'Output queue depth [messages]', low=1, high=100000,
                                 read_only=True, cli=False)
-    thread_priority: int = _thread_priority("the node's executor thread")
+    thread_priority: int = _thread_priority("the node's input thread (the 1 kHz wait-set loop)")
+    input_cpu: int = setting(
+        -1, 'CPU the input thread runs on (e.g. one kept free with isolcpus); -1: any. Not '
+        'permitted or no such CPU: the node warns and runs unpinned', low=-1, high=1023,
+        read_only=True, cli=False)
 
     def __post_init__(self):
         settings.validate(self)
