@@ -24,9 +24,13 @@
     # Automatic tare in air at this simulated time [s] (< 0.016: none) (range [0.0, 1000000.0];
     # read-only)
     tare_at_s: 0.2
-    # A force command older than this is replaced by zero force [s] (range [0.001, 10.0];
-    # changeable at run time)
+    # Lockstep: the longest wait for the command of a state [s] (range [0.001, 10.0]; changeable at
+    # run time)
     command_timeout: 0.05
+    # A force command stamped more than this before the current state (simulated time) is not
+    # applied: the drive holds its position itself until one arrives in time [s] (range [0.0,
+    # 10.0]; read-only)
+    max_command_delay: 0.003
     # Behind by more than this, stop catching up (skip wall time) [s] (range [0.002, 10.0];
     # read-only)
     max_catch_up: 0.05

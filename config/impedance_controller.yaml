@@ -58,6 +58,10 @@
     workspace_low: [-0.5, -0.5, -0.05]
     # Upper corner of the workspace, x, y, z [m] (3 values; read-only)
     workspace_high: [0.5, 0.5, 0.5]
+    # Bandwidth of the delay-tolerant position law of waiting, retract and hold (PID on the nominal
+    # inertia with its weight fed forward, no disturbance observer) [rad/s] (range [0.5, 100.0];
+    # read-only)
+    hold_bandwidth: 6.0
     # Retract target above the z at the trip [m] (range [0.0, 0.5]; read-only)
     retract_distance: 0.005
     # Speed along ~/path [m/s] (range [1e-06, 1.0]; changeable at run time)

@@ -157,6 +157,7 @@ NODE_PARAMETERS = [
     ('max_position_error', 0.02, (1e-4, 10.0), True, None),
     ('workspace_low', [-0.5, -0.5, -0.05], None, True, None),
     ('workspace_high', [0.5, 0.5, 0.5], None, True, None),
+    ('hold_bandwidth', 6.0, (0.5, 100.0), True, None),
     ('retract_distance', 0.005, (0.0, 0.5), True, None),
     ('feed_rate', 0.005, (1e-6, 1.0), False, None),
     ('force_command', 0.0, (0.0, 1000.0), True, None),

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.control import ImpedanceController
+from grinding_force_estimator.control.impedance import GRAVITY, HoldLaw
 from grinding_force_estimator.control.config import ControllerConfig
 from grinding_force_estimator.control.safety import (AHEAD_NS, CONTROL, FORCE_LIMIT, HOLD,
                                                      MODES, NEVER_NS, RETRACT, WAITING,
@@ -314,20 +315,27 @@ def test_health_per_mode(mode, health):
 
 
 def test_law_inputs_follow_the_mode():
-    """The commands equal an ImpedanceController fed (F, F_cmd) in control and (0, 0) in
-    every other mode, with the position command each mode implies."""
+    """The commands equal an ImpedanceController fed (F, F_cmd) in control, and the
+    delay-tolerant HoldLaw in every other mode, with the position command each mode implies;
+    each switch starts the new law where the carrier is (the impedance law's DOB continuing
+    the last command, the hold law from the nominal weight)."""
     r = Robot(force_command=6.0, max_input_age=0.015, max_speed=10.0)    # no held step, slew
     law = ImpedanceController(r.m.config.gains())
+    hold = HoldLaw(r.m.config.gains(), r.m.config.hold_bandwidth)
     expected = []
     pos = r.pos.copy()
 
     def expect(f, pc, fc):
         expected.append(law.update(pos, f, pc, fc))
 
-    law.reset(pos)
+    def expect_hold(pc):
+        expected.append(hold.update(pos, pc))
+
+    hold.reset(pos)
     home = pos.copy()
     got = [r.state()]
-    expect(0.0, home, 0.0)                                      # waiting
+    expect_hold(home)                                           # waiting
+    law.reset(pos, expected[-1])
     for _ in range(10):
         got.append(r.state(force=3.0))
         expect(3.0, home, 6.0)                                  # control
@@ -336,13 +344,15 @@ def test_law_inputs_follow_the_mode():
     for _ in range(15):
         expect(3.0, home, 6.0)                                  # still fresh enough
     got += r.states(5)
+    hold.reset(pos)
     for _ in range(5):
-        expect(0.0, up, 0.0)                                    # retract
+        expect_hold(up)                                         # retract
     got += r.states(5, force=3.0)
     for _ in range(5):
-        expect(0.0, up, 0.0)                                    # hold
+        expect_hold(up)                                         # hold
     r.m.on_target([0.0, 0.0, -0.001])
     got += r.states(5, force=3.0)
+    law.reset(pos, expected[-1])
     for _ in range(5):
         expect(3.0, np.array([0.0, 0.0, -0.001]), 6.0)         # control again
     assert [c.mode for c in got][::5] == ['waiting', 'control', 'control', 'control',
@@ -350,6 +360,7 @@ def test_law_inputs_follow_the_mode():
     for i, (c, e) in enumerate(zip(got, expected)):
         assert np.array_equal(c.force, e), i
         assert c.stamp_ns == _ns(i)
+    assert got[0].force[2] == pytest.approx(r.m.config.inertia[2] * GRAVITY)
 
 
 @pytest.mark.parametrize('value, command, clamped', [

@@ -97,6 +97,10 @@ class ControllerConfig:
                                   'workspace_low..workspace_high, x, y, z [m]', length=3)
     workspace_high: tuple = _param((0.5, 0.5, 0.5), 'Upper corner of the workspace, x, y, z '
                                    '[m]', length=3)
+    hold_bandwidth: float = _param(
+        6.0, 'Bandwidth of the delay-tolerant position law of waiting, retract and hold (PID '
+        'on the nominal inertia with its weight fed forward, no disturbance observer) [rad/s]',
+        low=0.5, high=100.0)
     retract_distance: float = _param(0.005, 'Retract target above the z at the trip [m]',
                                      low=0.0, high=0.5)
     feed_rate: float = _param(0.005, 'Speed along ~/path [m/s]', low=1e-6, high=1.0,

@@ -204,3 +204,91 @@ class ImpedanceController:
         self._u_prev = u
         self.velocity = v_f
         return u.copy()
+
+
+#: Gravitational acceleration [m/s^2] of the hold law's weight feed-forward (z up).
+GRAVITY = 9.81
+#: The hold law's integral force per axis is kept within +-this [N]: it only has to take up
+#: the weight's error and the guides' friction, a few N, not wind up in a contact.
+HOLD_INTEGRAL_LIMIT_N = 5.0
+
+
+class HoldLaw:
+    """A position hold that tolerates loop delay: PID + feed-forward, no disturbance observer.
+
+    Per axis i (``T = period_s``, ``M`` = ``gains.inertia``, ``w`` = ``bandwidth_rad_s``)::
+
+        v_f = LPF_d((p - p_prev) / T)                      (the impedance law's filter)
+        I  += Ki (p_cmd - p) T,  |I| <= HOLD_INTEGRAL_LIMIT_N
+        u   = u_ff + Kp (p_cmd - p) - Kd v_f + I          (clamped to +-force_limit_n)
+
+    with the gains that place the closed loop of the nominal mass at ``(s + w)^2 (s + w/4)``:
+    ``Kd = M (2 w + w/4)``, ``Kp = M (w^2 + w^2/2)``, ``Ki = M w^3 / 4``. ``u_ff`` [N] (3,) is
+    set by :meth:`reset`: by default the nominal weight ``(0, 0, M_z g)``.
+
+    Why: the impedance law cancels every disturbance with a 30 Hz observer and damps with
+    ``Kd_z = 120 N s/m`` (a loop crossover near ``Kd/M = 150 rad/s``): a few ms of loop delay
+    take its phase margin (measured: unstable from about 8 ms of delay, also in air). This law
+    crosses over near ``2.25 w``; at the default ``w = 6 rad/s`` it stays stable up to about
+    60 ms of constant delay, at the price of a soft hold (43 N/m on z), which is all that
+    waiting, retracting and holding need. The robot side's own hold (the simulator's drive,
+    no delay) runs it at a high bandwidth.
+    """
+
+    def __init__(self, gains: ImpedanceGains = ImpedanceGains(), bandwidth_rad_s=6.0):
+        if not isinstance(gains, ImpedanceGains):
+            raise ConfigError(f'gains must be an ImpedanceGains, got {type(gains).__name__}')
+        w = bandwidth_rad_s
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) \
+                or w <= 0:
+            raise ConfigError(f'bandwidth_rad_s must be a finite number > 0, got {w!r}')
+        m = np.array(gains.inertia)
+        self.gains = gains
+        self.bandwidth_rad_s = float(w)
+        self.kd = m * 2.25 * w
+        self.kp = m * 1.5 * w * w
+        self.ki = m * 0.25 * w ** 3
+        self.weight = np.array([0.0, 0.0, m[2] * GRAVITY])
+        self._lpf_v = [LowPassFilter(gains.derivative_cutoff_hz, 1.0 / gains.period_s)
+                       for _ in range(3)]
+        self.reset(np.zeros(3))
+
+    def reset(self, position, feed_forward=None) -> None:
+        """Start at ``position`` [m] (3,) at rest, integral 0, with the feed-forward force
+        ``feed_forward`` [N] (3,) (default: the nominal weight on z)."""
+        p = ImpedanceController._vec('position', position)
+        self.u_ff = self.weight.copy() if feed_forward is None else \
+            ImpedanceController._vec('feed_forward', feed_forward)
+        self._p_prev = p
+        for f in self._lpf_v:
+            f.reset()
+            f.update(0.0)
+        self.integral = np.zeros(3)     # [N] (3,)
+        self.velocity = np.zeros(3)     # last filtered velocity [m/s] (3,)
+
+    def update(self, position, position_command, periods=1) -> np.ndarray:
+        """One update: ``position``, ``position_command`` [m] (3,); ``periods`` control periods
+        since the last update (int >= 1: the last command was held that long). Returns the
+        actuator force [N] (3,), finite, clamped to +-force_limit_n."""
+        if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) \
+                or periods < 1:
+            raise InputError(f'periods must be an integer >= 1, got {periods!r}')
+        p = ImpedanceController._vec('position', position)
+        pc = ImpedanceController._vec('position_command', position_command)
+        dt = self.gains.period_s * periods
+        v_raw = (p - self._p_prev) / dt
+        self._p_prev = p
+        v = np.empty(3)
+        for i, (lp, x) in enumerate(zip(self._lpf_v, v_raw)):
+            lp.y = lp.y + (1.0 - lp.a ** periods) * (x - lp.y)
+            v[i] = lp.y
+        e = pc - p
+        lim = HOLD_INTEGRAL_LIMIT_N
+        self.integral = np.clip(self.integral + self.ki * e * dt, -lim, lim)
+        u = self.u_ff + self.kp * e - self.kd * v + self.integral
+        f = self.gains.force_limit_n
+        u = np.clip(u, -f, f)
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(3)
+        self.velocity = v
+        return u

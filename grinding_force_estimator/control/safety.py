@@ -65,7 +65,7 @@ from typing import NamedTuple
 import numpy as np
 
 from grinding_force_estimator.control.config import ControllerConfig
-from grinding_force_estimator.control.impedance import ImpedanceController
+from grinding_force_estimator.control.impedance import HoldLaw, ImpedanceController
 from grinding_force_estimator.control.path import PathFollower, as_points
 from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.estimator.filters import LowPassFilter
@@ -134,6 +134,8 @@ class SafetyController:
             raise ConfigError(f'config must be a ControllerConfig, got {type(config).__name__}')
         self.config = config
         self.law = ImpedanceController(config.gains())
+        self.hold_law = HoldLaw(config.gains(), config.hold_bandwidth)
+        self._on_hold_law = True        # waiting, retract, hold: the delay-tolerant law
         self._raw_lpf = LowPassFilter(config.raw_lowpass_hz, 1.0 / config.period) \
             if config.force_source == 'raw' else None
         self._wall = config.watchdog_clock == 'wall'
@@ -256,7 +258,8 @@ class SafetyController:
         if self._wall and now_ns is None:
             raise InputError('step needs now_ns with watchdog_clock wall')
         if self.stamp_ns is None:
-            self.law.reset(pos, self._last_u)
+            self.hold_law.reset(pos)
+            self._on_hold_law = True
             self.position_command = self._clip(pos)
             self.setpoint = self.position_command.copy()
             periods = 1
@@ -272,7 +275,10 @@ class SafetyController:
             self._count_late(stamp_ns, periods - 1)
         if periods > self._max_steps:
             self.state_gaps += 1
-            self.law.reset(pos, self._last_u)
+            if self._on_hold_law:
+                self.hold_law.reset(pos, self.hold_law.u_ff)
+            else:
+                self.law.reset(pos, self._last_u)
             periods = 1
         elif periods > 1:
             self.missed_states += periods - 1
@@ -337,12 +343,20 @@ class SafetyController:
             self._slew(periods)
         if self.mode == CONTROL:
             self._check_motion(stamp_ns, pos)
-        if self.mode == CONTROL and held:
-            u = self.law.update(pos, 0.0, self.hold_position, 0.0, periods)
-        elif self.mode == CONTROL:
-            u = self.law.update(pos, self.force, self.setpoint, self.force_command, periods)
-        else:       # waiting / retract / hold: position only, no force feedback
-            u = self.law.update(pos, 0.0, self.setpoint, 0.0, periods)
+        if self.mode == CONTROL:
+            if self._on_hold_law:     # from the hold law: the DOB continues its last command
+                self.law.reset(pos, self._last_u)
+                self._on_hold_law = False
+            if held:
+                u = self.law.update(pos, 0.0, self.hold_position, 0.0, periods)
+            else:
+                u = self.law.update(pos, self.force, self.setpoint, self.force_command,
+                                    periods)
+        else:       # waiting / retract / hold: position only, the delay-tolerant law
+            if not self._on_hold_law:     # stop pushing: the weight, no contact force
+                self.hold_law.reset(pos)
+                self._on_hold_law = True
+            u = self.hold_law.update(pos, self.setpoint, periods)
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
             self.nonfinite += 1         # the law never gives this; never publish it
             return None

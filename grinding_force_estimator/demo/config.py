@@ -10,11 +10,11 @@ import numpy as np
 from grinding_force_estimator.demo import letter, preston
 from grinding_force_estimator.errors import ConfigError
 
-#: The simulator zeroes a command older than this [s] (a drive disabling). Its node default is
-#: 50 ms; this VM stalls one vCPU for ~100 ms now and then (hypervisor steal, /proc/stat), and
-#: a 50 ms timeout then dropped the carrier's gravity compensation mid-contact (measured: 12 N
-#: spikes at a 3 N command, x commands of +-25 N); holding the last command for 0.2 s rides
-#: through (same run: maximum 3.2 N). The controller's own watchdog is unaffected (15 ms).
+#: The simulator's lockstep wait for a command [s] (its ``command_timeout``; free-running it is
+#: unused: a late command is judged by its stamp, ``max_command_delay``, and the simulated
+#: drive holds its position itself instead of applying it, control/drive.py). Before, a
+#: command older than this in wall time was replaced by zero force, which dropped the
+#: carrier's gravity compensation mid-contact after a ~100 ms hypervisor stall.
 COMMAND_TIMEOUT_S = 0.2
 #: SCHED_FIFO priorities of the loop's threads (the nodes' ``thread_priority``), as a robot PC
 #: runs its control chain (ros2_control: 50): on two shared cores a normal-priority thread is

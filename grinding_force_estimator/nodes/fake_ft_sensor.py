@@ -18,9 +18,15 @@ Topics (relative names; all reliable, depth ``publish_depth`` except the command
 * pub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s].
 * pub ``~/spindle_hz`` std_msgs/Float64 [Hz] (``publish_spindle:=true``).
 * sub ``carrier/force_command`` geometry_msgs/WrenchStamped: force x, y, z = actuator force
-  [N] of the slides; older than ``command_timeout`` [s] -> zero force (a drive disabling).
+  [N] of the slides, header stamp = the state it answers. A command stamped more than
+  ``max_command_delay`` before the current state (simulated time: the loop delay) is not
+  applied: the drive's own 1 kHz position hold takes over, in the simulation thread, until a
+  command arrives in time (:class:`~grinding_force_estimator.control.drive.DriveHold`; a
+  robot's drive keeps its servo in charge when its command stream is late). Before the
+  first command the brakes hold the carrier (``hold_until_command``).
 * srv ``~/tare`` std_srvs/Trigger: zero the wrist sensor now (like ATI netft ``bias``).
-* pub ``/diagnostics``: real-time factor, late steps, skipped time, command age.
+* pub ``/diagnostics``: real-time factor, late steps, skipped time, command age, loop delay,
+  drive holds and held steps.
 
 The wrist is tared automatically at ``tare_at_s`` of simulated time (in air).
 """
@@ -32,6 +38,7 @@ import time
 
 import numpy as np
 
+from grinding_force_estimator.control.drive import DriveHold
 from grinding_force_estimator.io.cdr import (JointStateEncoder, WrenchEncoder, encode_float64,
                                           wrench_header, wrench_values)
 from grinding_force_estimator.errors import GfeError, InputError
@@ -107,6 +114,8 @@ class FakeFTSensorNode(_node_base()):
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._command_stamp_ns = -1
+        self._drive = DriveHold(int(round(p['max_command_delay'] * 1e9)))
+        self._position = None
         self.lockstep_timeouts = 0
         self.steps = self.late_steps = self.commands = self.bad_commands = 0
         self.skipped_s = 0.0
@@ -122,7 +131,7 @@ class FakeFTSensorNode(_node_base()):
 
     def _set_parameter(self, name, value):
         """A run-time parameter change (checked): ``offset_n``, ``offset_at_s`` and
-        ``command_timeout`` take effect from the next simulation step."""
+        ``command_timeout`` (the lockstep wait) take effect from the next simulation step."""
         self.params = dict(self.params, **{name: value})
 
     # ----- callbacks (executor thread)
@@ -207,13 +216,15 @@ class FakeFTSensorNode(_node_base()):
         with self._lock:
             u = self._command
             t_cmd = self._command_t
+            stamp_cmd = self._command_stamp_ns
         if t_cmd is None:
             # brakes: the carrier is held against gravity until a first command arrives
             # (else it drops onto the table and the automatic tare zeroes a contact force)
             u = self._hold if self.params['hold_until_command'] else np.zeros(3)
-        elif time.monotonic() - t_cmd > self.params['command_timeout']:
-            u = np.zeros(3)
+        else:       # a command too late for this step: the drive's own hold
+            u = self._drive.apply(sim.stamp_ns, self._position, u, stamp_cmd)
         s = sim.step(u)
+        self._position = s.position
         self.steps += 1
         wrist = s.wrist
         p = self.params
@@ -250,6 +261,8 @@ class FakeFTSensorNode(_node_base()):
                   'bad commands': self.bad_commands, 'command age [s]': age,
                   'lockstep': self.params['lockstep'],
                   'lockstep timeouts': self.lockstep_timeouts,
+                  'drive holds (late commands)': self._drive.holds,
+                  'drive held steps': self._drive.held_steps,
                   'error': self.error or ''}
         if self.error:
             level, message = 'ERROR', f'simulation stopped: {self.error}'

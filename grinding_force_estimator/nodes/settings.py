@@ -93,8 +93,12 @@ class FakeSensorSettings:
                                low=-1000.0, high=1000.0)
     tare_at_s: float = _ro(0.2, 'Automatic tare in air at this simulated time [s] (< 0.016: '
                            'none)', low=0.0, high=1e6)
-    command_timeout: float = setting(0.05, 'A force command older than this is replaced by '
-                                     'zero force [s]', low=0.001, high=10.0, cli=False)
+    command_timeout: float = setting(0.05, 'Lockstep: the longest wait for the command of a '
+                                     'state [s]', low=0.001, high=10.0, cli=False)
+    max_command_delay: float = _ro(
+        0.003, 'A force command stamped more than this before the current state (simulated '
+        'time) is not applied: the drive holds its position itself until one arrives in time '
+        '[s]', low=0.0, high=10.0)
     max_catch_up: float = _ro(0.05, 'Behind by more than this, stop catching up (skip wall '
                               'time) [s]', low=0.002, high=10.0)
     hold_until_command: bool = _ro(True, 'Hold the carrier against gravity (brakes) until the '
