@@ -6,6 +6,7 @@ import pytest
 
 from bad_models import any_estimator
 from grinding_force_estimator.errors import ConfigError, InputError
+from grinding_force_estimator.estimator.features import StreamingWindow
 from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
                                               feature_config_for, make_fused)
@@ -77,3 +78,22 @@ def test_check_rate_says_what_the_model_needs(rate, ok):
     assert '1000 Hz' in message
     if not ok:
         assert 'needs 1000 Hz' in message
+
+
+def test_the_stream_writes_features_into_the_network_input_without_a_copy():
+    """The 1 kHz path: features into the forward pass's own buffer (Forward.bound), the
+    same estimate as the batch forward pass of the same features."""
+    est = build_estimator('cnn_ms', seed=1)
+    inp, run = est.forward.bound()
+    ring = StreamingWindow(est.feature_config, out=inp[0])
+    rng = np.random.default_rng(5)
+    for v in rng.normal(2.0, 1.0, 700):
+        ring.push(v)
+        if ring.full:
+            feats = ring.features(copy=False)
+            assert np.shares_memory(feats, inp)
+            want = est.forward(feats.copy()[None])[0]
+            assert abs(run() - want) <= 1e-12
+    with pytest.raises(InputError, match=r'out= must be a contiguous float64 array of shape '
+                                         r'\(17, 45\), got \(17, 44\)'):
+        StreamingWindow(est.feature_config, out=np.empty((17, 44)))

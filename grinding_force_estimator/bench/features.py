@@ -32,14 +32,20 @@ def _percentiles(samples_ns):
             'mean_us': float(us.mean())}
 
 
-def step_latencies(est, signal, calls):
-    """``EstimatorPipeline.step`` times [ns] ``[shape=(calls,)]`` after the warm-up, on the
-    wrench samples ``(0.01, 0.02, signal[i], 0, 0, 0)`` at 1 kHz with an arrival clock (the
-    node's call), default settings."""
+#: Windows after a (re)start that compute every frame (StreamingWindow: (9 - 1) * 32).
+STEADY_AFTER = 224
+
+
+def step_latencies(est, signal, calls, skip=0):
+    """``EstimatorPipeline.step`` times [ns] ``[shape=(calls,)]`` from the first full window
+    on (plus ``skip`` samples), on the wrench samples ``(0.01, 0.02, signal[i], 0, 0, 0)`` at
+    1 kHz with an arrival clock (the node's call), default settings. ``signal`` needs
+    ``window - 1 + skip + calls`` samples (it is repeated when shorter)."""
     from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
     pipe = EstimatorPipeline(est)
-    w = est.feature_config.window
-    values = [(0.01, 0.02, float(v), 0.0, 0.0, 0.0) for v in signal[:w - 1 + calls]]
+    first = est.feature_config.window - 1 + skip
+    n = first + calls
+    values = [(0.01, 0.02, float(v), 0.0, 0.0, 0.0) for v in np.resize(signal, n)]
     period = int(round(1e9 / est.sample_rate_hz))
     clock = time.perf_counter_ns
     out = np.empty(calls, dtype=np.int64)
@@ -47,8 +53,8 @@ def step_latencies(est, signal, calls):
     for i, v in enumerate(values):
         t0 = clock()
         step(1_000_000_000 + i * period, 'ft_sensor', v, t0)
-        if i >= w - 1:
-            out[i - w + 1] = clock() - t0
+        if i >= first:
+            out[i - first] = clock() - t0
     return out
 
 
@@ -80,8 +86,11 @@ def run(args):
         stream.push(v)
         ours[i] = clock() - t0
 
-    # the node's whole per-sample step (guard, rate, saturation, stream, validity, output)
-    steps = step_latencies(est, signal, args.calls)
+    # the node's whole per-sample step (guard, rate, saturation, stream, validity, output):
+    # in steady state, after the first (interior frames - 1) * hop = 224 windows after a
+    # (re)start, which compute all 17 frames (the transient, timed on its own)
+    steps = step_latencies(est, signal, args.calls, skip=STEADY_AFTER)
+    transient = step_latencies(est, signal, STEADY_AFTER)
 
     # reference: librosa + eager torch on the same windows
     import librosa
@@ -120,6 +129,7 @@ def run(args):
                           'threads': workers}
 
     per = {'ours': _percentiles(ours), 'pipeline_step': _percentiles(steps),
+           'pipeline_step_after_reset': _percentiles(transient),
            'reference_librosa_torch': _percentiles(ref)}
     result = {
         'model': est.name, 'calls': args.calls, 'threads': 1,

@@ -447,12 +447,17 @@ class StreamingWindow:
     the newest interior frame (9 of 17) are computed; the other interior rows come from a
     ring of the rows computed before. Every step runs as a prebuilt numpy call on fixed
     buffers (padder, core). Not thread-safe; one per stream.
+
+    ``out``: a buffer ``[shape=config.shape]`` the features are written into (log mel and
+    STFT; e.g. the network's input, so that they are not copied there); ignored for MFCC and
+    raw windows, whose features are computed from the window afterwards.
     """
 
-    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64):
+    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64, out=None):
         self.config = config
         self.dtype = np.dtype(dtype)
         self._n = config.window
+        self._given = out       # the features' buffer (:meth:`features` writes into it)
         self._buf = np.zeros(2 * self._n, dtype=self.dtype)
         self._head = 0      # index where the next sample goes (0..n-1)
         self._count = 0     # samples stored since the last reset (saturates at n)
@@ -471,7 +476,15 @@ class StreamingWindow:
         n_frames = cfg.n_frames
         self._windowed = np.empty((n_frames, cfg.frame), self.dtype)
         self._core = _Core(cfg, self.dtype, n_frames)
-        self._out = np.empty((n_frames, self._core.n_out), self.dtype)
+        shape = (n_frames, self._core.n_out)
+        self._out = np.empty(shape, self.dtype)
+        if self._given is not None and cfg.representation != 'mfcc':
+            if self._given.shape != shape or self._given.dtype != self.dtype or \
+                    not self._given.flags.c_contiguous:
+                raise InputError(f'StreamingWindow out= must be a contiguous {self.dtype} '
+                                 f'array of shape {shape}, got {self._given.shape} '
+                                 f'{self._given.dtype}')
+            self._out = self._given
         reflect = self._padder.calls()
         spectral = self._core.calls(self._windowed, self._out)
         self._full_calls = None

@@ -342,6 +342,19 @@ class Forward:
             call()
         return out
 
+    def bound(self):
+        """A private one-window workspace ``(input, run)`` for one caller (the 1 kHz stream):
+        write a window's features into ``input`` ``[shape=(1,) + feature_shape]``, then
+        ``run()`` returns its estimate [N] (a float): no copy of the features and no lookup
+        per call. The same calls as :meth:`__call__` (tested equal)."""
+        inp, calls, out = self._build(1)
+
+        def run():
+            for call in calls:
+                call()
+            return float(out[0])
+        return inp, run
+
     def batch(self, feats, chunk=4096):
         """Estimates [N] of any number of windows ``[shape=(B,) + feature_shape]`` as a new
         array ``[shape=(B,)]``, ``chunk`` windows at a time."""

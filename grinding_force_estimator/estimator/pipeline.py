@@ -53,7 +53,7 @@ class PipelineConfig:
     decimation: int = setting(
         1, 'Publish every k-th output (every sample is still estimated)', low=1, high=1000)
     passthrough: str = setting(
-        'lowpass', 'The five other axes: raw = copied from the input, lowpass = low-passed at '
+        'raw', 'The five other axes: raw = copied from the input, lowpass = low-passed at '
         'lowpass_cutoff_hz', choices=PASSTHROUGH_MODES)
     lowpass_cutoff_hz: float = setting(
         5.0, 'Cut-off of the pass-through low-pass, and of the warm-up and fallback low-pass '
@@ -697,11 +697,11 @@ class EstimatorPipeline:
         else:
             self.since_reset += 1
             estimate = stream.push(fz, sat == SaturationCheck.CLEAN)
-            if stream.window_full:
+            full = stream.window_full
+            if full:
                 self.ready = True
-            reason = self.monitor.update(
-                estimate if stream.window_full else None, stream.last_features, fx, fy,
-                stream.deviation_n, self.plausibility_n)
+            reason = self.monitor.update(estimate if full else None, stream.last_features, fx,
+                                         fy, stream.deviation_n, self.plausibility_n)
             if sat:
                 reason = 'saturated'
             if cfg.passthrough == 'lowpass':

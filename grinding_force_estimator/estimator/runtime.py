@@ -249,8 +249,12 @@ class EstimatorStream:
         cutoff = estimator.lpf_cutoff_hz if kind in STATEFUL_KINDS else \
             (FT_LOWPASS_HZ if lowpass_cutoff_hz is None else lowpass_cutoff_hz)
         self._lpf = LowPassFilter(cutoff, fs)
-        self._ring = None if kind == 'lpf' else StreamingWindow(estimator.feature_config)
-        self._forward = estimator.forward
+        self._ring = None
+        if kind != 'lpf':
+            # the features are written straight into the network's input buffer
+            inp, self._run = estimator.forward.bound()
+            self._input = inp[0]
+            self._ring = StreamingWindow(estimator.feature_config, out=self._input)
         self._slow = self.observer = None
         if kind == 'fused':
             c = estimator.fusion
@@ -346,7 +350,9 @@ class EstimatorStream:
         ms = feats = None
         if use_ms and self._ring.full:
             feats = self._ring.features(copy=False)
-            ms = float(self._forward(feats[None])[0])
+            if feats is not self._input:        # MFCC, raw: computed after the window
+                np.copyto(self._input, feats)
+            ms = self._run()
         self.last_ms = ms
         self.last_features = feats
         if self.observer is None:
