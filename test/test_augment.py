@@ -90,5 +90,8 @@ def test_the_shift_changes_training_and_the_config_checks_its_settings(windows, 
         T.train_on_dataset(data, 'cnn_ms', epochs=1, dropout=0.5, progress=lambda m: None)
     est, meta = T.train_on_dataset(data, 'cnn_ms', epochs=2, shift_bands=1.0,
                                    progress=lambda m: None, cache=False, validation=False)
-    assert meta['config']['shift_bands'] == 1.0 and meta['config']['epochs'] == 2
-    assert meta['config'] == dict(vars(T.PAPER), epochs=2, shift_bands=1.0, validation=False)
+    assert meta['shift_bands'] == 1.0 and meta['epochs'] == 2
+    want = dict(vars(T.PAPER), epochs=2, shift_bands=1.0, validation=False)
+    assert {k: meta[k] for k in T.recorded_config(T.PAPER)} == \
+        {k: v for k, v in want.items() if k not in T.IN_FEATURE_CONFIG}
+    assert not set(T.IN_FEATURE_CONFIG) & set(meta)        # said once: in the feature config

@@ -104,7 +104,7 @@ def test_quick_report_schema_and_files(quick):
 def test_quick_shipped_models_are_trained_on_the_calibration_data(quick):
     out, r = quick
     law_t = r['training'][law.LAW_MODEL]
-    assert law_t['dataset'] == 'calibration' and law_t['config']['shift_bands'] == 3.0
+    assert law_t['dataset'] == 'calibration' and law_t['shift_bands'] == 3.0
     assert r['training'][law.LAW_FUSED]['fusion']['air_learning_max_n'] is not None
     entry = r['law_model']
     for case in CASES:

@@ -48,7 +48,7 @@ def test_shipped_model_is_cnn_ms_lc_and_the_report_is_its_own(shipped):
     assert 4000 < parameters < 6000
     tr = est.meta['training']
     assert tr['epochs'] == LAW.epochs and tr['air_windows'] is True
-    assert tr['dataset'] == 'calibration' and tr['config']['shift_bands'] == LAW.shift_bands
+    assert tr['dataset'] == 'calibration' and tr['shift_bands'] == LAW.shift_bands
     # the report describes this file: its hash, its size, the reproduction's in-air model
     assert report['sha256'] == hashlib.sha256((MODELS / 'cnn_ms.npz').read_bytes()).hexdigest()
     assert report['parameters'] == parameters == tr['parameters']

@@ -70,14 +70,14 @@ def train(data_dir, air_dir, settings, models_dir, progress):
                         settings['train_stride'], progress=progress)
     T.save_trained(fused, fmeta, paths[LAW_FUSED])
     keys = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'epochs',
-            'train_wall_time_s', 'dataset', 'config')
+            'shift_bands', 'train_wall_time_s', 'dataset')
     return paths, {LAW_MODEL: {k: meta.get(k) for k in keys},
-                   LAW_FUSED: {k: fmeta.get(k) for k in keys + ('fusion',)}}
+                   LAW_FUSED: dict({k: fmeta.get(k) for k in keys},
+                                  fusion=fused.fusion.to_dict())}
 
 
 def _reusable(path, data_dir, air_dir, config):
     """The training metadata of ``path`` if it was trained on these data with ``config``."""
-    from grinding_force_estimator import settings as S
     from grinding_force_estimator.training.dataset import manifest_hash
     from grinding_force_estimator.errors import ModelFileError
     from grinding_force_estimator.estimator.model_file import load_model
@@ -89,7 +89,8 @@ def _reusable(path, data_dir, air_dir, config):
         return None
     same = (meta.get('manifest_sha256') == manifest_hash(data_dir)
             and meta.get('air_data_sha256') == manifest_hash(air_dir)
-            and meta.get('config') == S.to_dict(config))
+            and all(meta.get(k) == v for k, v in T.recorded_config(config.replace(
+                air_windows=config.air_windows or air_dir is not None)).items()))
     return meta if same else None
 
 

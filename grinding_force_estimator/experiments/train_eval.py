@@ -104,7 +104,7 @@ class _InProcess:
 
 #: The training facts of each model the report keeps.
 SUMMARY_KEYS = ('train_rmse', 'val_rmse', 'train_windows', 'val_windows', 'parameters',
-                'train_wall_time_s', 'wall_time_s', 'epochs', 'drop_low', 'pad_mode', 'kind')
+                'train_wall_time_s', 'wall_time_s', 'epochs', 'kind')
 
 
 def reusable(out, spec, data_dir, settings, air_dir=None):
@@ -114,12 +114,14 @@ def reusable(out, spec, data_dir, settings, air_dir=None):
     if not Path(out).is_file():
         return None
     try:
-        meta = load_model(out).meta.get('training', {})
+        model = load_model(out)
     except ModelFileError:
         return None
-    config = T.model_feature_config(spec['kind'], spec['drop_low'], spec['pad_mode'])
+    meta = model.meta.get('training', {})
+    if model.feature_config != T.model_feature_config(spec['kind'], spec['drop_low'],
+                                                      spec['pad_mode']):
+        return None
     want = {'manifest_sha256': manifest_hash(data_dir), 'kind': spec['kind'],
-            'drop_low': config.drop_low, 'pad_mode': config.pad_mode,
             'epochs': settings['epochs'] if spec['kind'] != 'lpf' else 0,
             'seed': settings['seed'], 'batch_size': settings['batch_size'],
             'lr': settings['lr'], 'stride': settings['train_stride']}
@@ -188,8 +190,8 @@ def train_models(specs, data1, air_dir, train_trials, settings, models_dir, jobs
     paths['fused'] = models_dir / 'fused.npz'
     T.save_trained(fused, fmeta, paths['fused'])
     training['fused'] = {k: fmeta.get(k) for k in SUMMARY_KEYS + (
-        'air_level_n', 'label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n',
-        'fusion')}
+        'air_level_n', 'label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n')}
+    training['fused']['fusion'] = fused.fusion.to_dict()
     return paths, training
 
 

@@ -126,7 +126,6 @@ def fuse(ms_est, data_dir, trials=None, stride=DEFAULT_TRAIN_STRIDE, cache=True,
                                shift_bands=base.get('shift_bands')), config.sample_rate_hz)
     fused = make_fused(ms_est, fusion)
     training = dict(base, **extras, kind='fused', ms_kind='cnn_ms', labels=labels,
-                    fusion=fusion.to_dict(),
                     fuse_wall_time_s=time.perf_counter() - t_start)
     training.setdefault('manifest_sha256', manifest_hash(data_dir))
     fused.meta['training'] = training

@@ -44,7 +44,7 @@ PAD_MODES = ('reflect', 'constant')
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Every training setting with its default (the ``gfe train`` options of the same names;
-    the model file records them under ``training.config``)."""
+    the model file records them in its ``training`` meta: :func:`recorded_config`)."""
 
     epochs: int = setting(1000, "Training epochs (the paper's 1000)", low=1, high=100000)
     batch_size: int = setting(512, 'Mini-batch size [windows]', low=1, high=1 << 20)
@@ -206,6 +206,17 @@ def train_arrays(kind, feature_config, x, y, x_val=None, y_val=None, config=PAPE
     return est, info
 
 
+#: TrainConfig fields the model file keeps in its feature config instead (said once there).
+IN_FEATURE_CONFIG = ('drop_low', 'pad_mode')
+
+
+def recorded_config(config):
+    """The :class:`TrainConfig` as the model file's ``training`` meta records it: every field
+    once, flat, except :data:`IN_FEATURE_CONFIG` (the feature config holds their resolved
+    values)."""
+    return {k: v for k, v in settings.to_dict(config).items() if k not in IN_FEATURE_CONFIG}
+
+
 def model_feature_config(kind, drop_low=None, pad_mode=PAD_MODES[0]):
     """Feature config of ``kind``: the paper's settings, ``drop_low`` lowest mel bands removed
     (-1 or None: the kind's own), and centred-framing padding ``pad_mode`` for the spectral
@@ -322,18 +333,15 @@ def train_on_dataset(data_dir, kind, config=None, trials=None, cache=True, progr
     import torch
     training = {
         'dataset': _dataset_name(data_dir), 'manifest_sha256': mhash,
-        'config': settings.to_dict(config),
-        'kind': kind, 'drop_low': fc.drop_low, 'pad_mode': fc.pad_mode,
-        'epochs': config.epochs if kind != 'lpf' else 0, 'seed': config.seed,
-        'batch_size': config.batch_size, 'lr': config.lr, 'optimizer': 'Adam', 'loss': 'MSE',
-        'stride': stride, 'threads': config.threads, 'shift_bands': config.shift_bands,
-        'torch_version': torch.__version__, 'labels': labels,
+        **recorded_config(config.replace(stride=stride, labels=labels,
+                                         air_windows=air_windows)),
+        'kind': kind, 'optimizer': 'Adam', 'loss': 'MSE', 'torch_version': torch.__version__,
         'label': ('reference force.z at the window\'s last sample' if labels == 'reference'
                   else 'wrist force.z, zero-phase 5 Hz low-pass, at the window\'s last sample'),
         'train_trials': [t.name for t in train_trials],
         'val_trials': [t.name for t in val_trials],
         'train_windows': len(ws) + air_n, 'val_windows': len(wv) if wv else 0,
-        'air_windows': bool(air_windows), 'air_train_windows': air_n,
+        'air_train_windows': air_n,
         'air_data': None if air_data is None else _dataset_name(air_data),
         'air_data_sha256': None if air_data is None else manifest_hash(air_data),
         'air_data_windows': air_extra,
@@ -341,7 +349,9 @@ def train_on_dataset(data_dir, kind, config=None, trials=None, cache=True, progr
         'parameters': info.get('parameters', 0), 'curve': info.get('curve', []),
         'train_wall_time_s': info['wall_time_s'],
     }
-    if kind != 'lpf':
+    if kind == 'lpf':
+        training['epochs'] = 0
+    else:
         training.update(training_extras(est, train_trials, ws, fc, stride))
     training['wall_time_s'] = time.perf_counter() - t_start
     est.meta['training'] = training
