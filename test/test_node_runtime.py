@@ -47,3 +47,43 @@ def test_priority_applies_to_the_calling_thread_only():
         pytest.skip(f'SCHED_FIFO not permitted here: {probe["reason"]}')
     assert probe['policy'] == os.SCHED_FIFO
     assert os.sched_getscheduler(0) != os.SCHED_FIFO     # this (main) thread unchanged
+
+
+def test_cpu_pin_refused_returns_the_reason_instead_of_raising():
+    from grinding_force_estimator.nodes.input_loop import set_thread_cpu
+    assert set_thread_cpu(-1) is None
+    reason = set_thread_cpu(1023)         # no such CPU here
+    assert reason is not None and reason.startswith('CPU 1023 not permitted'), reason
+
+
+@pytest.mark.ros
+def test_estimator_input_runs_on_its_own_named_thread_pinned_by_input_cpu(tmp_path):
+    """The node's input thread is an OS thread named gfe_input (ps -L, chrt -p), pinned to
+    input_cpu; the calling thread is left unpinned."""
+    from pathlib import Path
+    from rclpy.parameter import Parameter
+    from conftest_ros import RosSession
+    from grinding_force_estimator.estimator.model_file import save_model
+    from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
+    from grinding_force_estimator.training.network import build_estimator
+    model = save_model(tmp_path / 'm.npz', build_estimator('cnn_ms', seed=0))
+    before = os.sched_getaffinity(0)
+    s = RosSession('cpu_test')
+    try:
+        node = ForceEstimatorNode(context=s.context, parameter_overrides=[
+            Parameter('model_path', value=str(model)), Parameter('input_cpu', value=0)])
+        s.add_node(node)
+        tids = []
+        for _ in range(100):
+            tids = [int(t.name) for t in Path('/proc/self/task').iterdir()
+                    if (t / 'comm').read_text().strip() == 'gfe_input']
+            if tids and os.sched_getaffinity(tids[0]) == {0}:
+                break
+            threading.Event().wait(0.02)
+        assert len(tids) == 1 and os.sched_getaffinity(tids[0]) == {0}
+        assert os.sched_getaffinity(0) == before
+        node._unsubscribe()
+        assert not [t for t in Path('/proc/self/task').iterdir()
+                    if (t / 'comm').read_text().strip() == 'gfe_input']
+    finally:
+        s.close()

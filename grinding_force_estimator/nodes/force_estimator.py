@@ -190,8 +190,7 @@ class EstimatorParts:
         if ns.input_reliability == 'reliable':
             in_qos.reliability = ReliabilityPolicy.RELIABLE
         self._sub = InputLoop(self, WrenchStamped, TOPIC_IN, in_qos, self._on_raw, self._lock,
-                              priority=ns.thread_priority, cpu=ns.input_cpu,
-                              name=f'{self.get_name()}_input')
+                              priority=ns.thread_priority, cpu=ns.input_cpu)
 
     def _log_started(self):
         e, p = self.estimator, self.params

@@ -43,6 +43,16 @@ def set_thread_cpu(cpu):
     return None
 
 
+def _set_os_thread_name(name):
+    """Name the calling thread for ``ps -L`` / ``top -H`` / ``chrt -p`` (Linux, the first 15
+    bytes; elsewhere nothing)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)     # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 class InputLoop:
     """``node``'s subscription of ``msg_type`` on ``topic`` (resolved by rcl: namespace and
     remapping apply) with ``qos`` (an rclpy ``QoSProfile``), served by a thread that calls
@@ -77,6 +87,7 @@ class InputLoop:
         return self._sub.get_publisher_count()
 
     def _run(self):
+        _set_os_thread_name(self._thread.name)
         for refused in (set_thread_priority(self._priority), set_thread_cpu(self._cpu)):
             if refused:
                 self._logger.warn(f'input thread: {refused}')
