@@ -53,7 +53,7 @@ class PipelineConfig:
     decimation: int = setting(
         1, 'Publish every k-th output (every sample is still estimated)', low=1, high=1000)
     passthrough: str = setting(
-        'raw', 'The five other axes: raw = copied from the input, lowpass = low-passed at '
+        'lowpass', 'The five other axes: raw = copied from the input, lowpass = low-passed at '
         'lowpass_cutoff_hz', choices=PASSTHROUGH_MODES)
     lowpass_cutoff_hz: float = setting(
         5.0, 'Cut-off of the pass-through low-pass, and of the warm-up and fallback low-pass '
