@@ -70,6 +70,11 @@ def test_fill_takes_the_previous_sample_for_a_lost_one():
     np.testing.assert_array_equal(demo_operator.fill(np.array([1.0, np.nan, np.nan, 2.0])),
                                   [1, 1, 1, 2])
     assert np.isnan(a[1]).all()                     # a copy, the input is untouched
+    # lost first samples (a starved recorder, --busy): the first one received, so that the
+    # depth map never gets NaN (before: 'depth_map: force_n has non-finite values')
+    np.testing.assert_array_equal(demo_operator.fill(np.array([np.nan, np.nan, 2.0, np.nan])),
+                                  [2, 2, 2, 2])
+    assert np.isnan(demo_operator.fill(np.full(3, np.nan))).all()
 
 
 @pytest.mark.ros

@@ -269,12 +269,13 @@ def decode(op, t_from_ns, t_to_ns):
 
 
 def fill(a):
-    """Forward-fill NaN rows (a lost sample takes the previous one) [same shape]."""
+    """Forward-fill NaN rows (a lost sample takes the previous one; lost first samples take
+    the first one received) [same shape]. All rows NaN: returned as they are."""
     a = a.copy()
     bad = np.isnan(a) if a.ndim == 1 else np.isnan(a).any(axis=1)
-    if not bad.any():
+    if not bad.any() or bad.all():
         return a
-    idx = np.where(~bad, np.arange(bad.size), 0)
+    idx = np.where(~bad, np.arange(bad.size), int(np.argmax(~bad)))
     np.maximum.accumulate(idx, out=idx)
     a[bad] = a[idx[bad]]
     return a
