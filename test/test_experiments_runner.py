@@ -195,3 +195,30 @@ def test_reproduce_refuses_bad_jobs(tmp_path):
     with pytest.raises(ConfigError, match='jobs=True'):
         runner.run(tmp_path / 'x', quick=True, jobs=True)
     assert not (tmp_path / 'x').exists()
+
+
+def test_only_reruns_standalone_steps_into_the_existing_report(tmp_path):
+    import shutil
+    from conftest_ros import REPO
+    with pytest.raises(ConfigError, match=r'--only training: only these steps run alone'):
+        runner.select_steps(['training'])
+    names = [s.name for s in runner.select_steps(['frequency floor'])]
+    assert names == ['calibration data', 'frequency floor']
+    with pytest.raises(ConfigError, match='needs an existing report'):
+        runner.run(tmp_path / 'none', steps=(), merge=True)
+    shutil.copy(REPO / 'results' / 'full' / 'report.json', tmp_path / 'report.json')
+    before = json.loads((tmp_path / 'report.json').read_text())
+    floor = {'rmse': 0.3, 'bias': 0.01, 'n': 10, 'train_trials': 80, 'test_trials': 26,
+             'degree': 3, 'coefficients': [0, 0, 0, 0], 'stride': 25,
+             'per_level': {'1': {'rmse': 0.2, 'bias': 0.0, 'trials': 2}}}
+    step = runner.Step('frequency floor', lambda r: {'frequency_floor': floor}, 'floor_s')
+    report = runner.run(tmp_path, steps=(step,), merge=True)
+    after = json.loads((tmp_path / 'report.json').read_text())
+    assert after == report and after['frequency_floor'] == floor
+    assert {k: v for k, v in after.items() if k not in ('frequency_floor', 'timings')} == \
+        {k: v for k, v in before.items() if k != 'timings'}
+    assert set(after['timings']) == set(before['timings']) | {'floor_s'}
+    tables = (tmp_path / 'tables.md').read_text()
+    assert "The simulator's floor" in tables and 'RMSE 0.300 N' in tables
+    with pytest.raises(ConfigError, match="is a 'full' run"):
+        runner.run(tmp_path, quick=True, steps=(step,), merge=True)

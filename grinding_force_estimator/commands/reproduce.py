@@ -23,6 +23,11 @@ def add_arguments(parser):
     parser.add_argument('--ship', metavar='DIR', default=None,
                         help='also write DIR/cnn_ms.npz, DIR/fused.npz and their reports')
     parser.add_argument('--epochs', type=int, default=None, help='override the epochs')
+    parser.add_argument('--only', metavar='STEP[,STEP]', default=None,
+                        help='rerun only these steps into the existing OUT/report.json and '
+                             'write tables.md anew (steps that need no trained models: '
+                             '"calibration data", "frequency floor", "drift immunity", '
+                             '"held-out levels")')
     parser.add_argument('--ideal-check', action='store_true',
                         help='only run the physics-or-pipeline check: Data1/Data3 with the '
                              'per-trial randomisation off -> OUT/ideal_check.json')
@@ -38,6 +43,13 @@ def run(args):
         print(f'gfe reproduce: {args.out}/ideal_check.json ({r["run_time_s"]:.0f} s)')
         return 0
     settings = {'epochs': args.epochs} if args.epochs is not None else None
+    if args.only:
+        steps = runner.select_steps([s.strip() for s in args.only.split(',') if s.strip()])
+        report = runner.run(args.out, quick=args.quick, jobs=args.jobs, settings=settings,
+                            steps=steps, merge=True)
+        print(f'gfe reproduce: updated {args.out}/report.json ({", ".join(s.name for s in steps)})'
+              f' and tables.md')
+        return 0
     report = runner.run(args.out, quick=args.quick, jobs=args.jobs, ship=args.ship,
                         settings=settings)
     held = sum(p['holds'] for p in report['patterns'].values())

@@ -47,7 +47,7 @@ class Reproduction:
     progress: object
     ship: object = None
     simulate: object = None
-    dirs: dict = None
+    dirs: dict = field(default_factory=dict)
     air_dir: Path = None
     train_trials: list = None
     specs: dict = None
@@ -200,14 +200,34 @@ STEPS = (
 )
 
 
+#: Steps that need nothing from the steps before them but the calibration recording: they can
+#: be rerun alone into an existing report (``gfe reproduce --only``).
+STANDALONE = ('calibration data', 'frequency floor', 'drift immunity', 'held-out levels')
+
+
+def select_steps(names):
+    """The steps of :data:`STANDALONE` named in ``names`` (in the reproduction's order, with
+    the calibration recording first when the floor needs it)."""
+    names = set(names)
+    unknown = sorted(names - set(STANDALONE))
+    if unknown:
+        raise ConfigError(f'--only {", ".join(unknown)}: only these steps run alone: '
+                          f'{", ".join(STANDALONE)}')
+    if 'frequency floor' in names:
+        names.add('calibration data')
+    return tuple(s for s in STEPS if s.name in names)
+
+
 def run(out_dir, quick=False, jobs=2, ship=None, progress=to_stderr, simulate=None,
-        settings=None, steps=STEPS):
+        settings=None, steps=STEPS, merge=False):
     """Run the reproduction into ``out_dir``; returns the report dict.
 
     ``ship``: a directory to write ``cnn_ms.npz``, ``fused.npz`` and their reports into (the
     shipped models), or None. ``simulate``: ``f(cache_dir, quick, jobs, progress) -> {name: Path}``
     (default :func:`datasets.simulate_datasets`). ``settings`` overrides :data:`FULL` /
-    :data:`QUICK`. ``steps``: the steps to run (default :data:`STEPS`).
+    :data:`QUICK`. ``steps``: the steps to run (default :data:`STEPS`). ``merge``: update the
+    entries of ``out_dir/report.json`` that these steps make and keep the others (a report of
+    the same mode), then write tables.md anew from it.
     """
     t_run = time.perf_counter()
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
@@ -216,7 +236,12 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=to_stderr, simulate=No
                      settings=dict(QUICK if quick else FULL, **(settings or {})),
                      progress=progress, ship=ship, simulate=simulate)
     (r.cache / 'models').mkdir(parents=True, exist_ok=True)
-    r.report.update({'schema_version': 1, 'mode': 'quick' if quick else 'full'})
+    mode = 'quick' if quick else 'full'
+    if merge:
+        old = _existing_report(r.out_dir, mode)
+        r.timings.update(old.pop('timings', {}))
+        r.report.update(old)
+    r.report.update({'schema_version': 1, 'mode': mode})
     for step in steps:
         t0 = time.perf_counter()
         entries = step.fn(r)
@@ -226,9 +251,23 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=to_stderr, simulate=No
             r.report.update(entries)
     report = r.report
     report['timings'] = {k: round(v, 1) for k, v in r.timings.items()}
-    report['run_time_s'] = round(time.perf_counter() - t_run, 1)
+    if not merge:
+        report['run_time_s'] = round(time.perf_counter() - t_run, 1)
     atomic.write_json(r.out_dir / 'report.json', report)
     atomic.write_text(r.out_dir / 'tables.md', tables.tables_markdown(report))
     progress(f'[reproduce] wrote {r.out_dir / "report.json"} and {r.out_dir / "tables.md"} '
              f'({report["run_time_s"]:.0f} s)')
     return report
+
+
+def _existing_report(out_dir, mode):
+    """The report a merge updates: ``out_dir/report.json`` of the same mode."""
+    import json
+    path = Path(out_dir) / 'report.json'
+    if not path.is_file():
+        raise ConfigError(f'--only needs an existing report to update: {path} does not exist')
+    old = json.loads(path.read_text())
+    if old.get('mode') != mode:
+        raise ConfigError(f'{path} is a {old.get("mode")!r} run; --only updates it only in '
+                          f'the same mode ({mode!r})')
+    return old
