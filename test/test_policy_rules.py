@@ -360,3 +360,13 @@ def test_tare_max_age_setting_and_plausibility_setting_at_run_time(shipped):
     pipe.tare(799 * MS + 499 * MS, force=True)
     pipe.set('plausibility_n', 0.01)
     assert pipe.plausibility_n == 0.01
+
+
+def test_lowpass_update_many_equals_update_bit_for_bit():
+    rng = np.random.default_rng(9)
+    x = rng.normal(0, 3, 3000)
+    one, many = LowPassFilter(5.0, 1000.0), LowPassFilter(5.0, 1000.0)
+    want = np.array([one.update(v) for v in x])
+    got = np.concatenate([many.update_many(x[a:b]) for a, b in _chunks(x.size, rng)])
+    assert got.tobytes() == want.tobytes() and many.y == one.y
+    assert many.update_many(np.empty(0)).size == 0 and many.y == one.y

@@ -6,19 +6,20 @@ feeding :meth:`~estimator.pipeline.EstimatorPipeline.step` sample by sample give
 output or none, the same self-diagnosis reason (:data:`~estimator.pipeline.
 REASONS`) and the same counters; the values agree to rounding (below 1e-12 N, tested).
 
-How it stays equal, policy by policy:
+How it stays equal: every rule is the per-sample pipeline's own object, run through its
+vectorised method (:meth:`InputGuard.check_many`, :meth:`SilenceCheck.check_many`,
+:meth:`RateCheck.update_many`, :meth:`SaturationCheck.check_many`,
+:meth:`ValidityMonitor.lateral_many` and :meth:`ValidityMonitor.reasons_many`, each tested
+equal to its per-sample method); this module only cuts the input:
 
-* Input guard and silence: the arrival gaps and, for stamps that only increase, the gaps,
-  frame changes and missing samples are computed with numpy; a chunk with a repeated or
-  older stamp runs the very :class:`~estimator.pipeline.InputGuard` sample by
-  sample. Accepted samples between two resets form a *segment* (a reset, a silence or the
-  first sample starts one).
+* Segments: accepted samples between two resets (a reset, a silence or the first sample
+  starts one); at a segment start the policy objects are reset as
+  :meth:`EstimatorPipeline.reset` resets them.
+* Saturated samples stay out of every state, as in the node: the low-passes and the window
+  run over the clean samples of a segment, the saturated ones take the state before them.
 * Low-passes (force.z, the pass-through axes, the lateral force of the validity monitor, the
-  fused estimator's slow low-pass): :meth:`LowPassFilter.filter` continued from the last
-  output, which is bit-identical to :meth:`LowPassFilter.update` (tested).
-* Rate check: the on-rate intervals of the last second as a sliding count per segment; a
-  reset clears the mismatch flag, as :meth:`~estimator.pipeline.RateCheck.reset`
-  does.
+  fused estimator's slow low-pass): :meth:`LowPassFilter.update_many`, bit-identical to
+  :meth:`LowPassFilter.update` (tested).
 * The window models: the features of every window are bit-identical to the stream's
   (:func:`~grinding_force_estimator.estimator.features.features_of_signal`); the network runs on
   batches of :data:`BATCH` windows counted from the segment's first window, so a batch is the
