@@ -20,7 +20,10 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
     proc = start_node('grinding_force_estimator.nodes.fake_ft_sensor', [
         '-p', 'offset_n:=50.0', '-p', 'offset_at_s:=1.0', '-p', 'diagnostics_period:=0.5',
         '-p', 'sensor_errors:=false', '-p', 'command_timeout:=1.0',
-        '-p', 'publish_depth:=5000'],
+        '-p', 'publish_depth:=5000',
+        # open-loop commands stamped 0: applied whatever their stamp (the drive's own hold of
+        # late commands: test_safety_delay.py)
+        '-p', 'max_command_delay:=10.0'],
         log_path=tmp_path / 'log')
     s = RosSession('fake_sensor_test')
     try:
