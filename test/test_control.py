@@ -93,7 +93,7 @@ def test_reset_restarts_the_velocity_filter_at_rest():
 
 
 def test_output_finite_and_clamped():
-    ctrl = ImpedanceController(ImpedanceGains(force_limit_n=50.0))
+    ctrl = ImpedanceController(ImpedanceGains(actuator_limit_n=50.0))
     ctrl.reset(np.zeros(3))
     u = ctrl.update(np.array([1e6, -1e6, 1e9]), 1e12, np.zeros(3), 0.0)
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 50.0)
@@ -109,15 +109,15 @@ def test_output_finite_and_clamped():
 
 
 @pytest.mark.parametrize('kw, match', [
-    ({'kp': (700.0, 700.0)}, 'kp must have 3 values'),
-    ({'kd': (70.0, -1.0, 120.0)}, 'kd values'),
-    ({'inertia': (1.0, 0.0, 1.0)}, 'inertia values'),
-    ({'kf': (0.0, 0.0, 0.0)}, 'kf'),
+    ({'kp': (700.0, 700.0)}, r'ImpedanceGains.kp=\(700.0, 700.0\): must have 3 values'),
+    ({'kd': (70.0, -1.0, 120.0)}, r'ImpedanceGains.kd\[1\]=-1.0: must be >= 0.0'),
+    ({'inertia': (1.0, 0.0, 1.0)}, r'ImpedanceGains.inertia\[1\]=0.0: must be >= 1e-06'),
+    ({'kf': (0.0, 0.0, 0.0)}, r'ImpedanceGains.kf=.*the z force gain kf\[2\] must be > 0'),
     ({'derivative_cutoff_hz': 600.0}, 'derivative_cutoff_hz=600.0 must be below'),
-    ({'dob_cutoff_hz': -1.0}, 'dob_cutoff_hz'),
-    ({'period_s': float('nan')}, 'period_s'),
-    ({'force_limit_n': 0.0}, 'force_limit_n'),
-    ({'kp': 'abc'}, 'kp must'),
+    ({'dob_cutoff_hz': -1.0}, r'ImpedanceGains.dob_cutoff_hz=-1.0: must be >= 0.001'),
+    ({'period_s': float('nan')}, r'ImpedanceGains.period_s=nan: must be a finite number'),
+    ({'actuator_limit_n': 0.0}, r'ImpedanceGains.actuator_limit_n=0.0: must be >= 0.001'),
+    ({'kp': 'abc'}, r"ImpedanceGains.kp='abc': must be a list of numbers"),
 ])
 def test_bad_gains_raise_config_error(kw, match):
     with pytest.raises(ConfigError, match=match):
@@ -200,7 +200,7 @@ def test_controller_config_gains_and_derived_times():
     c = ControllerConfig(kp=[1.0, 2.0, 3.0], period=0.0005, actuator_limit_n=50,
                          watchdog_timeout=0.0102)
     g = c.gains()
-    assert g.kp == (1.0, 2.0, 3.0) and g.period_s == 0.0005 and g.force_limit_n == 50.0
+    assert g.kp == (1.0, 2.0, 3.0) and g.period_s == 0.0005 and g.actuator_limit_n == 50.0
     assert c.kp == (1.0, 2.0, 3.0) and isinstance(c.actuator_limit_n, float)
     assert (c.period_ns, c.watchdog_timeout_ns, c.max_catch_up_periods) == (500_000,
                                                                           10_200_000, 20)

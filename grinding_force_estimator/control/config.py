@@ -66,7 +66,7 @@ class ControllerConfig:
                                   low=0.1, high=400.0)
     period: float = _param(_GAINS.period_s, 'Control period = robot state period [s]',
                            low=1e-4, high=0.1)
-    actuator_limit_n: float = _param(_GAINS.force_limit_n,
+    actuator_limit_n: float = _param(_GAINS.actuator_limit_n,
                                      'Clamp on |actuator force| per axis [N]', low=0.1,
                                      high=5000.0)
     force_limit_n: float = _param(30.0, 'Largest pressing force: commands are clamped to it, '
@@ -120,12 +120,11 @@ class ControllerConfig:
             LowPassFilter(self.raw_lowpass_hz, 1.0 / self.period)
 
     def gains(self) -> ImpedanceGains:
-        """The impedance law's gains (``period`` -> ``period_s``, ``actuator_limit_n`` ->
-        ``force_limit_n``)."""
+        """The impedance law's gains (``period`` -> ``period_s``)."""
         return ImpedanceGains(kp=self.kp, kd=self.kd, kf=self.kf, inertia=self.inertia,
                               derivative_cutoff_hz=self.derivative_cutoff_hz,
                               dob_cutoff_hz=self.dob_cutoff_hz, period_s=self.period,
-                              force_limit_n=self.actuator_limit_n)
+                              actuator_limit_n=self.actuator_limit_n)
 
     @property
     def period_ns(self) -> int:

@@ -8,7 +8,7 @@ Control law per axis i of the x, y, z slides (z up, SI units, ``T = period_s``):
 
     v_f   = LPF_d((p - p_prev) / T), per axis                                  [m/s]
     f_imp = Kp (p_cmd - p) - Kd v_f + Kf (F - F_cmd)                           [N]
-    u     = f_imp - d_hat      (clamped to +-force_limit_n)                    [N]
+    u     = f_imp - d_hat      (clamped to +-actuator_limit_n)                    [N]
 
 ``F`` is the measured pressing force (positive = the tool presses on the part), ``F_cmd`` the
 force command; Kf is non-zero on z only. The DOB estimates every force the nominal plant
@@ -38,70 +38,58 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.estimator.filters import LowPassFilter
-
-
-def _triple(name, value, minimum=0.0, strict=False):
-    try:
-        t = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(f'{name} must be 3 numbers (x, y, z), got {value!r}') from None
-    if len(t) != 3:
-        raise ConfigError(f'{name} must have 3 values (x, y, z), got {len(t)}: {value!r}')
-    for v in t:
-        bad = (not math.isfinite(v)) or (v <= minimum if strict else v < minimum)
-        if bad:
-            rel = '>' if strict else '>='
-            raise ConfigError(f'{name} values must be finite and {rel} {minimum}, '
-                              f'got {value!r}')
-    return t
+from grinding_force_estimator.settings import setting
 
 
 @dataclass(frozen=True)
 class ImpedanceGains:
     """Impedance/DOB gains for the x, y, z slides (the paper's values).
 
-    kp: stiffness Kp [N/m] (x, y, z); kd: damping Kd [N s/m]; kf: force-feedback gain Kf
-    [N/N, dimensionless], z only in the paper; inertia: target and nominal mass M_d = M_n [kg];
-    derivative_cutoff_hz: cutoff of the first-order filtered position derivative [Hz];
-    dob_cutoff_hz: disturbance-observer bandwidth [Hz] (30 Hz: above the contact loop's
-    ~18 Hz so contact and friction are rejected, well below the 80-320 Hz unbalance vibration,
-    which must stay in the F/T signal); period_s: control period [s];
-    force_limit_n: clamp on |actuator force| per axis [N] (200 N: above the hysteresis test's
-    ~100 N hand pushes plus the tool weight, far above grinding forces of a few N).
+    The DOB bandwidth (30 Hz) is above the contact loop's ~18 Hz, so contact and friction are
+    rejected, and well below the 80-320 Hz unbalance vibration, which must stay in the F/T
+    signal. The actuator limit (200 N) is above the hysteresis test's ~100 N hand pushes plus
+    the tool weight, far above grinding forces of a few N.
     """
 
-    kp: tuple = (700.0, 700.0, 150.0)
-    kd: tuple = (70.0, 70.0, 120.0)
-    kf: tuple = (0.0, 0.0, 0.1)
-    inertia: tuple = (1.58, 1.40, 0.80)
-    derivative_cutoff_hz: float = 10.0
-    dob_cutoff_hz: float = 30.0
-    period_s: float = 0.001
-    force_limit_n: float = 200.0
+    kp: tuple = setting((700.0, 700.0, 150.0), 'Stiffness Kp for x, y, z [N/m]', low=0.0,
+                        length=3)
+    kd: tuple = setting((70.0, 70.0, 120.0), 'Damping Kd for x, y, z [N s/m]', low=0.0,
+                        length=3)
+    kf: tuple = setting((0.0, 0.0, 0.1), 'Force-feedback gain Kf for x, y, z [N/N] (z only '
+                        'in the paper)', low=0.0, length=3)
+    inertia: tuple = setting((1.58, 1.40, 0.80), 'Target and nominal mass M_d = M_n for x, y, '
+                             'z [kg]', low=1e-6, length=3)
+    derivative_cutoff_hz: float = setting(10.0, 'Cut-off of the filtered position derivative '
+                                          '[Hz]', low=1e-3)
+    dob_cutoff_hz: float = setting(30.0, 'Disturbance-observer bandwidth [Hz]', low=1e-3)
+    period_s: float = setting(0.001, 'Control period [s]', low=1e-6)
+    actuator_limit_n: float = setting(200.0, 'Clamp on |actuator force| per axis [N]',
+                                      low=1e-3)
 
     def __post_init__(self):
-        for name in ('kp', 'kd', 'kf'):
-            object.__setattr__(self, name, _triple(name, getattr(self, name)))
-        object.__setattr__(self, 'inertia', _triple('inertia', self.inertia, strict=True))
-        for name in ('period_s', 'derivative_cutoff_hz', 'dob_cutoff_hz', 'force_limit_n'):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f'{name} must be a finite number > 0, got {v!r}')
+        settings.validate(self)
         nyquist = 0.5 / self.period_s
         for name in ('derivative_cutoff_hz', 'dob_cutoff_hz'):
             if getattr(self, name) >= nyquist:
-                raise ConfigError(f'{name}={getattr(self, name)!r} must be below the Nyquist '
-                                  f'frequency {nyquist:g} Hz of period_s={self.period_s!r}')
+                raise ConfigError(f'ImpedanceGains.{name}={getattr(self, name)!r} must be below '
+                                  f'the Nyquist frequency {nyquist:g} Hz of period_s='
+                                  f'{self.period_s!r}')
         if self.kf[2] == 0.0:
-            raise ConfigError(f'kf={self.kf!r}: the z force gain kf[2] must be > 0 '
-                              '(the force law divides Kp by Kf)')
+            raise ConfigError(f'ImpedanceGains.kf={self.kf!r}: the z force gain kf[2] must be '
+                              '> 0 (the force law divides Kp by Kf)')
 
     @property
     def newton_per_metre_z(self):
         """Static force law slope Kp_z / Kf_z [N/m] (1500 N/m = 1.5 N/mm by default)."""
         return self.kp[2] / self.kf[2]
+
+
+#: The static force law of the default gains on z [N/mm]: a z command 1 mm above the contact
+#: point presses 1.5 N less (Kp_z / Kf_z; the paper's datasets' force levels).
+N_PER_MM = ImpedanceGains().newton_per_metre_z / 1000.0
 
 
 class ImpedanceController:
@@ -156,7 +144,7 @@ class ImpedanceController:
         pressing); position_command [m] (3,); force_command_z [N]; periods: control periods
         since the last update (int >= 1; > 1 when robot states were missed). Returns the
         actuator force [N] (3,) for the x, y, z slides, finite and clamped to
-        +-force_limit_n.
+        +-actuator_limit_n.
 
         An update over ``n = periods`` periods takes the last command as applied during all of
         them (the robot holds its last command): the velocity is the mean one, ``(p - p_prev)
@@ -197,7 +185,7 @@ class ImpedanceController:
         f_err = np.array([0.0, 0.0, f - fc])
         f_imp = self._kp * (pc - p) - self._kd * v_f + self._kf * f_err
         u = f_imp - self.d_hat
-        lim = self.gains.force_limit_n
+        lim = self.gains.actuator_limit_n
         u = np.clip(u, -lim, lim)
         if not np.all(np.isfinite(u)):    # cannot happen with finite inputs; never emit NaN
             u = np.zeros(3)
@@ -220,7 +208,7 @@ class HoldLaw:
 
         v_f = LPF_d((p - p_prev) / T)                      (the impedance law's filter)
         I  += Ki (p_cmd - p) T,  |I| <= HOLD_INTEGRAL_LIMIT_N
-        u   = u_ff + Kp (p_cmd - p) - Kd v_f + I          (clamped to +-force_limit_n)
+        u   = u_ff + Kp (p_cmd - p) - Kd v_f + I          (clamped to +-actuator_limit_n)
 
     with the gains that place the closed loop of the nominal mass at ``(s + w)^2 (s + w/4)``:
     ``Kd = M (2 w + w/4)``, ``Kp = M (w^2 + w^2/2)``, ``Ki = M w^3 / 4``. ``u_ff`` [N] (3,) is
@@ -269,7 +257,7 @@ class HoldLaw:
     def update(self, position, position_command, periods=1) -> np.ndarray:
         """One update: ``position``, ``position_command`` [m] (3,); ``periods`` control periods
         since the last update (int >= 1: the last command was held that long). Returns the
-        actuator force [N] (3,), finite, clamped to +-force_limit_n."""
+        actuator force [N] (3,), finite, clamped to +-actuator_limit_n."""
         if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) \
                 or periods < 1:
             raise InputError(f'periods must be an integer >= 1, got {periods!r}')
@@ -286,7 +274,7 @@ class HoldLaw:
         lim = HOLD_INTEGRAL_LIMIT_N
         self.integral = np.clip(self.integral + self.ki * e * dt, -lim, lim)
         u = self.u_ff + self.kp * e - self.kd * v + self.integral
-        f = self.gains.force_limit_n
+        f = self.gains.actuator_limit_n
         u = np.clip(u, -f, f)
         if not np.all(np.isfinite(u)):
             u = np.zeros(3)

@@ -23,6 +23,7 @@ import numpy as np
 
 from grinding_force_estimator.training.dataset import (entry_fields, manifest_labels,
                                                        manifest_path, read_manifest)
+from grinding_force_estimator.control.impedance import N_PER_MM
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.estimator.feature_config import WINDOW
 from grinding_force_estimator.evaluation.metrics import Errors
@@ -328,9 +329,6 @@ def _check_rate(estimators, stamps, bag_dir, topic):
 
 
 # ----- per force level ------------------------------------------------------------------------
-#: Static force law of the impedance controller on z [N/mm] (``Kp / Kf`` of the default gains):
-#: a z command of +1 mm (above the contact point) gives 1.5 N less force.
-N_PER_MM = 1.5
 
 
 def trial_level_n(metadata):

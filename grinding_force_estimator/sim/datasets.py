@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from grinding_force_estimator.control.impedance import N_PER_MM
 from grinding_force_estimator.errors import ConfigError, GfeError
 from grinding_force_estimator.io import atomic
 
@@ -230,10 +231,10 @@ def resolve_settings(name, **settings):
     if not s['z_commands_mm'] or len(set(s['z_commands_mm'])) != len(s['z_commands_mm']):
         raise ConfigError(f"z_commands_mm={s['z_commands_mm']!r}: expected distinct values")
     for z in s['z_commands_mm']:
-        f = s['force_command_n'] - 1.5 * z
-        if f < 0.25:
+        f = s['force_command_n'] - N_PER_MM * z
+        if f < MIN_LEVEL_N:
             raise ConfigError(f'z command {z:+g} mm with force_command_n='
-                              f"{s['force_command_n']:g} gives {f:.2f} N < 0.25 N: the "
+                              f"{s['force_command_n']:g} gives {f:.2f} N < {MIN_LEVEL_N} N: the "
                               'unbalance would lift the tool off')
     if s['storage'] not in ('mcap', 'sqlite3'):
         raise ConfigError(f"storage={s['storage']!r}: expected 'mcap' or 'sqlite3'")
