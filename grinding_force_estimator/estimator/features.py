@@ -195,8 +195,9 @@ class _Core:
             calls.append(functools.partial(np.power, pw, self.half_power, out=pw))
         r, rp = windowed.shape[0], padded_rows(windowed.shape[0])
         calls += blocks_rowwise(self.pw[:rp], self.m, self.proj[:rp])
-        calls.append(functools.partial(np.log, self.proj[:r], out=out) if self.log
-                     else functools.partial(np.copyto, out, self.proj[:r]))
+        proj = self.proj[:r].reshape(out.shape)      # ``out`` may group the rows
+        calls.append(functools.partial(np.log, proj, out=out) if self.log
+                     else functools.partial(np.copyto, out, proj))
         return calls
 
     def run(self, windowed, out):
@@ -507,16 +508,34 @@ class StreamingWindow:
                 runs.append([k, k + 1, i])
         # at least two rows: BLAS computes a one-row product with another kernel (gemv), whose
         # rounding differs from the batch path's
-        m = max(2, len(calc))
-        windowed = np.zeros((m, cfg.frame), self.dtype)
-        new = np.empty((m, self._out.shape[1]), self.dtype)
-        core = _Core(cfg, self.dtype, m)
-        calls = list(reflect)
-        calls += [functools.partial(np.multiply, frames[a:b], hann, out=windowed[i:i + b - a])
-                  for a, b, i in runs]
-        calls += core.calls(windowed, new)
-        calls += [functools.partial(np.copyto, self._out[a:b], new[i:i + b - a])
-                  for a, b, i in runs]
+        g = max(k0, n_frames - k1)         # the longer of the two edge runs
+        if [r[:2] for r in runs] == [[0, k0], [k1, n_frames]] and 2 * g <= n_frames:
+            # two groups of g frames, at the start and at the end of the window, as strided
+            # views: one Hann multiply, and the log written straight into the features
+            # (the interior rows a group also covers are overwritten by the ring's below)
+            st, width = np.lib.stride_tricks.as_strided, self._out.shape[1]
+            step, fs = (n_frames - g) * frames.strides[0], frames.strides
+            windowed = np.zeros((2 * g, cfg.frame), self.dtype)
+            core = _Core(cfg, self.dtype, 2 * g)
+            calls = list(reflect) + [functools.partial(
+                np.multiply, st(frames, (2, g, cfg.frame), (step,) + fs, writeable=False),
+                hann, out=windowed.reshape(2, g, cfg.frame))]
+            o = self._out.strides
+            calls += core.calls(windowed, st(self._out, (2, g, width),
+                                              ((n_frames - g) * o[0],) + o))
+            new, newest = self._out, self._out[k1]
+        else:
+            m = max(2, len(calc))
+            windowed = np.zeros((m, cfg.frame), self.dtype)
+            new = np.empty((m, self._out.shape[1]), self.dtype)
+            newest = new[calc.index(k1)]
+            core = _Core(cfg, self.dtype, m)
+            calls = list(reflect)
+            calls += [functools.partial(np.multiply, frames[a:b], hann,
+                                        out=windowed[i:i + b - a]) for a, b, i in runs]
+            calls += core.calls(windowed, new)
+            calls += [functools.partial(np.copyto, self._out[a:b], new[i:i + b - a])
+                      for a, b, i in runs]
         # the ring is written twice (slot and slot + ring_len) so that the rows of the
         # previous windows are always a strided view: rows start..start + n_in - 2 of the
         # (2 n_in, hop, width) view at the window's phase
@@ -526,7 +545,7 @@ class StreamingWindow:
         slots = []
         for slot in range(ring_len):
             start = (slot // h + 1) % n_in
-            slots.append((functools.partial(np.copyto, pair[:, slot], new[calc.index(k1)]),
+            slots.append((functools.partial(np.copyto, pair[:, slot], newest),
                           functools.partial(np.copyto, self._out[k0:k1],
                                             rows[start:start + n_in - 1, slot % h]),
                           functools.partial(np.copyto, pair[:, slot], self._out[k1])))
