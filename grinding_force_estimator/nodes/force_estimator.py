@@ -19,7 +19,8 @@ diagnostics name them as resolved):
 * pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s, one
   status named ``<fully qualified node name>: force estimation``, ``hardware_id`` the sensor
   (the input's frame_id).
-* pub ``~/bias`` std_msgs/Float64 at 10 Hz; srv ``~/tare`` std_srvs/Trigger (see docs/ros.md).
+* pub ``~/bias`` std_msgs/Float64 at 10 Hz; srv ``~/tare`` std_srvs/Trigger (refused while the
+  estimate says contact) and ``~/tare_force`` (the same without that rule; see docs/ros.md).
 
 The input is served by a thread of its own (:class:`~grinding_force_estimator.nodes.input_loop.
 InputLoop`: an rcl wait set, no executor; ``thread_priority`` and ``input_cpu`` apply to it), the
@@ -157,6 +158,8 @@ class EstimatorParts:
             (self.destroy_publisher, self._diag_pub),
             (self.destroy_timer, self.create_timer(0.1, self._on_bias_timer)),
             (self.destroy_service, self.create_service(Trigger, '~/tare', self._on_tare)),
+            (self.destroy_service, self.create_service(Trigger, '~/tare_force',
+                                                       self._on_tare_force)),
             (self.destroy_timer, self.create_timer(ns.diagnostics_period,
                                                    self._on_diagnostics))]
         self._timer = ComputeTimer()
@@ -172,6 +175,7 @@ class EstimatorParts:
         self._header_end = _EMPTY_HEADER_END
         self.malformed = 0
         self._last_saturated = self._last_nonfinite = 0
+        self._saturation_events = 0
 
     def _input_topic(self):
         """The input topic as resolved (remapping, namespace): the subscription's name when
@@ -252,6 +256,8 @@ class EstimatorParts:
             self._log_ready(pipe.ready)
         if pipe.rate.mismatch is not self._mismatch_logged:
             self._log_rate(pipe.rate.mismatch)
+        if pipe.saturation.events != self._saturation_events:
+            self._log_saturation()
         self._timer.add(time.perf_counter_ns() - t0)
 
     def _new_frame(self, frame):
@@ -277,6 +283,15 @@ class EstimatorParts:
             self.get_logger().info(
                 f'input rate back at {self.pipeline.stamp_rate_hz:.0f} Hz: publishing '
                 'estimates')
+
+    def _log_saturation(self):
+        # Runs once per saturation event, not per message.
+        s = self.pipeline.saturation
+        self._saturation_events = s.events
+        self.get_logger().error(
+            f'input saturated (|force x, y or z| > saturation_n {s.limit_n:g} N, event '
+            f'{s.events}): publishing the last clean fallback, never beyond +-{s.limit_n:g} N; '
+            f'validity saturated until {s.hold} clean samples after it')
 
     def _log_ready(self, ready):
         # Runs only on a warm-up <-> ready transition, not per message.
@@ -389,11 +404,19 @@ class EstimatorParts:
 
     @until_shutdown
     def _on_tare(self, request, response):
+        return self._tare(response, force=False)
+
+    @until_shutdown
+    def _on_tare_force(self, request, response):
+        return self._tare(response, force=True)
+
+    def _tare(self, response, force):
         try:
             with self._lock:
-                bias = self.pipeline.tare(time.perf_counter_ns())
+                bias = self.pipeline.tare(time.perf_counter_ns(), force=force)
         except InputError as exc:
             response.success, response.message = False, str(exc)
+            self.get_logger().warn(f'~/tare{"_force" if force else ""}: {exc}')
             return response
         what = 'bias' if self.pipeline.fused else 'fallback low-pass offset'
         response.success = True
