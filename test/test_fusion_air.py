@@ -126,3 +126,97 @@ def test_a_step_in_the_air_that_the_ms_never_confirms_starts_a_new_air_phase():
     for a in lp:
         obs.update(a, a, 0.03)
     assert obs.state == 'air_zero' and obs.bias == pytest.approx(1.5, abs=1e-9)
+
+
+def test_an_ms_reading_the_free_running_spindle_slightly_high_still_gives_zeros():
+    # some trials' MS reads 0.17-0.25 N in the air: it crosses air_ms_max_n (0.2 N) every
+    # 50 ms; the hysteresis keeps the air phase until a real contact
+    f, ms = session([3.0, 3.0], air_s=1.5)
+    flicker = np.where((np.arange(f.size) // 50) % 2 == 0, 0.17, 0.25)
+    ms = np.where(f > 0, ms, flicker)
+    obs = BiasObserver(FusionConfig(air_zero=True))
+    est = run(obs, f, np.full(f.size, 1.0), ms)
+    contact = f > 0
+    assert obs.zeros >= 2
+    assert np.abs(est[contact] - f[contact]).max() < 1e-9
+
+
+def test_a_weight_taken_off_just_before_the_first_approach_still_zeroes_the_first_contact():
+    # the mass comes off over 0.3 s, 1.3 s before the touch-down: the samples after the step
+    # form the new air phase at once, confirmed when the MS has not risen 1 s later
+    n_air = 1900
+    step = np.clip((np.arange(n_air) - 600) / 300.0, 0.0, 1.0)
+    lp_air = 1.5 * (0.5 - 0.5 * np.cos(np.pi * step))
+    f = np.concatenate([np.zeros(n_air), np.full(8000, 3.0)])
+    ms = np.concatenate([np.full(n_air + 300, 0.03), np.full(7700, 3.03)])
+    error = np.concatenate([lp_air, np.full(8000, 1.5)])
+    obs = BiasObserver(FusionConfig(air_zero=True))
+    est = run(obs, f, error, ms)
+    late = np.arange(f.size) > n_air + 1000
+    assert obs.zeros == 2 and abs(obs.rate) < 1e-9    # the settling after a step: no drift
+    assert np.abs(est[late] - f[late]).max() < 1e-6
+
+
+def test_a_step_the_ms_confirms_within_the_block_is_a_touch_down_not_a_zero():
+    n_air = 1000
+    f = np.concatenate([np.zeros(n_air), np.full(3000, 2.0)])
+    ms = np.concatenate([np.full(n_air + 300, 0.03), np.full(2700, 1.2)])
+    obs = BiasObserver(FusionConfig(air_zero=True))
+    est = run(obs, f, np.full(f.size, 0.5), ms)
+    assert obs.zeros == 1 and obs.bias == pytest.approx(0.5, abs=1e-9)
+    assert est[-1] == pytest.approx(2.0, abs=1e-9)
+
+
+def test_an_ms_dip_in_a_light_contact_starts_no_air_phase():
+    f, ms = session([0.6], air_s=1.5, contact_s=20.0)
+    dips = (f > 0) & ((np.arange(f.size) // 300) % 5 == 0)     # 0.3 s dips, every 1.5 s
+    ms = np.where(dips, 0.15, ms)
+    obs = BiasObserver(FusionConfig(air_zero=True))
+    states = []
+    for a, m in zip(f - 1.0, ms):
+        obs.update(a, a, m)
+        states.append(obs.state)
+    assert obs.zeros == 1
+    assert not {'air', 'air_zero'} & set(states[1600:21400])
+
+
+def test_an_ms_error_within_the_deadband_leaves_the_low_pass_minus_the_zero():
+    # on a clean sensor the MS law wanders by 0.05 N in contact (motor heating): within the
+    # tracker's deadband, the output is the low-pass minus the air zero, exactly
+    f, ms = session([3.0], air_s=1.5, contact_s=30.0)
+    t = np.arange(f.size) / FS
+    ms = ms + np.where(f > 0, 0.05 * np.sin(2 * np.pi * t / 20.0), 0.0)
+    wander = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    est = run(wander, f, np.full(f.size, 0.3), ms)
+    assert np.abs(est - f)[f > 0].max() < 1e-9
+    follows = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.0))
+    est0 = run(follows, f, np.full(f.size, 0.3), ms)
+    assert np.abs(est0 - f)[f > 0].max() > 0.02
+
+
+def test_the_slope_within_one_air_phase_is_believed_only_beyond_its_noise_floor():
+    rng = np.random.default_rng(0)
+    f, ms = session([3.0], air_s=1.5)
+    wander = np.convolve(rng.normal(0, 0.03, f.size), np.ones(100) / 100, 'same')
+    obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    run(obs, f, wander, ms)
+    assert obs.rate == 0.0
+    t = np.arange(f.size) / FS
+    ramp = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    run(ramp, f, 0.1 * t, ms)
+    assert ramp.rate == pytest.approx(0.1, abs=0.012)
+
+
+def test_a_slow_light_touch_down_is_not_absorbed_into_the_zero():
+    # 0.5 N reached over 0.4 s, the MS reading only 0.3 N of it (below the air phase's exit
+    # level): a running mean would chase the rise and never see a jump
+    n_air, n_rise = 1500, 400
+    rise = 0.5 * (0.5 - 0.5 * np.cos(np.pi * np.arange(n_rise) / n_rise))
+    f = np.concatenate([np.zeros(n_air), rise, np.full(8000, 0.5)])
+    lag = np.concatenate([np.zeros(n_air + 400), np.full(f.size - n_air - 400, 0.3)])
+    ms = 0.05 + lag
+    obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    est = run(obs, f, np.full(f.size, 0.7), ms)
+    contact = np.arange(f.size) > n_air + n_rise
+    assert obs.zeros == 1 and obs.bias == pytest.approx(0.7, abs=1e-4)   # the guard's
+    assert np.abs(est[contact] - f[contact]).max() < 1e-4       # first 25 ms of the rise

@@ -3,20 +3,32 @@
 **The re-calibrating observer** (``FusionConfig.air_zero``, the default for an MS model trained
 with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
 
-* *Air zero*: while the MS estimate is at most ``air_ms_max_n`` the spindle runs free, the
-  contact force is zero and ``y_lp`` is the sensor's error itself. ``b`` becomes the mean of
-  the air samples (all but the last ``air_guard_s``: a touch-down starts before it is seen),
-  carried to now with the drift rate. A jump of ``y_lp`` by more than ``air_jump_n`` ends the
-  air phase at once (a touch-down the 512 ms MS window does not show yet; if the MS still says
-  air :data:`AIR_BLOCK_S` later, a new air phase starts: a weight came off).
-* *Drift rate*: the change between two air zeros over their time apart (or, without an earlier
-  zero, the least-squares slope within one air phase).
+* *Air zero*: an air phase starts when the MS estimate is at most ``air_ms_max_n`` (the
+  spindle free-running) and, once a zero exists, the force estimate is near zero too (an MS
+  dip in a light contact, or the MS window still showing air just after a touch-down, is no
+  retract; or the MS low for :data:`AIR_BLOCK_S`), and lasts until the MS estimate exceeds
+  ``air_ms_max_n + air_ms_hysteresis_n`` (some trials' MS reads the free-running spindle at
+  0.2-0.25 N). In it the contact force is zero and ``y_lp`` is the sensor's error itself:
+  ``b`` becomes the mean of the air samples (all but the last ``air_guard_s``: a touch-down
+  starts before it is seen), carried to now with the drift rate.
+* *Steps in the air*: ``y_lp`` leaving the air mean by more than ``air_jump_n`` ends the phase
+  (a touch-down the 512 ms MS window does not show yet, or a weight taken off). The samples
+  after it form a pending phase at once; it becomes the zero if the MS estimate has not risen
+  by what the law's lowest scale gives for the step within :data:`AIR_BLOCK_S` (a weight came
+  off: the first contact after it is zeroed), and is dropped if it has (a touch-down).
+* *Drift rate*: the change between two air zeros over their time apart; without an earlier
+  zero, the least-squares slope within one air phase less its noise floor
+  :data:`AIR_SLOPE_NOISE_N_PER_S` (a 1 s slope is uncertain by about 0.01 N/s, which a long
+  contact integrates), not after a step (its settling is no drift).
 * *Law re-fit*: the first ``refit_s`` of steady contact after a zero label the MS law's
   current scale (stone, material, wear): ``scale = sum(y_ms - ms_air) / sum(y_lp - b)``,
   within ``[scale_min, scale_max]``; the bias does not learn meanwhile.
-* *Tracking*: afterwards ``b`` and the rate follow ``y_lp - (y_ms - ms_air) / scale`` through a
-  critically damped second-order filter of time constant ``track_tau_s`` (a ramp without lag),
-  only while steady and plausible (``max_deviation_n``).
+* *Tracking*: afterwards the disagreement ``e = y_lp - b - (y_ms - ms_air) / scale``, averaged
+  over ``track_smooth_s``, moves ``b`` and the rate through a critically damped second-order
+  filter of time constant ``track_tau_s`` (a ramp without lag) only by its part beyond
+  ``track_deadband_n`` (what the MS law's own wander in contact cannot tell apart: on a clean
+  sensor the output stays the low-pass minus the last air zero), only while steady and
+  plausible (``max_deviation_n``).
 
 Below, the contact-only Kalman filter used without ``air_zero`` (the models shipped before).
 
@@ -102,6 +114,13 @@ AIR_BLOCK_S = 1.0
 #: Without an earlier zero, the rate is the slope within one air phase of at least this [s]
 #: (5 Hz low-passed noise of about 0.01 N: a slope error of a few mN/s over 0.5 s).
 AIR_SLOPE_MIN_S = 0.5
+#: The slope within one air phase is believed only beyond this [N/s]: the 5 Hz low-passed
+#: reading wanders by about 0.01 N over a second, so a 1 s slope is uncertain by ~0.01 N/s,
+#: which a 60 s contact would integrate to 0.6 N.
+AIR_SLOPE_NOISE_N_PER_S = 0.01
+#: A pending air phase after a step is a touch-down once the MS estimate rises above the air
+#: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
+AIR_MS_NOISE_N = 0.1
 #: The touch-down check starts after this many air samples (their mean is the reference).
 AIR_JUMP_MIN_SAMPLES = 20
 
@@ -158,6 +177,11 @@ class FusionConfig:
     air_ms_max_n: float = setting(
         0.2, 'Air = MS estimate at most this: the spindle free-running (the in-air MS model '
         'reads about 0 N there, 0.5 N of contact about 0.4 N) [N]', low=-1e3, high=1e3)
+    air_ms_hysteresis_n: float = setting(
+        0.2, 'An air phase lasts until the MS estimate exceeds air_ms_max_n + this: an MS '
+        'model reads the free-running spindle a few tenths of a newton off in some trials; '
+        'a touch-down ends the phase through the low-pass jump (air_jump_n) anyway [N]',
+        low=0.0, high=1e3)
     air_jump_n: float = setting(
         0.2, 'In the air, the low-pass leaving the air mean by more than this is a touch-down '
         'the 512 ms MS window has not seen yet: the air phase ends [N]', low=1e-3, high=1e3)
@@ -179,9 +203,16 @@ class FusionConfig:
     scale_max: float = setting(
         2.0, 'Highest re-fitted law scale [-]', low=0.01, high=100.0)
     track_tau_s: float = setting(
-        25.0, 'Time constant of the in-contact drift tracker (critically damped, bias and '
+        10.0, 'Time constant of the in-contact drift tracker (critically damped, bias and '
         'rate): a ramp is followed without lag, MS noise averaged over this [s]', low=0.01,
         high=1e4)
+    track_deadband_n: float = setting(
+        0.0, 'The tracker moves the bias only by the part of its smoothed disagreement beyond '
+        'this: what the MS estimate cannot tell from its own error (0: every disagreement) '
+        '[N]', low=0.0, high=1e3)
+    track_smooth_s: float = setting(
+        2.0, 'Time constant of the disagreement average the deadband is applied to (0: none) '
+        '[s]', low=0.0, high=1e3)
     max_rate_n_per_s: float = setting(
         0.3, 'Largest drift rate the tracker believes [N/s]', low=0.0, high=100.0)
 
@@ -265,8 +296,11 @@ class BiasObserver:
         self._air_min = max(1, int(round(config.air_min_s * fs)))
         self._air_slope_min = int(round(AIR_SLOPE_MIN_S * fs))
         self._air_block = int(round(AIR_BLOCK_S * fs))
-        self._air_unblock_k = 0
+        self._air_exit_n = config.air_ms_max_n + config.air_ms_hysteresis_n
+        self._ms_low = 0
         self._refit_n = max(1, int(round(config.refit_s * fs)))
+        self._smooth_a = 1.0 if config.track_smooth_s <= 0 else \
+            1.0 - math.exp(-1.0 / (config.track_smooth_s * fs))
         self.reset(initial_bias_n)
 
     def reset(self, bias_n=0.0, sigma_n=None):
@@ -299,6 +333,7 @@ class BiasObserver:
         self._k = 0
         self._last_zero = None
         self._fit = [0.0, 0.0, 0]
+        self._e_s = 0.0         # the tracker's smoothed disagreement [N]
         self._air_reset()
 
     def restart(self):
@@ -325,6 +360,7 @@ class BiasObserver:
             self.last_zero_sample = self._k
             self.refit_pending = True
             self._fit = [0.0, 0.0, 0]
+            self._e_s = 0.0
             if y_ms is not None:
                 self.ms_air_n = self.air_level_n = float(y_ms)
             return
@@ -425,12 +461,47 @@ class BiasObserver:
 
     # ----- the re-calibrating observer (``air_zero``) -----------------------------------------
     def _air_reset(self):
-        """Forget the current air phase (its samples, the touch-down block)."""
+        """Forget the current air phase (its samples, a pending step); the tool is then taken
+        to be out of the air until the MS estimate says air again."""
         self._air_fifo = collections.deque()
-        self._air_all = [0.0, 0]            # sum and count of every sample of the phase
+        self._air_all = [0.0, 0, 0.0]       # sums of lp, count and ms of every sample
         self._air_sum = [0.0, 0.0, 0.0, 0, 0.0, 0.0]  # committed: sums lp, ms, k, count,
         # k^2, lp k (the zero and its slope by least squares)
-        self._air_blocked = False
+        self._in_air = False
+        self._pending_k = None      # a step in the air: confirmed as air at this sample
+        self._pending_ms = 0.0      # ... unless the MS estimate rises first from this [N]
+        self._step_from = 0.0       # ... by its share of the step from this level [N]
+        self._skip_k = 0            # samples before this one are not used (step settling)
+        self._stepped = False       # the phase began at a step in the air
+
+    def _air_start(self):
+        """Begin a fresh air phase (at a step: a pending one, see :meth:`_on_jump`)."""
+        self._air_fifo = collections.deque()
+        self._air_all = [0.0, 0, 0.0]
+        self._air_sum = [0.0, 0.0, 0.0, 0, 0.0, 0.0]
+        self._in_air = True
+        self._stepped = False
+
+    def _on_jump(self, ref_n):
+        """The low-pass left the air phase's level ``ref_n`` [N]: a touch-down the 512 ms MS window
+        does not show yet, or a load step in the air (a weight taken off). The phase so far
+        gives its zero (unless itself pending); the samples after the step form a pending
+        phase, confirmed as air after :data:`AIR_BLOCK_S` unless the MS estimate rises first
+        by half of what the law's lowest scale gives for the step so far, and at least
+        :data:`AIR_MS_NOISE_N` (a contact). A
+        pending phase restarts (same deadline) when the reading leaves the mean of its first
+        samples by half of ``air_jump_n``: the tail of a step that is not over yet."""
+        s_all, n_all, m_all = self._air_all
+        if self._pending_k is None:     # a step while pending (a slow one) keeps its deadline,
+            self._end_air()             # its MS air level and the level before the step
+            self._pending_k = self._k + self._air_block
+            self._pending_ms = m_all / n_all
+            self._step_from = ref_n
+        pending = self._pending_k, self._pending_ms, self._step_from
+        self._air_start()
+        self._pending_k, self._pending_ms, self._step_from = pending
+        self._stepped = True            # settling after a step: its slope is no drift rate
+        self._skip_k = self._k + self._air_guard
 
     def _air_zero_now(self):
         """The zero of the committed air samples, if there are enough: (zero [N], MS air
@@ -450,9 +521,10 @@ class BiasObserver:
 
     def _end_air(self):
         """Close an air phase: its zero becomes the trusted one, the drift rate is the change
-        since the last zero, and the law is re-fitted at the next contact."""
-        z = self._air_zero_now()
-        slope = self._air_slope()
+        since the last zero, and the law is re-fitted at the next contact (a pending phase,
+        never confirmed, is dropped)."""
+        z = None if self._pending_k is not None else self._air_zero_now()
+        slope = None if self._stepped else self._air_slope()
         self._air_reset()
         if z is None:
             return
@@ -463,7 +535,9 @@ class BiasObserver:
         if dt is not None and dt >= AIR_RATE_MIN_S:     # the drift since the last zero
             r = (zero - self._last_zero[0]) / dt
             self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
-        elif slope is not None:         # no earlier zero: the slope within this air phase
+        elif slope is not None:         # no earlier zero: the slope within this air phase,
+            n = AIR_SLOPE_NOISE_N_PER_S     # less its noise floor
+            slope = slope - n if slope > n else (slope + n if slope < -n else 0.0)
             self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, slope))
         self._last_zero = (zero, k_mean)
         self.raw_bias = zero + self.rate * (self._k - k_mean) / c.sample_rate_hz
@@ -473,47 +547,72 @@ class BiasObserver:
         self.last_zero_sample = self._k
         self.p = (c.ms_sigma_n * 0.1) ** 2
         self._fit = [0.0, 0.0, 0]
+        self._e_s = 0.0
         self.refit_pending = True
+
+    def _air_enters(self, y_lp, y_ms):
+        """Whether an air phase starts at this sample: the MS estimate at most
+        ``air_ms_max_n`` and, once a zero exists, the force estimate at most ``air_jump_n``
+        plus what an unseen drift rate (:data:`AIR_SLOPE_NOISE_N_PER_S`) can have added since
+        the last zero, up to ``refit_min_n`` (an MS dip in a light contact, or the MS window
+        still showing air just after a touch-down, is no retract); or the MS estimate low for
+        :data:`AIR_BLOCK_S` on end (the spectrum alone, when the bias is off)."""
+        c = self.config
+        if y_ms > c.air_ms_max_n:
+            self._ms_low = 0
+            return False
+        self._ms_low += 1
+        if self._last_zero is None or self._ms_low >= self._air_block:
+            return True
+        dt = (self._k - self.last_zero_sample) / c.sample_rate_hz
+        tolerance = min(c.air_jump_n + AIR_SLOPE_NOISE_N_PER_S * dt,
+                        max(c.air_jump_n, c.refit_min_n))
+        return y_lp - self.raw_bias <= tolerance
 
     def _update_air(self, y_lp, y_slow, y_ms):
         c = self.config
         self._k += 1
         self.raw_bias += self.rate / c.sample_rate_hz
         self.p += self._q
-        air = y_ms is not None and y_ms <= c.air_ms_max_n
-        if air and self._air_blocked and self._k >= self._air_unblock_k:
-            self._air_reset()       # the MS still says air: no touch-down (a weight came off)
-        if air and not self._air_blocked:
-            s_all, n_all = self._air_all
-            if n_all >= AIR_JUMP_MIN_SAMPLES and abs(y_lp - s_all / n_all) > c.air_jump_n:
-                self._end_air()                 # a touch-down the MS has not seen yet
-                self._air_blocked = True
-                self._air_unblock_k = self._k + self._air_block
+        if y_ms is not None and not self._in_air and self._air_enters(y_lp, y_ms):
+            self._air_start()
+        if self._in_air and y_ms is not None and y_ms > (
+                self._air_exit_n if self._pending_k is None else self._pending_ms + max(
+                    AIR_MS_NOISE_N, 0.5 * c.scale_min * abs(y_lp - self._step_from))):
+            self._end_air()                     # contact (a pending step: a touch-down)
+        if self._in_air:
+            if self._pending_k is not None and self._k >= self._pending_k:
+                self._pending_k = None          # the MS still says air: a weight came off
+            if self._k < self._skip_k:
                 self.state = 'touch_down'
                 return y_lp - self.raw_bias
-            self._air_all = [s_all + y_lp, n_all + 1]
+            s_all, n_all, m_all = self._air_all
+            if n_all == AIR_JUMP_MIN_SAMPLES:   # the reference: the first samples' mean
+                self._air_ref = (s_all / n_all, self._k - (n_all + 1) / 2)
+            if n_all >= AIR_JUMP_MIN_SAMPLES:   # carried with the drift rate
+                ref = self._air_ref[0] + self.rate * (self._k - self._air_ref[1]) / \
+                    c.sample_rate_hz
+                jump = c.air_jump_n if self._pending_k is None else 0.5 * c.air_jump_n
+            if n_all >= AIR_JUMP_MIN_SAMPLES and abs(y_lp - ref) > jump:
+                self._on_jump(ref)
+                self.state = 'touch_down'
+                return y_lp - self.raw_bias
+            self._air_all = [s_all + y_lp, n_all + 1, m_all + y_ms]
             self._air_fifo.append((y_lp, y_ms, self._k))
             if len(self._air_fifo) > self._air_guard:
                 lp, ms, k = self._air_fifo.popleft()
                 a = self._air_sum
                 self._air_sum = [a[0] + lp, a[1] + ms, a[2] + k, a[3] + 1, a[4] + k * k,
                                  a[5] + lp * k]
-            z = self._air_zero_now()
+            z = None if self._pending_k is not None else self._air_zero_now()
             if z is None:
-                self.state = 'air'
+                self.state = 'air' if self._pending_k is None else 'touch_down'
             else:                               # the running zero, carried to now
                 self.raw_bias = z[0] + self.rate * (self._k - z[2]) / c.sample_rate_hz
                 self.state = 'air_zero'
             return y_lp - self.raw_bias
-        if not air:
-            if self._air_all[1]:
-                self._end_air()
-            self._air_blocked = False
         if y_ms is None:
             self.state = 'warming_up'
-            return y_lp - self.raw_bias
-        if air:                                 # blocked: touch-down not yet seen by the MS
-            self.state = 'touch_down'
             return y_lp - self.raw_bias
         if self._last_zero is None:
             self.state = 'no_zero'
@@ -542,6 +641,9 @@ class BiasObserver:
         if abs(e) > self.max_deviation_n:
             self.state = 'implausible'
             return force
+        self._e_s += self._smooth_a * (e - self._e_s)
+        d = c.track_deadband_n
+        e = self._e_s - d if self._e_s > d else (self._e_s + d if self._e_s < -d else 0.0)
         self.raw_bias += self._alpha * e
         r = self.rate + self._beta * e
         self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
@@ -555,6 +657,10 @@ class BiasObserver:
 #: sample's MS excursion from setting the bias.
 TUNED_STEADY_BAND_N = 0.45
 TUNED_SETTLE_SAMPLES = 20
+#: The in-contact tracker's deadband = this times the MS model's validation RMSE [N]
+#: (chosen on the development seed of experiments.drift, docs/drift.md: 0.1 N for the
+#: shipped CNN+MS, whose MS-law disagreement wanders by about that over a 10 s contact).
+TRACK_DEADBAND_PER_VAL_RMSE = 0.3
 #: In-air learning of an MS model trained with in-air windows (``training.air_windows``): its
 #: estimate at most this means "in the air" [N], where it is as trained as in contact.
 AIR_LEARNING_MAX_N = 0.2
@@ -582,7 +688,8 @@ def config_from_training(training, sample_rate_hz=1000.0, **overrides):
     if training.get('air_windows') is True:     # reads ~0 N in the air: re-calibrate online
         kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
                   air_zero=True, force_min_n=num('label_min_n', -math.inf),
-                  force_max_n=num('label_max_n', math.inf))
+                  force_max_n=num('label_max_n', math.inf),
+                  track_deadband_n=TRACK_DEADBAND_PER_VAL_RMSE * num('val_rmse', 0.0))
         kw.update(overrides)
         return FusionConfig(**kw)
     kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
