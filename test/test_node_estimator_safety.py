@@ -65,7 +65,8 @@ def test_a_tare_in_contact_is_refused_and_tare_force_overrides(session):
     assert rig.node.pipeline.bias_n == pytest.approx(before + bias, abs=0.6)
 
 
-def test_saturated_input_never_reaches_the_output(session, tmp_path):
+@pytest.mark.parametrize('passthrough', ['lowpass', 'raw'])
+def test_saturated_input_never_reaches_the_output(session, tmp_path, passthrough):
     """1e9 N on force.z for 0.5 s: every published force.z stays within saturation_n (the
     last clean fallback is held), the event is logged once, and once the window has passed
     the saturation the output is the one of the same stream without it (no state saw those
@@ -79,11 +80,13 @@ def test_saturated_input_never_reaches_the_output(session, tmp_path):
     stamps, clean = _signal(n, 115.0, fz=3.0)
     values = clean.copy()
     values[1000:1500, 2] = 1e9
-    rig = Rig(session, model, saturation_n=1000.0)
+    values[1200:1300, 0] = -1e9                                 # and force.x, for a while
+    rig = Rig(session, model, saturation_n=1000.0, passthrough=passthrough)
     rig.publish(stamps, values, spin_every=25)
     rig.wait_outputs(n)
-    got = np.array([decode_wrench(b)[2][2] for b in rig.out.take_raw()])
-    assert np.abs(got).max() <= 1000.0, np.abs(got).max()
+    wrenches = np.array([decode_wrench(b)[2] for b in rig.out.take_raw()])
+    assert np.abs(wrenches[:, :3]).max() <= 1000.0, np.abs(wrenches).max(axis=0)
+    got = wrenches[:, 2]
     assert np.abs(got[1000:1500] - got[999]).max() == 0.0      # the last clean fallback held
     sat = rig.node.pipeline.saturation
     assert (sat.events, sat.samples) == (1, 500)

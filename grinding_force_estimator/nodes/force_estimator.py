@@ -240,7 +240,7 @@ class EstimatorParts:
         out = pipe.step(stamp_ns, self._frame_id, values, t0)
         self._step_timer.add(time.perf_counter_ns() - t1)
         if out is not None:
-            if pipe.config.passthrough == 'lowpass':
+            if pipe.others_held:    # low-passed, or held over a saturation
                 o = pipe.others
                 buf = bytearray(raw)
                 patch_wrench(buf, off, (o[0], o[1], out, o[2], o[3], o[4]))
