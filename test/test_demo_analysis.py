@@ -62,12 +62,32 @@ def test_check_targets_ratios_and_verdicts():
     assert 'real_time_factor_min' not in check_targets(runs, cfg)
 
 
+def test_offset_and_drift_against_the_clean_run():
+    cfg = DemoConfig(drift_n_per_s=0.05)
+    drift = dict(_run('estimated', 0.0, 0.125, 50.0), drift_n_per_s=0.05,
+                 name='estimated_drift')
+    runs = [_run('estimated', 0.0, 0.12, 53.0), _run('estimated', 2.0, 0.13, 48.0), drift]
+    t = check_targets(runs, cfg)
+    assert t['estimated_offset_vs_clean_rmse']['value'] == pytest.approx(0.13 / 0.12)
+    assert t['estimated_offset_vs_clean_rmse']['ok'] is True            # <= 1.1x
+    assert t['estimated_drift_vs_clean_rmse']['value'] == pytest.approx(0.125 / 0.12)
+    assert t['estimated_offset_vs_clean_mean_error']['value'] == pytest.approx(0.01)
+    assert t['estimated_offset_vs_clean_mean_error']['ok'] is True
+    drift['mean_error_n'] = -0.2                                        # 0.08 N lower
+    drift['rmse_n'] = 0.14                                              # 1.17x
+    t = check_targets(runs, cfg)
+    assert t['estimated_drift_vs_clean_mean_error']['ok'] is False
+    assert t['estimated_drift_vs_clean_rmse']['ok'] is False
+    # the drift run is not taken for the clean one (both have no offset)
+    assert t['estimated_offset_vs_clean_rmse']['value'] == pytest.approx(0.13 / 0.12)
+
+
 def test_summary_table_one_line_per_run():
     runs = [_run('conventional', 0.0, 0.12, 54.0), _run('estimated', 2.0, 0.5, 48.0)]
     runs[1]['real_time_factor'] = None
     lines = summary_table(runs).splitlines()
-    assert len(lines) == 4 and all(ln.count('|') == 18 for ln in lines)
-    assert lines[2].startswith('| conventional_0.0 | conventional | 0 | 0.120 | -0.120 |')
+    assert len(lines) == 4 and all(ln.count('|') == 19 for ln in lines)
+    assert lines[2].startswith('| conventional_0.0 | conventional | 0 | 0 | 0.120 | -0.120 |')
     assert '| 48.0 |' in lines[3] and '| - |' in lines[3]
 
 

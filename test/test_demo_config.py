@@ -3,7 +3,7 @@ the path of the letter."""
 
 import pytest
 
-from grinding_force_estimator.demo.config import DemoConfig, runs_for
+from grinding_force_estimator.demo.config import DemoConfig, runs_for, sensor_error
 from grinding_force_estimator.errors import ConfigError
 
 
@@ -29,6 +29,17 @@ def test_runs_for_the_four_runs_with_the_configured_offset():
     assert [s['name'] for s in runs_for(DemoConfig(offset_n=1.5))] == [
         'conventional_no_offset', 'estimated_no_offset', 'conventional_offset_1.5N',
         'estimated_offset_1.5N']
+
+
+def test_a_drift_adds_its_runs():
+    specs = runs_for(DemoConfig(drift_n_per_s=0.05))
+    assert [s['name'] for s in specs][4:] == ['conventional_drift_0.05Nps',
+                                              'estimated_drift_0.05Nps']
+    assert [(s['offset_n'], s['drift_n_per_s']) for s in specs][::2] == [
+        (0.0, 0.0), (2.0, 0.0), (0.0, 0.05)]
+    assert [sensor_error(s) for s in specs] == ['clean'] * 2 + ['offset'] * 2 + ['drift'] * 2
+    with pytest.raises(ConfigError, match='drift_n_per_s=nan'):
+        DemoConfig(drift_n_per_s=float('nan'))
 
 
 def test_path_and_its_duration_follow_the_letter_and_the_feed():

@@ -35,6 +35,9 @@ def add_arguments(p):
                         'estimate, default) or ms (the CNN+MS estimate itself)')
     p.add_argument('--offset', type=float, default=2.0, metavar='N',
                    help='wrist offset error of the offset runs [N] (default 2)')
+    p.add_argument('--drift', type=float, default=0.0, metavar='N_PER_S',
+                   help='also run with a linear wrist drift of this rate [N/s] from the start '
+                        '(default 0: no drift runs)')
     p.add_argument('--force-command', type=float, default=3.0, metavar='N',
                    help='constant force command [N] (default 3)')
     p.add_argument('--height', type=float, default=30.0, metavar='MM',
@@ -75,8 +78,8 @@ def run(args):
     t0 = time.monotonic()
     cfg = DemoConfig(height_m=args.height * 1e-3, width_m=args.width * 1e-3,
                      feed_m_per_s=args.feed * 1e-3, force_command_n=args.force_command,
-                     offset_n=args.offset, strokes=args.strokes, estimator=args.estimator,
-                     seed=args.seed, lockstep=args.lockstep)
+                     offset_n=args.offset, drift_n_per_s=args.drift, strokes=args.strokes,
+                     estimator=args.estimator, seed=args.seed, lockstep=args.lockstep)
     only = args.only.split(',') if args.only is not None else None
     runs = select_runs(cfg, only, args.repeat)
     if args.offline:

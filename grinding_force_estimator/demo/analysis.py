@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from grinding_force_estimator.demo import preston
-from grinding_force_estimator.demo.config import FEEDBACKS
+from grinding_force_estimator.demo.config import FEEDBACKS, sensor_error
 
 
 def contact_mask(data, config, path=None):
@@ -69,7 +69,8 @@ def analyse(data, config, extent_m=None):
 
 def check_targets(runs, config):
     """The demo's acceptance checks (docs/demo.md) as ``{name: {'value', 'limit', 'ok'}}``."""
-    by = {(r['feedback'], r['offset_n'] != 0): r for r in runs}
+    err = {(r['feedback'], sensor_error(r)): r for r in runs}
+    by = {(fb, kind == 'offset'): r for (fb, kind), r in err.items() if kind != 'drift'}
     out = {}
 
     def ratio(a, b):
@@ -89,6 +90,18 @@ def check_targets(runs, config):
             v = ratio(by[(fb, True)]['depth_mean_um'], by[(fb, False)]['depth_mean_um'])
             out[f'{fb}_depth_ratio_offset_vs_none'] = {'value': v, 'limit': 'info',
                                                        'ok': None}
+    clean = err.get(('estimated', 'clean'))
+    for kind in ('offset', 'drift'):    # issue 20: as accurate as on a clean sensor
+        r = err.get(('estimated', kind))
+        if clean is None or r is None:
+            continue
+        v = ratio(r['rmse_n'], clean['rmse_n'])
+        out[f'estimated_{kind}_vs_clean_rmse'] = {'value': v, 'limit': '<= 1.1',
+                                                  'ok': v is not None and v <= 1.1}
+        if r['mean_error_n'] is not None and clean['mean_error_n'] is not None:
+            d = abs(r['mean_error_n'] - clean['mean_error_n'])
+            out[f'estimated_{kind}_vs_clean_mean_error'] = {'value': d, 'limit': '<= 0.05',
+                                                            'ok': d <= 0.05}
     rtfs = [r.get('real_time_factor') for r in runs]
     late = [r.get('late_steps_fraction') for r in runs]
     if all(v is not None for v in rtfs):
@@ -111,14 +124,16 @@ def fmt(v, spec='.3f'):
 
 def summary_table(runs):
     """The Markdown table of the runs (one line each)."""
-    head = ('| run | feedback | offset [N] | RMSE [N] | mean err [N] | max err [N] | '
+    head = ('| run | feedback | offset [N] | drift [N/s] | RMSE [N] | mean err [N] | '
+            'max err [N] | '
             'feedback RMSE [N] | mean depth [um] | depth std [um] | max depth [um] | RTF | '
             'late steps | watchdog trips | host steal [s] | max force [N] | held steps | '
             'retract |')
-    lines = [head, '|' + '---|' * 17]
+    lines = [head, '|' + '---|' * 18]
     for r in runs:
         lines.append(
-            f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | {fmt(r['rmse_n'])} | "
+            f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | "
+            f"{r.get('drift_n_per_s', 0.0):g} | {fmt(r['rmse_n'])} | "
             f"{fmt(r['mean_error_n'], '+.3f')} | {fmt(r['max_error_n'])} | "
             f"{fmt(r['feedback_rmse_n'])} | {fmt(r['depth_mean_um'], '.1f')} | "
             f"{fmt(r['depth_std_um'], '.1f')} | {fmt(r['depth_map_max_um'], '.1f')} | "

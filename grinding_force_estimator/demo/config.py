@@ -42,6 +42,7 @@ class DemoConfig:
     ``strokes``: how many of its 3 strokes to grind (tests: 1); ``feed_m_per_s``: path speed
     (grinding and air moves); ``lift_m``: air height above the surface; ``force_command_n``:
     the constant force command; ``offset_n``: the wrist offset of the offset runs;
+    ``drift_n_per_s``: a linear drift of the wrist force.z in the drift runs (0: none);
     ``settle_s``: left out of the contact phase after each stroke's start; ``tail_s``: recorded
     after the path's end; ``estimator``: 'fused' | 'ms'; ``seed``: simulator and sensor seed
     (the same in every run); ``watchdog_timeout_s``: the controller's force watchdog (force
@@ -60,6 +61,7 @@ class DemoConfig:
     lift_m: float = 0.005
     force_command_n: float = 3.0
     offset_n: float = 2.0
+    drift_n_per_s: float = 0.0
     settle_s: float = 0.5
     tail_s: float = 0.3
     estimator: str = 'fused'
@@ -70,7 +72,7 @@ class DemoConfig:
 
     def __post_init__(self):
         for name in ('height_m', 'width_m', 'feed_m_per_s', 'lift_m', 'force_command_n',
-                     'settle_s', 'tail_s', 'offset_n', 'watchdog_timeout_s'):
+                     'settle_s', 'tail_s', 'offset_n', 'drift_n_per_s', 'watchdog_timeout_s'):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f'DemoConfig.{name}={v!r}: must be a finite number')
@@ -106,14 +108,23 @@ class DemoConfig:
         return d
 
 
+def sensor_error(spec):
+    """Which sensor error a run spec has: 'clean', 'offset' or 'drift'."""
+    if spec.get('drift_n_per_s'):
+        return 'drift'
+    return 'offset' if spec['offset_n'] else 'clean'
+
+
 def runs_for(config):
-    """The four run specs ``[{'name', 'feedback', 'offset_n'}, ...]``."""
-    out = []
-    for off in (0.0, config.offset_n):
-        for fb in FEEDBACKS:
-            tag = 'no_offset' if off == 0 else f'offset_{off:g}N'
-            out.append({'name': f'{fb}_{tag}', 'feedback': fb, 'offset_n': float(off)})
-    return out
+    """The run specs ``[{'name', 'feedback', 'offset_n', 'drift_n_per_s'}, ...]``: each
+    feedback without a sensor error and with the offset; with the drift too when
+    ``drift_n_per_s`` is not 0."""
+    errors = [(0.0, 0.0, 'no_offset'), (config.offset_n, 0.0, f'offset_{config.offset_n:g}N')]
+    if config.drift_n_per_s:
+        errors.append((0.0, config.drift_n_per_s, f'drift_{config.drift_n_per_s:g}Nps'))
+    return [{'name': f'{fb}_{tag}', 'feedback': fb, 'offset_n': float(off),
+             'drift_n_per_s': float(drift)}
+            for off, drift, tag in errors for fb in FEEDBACKS]
 
 
 def select_runs(config, only=None, repeat=1):

@@ -6,6 +6,7 @@ import numpy as np
 
 from grinding_force_estimator.demo import preston
 from grinding_force_estimator.demo.analysis import fmt
+from grinding_force_estimator.demo.config import sensor_error
 from grinding_force_estimator.io import atomic
 
 
@@ -25,6 +26,14 @@ def _save(fig, path):
 TITLES = {'conventional': 'conventional (wrist force, 5 Hz low-pass)',
           'estimated': 'estimated'}
 
+
+
+def error_label(spec):
+    """The sensor error of a run for a title: 'offset 2 N', 'drift 0.05 N/s' or 'no error'."""
+    kind = sensor_error(spec)
+    if kind == 'drift':
+        return f"drift {spec['drift_n_per_s']:g} N/s"
+    return f"offset {spec['offset_n']:g} N" if kind == 'offset' else 'offset 0 N'
 
 def force_figure(path, config, datas, specs):
     """Reference force, fed-back force and the command against time, one panel per run."""
@@ -46,7 +55,7 @@ def force_figure(path, config, datas, specs):
         ax.axhline(config.force_command_n, color='#2ca02c', ls='--', lw=0.9,
                    label='force command')
         r = sp.get('metrics', {})
-        ax.set_title(f"{TITLES[sp['feedback']]}, offset {sp['offset_n']:g} N: contact-force "
+        ax.set_title(f"{TITLES[sp['feedback']]}, {error_label(sp)}: contact-force "
                      f"RMSE {fmt(r.get('rmse_n'), '.2f')} N, mean error "
                      f"{fmt(r.get('mean_error_n'), '+.2f')} N", loc='left')
         ax.set_ylabel('force.z [N]')
@@ -70,7 +79,7 @@ def depth_figure(path, config, dmaps, specs):
                                                                  y1 * 1e3),
                        cmap='magma_r', vmin=0.0, vmax=vmax, interpolation='bilinear')
         r = sp.get('metrics', {})
-        ax.set_title(f"{sp['feedback']}, offset {sp['offset_n']:g} N\nmean depth "
+        ax.set_title(f"{sp['feedback']}, {error_label(sp)}\nmean depth "
                      f"{fmt(r.get('depth_mean_um'), '.0f')} um, force RMSE "
                      f"{fmt(r.get('rmse_n'), '.2f')} N")
         ax.set_xlabel('x [mm]')
@@ -84,14 +93,14 @@ def profile_figure(path, config, dmaps, specs):
     """Depth along the stroke centre lines for every run."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(10, 3.2))
-    styles = {('conventional', False): ('#d62728', '-'), ('conventional', True): ('#d62728', ':'),
-              ('estimated', False): ('#1f77b4', '-'), ('estimated', True): ('#1f77b4', ':')}
+    colours = {'conventional': '#d62728', 'estimated': '#1f77b4'}
+    dashes = {'clean': '-', 'offset': ':', 'drift': '--'}
     strokes = config.path().strokes
     for m, sp in zip(dmaps, specs):
         s, d = preston.stroke_profile(m, strokes)
-        c, ls = styles[(sp['feedback'], sp['offset_n'] != 0)]
+        c, ls = colours[sp['feedback']], dashes[sensor_error(sp)]
         ax.plot(s * 1e3, d * 1e6, color=c, ls=ls, lw=1.2,
-                label=f"{sp['feedback']}, offset {sp['offset_n']:g} N")
+                label=f"{sp['feedback']}, {error_label(sp)}")
     base = 0.0
     for st in strokes[:-1]:
         base += float(np.linalg.norm(np.diff(st, axis=0), axis=1).sum())

@@ -14,11 +14,12 @@ from grinding_force_estimator.demo.model import load
 from grinding_force_estimator.errors import ConfigError
 
 
-def run_offline(config, feedback, offset_n, estimator, progress=None):
+def run_offline(config, feedback, offset_n, estimator, progress=None, drift_n_per_s=0.0):
     """The same scenario without ROS: :class:`GrindingSim` + :class:`ImpedanceController` +
     the node's :class:`EstimatorPipeline` in one loop, no latency. Returns :class:`RunData`.
 
-    ``estimator``: the loaded Estimator (as prepared by :func:`prepare_model`).
+    ``estimator``: the loaded Estimator (as prepared by :func:`prepare_model`);
+    ``offset_n`` [N] and ``drift_n_per_s`` [N/s]: added to the wrist force.z from the start.
     """
     from grinding_force_estimator.estimator.filters import LowPassFilter
     from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
@@ -61,7 +62,7 @@ def run_offline(config, feedback, offset_n, estimator, progress=None):
 
         def feedback_force(s, k=k):
             w = s.wrist.copy()
-            w[2] += offset_n
+            w[2] += offset_n + drift_n_per_s * k / 1000.0
             e = pipe.step(s.stamp_ns, 'ft_sensor', tuple(w)) if k > k_tare else None
             lp = lpf.update(w[2])
             f = lp if feedback == 'conventional' or e is None else e
@@ -84,9 +85,9 @@ class OfflineRunner:
     mode = 'offline'
 
     def run(self, config, spec, model_file, out_dir, progress):
-        """One run of ``spec`` (``{'name', 'feedback', 'offset_n'}``): :class:`RunData`."""
+        """One run of ``spec`` (:func:`config.runs_for`): :class:`RunData`."""
         return run_offline(config, spec['feedback'], spec['offset_n'], load(model_file),
-                           progress=None)
+                           progress=None, drift_n_per_s=spec.get('drift_n_per_s', 0.0))
 
     def label(self, config):
         """The summary's ``mode``."""

@@ -57,12 +57,14 @@ def run_demo(out_dir='results/demo', config=DemoConfig(), model_path=None, runne
         datas, dmaps, results = [], [], []
         for i, sp in enumerate(specs):
             progress(f'gfe demo: run {i + 1}/{len(specs)} {sp["name"]}: {sp["feedback"]} '
-                     f'feedback, offset {sp["offset_n"]:g} N (load average '
+                     f'feedback, offset {sp["offset_n"]:g} N, drift '
+                     f'{sp.get("drift_n_per_s", 0.0):g} N/s (load average '
                      f'{os.getloadavg()[0]:.2f})')
             load0 = os.getloadavg()[0]
             data = runner.run(config, sp, model_file, out, progress)
             metrics, dmap = analyse(data, config, extent)
-            res = {'name': sp['name'], 'feedback': sp['feedback'], 'offset_n': sp['offset_n']}
+            res = {'name': sp['name'], 'feedback': sp['feedback'], 'offset_n': sp['offset_n'],
+                   'drift_n_per_s': sp.get('drift_n_per_s', 0.0)}
             res.update(metrics)
             res['load_average_1min'] = [load0, os.getloadavg()[0]]     # at start, at end
             sp = dict(sp, metrics=metrics)

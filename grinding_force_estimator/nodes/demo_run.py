@@ -158,7 +158,7 @@ def _diag_values(op, name_prefix, key, since_ns=None):
 
 
 def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_stderr,
-            domain_id=None, timeout_s=60.0, on_operator=None):
+            domain_id=None, timeout_s=60.0, on_operator=None, drift_n_per_s=0.0):
     """One run over DDS with the three nodes as subprocesses. Returns :class:`RunData`.
 
     The nodes' logs go to ``out_dir/logs/<name>_<node>.log``. Every child process is stopped
@@ -189,6 +189,7 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
         children.start('fake_ft_sensor', {
             'seed': config.seed, 'randomise': False, 'sensor_errors': True,
             'offset_n': float(offset_n), 'offset_at_s': 0.0, 'tare_at_s': TARE_AT_S,
+            'drift_rate_n_per_s': float(drift_n_per_s),
             'hold_until_command': True, 'lockstep': bool(config.lockstep),
             'command_timeout': timeout_cmd,
             'publish_depth': 1000, 'diagnostics_period': 0.5,
@@ -402,11 +403,12 @@ class RosRunner:
         self.last_operator = op
 
     def run(self, config, spec, model_file, out_dir, progress):
-        """One run of ``spec`` (``{'name', 'feedback', 'offset_n'}``): :class:`RunData`."""
+        """One run of ``spec`` (``demo.config.runs_for``): :class:`RunData`."""
         with BusyLoops(self.busy):
             data = run_ros(config, spec['feedback'], spec['offset_n'], model_file, out_dir,
                            spec['name'], progress=progress, domain_id=self.domain_id,
-                           timeout_s=self.timeout_s, on_operator=self._keep)
+                           timeout_s=self.timeout_s, on_operator=self._keep,
+                           drift_n_per_s=spec.get('drift_n_per_s', 0.0))
         data.stats['busy_loops'] = self.busy
         return data
 
