@@ -13,7 +13,7 @@ from grinding_force_estimator.estimator.batch_pipeline import run
 from grinding_force_estimator.estimator.diagnosis import REASONS, ValidityConfig, \
     ValidityMonitor
 from grinding_force_estimator.estimator.features import DEFAULT_CONFIG, band_edges_hz, features
-from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
 from grinding_force_estimator.estimator.pipeline import EstimatorPipeline, InputGuard, \
     PipelineConfig, RateCheck, SaturationCheck, SilenceCheck
@@ -229,8 +229,8 @@ def test_plausibility_edge():
 
 
 def test_lateral_cutoff_is_the_one_given():
-    mon = ValidityMonitor(ValidityConfig(lateral_max_n=1.0, lateral_margin_n=0.0),
-                          lateral_cutoff_hz=2.0)
+    mon = ValidityMonitor(ValidityConfig(lateral_max_n=1.0, lateral_margin_n=0.0,
+                                         lateral_cutoff_hz=2.0))
     fx = np.r_[0.0, np.full(400, 1.2)]
     lp = LowPassFilter(2.0, 1000.0).filter(fx)
     reasons = [mon.update(3.0, None, fx=v) for v in fx]
@@ -291,7 +291,8 @@ def shipped():
 
 
 def test_window_models_honour_a_non_default_lowpass_cutoff(shipped):
-    """Warm-up output, fallback, lateral low-pass and pass-through at lowpass_cutoff_hz."""
+    """Warm-up output, fallback and pass-through at lowpass_cutoff_hz; the lateral check stays
+    at the cut-off its training bound was measured with."""
     cfg = PipelineConfig(lowpass_cutoff_hz=2.0, passthrough='lowpass', plausibility_n=1e-9)
     rng = np.random.default_rng(0)
     n = 1500
@@ -299,7 +300,9 @@ def test_window_models_honour_a_non_default_lowpass_cutoff(shipped):
     values[:, 2] += 3.0 + 0.8 * np.sin(2 * np.pi * 230 * np.arange(n) / 1000.0)
     stamps = np.arange(n, dtype=np.int64) * MS
     pipe = EstimatorPipeline(shipped, cfg)
-    assert pipe.stream.lowpass_cutoff_hz == 2.0 and pipe.monitor.lateral_cutoff_hz == 2.0
+    assert pipe.stream.lowpass_cutoff_hz == 2.0
+    assert pipe.monitor.lateral_cutoff_hz == \
+        (shipped.meta['training'].get('lateral_cutoff_hz') or FT_LOWPASS_HZ)
     out, others, reasons = [], [], []
     for s, v in zip(stamps.tolist(), values.tolist()):
         out.append(pipe.step(s, 'f', v))

@@ -15,8 +15,8 @@ from grinding_force_estimator import settings as S
 from grinding_force_estimator.errors import ConfigError
 
 #: Settings dataclasses that must exist (a rename or a lost mechanism fails here).
-EXPECTED = {'FeatureConfig', 'PipelineConfig', 'ControllerConfig', 'TrainConfig',
-            'EstimatorNodeSettings'}
+EXPECTED = {'FeatureConfig', 'PipelineConfig', 'ValidityConfig', 'FusionConfig',
+            'ControllerConfig', 'ImpedanceGains', 'TrainConfig', 'EstimatorNodeSettings'}
 
 
 def _settings_classes():

@@ -44,6 +44,10 @@ from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.settings import setting
 
 
+#: The control period [s]: one robot state and one command per F/T sample (1 kHz).
+CONTROL_PERIOD_S = 0.001
+
+
 @dataclass(frozen=True)
 class ImpedanceGains:
     """Impedance/DOB gains for the x, y, z slides (the paper's values).
@@ -65,7 +69,7 @@ class ImpedanceGains:
     derivative_cutoff_hz: float = setting(10.0, 'Cut-off of the filtered position derivative '
                                           '[Hz]', low=1e-3)
     dob_cutoff_hz: float = setting(30.0, 'Disturbance-observer bandwidth [Hz]', low=1e-3)
-    period_s: float = setting(0.001, 'Control period [s]', low=1e-6)
+    period_s: float = setting(CONTROL_PERIOD_S, 'Control period [s]', low=1e-6)
     actuator_limit_n: float = setting(200.0, 'Clamp on |actuator force| per axis [N]',
                                       low=1e-3)
 

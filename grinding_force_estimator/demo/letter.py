@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from grinding_force_estimator.control.impedance import CONTROL_PERIOD_S
 from grinding_force_estimator.errors import ConfigError
 
 
@@ -127,7 +128,7 @@ def tool_path(strokes, lift_m=0.005, surface_z_m=0.0):
     return ToolPath(points=points, grind=grind, strokes=[np.asarray(s, float) for s in strokes])
 
 
-def sample_path(start, points, speed_m_per_s, period_s=1e-3, n=None):
+def sample_path(start, points, speed_m_per_s, period_s=CONTROL_PERIOD_S, n=None):
     """Position commands of a constant-speed follower, one per ``period_s`` [s].
 
     Same arithmetic as the controller node's ``PathFollower``: from ``start`` (3,) [m] along

@@ -26,10 +26,16 @@ import math
 
 import numpy as np
 
+from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.estimator.features import band_edges_hz
-from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
+from grinding_force_estimator.settings import setting
 
+#: Below this estimate the tool is not in contact [N]: the validity monitor's no_contact and
+#: the tare's contact rule (fused models: at least their in-air level plus a margin).
+CONTACT_THRESHOLD_N = 0.3
 REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'implausible', 'no_contact',
            'lateral_motion')
 
@@ -38,35 +44,41 @@ REASONS = ('ok', 'warming_up', 'spindle_out_of_range', 'implausible', 'no_contac
 class ValidityConfig:
     """Thresholds of the checks (taken from the model's training metadata when present)."""
 
-    spindle_hz_min: float = 0.0          #: lowest dominant frequency seen in training [Hz]
-    spindle_hz_max: float = math.inf     #: highest dominant frequency seen in training [Hz]
-    frequency_margin_hz: float = 15.0    #: tolerance around the trained range [Hz]
-    contact_threshold_n: float = 0.3     #: below this estimate: no contact [N]
-    lateral_max_n: float = math.inf      #: largest low-passed |(fx, fy)| in training [N]
-    lateral_margin_n: float = 0.5        #: tolerance on the lateral force [N]
+    spindle_hz_min: float = setting(0.0, 'Lowest dominant frequency seen in training [Hz]',
+                                    low=0.0, node=False, cli=False)
+    spindle_hz_max: float = setting(math.inf, 'Highest dominant frequency seen in training '
+                                    '[Hz]', low=0.0, allow_inf=True, node=False, cli=False)
+    frequency_margin_hz: float = setting(15.0, 'Tolerance around the trained spindle range '
+                                         '[Hz]', low=0.0, node=False, cli=False)
+    contact_threshold_n: float = setting(CONTACT_THRESHOLD_N, 'Below this estimate: no '
+                                         'contact [N]', node=False, cli=False)
+    lateral_max_n: float = setting(math.inf, 'Largest low-passed |(fx, fy)| in training [N]',
+                                   low=0.0, allow_inf=True, node=False, cli=False)
+    lateral_margin_n: float = setting(0.5, 'Tolerance on the lateral force [N]', low=0.0,
+                                      node=False, cli=False)
+    lateral_cutoff_hz: float = setting(FT_LOWPASS_HZ, 'Low-pass of the lateral force: the '
+                                       'one lateral_max_n was measured with [Hz]', low=0.01,
+                                       node=False, cli=False)
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ConfigError(f'ValidityConfig.{f.name}={v!r}: must be a number')
+        settings.validate(self)
         if self.spindle_hz_min > self.spindle_hz_max:
             raise ConfigError(f'ValidityConfig spindle range [{self.spindle_hz_min}, '
                               f'{self.spindle_hz_max}] is empty')
-        for name in ('frequency_margin_hz', 'lateral_margin_n', 'lateral_max_n'):
-            if getattr(self, name) < 0:
-                raise ConfigError(f'ValidityConfig.{name}={getattr(self, name)!r}: must be >= 0')
 
     @classmethod
     def from_training(cls, training, **overrides):
         """Thresholds from a model's ``meta['training']`` (keys ``spindle_hz_range`` [Hz],
-        ``lateral_max_n`` [N]); missing keys leave the check open."""
+        ``lateral_max_n`` [N] and ``lateral_cutoff_hz`` [Hz], the low-pass it was measured
+        with); missing keys leave the check open."""
         kw = {}
         rng = (training or {}).get('spindle_hz_range')
         if rng:
             kw['spindle_hz_min'], kw['spindle_hz_max'] = float(rng[0]), float(rng[1])
         if (training or {}).get('lateral_max_n') is not None:
             kw['lateral_max_n'] = float(training['lateral_max_n'])
+        if (training or {}).get('lateral_cutoff_hz') is not None:
+            kw['lateral_cutoff_hz'] = float(training['lateral_cutoff_hz'])
         kw.update(overrides)
         return cls(**kw)
 
@@ -103,12 +115,13 @@ class ValidityMonitor:
     range when ``spindle_hz_min - frequency_margin_hz <= f <= spindle_hz_max +
     frequency_margin_hz``; ``implausible`` when ``deviation > plausibility_n``; ``no_contact``
     when ``estimate < contact_threshold_n``; ``lateral_motion`` when the low-passed lateral
-    force ``> lateral_max_n + lateral_margin_n``. The lateral force is low-passed at
-    ``lateral_cutoff_hz`` [Hz].
+    force ``> lateral_max_n + lateral_margin_n``. The lateral force is low-passed at the
+    config's ``lateral_cutoff_hz`` [Hz], the cut-off its training bound was measured with
+    (whatever the node's pass-through low-pass is).
     """
 
-    def __init__(self, config=ValidityConfig(), feature_config=None, lateral_cutoff_hz=5.0,
-                 sample_rate_hz=1000.0):
+    def __init__(self, config=ValidityConfig(), feature_config=None,
+                 sample_rate_hz=SAMPLE_RATE_HZ):
         self.config = config
         self.feature_config = feature_config
         self._centres = None
@@ -116,7 +129,7 @@ class ValidityMonitor:
             self._centres = band_edges_hz(feature_config)[feature_config.kept_bands, 1]
             self._centre_list = self._centres.tolist()
             self._sum = np.empty(self._centres.size)
-        self._lateral = LowPassFilter(lateral_cutoff_hz, sample_rate_hz)
+        self._lateral = LowPassFilter(config.lateral_cutoff_hz, sample_rate_hz)
         c = config
         self._f_lo = c.spindle_hz_min - c.frequency_margin_hz
         self._f_hi = c.spindle_hz_max + c.frequency_margin_hz

@@ -27,7 +27,8 @@ from grinding_force_estimator import settings
 from grinding_force_estimator.estimator.diagnosis import REASONS as VALIDITY_REASONS
 from grinding_force_estimator.estimator.diagnosis import ValidityConfig, ValidityMonitor
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.settings import setting
 
 WARMUP_MODES = ('lowpass', 'none')
@@ -44,7 +45,7 @@ class PipelineConfig:
     """The estimator's settings (the force_estimator node's parameters of the same names)."""
 
     sample_rate_hz: float = setting(
-        1000.0, "Expected input rate [Hz]; must equal the model's sample rate", low=1.0,
+        SAMPLE_RATE_HZ, "Expected input rate [Hz]; must equal the model's sample rate", low=1.0,
         high=100000.0, read_only=True, cli=False)
     warmup: str = setting(
         'lowpass', 'Output until the 512-sample buffer is full (after start and every reset): '
@@ -56,8 +57,9 @@ class PipelineConfig:
         'lowpass', 'The five other axes: raw = copied from the input, lowpass = low-passed at '
         'lowpass_cutoff_hz', choices=PASSTHROUGH_MODES)
     lowpass_cutoff_hz: float = setting(
-        5.0, 'Cut-off of the pass-through low-pass, and of the warm-up and fallback low-pass '
-        'of window models (lpf and fused models use their own, from the model file) [Hz]',
+        FT_LOWPASS_HZ, 'Cut-off of the pass-through low-pass, and of the warm-up and fallback '
+        'low-pass of window models (lpf and fused models use their own, from the model file) '
+        '[Hz]',
         low=0.01, high=400.0, read_only=True)
     max_gap: float = setting(
         0.05, 'A stamp gap (or jump back) above this resets the buffer and warms up again [s]',
@@ -507,7 +509,7 @@ class EstimatorPipeline:
         self._clean_others = (0.0,) * 5     # the last clean sample's other axes (raw)
         self.monitor = ValidityMonitor(
             ValidityConfig.from_training(estimator.meta.get('training')),
-            estimator.feature_config, config.lowpass_cutoff_hz, fs)
+            estimator.feature_config, fs)
         self._tare_age_ns = int(round(config.tare_max_age * NS_PER_S))
         # a tare needs the low-pass settled after a reset: 6 time constants
         self._tare_samples = math.ceil(6.0 * fs / (2.0 * math.pi * self.stream.lowpass_cutoff_hz))
