@@ -220,3 +220,17 @@ def test_a_slow_light_touch_down_is_not_absorbed_into_the_zero():
     contact = np.arange(f.size) > n_air + n_rise
     assert obs.zeros == 1 and obs.bias == pytest.approx(0.7, abs=1e-4)   # the guard's
     assert np.abs(est[contact] - f[contact]).max() < 1e-4       # first 25 ms of the rise
+
+
+def test_the_air_the_ms_window_covered_before_its_first_estimate_gives_the_start_up_zero():
+    # the paper's trials: 0.6 s of air, of which the MS (512 ms window) sees only the last
+    # 0.1 s; its first "air" vouches for the window, so the samples before it make the zero
+    n_warm, n_air = 511, 100
+    f = np.concatenate([np.zeros(n_warm + n_air), np.full(5000, 3.0)])
+    ms = [None] * n_warm + [0.03] * (n_air + 300) + [3.03] * 4700
+    error = np.concatenate([np.full(250, -0.5), np.full(f.size - 250, 2.0)])  # tared late
+    obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    est = np.array([obs.update(a, a, m) for a, m in zip(f + error, ms)])
+    contact = np.arange(f.size) > n_warm + n_air + 300
+    assert obs.zeros == 1 and obs.bias == pytest.approx(2.0, abs=1e-9)
+    assert np.abs(est[contact] - f[contact]).max() < 1e-9

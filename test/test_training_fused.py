@@ -112,3 +112,27 @@ def test_fused_model_of_an_air_trained_network_learns_in_the_air(syn_data, tmp_p
     plain, _ = T.train_on_dataset(syn_data, 'fused', epochs=1, cache=False,
                                   progress=lambda m: None)
     assert plain.fusion.air_learning_max_n == -float('inf') and not plain.fusion.air_zero
+
+
+def test_refused_rewraps_a_fused_model_with_todays_fusion_from_its_own_facts():
+    import dataclasses
+    from grinding_force_estimator.errors import ConfigError
+    from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
+    from grinding_force_estimator.estimator.runtime import make_fused
+    from grinding_force_estimator.training.facts import FUSED_FACTS, fused_config, refused
+    ms = load_model(shipped_model_path('cnn_ms.npz'))
+    old = make_fused(ms, dataclasses.replace(fused_config(ms.meta['training']),
+                                             track_tau_s=99.0))
+    old.meta['training'] = dict(ms.meta['training'], label_p1_n=0.4, kind='fused',
+                                fusion={'stale': 1})
+    new = refused(old, ms)
+    assert new.fusion == fused_config(new.meta['training']) and new.fusion.air_zero
+    assert new.fusion.track_tau_s != 99.0 and 'fusion' not in new.meta['training']
+    assert new.meta['training']['label_p1_n'] == 0.4 and 'label_p1_n' in FUSED_FACTS
+    assert new.fusion.contact_threshold_n == pytest.approx(0.4)
+    with pytest.raises(ConfigError, match="needs a fused and a cnn_ms model, not 'cnn_ms'"):
+        refused(ms, ms)
+    other = make_fused(ms)
+    other.weights = {k: v + 1.0 for k, v in ms.weights.items()}
+    with pytest.raises(ConfigError, match='the weights differ'):
+        refused(other, ms)

@@ -4,13 +4,16 @@
 with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
 
 * *Air zero*: an air phase starts when the MS estimate is at most ``air_ms_max_n`` (the
-  spindle free-running) and, once a zero exists, the force estimate is near zero too (an MS
-  dip in a light contact, or the MS window still showing air just after a touch-down, is no
-  retract; or the MS low for :data:`AIR_BLOCK_S`), and lasts until the MS estimate exceeds
-  ``air_ms_max_n + air_ms_hysteresis_n`` (some trials' MS reads the free-running spindle at
-  0.2-0.25 N). In it the contact force is zero and ``y_lp`` is the sensor's error itself:
-  ``b`` becomes the mean of the air samples (all but the last ``air_guard_s``: a touch-down
-  starts before it is seen), carried to now with the drift rate.
+  spindle free-running) and, once a zero exists, ``y_lp`` has just dropped (a retract) or the
+  force estimate is near zero (an MS dip in a light contact, or the MS window still showing
+  air just after a touch-down, is no retract; or the MS low for :data:`AIR_BLOCK_S`). It
+  starts with the samples the MS window just vouched for (:data:`AIR_LOOKBACK_S`) and lasts
+  until the MS estimate exceeds ``air_ms_max_n + air_ms_hysteresis_n`` for
+  :data:`AIR_MS_CONFIRM_SAMPLES` samples (some trials' MS reads the free-running spindle at
+  0.2-0.25 N, single samples jump by 0.3-0.5 N). In it the contact force is zero and
+  ``y_lp`` is the sensor's error itself: ``b`` becomes the mean of the air samples (all but
+  the last ``air_guard_s``: a touch-down starts before it is seen), carried to now with the
+  drift rate.
 * *Steps in the air*: ``y_lp`` leaving the air mean by more than ``air_jump_n`` ends the phase
   (a touch-down the 512 ms MS window does not show yet, or a weight taken off). The samples
   after it form a pending phase at once; it becomes the zero if the MS estimate has not risen
@@ -98,6 +101,7 @@ import math
 
 from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.settings import setting
 
 #: Offset deadband = this many times the MS model's validation RMSE [N] (see
@@ -121,6 +125,13 @@ AIR_SLOPE_NOISE_N_PER_S = 0.01
 #: A pending air phase after a step is a touch-down once the MS estimate rises above the air
 #: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
 AIR_MS_NOISE_N = 0.1
+#: An air phase starts with the samples of up to this long before the MS estimate said air
+#: [s] (:meth:`BiasObserver._air_lookback`): the 512 ms window, less the part a touch-down
+#: or a retract at its end can hide in.
+AIR_LOOKBACK_S = 0.4
+#: The MS estimate ends an air phase (or confirms a touch-down) only after this many samples
+#: in a row above its level: single MS samples jump by 0.3-0.5 N in the air.
+AIR_MS_CONFIRM_SAMPLES = 20
 #: The touch-down check starts after this many air samples (their mean is the reference).
 AIR_JUMP_MIN_SAMPLES = 20
 
@@ -157,7 +168,7 @@ class FusionConfig:
     force_max_n: float = setting(
         math.inf, 'Trained force range, high end: no learning from MS estimates above [N]',
         allow_inf=True)
-    sample_rate_hz: float = setting(1000.0, 'Input rate [Hz]', low=1.0, high=1e5)
+    sample_rate_hz: float = setting(SAMPLE_RATE_HZ, 'Input rate [Hz]', low=1.0, high=1e5)
     settle_samples: int = setting(
         1, 'Contact-only filter: consecutive gate-open samples before the first learning; '
         'they form one averaged update [samples]', low=1, high=10_000_000)
@@ -296,8 +307,11 @@ class BiasObserver:
         self._air_min = max(1, int(round(config.air_min_s * fs)))
         self._air_slope_min = int(round(AIR_SLOPE_MIN_S * fs))
         self._air_block = int(round(AIR_BLOCK_S * fs))
+        self._recent = collections.deque(maxlen=max(1, int(round(AIR_LOOKBACK_S * fs))))
+        self._lp_max = collections.deque()
         self._air_exit_n = config.air_ms_max_n + config.air_ms_hysteresis_n
         self._ms_low = 0
+        self._ms_high = 0
         self._refit_n = max(1, int(round(config.refit_s * fs)))
         self._smooth_a = 1.0 if config.track_smooth_s <= 0 else \
             1.0 - math.exp(-1.0 / (config.track_smooth_s * fs))
@@ -343,6 +357,7 @@ class BiasObserver:
         self.state = 'warming_up'
         if self.config.air_zero:
             self._air_reset()
+            self._recent.clear()
 
     def tare(self, y_lp, y_ms=None):
         """Zero force now (tool in the air): bias = the low-passed reading ``y_lp`` [N].
@@ -466,7 +481,8 @@ class BiasObserver:
         self._air_fifo = collections.deque()
         self._air_all = [0.0, 0, 0.0]       # sums of lp, count and ms of every sample
         self._air_sum = [0.0, 0.0, 0.0, 0, 0.0, 0.0]  # committed: sums lp, ms, k, count,
-        # k^2, lp k (the zero and its slope by least squares)
+        # k^2, lp k (the zero and its slope by least squares; the slope's from live samples)
+        self._air_ss = [0.0, 0.0, 0, 0.0, 0.0]         # live: sums lp, k, count, k^2, lp k
         self._in_air = False
         self._pending_k = None      # a step in the air: confirmed as air at this sample
         self._pending_ms = 0.0      # ... unless the MS estimate rises first from this [N]
@@ -479,8 +495,42 @@ class BiasObserver:
         self._air_fifo = collections.deque()
         self._air_all = [0.0, 0, 0.0]
         self._air_sum = [0.0, 0.0, 0.0, 0, 0.0, 0.0]
+        self._air_ss = [0.0, 0.0, 0, 0.0, 0.0]
         self._in_air = True
         self._stepped = False
+
+    def _air_add(self, y_lp, y_ms, k, live=True):
+        """One air sample into the phase (committed once ``air_guard_s`` old); ``live``
+        False: a looked-back sample (:meth:`_air_lookback`), for the zero, not the slope."""
+        s_all, n_all, m_all = self._air_all
+        self._air_all = [s_all + y_lp, n_all + 1, m_all + y_ms]
+        if n_all + 1 == AIR_JUMP_MIN_SAMPLES:   # the touch-down reference: the first samples
+            self._air_ref = ((s_all + y_lp) / (n_all + 1), k - n_all / 2)
+        self._air_fifo.append((y_lp, y_ms, k, live))
+        if len(self._air_fifo) > self._air_guard:
+            lp, ms, kk, lv = self._air_fifo.popleft()
+            a = self._air_sum
+            self._air_sum = [a[0] + lp, a[1] + ms, a[2] + kk, a[3] + 1, a[4] + kk * kk,
+                             a[5] + lp * kk]
+            if lv:
+                b = self._air_ss
+                self._air_ss = [b[0] + lp, b[1] + kk, b[2] + 1, b[3] + kk * kk, b[4] + lp * kk]
+
+    def _air_lookback(self, y_lp, y_ms):
+        """Start the air phase with the samples of the last :data:`AIR_LOOKBACK_S` that the
+        MS estimate now says were air too (its 512 ms window ends now and shows the spindle
+        free-running; the window covers them, so earlier MS readings do not matter), back to
+        the first that left ``y_lp`` by half of ``air_jump_n`` (a retract, a step); samples of
+        the MS warm-up count with the current MS estimate. At start-up this is the only air a
+        short tare phase has; after an MS excursion ended a phase too short for a zero, its
+        samples come back."""
+        keep = []
+        for lp, ms, k in reversed(self._recent):
+            if abs(lp - y_lp) > 0.5 * self.config.air_jump_n:
+                break
+            keep.append((lp, y_ms if ms is None else ms, k))
+        for lp, ms, k in reversed(keep):
+            self._air_add(lp, ms, k, live=False)
 
     def _on_jump(self, ref_n):
         """The low-pass left the air phase's level ``ref_n`` [N]: a touch-down the 512 ms MS window
@@ -513,7 +563,7 @@ class BiasObserver:
 
     def _air_slope(self):
         """The least-squares drift rate of the committed air samples [N/s] (None: too few)."""
-        s_lp, _, s_k, n, s_kk, s_lk = self._air_sum
+        s_lp, s_k, n, s_kk, s_lk = self._air_ss
         if n < self._air_slope_min:
             return None
         var = s_kk - s_k * s_k / n
@@ -552,11 +602,12 @@ class BiasObserver:
 
     def _air_enters(self, y_lp, y_ms):
         """Whether an air phase starts at this sample: the MS estimate at most
-        ``air_ms_max_n`` and, once a zero exists, the force estimate at most ``air_jump_n``
-        plus what an unseen drift rate (:data:`AIR_SLOPE_NOISE_N_PER_S`) can have added since
-        the last zero, up to ``refit_min_n`` (an MS dip in a light contact, or the MS window
-        still showing air just after a touch-down, is no retract); or the MS estimate low for
-        :data:`AIR_BLOCK_S` on end (the spectrum alone, when the bias is off)."""
+        ``air_ms_max_n`` and, once a zero exists, a retract: ``y_lp`` half of ``refit_min_n``
+        below its largest value of the last :data:`AIR_BLOCK_S`, or the force estimate at most
+        ``air_jump_n`` plus what an unseen drift rate (:data:`AIR_SLOPE_NOISE_N_PER_S`) can
+        have added since the last zero, up to ``refit_min_n`` (an MS dip in a light contact,
+        or the MS window still showing air just after a touch-down, is no retract); or the MS
+        estimate low for :data:`AIR_BLOCK_S` on end (the spectrum alone)."""
         c = self.config
         if y_ms > c.air_ms_max_n:
             self._ms_low = 0
@@ -564,6 +615,8 @@ class BiasObserver:
         self._ms_low += 1
         if self._last_zero is None or self._ms_low >= self._air_block:
             return True
+        if self._lp_max[0][1] - y_lp >= 0.5 * c.refit_min_n:
+            return True                 # a retract within the last AIR_BLOCK_S
         dt = (self._k - self.last_zero_sample) / c.sample_rate_hz
         tolerance = min(c.air_jump_n + AIR_SLOPE_NOISE_N_PER_S * dt,
                         max(c.air_jump_n, c.refit_min_n))
@@ -574,12 +627,24 @@ class BiasObserver:
         self._k += 1
         self.raw_bias += self.rate / c.sample_rate_hz
         self.p += self._q
+        m = self._lp_max                # the largest y_lp of the last AIR_BLOCK_S
+        while m and m[-1][1] <= y_lp:
+            m.pop()
+        m.append((self._k, y_lp))
+        if m[0][0] <= self._k - self._air_block:
+            m.popleft()
         if y_ms is not None and not self._in_air and self._air_enters(y_lp, y_ms):
             self._air_start()
+            self._air_lookback(y_lp, y_ms)
+        self._recent.append((y_lp, y_ms, self._k))
         if self._in_air and y_ms is not None and y_ms > (
                 self._air_exit_n if self._pending_k is None else self._pending_ms + max(
                     AIR_MS_NOISE_N, 0.5 * c.scale_min * abs(y_lp - self._step_from))):
-            self._end_air()                     # contact (a pending step: a touch-down)
+            self._ms_high += 1
+            if self._ms_high >= AIR_MS_CONFIRM_SAMPLES:
+                self._end_air()                 # contact (a pending step: a touch-down)
+        else:
+            self._ms_high = 0
         if self._in_air:
             if self._pending_k is not None and self._k >= self._pending_k:
                 self._pending_k = None          # the MS still says air: a weight came off
@@ -587,8 +652,6 @@ class BiasObserver:
                 self.state = 'touch_down'
                 return y_lp - self.raw_bias
             s_all, n_all, m_all = self._air_all
-            if n_all == AIR_JUMP_MIN_SAMPLES:   # the reference: the first samples' mean
-                self._air_ref = (s_all / n_all, self._k - (n_all + 1) / 2)
             if n_all >= AIR_JUMP_MIN_SAMPLES:   # carried with the drift rate
                 ref = self._air_ref[0] + self.rate * (self._k - self._air_ref[1]) / \
                     c.sample_rate_hz
@@ -597,13 +660,7 @@ class BiasObserver:
                 self._on_jump(ref)
                 self.state = 'touch_down'
                 return y_lp - self.raw_bias
-            self._air_all = [s_all + y_lp, n_all + 1, m_all + y_ms]
-            self._air_fifo.append((y_lp, y_ms, self._k))
-            if len(self._air_fifo) > self._air_guard:
-                lp, ms, k = self._air_fifo.popleft()
-                a = self._air_sum
-                self._air_sum = [a[0] + lp, a[1] + ms, a[2] + k, a[3] + 1, a[4] + k * k,
-                                 a[5] + lp * k]
+            self._air_add(y_lp, y_ms, self._k)
             z = None if self._pending_k is not None else self._air_zero_now()
             if z is None:
                 self.state = 'air' if self._pending_k is None else 'touch_down'
@@ -666,7 +723,7 @@ TRACK_DEADBAND_PER_VAL_RMSE = 0.3
 AIR_LEARNING_MAX_N = 0.2
 
 
-def config_from_training(training, sample_rate_hz=1000.0, **overrides):
+def config_from_training(training, sample_rate_hz=SAMPLE_RATE_HZ, **overrides):
     """The :class:`FusionConfig` for an MS model from its ``meta['training']`` facts.
 
     Force range: ``label_min_n`` .. ``label_max_n`` (unbounded where missing); offset

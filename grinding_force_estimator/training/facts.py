@@ -13,7 +13,8 @@ import numpy as np
 from grinding_force_estimator.training.dataset import (load_trials, manifest_hash,
                                                        split_validation, with_labels)
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
+from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.training.windows import (DEFAULT_TRAIN_STRIDE, cached_window_set,
@@ -54,12 +55,13 @@ def training_extras(est, trials, ws, config, stride):
     for t in trials:
         if t.wrist_xy is None:
             continue
-        lp = LowPassFilter(5.0, config.sample_rate_hz).filter(np.hypot(t.wrist_xy[:, 0],
-                                                                       t.wrist_xy[:, 1]))
+        lp = LowPassFilter(FT_LOWPASS_HZ, config.sample_rate_hz).filter(
+            np.hypot(t.wrist_xy[:, 0], t.wrist_xy[:, 1]))
         inside = (t.stamps_ns >= t.contact_ns[0]) & (t.stamps_ns <= t.contact_ns[1])
         lateral.append(lp[inside])
     if lateral and sum(x.size for x in lateral):
         out['lateral_max_n'] = float(np.percentile(np.concatenate(lateral), 99))
+        out['lateral_cutoff_hz'] = FT_LOWPASS_HZ
     if ms and getattr(est, 'forward', None) is not None:
         air = []
         for t in trials:
@@ -74,7 +76,7 @@ def training_extras(est, trials, ws, config, stride):
     return out
 
 
-def fused_config(extras, sample_rate_hz=1000.0):
+def fused_config(extras, sample_rate_hz=SAMPLE_RATE_HZ):
     """The :class:`FusionConfig` of a fused model from its training facts ``extras``
     (:func:`training_extras` plus the MS model's ``val_rmse`` and ``label_p1_n``).
 
@@ -88,6 +90,32 @@ def fused_config(extras, sample_rate_hz=1000.0):
     from grinding_force_estimator.estimator.fusion import config_from_training
     return config_from_training(extras, sample_rate_hz, contact_threshold_n=contact_gate_n(
         extras.get('air_level_n'), extras.get('label_p1_n')))
+
+
+#: What :func:`fuse` measures or records beyond the CNN+MS model's own training facts.
+FUSED_FACTS = ('label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n',
+               'air_level_n', 'label_p1_n', 'kind', 'ms_kind', 'labels', 'fuse_wall_time_s')
+
+
+def refused(fused_est, ms_est):
+    """The fused model ``fused_est`` with the :class:`FusionConfig` that :func:`fused_config`
+    gives today for its recorded training facts: how a fused model is re-shipped after a change
+    of the fusion rules or settings, with no training and no data. ``ms_est``: the CNN+MS
+    model it wraps (the same weights; ConfigError otherwise); its training meta is the base,
+    plus the fused model's own :data:`FUSED_FACTS`, as :func:`fuse` writes them."""
+    if fused_est.kind != 'fused' or ms_est.kind != 'cnn_ms':
+        raise ConfigError(f'refused needs a fused and a cnn_ms model, not {fused_est.kind!r} '
+                          f'and {ms_est.kind!r}')
+    a, b = fused_est.weights or {}, ms_est.weights or {}
+    if sorted(a) != sorted(b) or not all(np.array_equal(a[k], b[k]) for k in a):
+        raise ConfigError('refused: the fused model does not wrap this cnn_ms model (the '
+                          'weights differ)')
+    old = fused_est.meta.get('training') or {}
+    training = dict(ms_est.meta.get('training') or {},
+                    **{k: old[k] for k in FUSED_FACTS if k in old})
+    out = make_fused(ms_est, fused_config(training, ms_est.sample_rate_hz))
+    out.meta['training'] = training
+    return out
 
 
 def contact_gate_n(air_level_n=None, label_p1_n=None):
