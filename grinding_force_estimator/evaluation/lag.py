@@ -5,8 +5,9 @@ shape it), so every number is relative to the reference sensor's own response to
 command step: ``delay_50_s = t50(estimate) - t50(reference)``, likewise at 90 %. Each signal is
 normalised by its own settled levels before and after the step (the mean of the last 20 % of
 each interval), so that a constant offset, which is the subject of the accuracy tables, does not
-count as lag here. A crossing counts once the signal has stayed beyond the fraction for
-:data:`HOLD_S` (a brief excursion, e.g. a bias decision switching, is not the response).
+count as lag here. The estimate's crossing counts once it has stayed beyond the fraction for
+:data:`HOLD_S` (a brief excursion, e.g. a bias decision switching, is not the response); the
+reference's is its first (its runout vibration would otherwise delay it).
 Overshoot: the largest excursion beyond the signal's own final level, as a fraction of its step
 size. Summaries are medians over the steps (robust to one odd step) with the means beside
 them, and every step's values are returned.
@@ -75,10 +76,10 @@ def step_response(reference, estimate, step_indices, sample_rate_hz=SAMPLE_RATE_
         if stop - start < 10 or not np.isfinite(estimate[prev:stop]).all():
             continue
         row = {}
-        for name, x in (('reference', reference), ('estimate', estimate)):
+        for name, x, h in (('reference', reference, 1), ('estimate', estimate, hold)):
             a, b = _levels(x, prev, start), _levels(x, start, stop)
-            t50 = _crossing(x, start, stop, a, b, 0.5, hold)
-            t90 = _crossing(x, start, stop, a, b, 0.9, hold)
+            t50 = _crossing(x, start, stop, a, b, 0.5, h)
+            t90 = _crossing(x, start, stop, a, b, 0.9, h)
             over = np.max((x[start:stop] - b) * np.sign(b - a)) / abs(b - a) if b != a else 0.0
             row[name] = (t50, t90, max(0.0, float(over)))
         if None in row['reference'][:2] or None in row['estimate'][:2]:

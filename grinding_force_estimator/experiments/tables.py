@@ -83,8 +83,8 @@ def tables_markdown(report):
         lines += ['', f'## Lag: force steps 1.5 N <-> 4 N every {lag["period_s"]:g} s '
                   f'({lag["trials"]} trials), relative to the reference sensor', '']
         if medians:
-            lines += ['Medians over the steps (means in parentheses); a crossing counts once '
-                      'the signal stays beyond it for 20 ms.', '']
+            lines += ['Medians over the steps (means in parentheses); an estimate\'s crossing '
+                      'counts once it stays beyond it for 20 ms.', '']
         lines += ['| model | delay 50 % [s] | delay 90 % [s] | overshoot | steps |',
                   '|---|---|---|---|---|']
         for m in LAG_MODELS:
