@@ -14,8 +14,10 @@ trial holds a single contact for ``long_s`` (>= 60 s) with drift and no air phas
 
 Estimators (:data:`ESTIMATORS`): the 5 Hz low-pass, the shipped CNN+MS, the fused estimator as
 shipped before issue 20 (:data:`LEGACY_FUSION`, the contact-only Kalman filter with its
-deadband) and the re-calibrating one (:func:`new_fused`). Every fused run uses the node's
-plausibility bound (``PipelineConfig().plausibility_n`` resolved for the model), not inf.
+deadband) and the re-calibrating one as shipped (``models/fused.npz``; :func:`new_fused`
+builds it around a CNN+MS with candidate settings, for the development seed). Every fused
+run uses the node's plausibility bound (``PipelineConfig().plausibility_n`` resolved for the
+model), not inf.
 
 Each cell: RMSE and mean bias [N] over the contact phases (from ``settle_s`` after each
 touch-down to the retract) against the reference force, the ratio to the same estimator's
@@ -33,8 +35,8 @@ import numpy as np
 
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.filters import LowPassFilter
-from grinding_force_estimator.estimator.model_file import (SHIPPED_MS, load_model,
-                                                         shipped_model_path)
+from grinding_force_estimator.estimator.model_file import (SHIPPED_DEFAULT, SHIPPED_MS,
+                                                         load_model, shipped_model_path)
 from grinding_force_estimator.estimator.fusion import FusionConfig
 from grinding_force_estimator.estimator.pipeline import PipelineConfig, plausibility_of
 from grinding_force_estimator.estimator.runtime import make_fused
@@ -186,9 +188,10 @@ def measured(trial, error, seed):
 
 
 def estimators(fused_path=None, ms_path=None):
-    """``{name: Estimator}`` of :data:`ESTIMATORS` (the shipped files by default)."""
+    """``{name: Estimator}`` of :data:`ESTIMATORS`: the shipped files by default (the
+    re-calibrating fused one is ``models/fused.npz``, what the node runs)."""
     ms = load_model(ms_path or shipped_model_path(SHIPPED_MS))
-    new = load_model(fused_path) if fused_path else new_fused(ms)
+    new = load_model(fused_path or shipped_model_path(SHIPPED_DEFAULT))
     return {'lpf': None, 'cnn_ms': ms,
             'fused_legacy': make_fused(ms, FusionConfig.from_dict(LEGACY_FUSION)),
             'fused': new}
