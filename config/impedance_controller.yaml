@@ -47,9 +47,13 @@
     # Largest speed of the position command: targets, paths and retracts are followed at most this
     # fast [m/s] (range [1e-06, 10.0]; read-only)
     max_speed: 0.05
-    # A carrier speed (any axis) above this in force control -> retract [m/s] (range [0.0001,
-    # 100.0]; read-only)
+    # A carrier speed (any axis) above this in force control for velocity_limit_time -> retract
+    # [m/s] (range [0.0001, 100.0]; read-only)
     velocity_limit: 0.1
+    # How long the speed must stay above velocity_limit: a touch-down or a burst of late states
+    # moves the filtered velocity for a few ms, a runaway for longer [s] (range [0.0, 1.0];
+    # read-only)
+    velocity_limit_time: 0.02
     # A carrier farther than this (any axis) from its position command in force control -> retract
     # [m] (range [0.0001, 10.0]; read-only)
     max_position_error: 0.02

@@ -154,6 +154,7 @@ NODE_PARAMETERS = [
     ('max_late_fraction', 0.25, (0.0, 1.0), True, None),
     ('max_speed', 0.05, (1e-6, 10.0), True, None),
     ('velocity_limit', 0.1, (1e-4, 100.0), True, None),
+    ('velocity_limit_time', 0.02, (0.0, 1.0), True, None),
     ('max_position_error', 0.02, (1e-4, 10.0), True, None),
     ('workspace_low', [-0.5, -0.5, -0.05], None, True, None),
     ('workspace_high', [0.5, 0.5, 0.5], None, True, None),

@@ -223,3 +223,17 @@ def test_waiting_says_what_it_waits_for(inputs, message):
         else:
             m.step(T0, CONTACT)
     assert m.mode == WAITING and m.health() == ('WARN', message)
+
+
+def test_a_brief_velocity_spike_is_no_runaway():
+    """A touch-down or a burst of late states moves the filtered velocity above the limit for
+    a few ms: no retract; held above it for velocity_limit_time it is one."""
+    m, k = _control()
+    z = CONTACT[2]
+    for i in range(400):
+        z += (0.3 if 100 <= i < 110 else 0.0) * 1e-3          # 10 ms at 0.3 m/s
+        m.on_force(3.0, T0 + k * MS)
+        m.step(T0 + k * MS, [0.0, 0.0, z])
+        k += 1
+    assert m.mode == CONTROL and m.velocity_trips == 0
+    assert m.config.velocity_limit_time == 0.02

@@ -89,7 +89,12 @@ class ControllerConfig:
         0.05, 'Largest speed of the position command: targets, paths and retracts are '
         'followed at most this fast [m/s]', low=1e-6, high=10.0)
     velocity_limit: float = _param(0.1, 'A carrier speed (any axis) above this in force '
-                                   'control -> retract [m/s]', low=1e-4, high=100.0)
+                                   'control for velocity_limit_time -> retract [m/s]',
+                                   low=1e-4, high=100.0)
+    velocity_limit_time: float = _param(
+        0.02, 'How long the speed must stay above velocity_limit: a touch-down or a burst of '
+        'late states moves the filtered velocity for a few ms, a runaway for longer [s]',
+        low=0.0, high=1.0)
     max_position_error: float = _param(
         0.02, 'A carrier farther than this (any axis) from its position command in force '
         'control -> retract [m]', low=1e-4, high=10.0)

@@ -70,6 +70,8 @@ from grinding_force_estimator.control.path import PathFollower, as_points
 from grinding_force_estimator.errors import ConfigError, InputError
 from grinding_force_estimator.estimator.filters import LowPassFilter
 
+NS_PER_S = 1_000_000_000
+
 WAITING, CONTROL, RETRACT, HOLD = 'waiting', 'control', 'retract', 'hold'
 #: Every mode of :class:`SafetyController`.
 MODES = (WAITING, CONTROL, RETRACT, HOLD)
@@ -173,6 +175,7 @@ class SafetyController:
         self.missed_states = self.state_gaps = self.out_of_order_states = 0
         self.held_steps = self.late_periods = self.late_trips = 0
         self.velocity_trips = self.position_error_trips = 0
+        self._fast_since_ns = None         # the stamp the speed first exceeded the limit
 
     # ----- inputs between robot states
     def on_force(self, force_n, stamp_ns, arrival_ns=None):
@@ -383,7 +386,13 @@ class SafetyController:
             return
         v = self.law.velocity
         speed = max(abs(v[0]), abs(v[1]), abs(v[2]))
-        if speed > c.velocity_limit:
+        if speed <= c.velocity_limit:
+            self._fast_since_ns = None
+        elif self._fast_since_ns is None:
+            self._fast_since_ns = stamp_ns
+        if self._fast_since_ns is not None and \
+                stamp_ns - self._fast_since_ns >= c.velocity_limit_time * NS_PER_S:
+            self._fast_since_ns = None
             self.velocity_trips += 1
             self._start_retract(stamp_ns, pos, VELOCITY_LIMIT,
                                 f'carrier at {speed:.3f} m/s > {c.velocity_limit:g} m/s')
@@ -424,6 +433,7 @@ class SafetyController:
         return t
 
     def _start_retract(self, stamp_ns, pos, reason, why=''):
+        self._fast_since_ns = None
         self.retract_reason = self.last_retract_reason = reason
         self.follower = None
         self.hold_position = None
