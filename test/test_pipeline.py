@@ -191,17 +191,24 @@ def test_an_estimate_the_sensor_contradicts_is_implausible(shipped_ms):
     assert off.reason_counts['implausible'] == 0
 
 
-def test_the_fused_bias_does_not_learn_an_implausible_disagreement(shipped_ms):
-    fused = make_fused(shipped_ms)
+@pytest.mark.parametrize('air_zero', [False, True])
+def test_the_fused_bias_does_not_learn_an_implausible_disagreement(shipped_ms, air_zero):
+    """A -3 N reading with a contact spectrum: the MS estimate and the low-pass disagree by
+    more than any sensor error explains: implausible, and the bias learns nothing, in the
+    contact-only mode and in the air-zero mode (no air seen here: no zero either)."""
+    from grinding_force_estimator.estimator.fusion import config_from_training
+    training = dict(shipped_ms.meta['training'], air_windows=air_zero)
+    fused = make_fused(shipped_ms, config_from_training(training))
+    assert fused.fusion.air_zero is air_zero
     stamps, values = _vibration(-3.0, n=6000)
     pipe = EstimatorPipeline(fused)
     _run(pipe, stamps, values)
-    assert pipe.stream.observer.state == 'implausible'
+    assert pipe.stream.observer.state == ('no_zero' if air_zero else 'implausible')
     assert pipe.bias_n == 0.0 and pipe.reason == 'implausible'
     trace = fused.fused_trace(values[:, 2], max_deviation_n=pipe.plausibility_n)
     assert np.all(trace['bias'] == 0.0)
-    learns = fused.fused_trace(values[:, 2])        # without the bound it would learn ~-6 N
-    assert learns['raw_bias'][-1] < -3.0
+    if not air_zero:        # without the bound the contact-only mode would learn ~-6 N
+        assert fused.fused_trace(values[:, 2])['raw_bias'][-1] < -3.0
 
 
 # ----- the tare ---------------------------------------------------------------------------------
