@@ -384,6 +384,17 @@ class BiasObserver:
             self.air_level_n = float(y_ms)
 
     @property
+    def samples(self):
+        """Samples seen since the last reset (the clock of :attr:`zero_measured_at`)."""
+        return self._k
+
+    @property
+    def zero_measured_at(self):
+        """The sample (on :attr:`samples`' clock) the trusted zero was measured at: the middle
+        of its air phase, or the tare; None before the first."""
+        return None if self._last_zero is None else self._last_zero[1]
+
+    @property
     def bias(self):
         """The applied bias [N]: the raw bias weighted by the offset decision (module
         docstring)."""

@@ -19,6 +19,8 @@ diagnostics name them as resolved):
 * pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray every ``diagnostics_period`` s, one
   status named ``<fully qualified node name>: force estimation``, ``hardware_id`` the sensor
   (the input's frame_id).
+* pub ``~/calibration`` diagnostic_msgs/DiagnosticArray at 10 Hz (fused models): the learned
+  bias, drift rate, the MS law's scale, the air zeros and the time of the last one.
 * pub ``~/bias`` std_msgs/Float64 at 10 Hz; srv ``~/tare`` std_srvs/Trigger (refused while the
   estimate says contact) and ``~/tare_force`` (the same without that rule; see docs/ros.md).
 
@@ -91,6 +93,17 @@ def _node_base():
     return Node
 
 
+
+def calibration_values(cal):
+    """The key-values of :meth:`EstimatorPipeline.calibration` (``{}`` for None): on
+    ``~/calibration`` and in ``/diagnostics``."""
+    if cal is None:
+        return {}
+    return {'learned bias [N]': cal['bias_n'], 'drift rate [N/s]': cal['rate_n_per_s'],
+            'law scale': cal['scale'], 'air zeros': cal['zeros'],
+            'since last zero [s]': cal['since_zero_s'],
+            'last zero stamp [ns]': cal['last_zero_stamp_ns'], 'calibration state': cal['state']}
+
 class EstimatorParts:
     """The force_estimator node's parameters, model, pipeline, topics and callbacks, on an
     rclpy node (this is mixed into :class:`ForceEstimatorNode` and the managed node).
@@ -150,11 +163,13 @@ class EstimatorParts:
         self._pub = create(WrenchStamped, TOPIC_OUT, out_qos)
         self._validity_pub = create(DiagnosticArray, TOPIC_VALIDITY, out_qos)
         self._bias_pub = create(Float64, '~/bias', QoSProfile(depth=10))
+        self._calibration_pub = create(DiagnosticArray, '~/calibration', QoSProfile(depth=10))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                diagnostics_qos())
         # (destroy function, entity): what _release() frees
         self._entities = [
             (destroy, self._pub), (destroy, self._validity_pub), (destroy, self._bias_pub),
+            (destroy, self._calibration_pub),
             (self.destroy_publisher, self._diag_pub),
             (self.destroy_timer, self.create_timer(0.1, self._on_bias_timer)),
             (self.destroy_service, self.create_service(Trigger, '~/tare', self._on_tare)),
@@ -354,6 +369,7 @@ class EstimatorParts:
             'rate mismatch': pipe.rate_mismatch,
             'bias [N]': pipe.bias_n,
         }
+        values.update(calibration_values(pipe.calibration()))
         values['input thread errors'] = self._sub.errors if self._sub is not None else 0
         level, message = 'OK', 'estimating'
         problems = []
@@ -401,6 +417,12 @@ class EstimatorParts:
     @until_shutdown
     def _on_bias_timer(self):
         self._bias_pub.publish(encode_float64(float(self.pipeline.bias_n)))
+        with self._lock:
+            cal = self.pipeline.calibration()
+        if cal is not None:         # fused models: what the estimator learned, and when
+            publish_diagnostics(self, self._calibration_pub, [status(
+                f'{self.fqn}: calibration', self._frame_id, 'OK', cal['state'],
+                calibration_values(cal))])
 
     @until_shutdown
     def _on_tare(self, request, response):
