@@ -51,6 +51,26 @@ def pytest_terminal_summary(terminalreporter):
                                     'rerun: look at them before trusting this run')
 
 
+# ----- shared fixtures: DDS tests ------------------------------------------------------------
+@pytest.fixture()
+def ros_session(request):
+    """A :class:`conftest_ros.RosSession` whose helper node is named after the test module."""
+    from conftest_ros import RosSession
+    s = RosSession(request.module.__name__.rpartition('.')[2].removeprefix('test_'))
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope='module')
+def untrained_model_file(tmp_path_factory):
+    """An untrained CNN+MS model file (seed 0): the node's mechanics without a trained law."""
+    from grinding_force_estimator.estimator.model_file import save_model
+    from grinding_force_estimator.training.network import build_estimator
+    path = tmp_path_factory.mktemp('model') / 'm.npz'
+    save_model(path, build_estimator('cnn_ms', seed=0))
+    return path
+
+
 # ----- shared fixtures: the fused model kind's training and evaluation tests ------------------
 @pytest.fixture(scope='module')
 def syn_data(tmp_path_factory):

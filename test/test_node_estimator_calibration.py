@@ -9,27 +9,20 @@ import sim_signals
 from grinding_force_estimator.estimator.model_file import shipped_model_path
 from grinding_force_estimator.estimator.pipeline import EstimatorPipeline
 
-from conftest_ros import Collector, RosSession
+from conftest_ros import Collector
 from test_node_estimator_policy import Rig
 
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture()
-def session():
-    s = RosSession('calibration_test')
-    yield s
-    s.close()
-
-
-def test_the_node_says_what_it_learned_and_when(session):
+def test_the_node_says_what_it_learned_and_when(ros_session):
     from diagnostic_msgs.msg import DiagnosticArray
     t = sim_signals.profile_trial((2.0, 2.5), 11, hold_s=2.0, air_s=2.0)
     stamps, wrist = t['stamps'], t['wrist']
     second = t['contacts'][1]['start_ns']
     n = int(np.searchsorted(stamps, second + 1_500_000_000))   # 1.5 s into the 2nd contact
-    rig = Rig(session, shipped_model_path())
-    cal = Collector(session, DiagnosticArray, 'force_estimator/calibration')
+    rig = Rig(ros_session, shipped_model_path())
+    cal = Collector(ros_session, DiagnosticArray, 'force_estimator/calibration')
     rig.publish(stamps[:n], wrist[:n], spin_every=25)
     rig.wait_outputs(n)
     pipe = EstimatorPipeline(rig.node.estimator, rig.node.pipeline.config)
@@ -47,7 +40,7 @@ def test_the_node_says_what_it_learned_and_when(session):
         st = msgs[-1].status[0]
         return st, {kv.key: kv.value for kv in st.values}
 
-    assert session.spin_until(lambda: latest() is not None and latest()[1]['air zeros']
+    assert ros_session.spin_until(lambda: latest() is not None and latest()[1]['air zeros']
                               == str(want['zeros']), timeout=10)
     st, kv = latest()
     assert st.name == '/force_estimator: calibration' and st.hardware_id == 'ft_sensor'
@@ -56,5 +49,5 @@ def test_the_node_says_what_it_learned_and_when(session):
     assert float(kv['learned bias [N]']) == pytest.approx(want['bias_n'], abs=1e-5)
     assert float(kv['law scale']) == pytest.approx(want['scale'], rel=1e-5)
     assert float(kv['drift rate [N/s]']) == pytest.approx(want['rate_n_per_s'], abs=1e-6)
-    assert session.spin_until(lambda: any(kv.get('air zeros') == str(want['zeros'])
+    assert ros_session.spin_until(lambda: any(kv.get('air zeros') == str(want['zeros'])
                                           for kv, _ in rig.statuses()), timeout=10)

@@ -9,33 +9,25 @@ import sim_signals
 from grinding_force_estimator.estimator.model_file import shipped_model_path
 from grinding_force_estimator.io.cdr import decode_wrench, encode_wrench
 
-from conftest_ros import RosSession
 from test_node_estimator_policy import Rig, _signal
 
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture()
-def session():
-    s = RosSession('safety_test')
-    yield s
-    s.close()
-
-
-def _call_while_streaming(session, rig, client, stamps, values, i):
+def _call_while_streaming(ros_session, rig, client, stamps, values, i):
     """Call ``client`` while the sensor keeps streaming from sample ``i``; returns
     ``(response, next i)``."""
     from std_srvs.srv import Trigger
     fut = client.call_async(Trigger.Request())
     while not fut.done() and i < len(stamps):
         rig.pub.publish(encode_wrench(int(stamps[i]), 'ft_sensor', values[i].tolist()))
-        session.executor.spin_once(timeout_sec=0.001)
+        ros_session.executor.spin_once(timeout_sec=0.001)
         i += 1
     assert fut.done(), 'no answer while the sensor streamed'
     return fut.result(), i
 
 
-def test_a_tare_in_contact_is_refused_and_tare_force_overrides(session):
+def test_a_tare_in_contact_is_refused_and_tare_force_overrides(ros_session):
     """3.4 N of simulated contact with the shipped fused model: ~/tare answers why it refuses
     and the estimate keeps the contact force; ~/tare_force takes it (the override)."""
     from std_srvs.srv import Trigger
@@ -43,9 +35,9 @@ def test_a_tare_in_contact_is_refused_and_tare_force_overrides(session):
     stamps, wrist = t['stamps'], t['wrist']
     start = int(np.searchsorted(stamps, t['contacts'][0]['start_ns']))
     mid = start + 3000                                  # 3 s into the 6 s contact
-    rig = Rig(session, shipped_model_path())
-    tare = session.node.create_client(Trigger, 'force_estimator/tare')
-    force = session.node.create_client(Trigger, 'force_estimator/tare_force')
+    rig = Rig(ros_session, shipped_model_path())
+    tare = ros_session.node.create_client(Trigger, 'force_estimator/tare')
+    force = ros_session.node.create_client(Trigger, 'force_estimator/tare_force')
     assert tare.wait_for_service(timeout_sec=10) and force.wait_for_service(timeout_sec=10)
     rig.publish(stamps[:mid], wrist[:mid], spin_every=25)
     rig.wait_outputs(mid)
@@ -54,19 +46,19 @@ def test_a_tare_in_contact_is_refused_and_tare_force_overrides(session):
     i = mid
     while rig.node.pipeline.guard.accepted < mid + 20:
         rig.pub.publish(encode_wrench(int(stamps[i]), 'ft_sensor', wrist[i].tolist()))
-        session.executor.spin_once(timeout_sec=0.001)
+        ros_session.executor.spin_once(timeout_sec=0.001)
         i += 1
     bias = rig.node.pipeline.bias_n
-    res, i = _call_while_streaming(session, rig, tare, stamps, wrist, i)
+    res, i = _call_while_streaming(ros_session, rig, tare, stamps, wrist, i)
     assert not res.success and 'contact' in res.message, res.message
     assert rig.node.pipeline.bias_n == pytest.approx(bias, abs=0.05)   # not taken
-    res, i = _call_while_streaming(session, rig, force, stamps, wrist, i)
+    res, i = _call_while_streaming(ros_session, rig, force, stamps, wrist, i)
     assert res.success and 'tared' in res.message, res.message
     assert rig.node.pipeline.bias_n == pytest.approx(before + bias, abs=0.6)
 
 
 @pytest.mark.parametrize('passthrough', ['lowpass', 'raw'])
-def test_saturated_input_never_reaches_the_output(session, tmp_path, passthrough):
+def test_saturated_input_never_reaches_the_output(ros_session, tmp_path, passthrough):
     """1e9 N on force.z for 0.5 s: every published force.z stays within saturation_n (the
     last clean fallback is held), the event is logged once, and once the window has passed
     the saturation the output is the one of the same stream without it (no state saw those
@@ -81,7 +73,7 @@ def test_saturated_input_never_reaches_the_output(session, tmp_path, passthrough
     values = clean.copy()
     values[1000:1500, 2] = 1e9
     values[1200:1300, 0] = -1e9                                 # and force.x, for a while
-    rig = Rig(session, model, saturation_n=1000.0, passthrough=passthrough)
+    rig = Rig(ros_session, model, saturation_n=1000.0, passthrough=passthrough)
     rig.publish(stamps, values, spin_every=25)
     rig.wait_outputs(n)
     wrenches = np.array([decode_wrench(b)[2] for b in rig.out.take_raw()])

@@ -56,7 +56,6 @@ class Operator:
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
-        from std_srvs.srv import Trigger
         self.rclpy = rclpy
         self.context = rclpy.Context()
         self.domain_id = int(domain_id)
@@ -98,9 +97,7 @@ class Operator:
         self.pub_path = self.node.create_publisher(PathMsg, '/impedance_controller/path', 10)
         self.pub_force = self.node.create_publisher(Float64,
                                                     '/impedance_controller/force_command', 10)
-        self.tare = self.node.create_client(Trigger, '/fake_ft_sensor/tare')
-        self._msg = {'PointStamped': PointStamped, 'Path': PathMsg, 'Float64': Float64,
-                     'Trigger': Trigger}
+        self._msg = {'PointStamped': PointStamped, 'Path': PathMsg, 'Float64': Float64}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -173,18 +170,6 @@ class Operator:
             ps.pose.orientation.w = 1.0
             msg.poses.append(ps)
         self.pub_path.publish(msg)
-
-    def call_tare(self, timeout=5.0):
-        if not self.tare.wait_for_service(timeout_sec=timeout):
-            raise SimulationError('service /fake_ft_sensor/tare not available')
-        fut = self.tare.call_async(self._msg['Trigger'].Request())
-        deadline = time.monotonic() + timeout
-        while not fut.done():
-            if time.monotonic() > deadline:
-                raise SimulationError('service /fake_ft_sensor/tare did not answer')
-            time.sleep(0.01)
-        if not fut.result().success:
-            raise SimulationError(f'tare failed: {fut.result().message}')
 
     def close(self):
         self._stop.set()
