@@ -6,19 +6,10 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.estimator import model_file as model_file_module
-from grinding_force_estimator.training.network import build_estimator
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
-from grinding_force_estimator.estimator.model_file import save_model
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture(scope='module')
-def model_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp('model') / 'm.npz'
-    save_model(path, build_estimator('cnn_ms', seed=0))
-    return path
 
 
 @pytest.mark.parametrize('args,message', [
@@ -26,8 +17,8 @@ def model_file(tmp_path_factory):
     (['-p', 'model_path:={model}', '-p', 'warmup:=sometimes'], "warmup='sometimes'"),
     (['-p', 'model_path:={model}', '-p', 'decimation:=0'], 'decimation out of range'),
 ])
-def test_bad_start_up_exits_non_zero_with_reason(tmp_path, model_file, args, message):
-    args = [a.format(tmp=tmp_path, model=model_file) for a in args]
+def test_bad_start_up_exits_non_zero_with_reason(tmp_path, untrained_model_file, args, message):
+    args = [a.format(tmp=tmp_path, model=untrained_model_file) for a in args]
     proc = start_node('grinding_force_estimator.nodes.force_estimator', args,
                       log_path=tmp_path / 'log')
     try:
@@ -46,12 +37,12 @@ def session():
     s.close()
 
 
-def _node(session, model_file, **params):
+def _node(session, untrained_model_file, **params):
     from rclpy.parameter import Parameter
     from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
     # max_silence 10 s: pauses of this pytest process between batches must not reset the
     # window (the silence itself is tested below with max_silence 1 s)
-    base = {'model_path': str(model_file), 'input_reliability': 'reliable',
+    base = {'model_path': str(untrained_model_file), 'input_reliability': 'reliable',
             'input_depth': 5000, 'output_depth': 5000, 'diagnostics_period': 0.2,
             'max_silence': 10.0}
     base.update(params)
@@ -76,14 +67,14 @@ def _publish(session, pub, stamps, values, frame='ft_sensor'):
                 session.executor.spin_once(timeout_sec=0.0)
 
 
-def test_stream_silence_with_continuous_stamps_warms_up_again(session, model_file):
+def test_stream_silence_with_continuous_stamps_warms_up_again(session, untrained_model_file):
     """The stream stops for longer than max_silence (wall clock) and comes back with stamps
     that continue where they stopped (a paused simulator): no stamp gap, but the buffer is
     stale: the node resets, warms up again and counts it on /diagnostics."""
     import time
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
-    node = _node(session, model_file, max_silence=1.0)
+    node = _node(session, untrained_model_file, max_silence=1.0)
     pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
                                         QoSProfile(depth=5000))
     assert session.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
@@ -105,12 +96,12 @@ def test_stream_silence_with_continuous_stamps_warms_up_again(session, model_fil
     assert kv['silences (wall-clock gaps)'] == 1
 
 
-def test_non_finite_dropped_counted_and_reported(session, model_file):
+def test_non_finite_dropped_counted_and_reported(session, untrained_model_file):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     from grinding_force_estimator.evaluation.replay import estimate_series
-    node = _node(session, model_file)
+    node = _node(session, untrained_model_file)
     out = Collector(session, WrenchStamped, 'ft_sensor/wrench_filtered')
     diag = Collector(session, DiagnosticArray, '/diagnostics')
     pub = session.node.create_publisher(WrenchStamped, 'ft_sensor/wrench',
@@ -150,11 +141,11 @@ def test_non_finite_dropped_counted_and_reported(session, model_file):
     assert 'input rate [Hz]' in kv and 'output rate [Hz]' in kv
 
 
-def test_default_model_path_and_run_time_parameters(session, model_file, monkeypatch):
+def test_default_model_path_and_run_time_parameters(session, untrained_model_file, monkeypatch):
     from rclpy.parameter import Parameter
-    monkeypatch.setattr(model_file_module, 'shipped_model_path', lambda: model_file)
-    node = _node(session, model_file, model_path='', warmup='none')
-    assert node.model_path == str(model_file) and node.pipeline.config.warmup == 'none'
+    monkeypatch.setattr(model_file_module, 'shipped_model_path', lambda: untrained_model_file)
+    node = _node(session, untrained_model_file, model_path='', warmup='none')
+    assert node.model_path == str(untrained_model_file) and node.pipeline.config.warmup == 'none'
     ok = node.set_parameters([Parameter('decimation', value=4),
                               Parameter('passthrough', value='raw')])
     assert all(r.successful for r in ok)
@@ -169,12 +160,12 @@ def test_default_model_path_and_run_time_parameters(session, model_file, monkeyp
     assert desc[1].integer_range[0].to_value == 1000 and desc[1].description
 
 
-def test_node_log_says_warming_up_and_ready(tmp_path, model_file):
+def test_node_log_says_warming_up_and_ready(tmp_path, untrained_model_file):
     """The console script logs warm-up once and ready once, then exits 0 on SIGTERM."""
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     proc = start_node('grinding_force_estimator.nodes.force_estimator',
-                      ['-p', f'model_path:={model_file}', '-p', 'input_reliability:=reliable',
+                      ['-p', f'model_path:={untrained_model_file}', '-p', 'input_reliability:=reliable',
                        '-p', 'input_depth:=2000'], log_path=tmp_path / 'log')
     s = RosSession('log_test')
     try:
@@ -195,13 +186,13 @@ def test_node_log_says_warming_up_and_ready(tmp_path, model_file):
     assert log.count('warming up') == 1 and log.count('estimator ready') == 1, log
 
 
-def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session, model_file):
+def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session, untrained_model_file):
     """``-p sample_rate_hz:=1000 -p max_gap:=1 -p saturation_n:=50`` (rclpy gives integers):
     every one is declared and stored as a double, the read-only ones too (``ros2 param get``
     and ``describe`` show DOUBLE), and the pipeline gets the values."""
     from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
-    node = _node(session, model_file, sample_rate_hz=1000, max_gap=1, saturation_n=50)
+    node = _node(session, untrained_model_file, sample_rate_hz=1000, max_gap=1, saturation_n=50)
     for name, value in (('sample_rate_hz', 1000.0), ('max_gap', 1.0), ('saturation_n', 50.0)):
         p = node.get_parameter(name)
         assert (p.type_, p.value) == (Parameter.Type.DOUBLE, value), name
@@ -210,7 +201,7 @@ def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session,
     assert (c.sample_rate_hz, c.max_gap, c.saturation_n) == (1000.0, 1.0, 50.0)
 
 
-def test_ctrl_c_under_traffic_exits_cleanly_without_a_fatal_line(tmp_path, model_file):
+def test_ctrl_c_under_traffic_exits_cleanly_without_a_fatal_line(tmp_path, untrained_model_file):
     """SIGINT while the node works off a backlog of input: exit code 0 and no 'Exception in
     ... callback' FATAL line. (Before: a callback publishing while the signal shut the context
     down was logged by the executor as FATAL, in 3 of 6 tries with 1 kHz input.) Three
@@ -224,7 +215,7 @@ def test_ctrl_c_under_traffic_exits_cleanly_without_a_fatal_line(tmp_path, model
              for i in range(4000)]
     for attempt in range(3):
         proc = start_node('grinding_force_estimator.nodes.force_estimator',
-                          ['-p', f'model_path:={model_file}', '-p',
+                          ['-p', f'model_path:={untrained_model_file}', '-p',
                            'input_reliability:=reliable', '-p', 'input_depth:=5000'],
                           log_path=tmp_path / f'log{attempt}')
         s = RosSession('sigint_test')

@@ -4,19 +4,10 @@
 import numpy as np
 import pytest
 
-from grinding_force_estimator.estimator.model_file import save_model
-from grinding_force_estimator.training.network import build_estimator
 
 from conftest_ros import Collector, RosSession, node_log, start_node, stop_process
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture(scope='module')
-def model_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp('model') / 'm.npz'
-    save_model(path, build_estimator('cnn_ms', seed=0))
-    return path
 
 
 @pytest.fixture()
@@ -26,10 +17,10 @@ def session():
     s.close()
 
 
-def _node(session, model_file, cls=None, **params):
+def _node(session, untrained_model_file, cls=None, **params):
     from rclpy.parameter import Parameter
     from grinding_force_estimator.nodes.force_estimator import ForceEstimatorNode
-    base = {'model_path': str(model_file), 'input_reliability': 'reliable',
+    base = {'model_path': str(untrained_model_file), 'input_reliability': 'reliable',
             'input_depth': 5000, 'diagnostics_period': 60.0, 'max_silence': 10.0}
     base.update(params)
     node = (cls or ForceEstimatorNode)(context=session.context, parameter_overrides=[
@@ -38,7 +29,7 @@ def _node(session, model_file, cls=None, **params):
     return node
 
 
-def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path, model_file):
+def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path, untrained_model_file):
     """A 100 Hz stream into the 1 kHz model: the log says the rate and that the fallback is
     published, never 'publishing estimates'. (Before: validity said rate_mismatch and
     /diagnostics ERROR, but the log only 'estimator ready: publishing estimates'.)"""
@@ -46,7 +37,7 @@ def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path
     from rclpy.qos import QoSProfile
     from grinding_force_estimator.io.cdr import encode_wrench
     proc = start_node('grinding_force_estimator.nodes.force_estimator',
-                      ['-p', f'model_path:={model_file}', '-p', 'input_reliability:=reliable',
+                      ['-p', f'model_path:={untrained_model_file}', '-p', 'input_reliability:=reliable',
                        '-p', 'input_depth:=2000', '-p', 'max_silence:=10.0'],
                       log_path=tmp_path / 'log')
     s = RosSession('rate_log_test')
@@ -85,11 +76,11 @@ def _period(node, compute_us, n=1000):
 
 
 def test_slow_compute_without_loss_warns_with_hysteresis_and_loss_is_an_error(session,
-                                                                             model_file):
+                                                                             untrained_model_file):
     """compute p99 above the 1 ms period with nothing lost: WARN (before: ERROR, flapping
     with OK on a busy PC as p99 hovered around 1 ms); it stays raised while p99 is near the
     period and clears after 5 periods well below it; samples lost while slow: ERROR."""
-    node = _node(session, model_file)
+    node = _node(session, untrained_model_file)
     levels = [_period(node, us) for us in (1092, 950, 1050, 900, 300, 300, 300, 300)]
     assert [lv for lv, _, _ in levels] == ['WARN'] * 8
     assert [slow for _, _, slow in levels] == [True] * 8
@@ -106,7 +97,7 @@ def test_slow_compute_without_loss_warns_with_hysteresis_and_loss_is_an_error(se
     assert level == 'WARN' and slow
 
 
-def test_a_parameter_batch_refused_anywhere_changes_nothing(session, model_file):
+def test_a_parameter_batch_refused_anywhere_changes_nothing(session, untrained_model_file):
     """set_parameters_atomically with one value refused (here by a later on-set callback, as
     a subclass or rclpy's own may add): no value of the batch reaches the pipeline. (Before:
     the pipeline's callback applied its values while checking, so the first ones stayed
@@ -123,7 +114,7 @@ def test_a_parameter_batch_refused_anywhere_changes_nothing(session, model_file)
             self.add_on_set_parameters_callback(refuse)
             super()._declare()
 
-    node = _node(session, model_file, cls=Guarded)
+    node = _node(session, untrained_model_file, cls=Guarded)
     before = node.pipeline.config
     r = node.set_parameters_atomically([
         Parameter('invalid_output', value='none'), Parameter('decimation', value=2),
