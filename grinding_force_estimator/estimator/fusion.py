@@ -104,6 +104,11 @@ from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.settings import setting
 
+#: The learning gate's floor [N]: the bias learns in contact only above this MS estimate (a
+#: trained model's gate: this or its in-air level plus a margin, ``training.facts``). Higher than
+#: the validity monitor's no-contact threshold (``diagnosis.CONTACT_THRESHOLD_N``): learning
+#: wants a clear contact, the no-contact reason only the absence of one.
+CONTACT_GATE_N = 0.5
 #: Offset deadband = this many times the MS model's validation RMSE [N] (see
 #: :func:`offset_deadband_from_validation`).
 DEADBAND_PER_VAL_RMSE = 4.0
@@ -155,7 +160,8 @@ class FusionConfig:
     initial_sigma_n: float = setting(3.0, 'Prior standard deviation of the bias [N]',
                                      low=1e-6, high=1e3)
     contact_threshold_n: float = setting(
-        0.5, 'Contact-only filter: learn only above this MS estimate [N]', low=-1e3, high=1e3)
+        CONTACT_GATE_N, 'Contact-only filter: learn only above this MS estimate [N]',
+        low=-1e3, high=1e3)
     steady_band_n: float = setting(
         0.3, 'Learn only while |5 Hz low-pass - slow low-pass| is below this [N]', low=1e-6,
         high=1e3)

@@ -15,6 +15,7 @@ from grinding_force_estimator.training.dataset import (load_trials, manifest_has
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
+from grinding_force_estimator.estimator.fusion import CONTACT_GATE_N
 from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.training.windows import (DEFAULT_TRAIN_STRIDE, cached_window_set,
@@ -119,12 +120,13 @@ def refused(fused_est, ms_est):
 
 
 def contact_gate_n(air_level_n=None, label_p1_n=None):
-    """The fused estimator's contact gate [N]: ``max(0.5, air_level_n + 0.3)`` above the MS
-    network's in-air level ``air_level_n`` [N] (0.5 N without one), at most the 1st percentile
-    ``label_p1_n`` [N] of the training labels when known, and at least
+    """The fused estimator's contact gate [N]: ``max(CONTACT_GATE_N, air_level_n + 0.3)``
+    above the MS network's in-air level ``air_level_n`` [N] (CONTACT_GATE_N without one), at
+    most the 1st percentile ``label_p1_n`` [N] of the training labels when known, and at least
     :data:`MIN_CONTACT_GATE_N` then (see :func:`fused_config`). The one rule for the fused
     models of training, the reproduction and the demo."""
-    threshold = 0.5 if air_level_n is None else max(0.5, float(air_level_n) + 0.3)
+    threshold = CONTACT_GATE_N if air_level_n is None else \
+        max(CONTACT_GATE_N, float(air_level_n) + 0.3)
     if label_p1_n is not None:
         threshold = max(MIN_CONTACT_GATE_N, min(threshold, float(label_p1_n)))
     return threshold
