@@ -34,6 +34,11 @@ from grinding_force_estimator.nodes.demo_operator import DISCOVERY_RANGE, MS, RM
     Operator, decode, fill
 
 
+#: The controller's held-step age in the demo [s]: this VM's hypervisor stalls a vCPU for
+#: ~100 ms at times (``host_steal_s``), so the node default (10 ms) would hold the step at
+#: every stall and the path would stutter; 50 ms still keeps a stale force out of the law.
+MAX_INPUT_AGE_S = 0.05
+
 def _cpu_s(pid):
     """CPU time (user + system) of process ``pid`` from /proc/<pid>/stat [s], None if gone."""
     try:
@@ -207,7 +212,8 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
         children.start('impedance_controller', {
             'force_source': 'raw' if feedback == 'conventional' else 'estimate',
             'feed_rate': config.feed_m_per_s, 'force_command': 0.0,
-            'watchdog_timeout': watchdog, 'diagnostics_period': 0.5,
+            'watchdog_timeout': watchdog, 'max_input_age': min(watchdog, MAX_INPUT_AGE_S),
+            'diagnostics_period': 0.5,
             'thread_priority': THREAD_PRIORITY['impedance_controller']},
             env, logs / f'{name}_impedance_controller.log')
         op.wait_for(lambda: op.controller_commands() > 50, timeout_s,
