@@ -96,7 +96,7 @@ def test_quick_report_schema_and_files(quick):
     assert r['training']['fused']['kind'] == 'fused'
     # the fused estimator wraps the CNN+MS trained with in-air windows, reported beside cnn_ms
     assert r['training'][AIR_MODEL]['train_windows'] > r['training']['cnn_ms']['train_windows']
-    assert r['training']['fused']['fusion']['air_learning_max_n'] is not None
+    assert r['training']['fused']['fusion']['air_zero'] is True
     assert not list(out.glob('.*tmp*'))   # no partial outputs left behind
 
 
@@ -105,7 +105,7 @@ def test_quick_shipped_models_are_trained_on_the_calibration_data(quick):
     out, r = quick
     law_t = r['training'][law.LAW_MODEL]
     assert law_t['dataset'] == 'calibration' and law_t['shift_bands'] == 3.0
-    assert r['training'][law.LAW_FUSED]['fusion']['air_learning_max_n'] is not None
+    assert r['training'][law.LAW_FUSED]['fusion']['air_zero'] is True
     entry = r['law_model']
     for case in CASES:
         assert set(entry['cases'][case]) == set(law.COMPARED)
@@ -215,8 +215,8 @@ def test_only_reruns_standalone_steps_into_the_existing_report(tmp_path):
     report = runner.run(tmp_path, steps=(step,), merge=True)
     after = json.loads((tmp_path / 'report.json').read_text())
     assert after == report and after['frequency_floor'] == floor
-    assert {k: v for k, v in after.items() if k not in ('frequency_floor', 'timings')} == \
-        {k: v for k, v in before.items() if k != 'timings'}
+    kept = lambda r: {k: v for k, v in r.items() if k not in ('frequency_floor', 'timings')}
+    assert kept(after) == kept(before)
     assert set(after['timings']) == set(before['timings']) | {'floor_s'}
     tables = (tmp_path / 'tables.md').read_text()
     assert "The simulator's floor" in tables and 'RMSE 0.300 N' in tables

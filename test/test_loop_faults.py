@@ -22,6 +22,7 @@ the last sample that got an estimate to the send time of the robot state that th
 answered with the retract (independent of this process's own receive lag).
 """
 
+import gc
 import math
 import os
 import signal
@@ -138,7 +139,12 @@ def loop(tmp_path):
     procs['controller'] = start_node(
         'grinding_force_estimator.nodes.impedance_controller',
         ['--params-file', str(REPO / 'config' / 'impedance_controller.yaml'),
-         '-p', 'diagnostics_period:=0.5'], log_path=tmp_path / 'controller.log')
+         '-p', 'diagnostics_period:=0.5',
+         # this test is the watchdog's: the late-step retract and the held step
+         # (test_safety_late.py) would otherwise answer first to the pauses of the big pytest
+         # process that plays the robot
+         '-p', 'max_late_fraction:=1.0', '-p', f'max_input_age:={WATCHDOG_S}'],
+        log_path=tmp_path / 'controller.log')
     procs['estimator'] = start_node(
         'grinding_force_estimator.nodes.force_estimator',
         ['--params-file', str(REPO / 'config' / 'force_estimator.yaml'),
@@ -165,11 +171,16 @@ def loop(tmp_path):
                             and cmds.sub.get_publisher_count() > 0
                             and est.sub.get_publisher_count() > 0, timeout=90), logs()
         fcmd.publish(Float64(data=5.0))
+        # the robot lives in this (late in the suite, big) pytest process: its cyclic GC of
+        # every test's leftovers would pause the robot's 1 kHz states for tens of ms
+        gc.collect()
+        gc.freeze()
         robot.start()
         assert s.spin_until(lambda: len(est) > 300 and len(cmds) > 300, timeout=30), logs()
         yield {'session': s, 'robot': robot, 'cmds': cmds, 'est': est, 'procs': procs,
                'logs': logs, 'fcmd': fcmd, 'target': target}
     finally:
+        gc.unfreeze()
         if robot is not None:
             robot.stop()
         s.close()

@@ -165,7 +165,8 @@ def test_node_log_says_warming_up_and_ready(tmp_path, untrained_model_file):
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import QoSProfile
     proc = start_node('grinding_force_estimator.nodes.force_estimator',
-                      ['-p', f'model_path:={untrained_model_file}', '-p', 'input_reliability:=reliable',
+                      ['-p', f'model_path:={untrained_model_file}',
+                       '-p', 'input_reliability:=reliable',
                        '-p', 'input_depth:=2000'], log_path=tmp_path / 'log')
     s = RosSession('log_test')
     try:
@@ -186,7 +187,8 @@ def test_node_log_says_warming_up_and_ready(tmp_path, untrained_model_file):
     assert log.count('warming up') == 1 and log.count('estimator ready') == 1, log
 
 
-def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session, untrained_model_file):
+def test_integers_for_doubles_are_stored_as_doubles_also_when_read_only(session,
+                                                                        untrained_model_file):
     """``-p sample_rate_hz:=1000 -p max_gap:=1 -p saturation_n:=50`` (rclpy gives integers):
     every one is declared and stored as a double, the read-only ones too (``ros2 param get``
     and ``describe`` show DOUBLE), and the pipeline gets the values."""

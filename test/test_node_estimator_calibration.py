@@ -23,8 +23,10 @@ def test_the_node_says_what_it_learned_and_when(ros_session):
     n = int(np.searchsorted(stamps, second + 1_500_000_000))   # 1.5 s into the 2nd contact
     rig = Rig(ros_session, shipped_model_path())
     cal = Collector(ros_session, DiagnosticArray, 'force_estimator/calibration')
-    rig.publish(stamps[:n], wrist[:n], spin_every=25)
-    rig.wait_outputs(n)
+    for c in range(0, n, 2000):         # chunks within the 5000-deep input queue
+        e = min(n, c + 2000)
+        rig.publish(stamps[c:e], wrist[c:e], spin_every=25)
+        rig.wait_outputs(e)
     pipe = EstimatorPipeline(rig.node.estimator, rig.node.pipeline.config)
     for s, v in zip(stamps[:n].tolist(), wrist[:n].tolist()):
         pipe.step(s, 'ft_sensor', v)

@@ -29,7 +29,8 @@ def _node(session, untrained_model_file, cls=None, **params):
     return node
 
 
-def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path, untrained_model_file):
+def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path,
+                                                                        untrained_model_file):
     """A 100 Hz stream into the 1 kHz model: the log says the rate and that the fallback is
     published, never 'publishing estimates'. (Before: validity said rate_mismatch and
     /diagnostics ERROR, but the log only 'estimator ready: publishing estimates'.)"""
@@ -37,7 +38,8 @@ def test_log_says_the_rate_mismatch_and_that_the_output_is_the_fallback(tmp_path
     from rclpy.qos import QoSProfile
     from grinding_force_estimator.io.cdr import encode_wrench
     proc = start_node('grinding_force_estimator.nodes.force_estimator',
-                      ['-p', f'model_path:={untrained_model_file}', '-p', 'input_reliability:=reliable',
+                      ['-p', f'model_path:={untrained_model_file}',
+                       '-p', 'input_reliability:=reliable',
                        '-p', 'input_depth:=2000', '-p', 'max_silence:=10.0'],
                       log_path=tmp_path / 'log')
     s = RosSession('rate_log_test')
