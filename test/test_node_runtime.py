@@ -87,3 +87,34 @@ def test_estimator_input_runs_on_its_own_named_thread_pinned_by_input_cpu(tmp_pa
                     if (t / 'comm').read_text().strip() == 'gfe_input']
     finally:
         s.close()
+
+
+class _Ctx:
+    def __init__(self, ok):
+        self._ok = ok
+
+    def ok(self):
+        return self._ok
+
+
+class _Callbacks:
+    def __init__(self, ok, exc):
+        self.context, self._exc = _Ctx(ok), exc
+
+    @_common.until_shutdown
+    def tick(self):
+        raise self._exc
+
+
+def test_a_callback_losing_the_rosout_publisher_to_a_stop_ends_quietly():
+    """The race of one CI run: the SIGINT handler invalidated the rcl context while
+    ``context.ok()`` still said True and a log line failed to reach /rosout."""
+    err = RuntimeError("Failed to publish log message to rosout: publisher's context is "
+                       'invalid, at rcl/publisher.c:423')
+    assert _Callbacks(True, err).tick() is None
+    assert _Callbacks(False, ValueError('anything once stopped')).tick() is None
+
+
+def test_a_callback_error_while_running_still_propagates():
+    with pytest.raises(ValueError, match='a real bug'):
+        _Callbacks(True, ValueError('a real bug')).tick()

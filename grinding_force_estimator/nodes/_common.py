@@ -197,10 +197,18 @@ def until_shutdown(method):
                 # and its call ("rcl_shutdown already called": 1 CI run in ~10): stopped
                 if self.context.ok():
                     raise
-        except Exception:
-            if self.context.ok():
+        except Exception as exc:
+            if self.context.ok() and not _is_shutdown_error(exc):
                 raise
     return callback
+
+
+def _is_shutdown_error(exc):
+    """True for the errors a stop racing a callback raises while ``context.ok()`` can still
+    say True: rclpy's SIGINT handler shuts the rcl context down from C, and a log line going to
+    ``/rosout`` in that window raises "Failed to publish log message to rosout: publisher's
+    context is invalid" (1 CI run: the executor logged it as FATAL)."""
+    return 'context is invalid' in str(exc)
 
 
 def status(name, hardware_id, level, message, values):
