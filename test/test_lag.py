@@ -1,11 +1,15 @@
 """Step-response metrics: known delays and overshoot are measured back."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
 
 from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.evaluation.lag import HOLD_S, step_response
+
+MODELS = Path(__file__).resolve().parent.parent / 'models'
 
 
 def _square(n=8000, period=2000, lo=1.5, hi=4.0):
@@ -84,3 +88,28 @@ def test_medians_means_and_every_step():
     assert r['steps'] == 4 and per == pytest.approx([x / 1000 for x in lags], abs=0.002)
     assert r['delay_50_s'] == pytest.approx(0.055, abs=0.002)          # the median
     assert r['mean']['delay_50_s'] == pytest.approx(0.0875, abs=0.002)
+
+
+@pytest.mark.slow
+def test_the_shipped_fused_model_is_no_slower_than_the_lowpass_on_simulated_steps(tmp_path):
+    """Issue 20's 'keep the lag': the shipped re-calibrating fused model against the 5 Hz
+    low-pass on the lag experiment's quick force-step trials (1.5 N <-> 4 N in contact,
+    simulated here), median 90 % delay over every step. Measured: 0.054 / 0.055 s (quick),
+    0.0585 / 0.059 s (the full run's three trials)."""
+    from grinding_force_estimator.estimator.model_file import load_model
+    from grinding_force_estimator.evaluation.lag import summarise
+    from grinding_force_estimator.experiments.lag import LAG_PERIOD_S, lag_trials
+    from grinding_force_estimator.training.network import build_estimator
+    trials = lag_trials(tmp_path, quick=True, progress=lambda _: None)
+    delays = {}
+    for name, est in (('lpf', build_estimator('lpf')),
+                      ('fused', load_model(MODELS / 'fused.npz'))):
+        rows = []
+        for t in trials:
+            stop = int(t['steps'][-1]) + int(round(LAG_PERIOD_S * 1000))
+            full = np.full(t['wrist'].size, np.nan)
+            full[est.warmup_samples:] = est.estimate_signal(t['wrist'])
+            rows += step_response(t['reference'][:stop], full[:stop], t['steps'])['per_step']
+        delays[name] = summarise(rows)
+    assert delays['fused']['steps'] == delays['lpf']['steps'] >= 4
+    assert delays['fused']['delay_90_s'] <= delays['lpf']['delay_90_s'], delays
