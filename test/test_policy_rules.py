@@ -15,8 +15,9 @@ from grinding_force_estimator.estimator.diagnosis import REASONS, ValidityConfig
 from grinding_force_estimator.estimator.features import DEFAULT_CONFIG, band_edges_hz, features
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
-from grinding_force_estimator.estimator.pipeline import EstimatorPipeline, InputGuard, \
-    PipelineConfig, RateCheck, SaturationCheck, SilenceCheck
+from grinding_force_estimator.estimator.input_rules import InputGuard, RateCheck, \
+    SaturationCheck, SilenceCheck
+from grinding_force_estimator.estimator.pipeline import EstimatorPipeline, PipelineConfig
 from grinding_force_estimator.estimator.runtime import make_fused
 
 MS = 1_000_000

@@ -41,8 +41,9 @@ from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.estimator.diagnosis import dominant_bands
 from grinding_force_estimator.estimator.features import features_of_signal
 from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.input_rules import SaturationCheck
 from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, \
-    PipelineConfig, SaturationCheck
+    PipelineConfig
 
 #: Windows per network batch, counted from each segment's first window (batches of 32-128
 #: windows measured 2x faster per window than 256-4096 here: their activations stay in cache).
