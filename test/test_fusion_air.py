@@ -234,3 +234,24 @@ def test_the_air_the_ms_window_covered_before_its_first_estimate_gives_the_start
     contact = np.arange(f.size) > n_warm + n_air + 300
     assert obs.zeros == 1 and obs.bias == pytest.approx(2.0, abs=1e-9)
     assert np.abs(est[contact] - f[contact]).max() < 1e-9
+
+
+def test_the_deadband_is_wide_after_a_zero_and_relaxes_with_time_since_it():
+    """A 0.2 N MS-law disagreement appearing after the re-fit (the MS reads 0.2 N low from 3 s
+    into the contact) on a clean sensor: within the fresh deadband (0.4 N, relaxing towards
+    0.1 N with track_fresh_s 10 s: above 0.2 N for 11 s after the zero) nothing moves; late
+    in a long contact the same disagreement is tracked."""
+    f, ms = session([3.0], air_s=1.5, contact_s=60.0)
+    t = np.arange(f.size) / FS
+    ms = ms - np.where((f > 0) & (t > 1.5 + 3.0), 0.2, 0.0)
+    fresh = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1,
+                                      track_fresh_deadband_n=0.4, track_fresh_s=10.0))
+    est = run(fresh, f, np.zeros(f.size), ms)
+    contact = f > 0
+    early = contact & (t < 1.5 + 9.0)
+    late = contact & (t > 1.5 + 40.0)
+    assert np.abs(est - f)[early].max() < 1e-9
+    assert np.abs(est - f)[late].max() > 0.05
+    constant = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+    est_c = run(constant, f, np.zeros(f.size), ms)
+    assert np.abs(est_c - f)[early].max() > 0.01    # the constant deadband moves early

@@ -31,7 +31,10 @@ with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
   filter of time constant ``track_tau_s`` (a ramp without lag) only by its part beyond
   ``track_deadband_n`` (what the MS law's own wander in contact cannot tell apart: on a clean
   sensor the output stays the low-pass minus the last air zero), only while steady and
-  plausible (``max_deviation_n``).
+  plausible (``max_deviation_n``). Right after a zero the deadband is wider
+  (``track_fresh_deadband_n``, relaxing to ``track_deadband_n`` with ``track_fresh_s`` of
+  time since the zero): a fresh zero leaves the sensor accurate, and drift grows with time,
+  so early in a contact a disagreement is more likely the MS law's wander.
 
 Below, the contact-only Kalman filter used without ``air_zero`` (the models shipped before).
 
@@ -227,6 +230,13 @@ class FusionConfig:
         0.0, 'The tracker moves the bias only by the part of its smoothed disagreement beyond '
         'this: what the MS estimate cannot tell from its own error (0: every disagreement) '
         '[N]', low=0.0, high=1e3)
+    track_fresh_deadband_n: float = setting(
+        0.0, 'The deadband right after a zero, relaxing to track_deadband_n with '
+        'track_fresh_s: a fresh zero leaves the sensor accurate (drift grows with time), so '
+        'early in a contact the MS wander is the likelier cause of a disagreement (0: the '
+        'constant track_deadband_n) [N]', low=0.0, high=1e3)
+    track_fresh_s: float = setting(
+        8.0, 'Time constant of that relaxation, from the last zero [s]', low=0.01, high=1e5)
     track_smooth_s: float = setting(
         2.0, 'Time constant of the disagreement average the deadband is applied to (0: none) '
         '[s]', low=0.0, high=1e3)
@@ -319,6 +329,7 @@ class BiasObserver:
         self._ms_low = 0
         self._ms_high = 0
         self._refit_n = max(1, int(round(config.refit_s * fs)))
+        self._fresh_rate = 1.0 / (config.track_fresh_s * fs)   # [1 / sample]
         self._smooth_a = 1.0 if config.track_smooth_s <= 0 else \
             1.0 - math.exp(-1.0 / (config.track_smooth_s * fs))
         self.reset(initial_bias_n)
@@ -717,6 +728,9 @@ class BiasObserver:
             return force
         self._e_s += self._smooth_a * (e - self._e_s)
         d = c.track_deadband_n
+        if c.track_fresh_deadband_n > d:
+            t = (self._k - self.last_zero_sample) * self._fresh_rate
+            d += (c.track_fresh_deadband_n - d) * math.exp(-t)
         e = self._e_s - d if self._e_s > d else (self._e_s + d if self._e_s < -d else 0.0)
         self.raw_bias += self._alpha * e
         r = self.rate + self._beta * e
@@ -735,6 +749,13 @@ TUNED_SETTLE_SAMPLES = 20
 #: (chosen on the development seed of experiments.drift, docs/drift.md: 0.1 N for the
 #: shipped CNN+MS, whose MS-law disagreement wanders by about that over a 10 s contact).
 TRACK_DEADBAND_PER_VAL_RMSE = 0.3
+#: The deadband right after a zero = this times the MS model's validation RMSE [N] (0.35 N
+#: for the shipped CNN+MS), relaxing to the one above with ``FusionConfig.track_fresh_s``
+#: (8 s). Chosen on the development seed's full trial set (20 s contacts; docs/drift.md):
+#: 0.25 / 0.35 N with 8 / 15 s all took the clean RMSE from 0.127 to 0.118-0.121 N (the
+#: low-pass: 0.121 N) and thermal drift from 0.143 to 0.134-0.137 N; 0.35 N with 8 s cost
+#: the 60 s contact with drift least (0.363 against 0.356 N).
+TRACK_FRESH_DEADBAND_PER_VAL_RMSE = 1.05
 #: In-air learning of an MS model trained with in-air windows (``training.air_windows``): its
 #: estimate at most this means "in the air" [N], where it is as trained as in contact.
 AIR_LEARNING_MAX_N = 0.2
@@ -763,7 +784,9 @@ def config_from_training(training, sample_rate_hz=SAMPLE_RATE_HZ, **overrides):
         kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
                   air_zero=True, force_min_n=num('label_min_n', -math.inf),
                   force_max_n=num('label_max_n', math.inf),
-                  track_deadband_n=TRACK_DEADBAND_PER_VAL_RMSE * num('val_rmse', 0.0))
+                  track_deadband_n=TRACK_DEADBAND_PER_VAL_RMSE * num('val_rmse', 0.0),
+                  track_fresh_deadband_n=TRACK_FRESH_DEADBAND_PER_VAL_RMSE
+                  * num('val_rmse', 0.0))
         kw.update(overrides)
         return FusionConfig(**kw)
     kw = dict(sample_rate_hz=sample_rate_hz, steady_band_n=TUNED_STEADY_BAND_N,
