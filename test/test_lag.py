@@ -94,8 +94,9 @@ def test_medians_means_and_every_step():
 def test_the_shipped_fused_model_is_no_slower_than_the_lowpass_on_simulated_steps(tmp_path):
     """Issue 20's 'keep the lag': the shipped re-calibrating fused model against the 5 Hz
     low-pass on the lag experiment's quick force-step trials (1.5 N <-> 4 N in contact,
-    simulated here), median 90 % delay over every step. Measured: 0.054 / 0.055 s (quick),
-    0.0585 / 0.059 s (the full run's three trials)."""
+    simulated here), median 90 % delay over every step. Measured: 0.055 / 0.055 s (quick),
+    0.059 / 0.059 s (the full run's three trials): in steady contact after the re-fit the
+    tracker stays within its deadband, the estimate is the low-pass minus the zero."""
     from grinding_force_estimator.estimator.model_file import load_model
     from grinding_force_estimator.evaluation.lag import summarise
     from grinding_force_estimator.experiments.lag import LAG_PERIOD_S, lag_trials
