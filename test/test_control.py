@@ -259,3 +259,25 @@ def test_path_follower_moves_at_its_speed_and_refuses_bad_input():
         PathFollower([0, 0, 0], [[1, 0, float('nan')]], 0.01)
     with pytest.raises(InputError, match=r'path start must be 3 finite numbers'):
         PathFollower([0, 0], [[1, 0, 0]], 0.01)
+
+
+def test_the_dob_integrates_what_the_drive_applied_not_the_commands_it_ignored():
+    """A drive holding the carrier on its own (late commands, docs: control/drive.py) for
+    200 ms while the law, in the air with a 3 N force command, keeps computing: blind, its DOB
+    takes every ignored command for applied and winds up (measured: 7.85 -> -2.7 N, the push
+    the tool got when the drive took commands again); told the drive's effort, it stays at
+    the weight plus the force term. Not three finite numbers: the last command, unchanged."""
+    import numpy as np
+    from grinding_force_estimator.control.impedance import ImpedanceController, ImpedanceGains
+    p, weight = np.zeros(3), np.array([0.0, 0.0, 7.85])
+    laws = [ImpedanceController(ImpedanceGains()) for _ in range(4)]
+    for law in laws:
+        law.reset(p, weight)
+    for _ in range(200):
+        blind = laws[0].update(p, 0.0, p, 3.0)
+        told = laws[1].update(p, 0.0, p, 3.0, applied=weight)
+        partial = laws[2].update(p, 0.0, p, 3.0, applied=[0.0, float('nan'), 7.85])
+        short = laws[3].update(p, 0.0, p, 3.0, applied=[7.85])
+    assert blind[2] < weight[2] - 5.0
+    assert abs(told[2] - (weight[2] - 0.1 * 3.0)) < 1e-6
+    assert np.array_equal(partial, blind) and np.array_equal(short, blind)

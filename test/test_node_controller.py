@@ -439,3 +439,31 @@ def test_diagnostics_say_what_a_waiting_controller_waits_for_over_dds():
         assert st.message == 'force control'
     finally:
         session.close()
+
+
+def test_the_state_effort_reaches_the_dob_in_joint_order(make_node):
+    """The drive's effort in a JointState (joints in any order) is what the node's DOB
+    integrates: the same commands as a SafetyController told ``applied`` in x, y, z order,
+    and not those of one told nothing (the effort is a drive hold's weight, not the
+    commands)."""
+    n = make_node()
+    told, blind = SafetyController(ControllerConfig()), SafetyController(ControllerConfig())
+    n.force_command(3.0)
+    told.on_force_command(3.0)
+    blind.on_force_command(3.0)
+    want, other = [], []
+    effort = {'x': 0.0, 'y': 0.0, 'z': 7.85}
+    for k in range(300):
+        stamp = T0 + k * MS
+        n.clock = 40_000 * MS + k * MS
+        n.force(0.5, stamp)
+        told.on_force(0.5, stamp, n.clock)
+        blind.on_force(0.5, stamp, n.clock)
+        n.node._on_state(encode_joint_state(stamp, '', ['z', 'x', 'y'], [0.0] * 3, [0.0] * 3,
+                                            [effort[c] for c in 'zxy']))
+        want.append(tuple(told.step(stamp, [0.0] * 3, [0.0] * 3, n.clock,
+                                    [effort[c] for c in 'xyz']).force))
+        other.append(tuple(blind.step(stamp, [0.0] * 3, [0.0] * 3, n.clock).force))
+    got = [fx[:3] for _, _, fx in n.commands()]
+    assert told.mode == CONTROL and got == want
+    assert abs(got[-1][2] - other[-1][2]) > 1.0

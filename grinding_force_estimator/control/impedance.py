@@ -141,7 +141,7 @@ class ImpedanceController:
         return a
 
     def update(self, position, force_z, position_command, force_command_z,
-               periods=1) -> np.ndarray:
+               periods=1, applied=None) -> np.ndarray:
         """One control update.
 
         position: carrier position [m] (3,); force_z: measured pressing force [N] (positive =
@@ -156,6 +156,13 @@ class ImpedanceController:
         ``1 - exp(-w n T)``). So the DOB integrates the commands that were applied, never
         ``n`` hypothetical ones: no wind-up across missed states. ``n = 1`` is the law above,
         bit for bit.
+
+        ``applied`` [N] (3,), optional: the actuator force the robot reports it applied over
+        the last period (a drive that did not apply a late command, its own hold did); the DOB
+        then integrates that instead of this controller's last command, so that it does not
+        wind up against a drive that ignored it (the pile-up of the commands ignored during a
+        hold, applied at once when the drive takes commands again, slammed the tool into the
+        part). None, or not three finite numbers: the last command (the in-process loops).
         """
         if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) \
                 or periods < 1:
@@ -184,7 +191,10 @@ class ImpedanceController:
         self._p_prev = p
         # disturbance observer: d_hat = M g v - LPF(u_prev + M g v)
         mgv = self._m * self._g * v_raw
-        self._lpf += a_dob * (self._u_prev + mgv - self._lpf)
+        u_in = self._u_prev
+        if applied is not None and len(applied) == 3 and all(math.isfinite(x) for x in applied):
+            u_in = np.array(applied, dtype=float)
+        self._lpf += a_dob * (u_in + mgv - self._lpf)
         self.d_hat = mgv - self._lpf
         f_err = np.array([0.0, 0.0, f - fc])
         f_imp = self._kp * (pc - p) - self._kd * v_f + self._kf * f_err

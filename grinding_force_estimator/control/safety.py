@@ -244,10 +244,12 @@ class SafetyController:
         return q
 
     # ----- one robot state
-    def step(self, stamp_ns, position, velocity=(), now_ns=None):
+    def step(self, stamp_ns, position, velocity=(), now_ns=None, applied=None):
         """A robot state: ``stamp_ns`` its header stamp [ns], ``position`` (3,) [m] of the x, y,
         z slides, ``velocity`` (only checked finite) [m/s], ``now_ns`` the caller's monotonic
-        clock [ns] (needed with ``watchdog_clock: wall``). Runs the control period(s) and
+        clock [ns] (needed with ``watchdog_clock: wall``), ``applied`` the actuator force [N]
+        (3,) the robot reports it applied over the last period, if it does (the state's
+        effort; see :meth:`ImpedanceController.update`). Runs the control period(s) and
         returns the :class:`Command`, or None for a repeated or older stamp."""
         _check_stamp('stamp_ns', stamp_ns)
         pos = np.array(position, dtype=float)
@@ -285,7 +287,7 @@ class SafetyController:
             periods = 1
         elif periods > 1:
             self.missed_states += periods - 1
-        u = self._period(stamp_ns, pos, periods, now_ns)
+        u = self._period(stamp_ns, pos, periods, now_ns, applied)
         return Command(stamp_ns, u, self.mode, tuple(self._transitions))
 
     def _count_late(self, stamp_ns, periods):
@@ -307,7 +309,7 @@ class SafetyController:
                 self._late_sum -= late.popleft()[1]
         return min(1.0, self._late_sum / self._window_periods)
 
-    def _period(self, stamp_ns, pos, periods, now_ns):
+    def _period(self, stamp_ns, pos, periods, now_ns, applied=None):
         """One control update at ``pos`` [m] spanning ``periods`` control periods; returns the
         actuator force [N] (3,) or None."""
         age = self._age_ns(stamp_ns, now_ns)
@@ -351,10 +353,10 @@ class SafetyController:
                 self.law.reset(pos, self._last_u)
                 self._on_hold_law = False
             if held:
-                u = self.law.update(pos, 0.0, self.hold_position, 0.0, periods)
+                u = self.law.update(pos, 0.0, self.hold_position, 0.0, periods, applied)
             else:
                 u = self.law.update(pos, self.force, self.setpoint, self.force_command,
-                                    periods)
+                                    periods, applied)
         else:       # waiting / retract / hold: position only, the delay-tolerant law
             if not self._on_hold_law:     # stop pushing: the weight, no contact force
                 self.hold_law.reset(pos)

@@ -15,7 +15,9 @@ Topics (relative names; all reliable, depth ``publish_depth`` except the command
   with the error model (:class:`~grinding_force_estimator.sim.sensor.FTSensorModel`) and the
   injected offset; pressing = +force.z.
 * pub ``worktable/wrench`` geometry_msgs/WrenchStamped, frame ``worktable``: the reference.
-* pub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s].
+* pub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s],
+  effort = the actuator force [N] applied over the step that led to this state (the command,
+  or the drive's hold when the command was late; the controller's DOB integrates it).
 * pub ``~/spindle_hz`` std_msgs/Float64 [Hz] (``publish_spindle:=true``).
 * sub ``carrier/force_command`` geometry_msgs/WrenchStamped: force x, y, z = actuator force
   [N] of the slides, header stamp = the state it answers. A command stamped more than
@@ -108,7 +110,7 @@ class FakeFTSensorNode(_node_base()):
         self.create_timer(p['diagnostics_period'], self._on_diagnostics)
         # raw CDR templates: publishing bytes skips rclpy's message conversion (1 kHz x 4)
         self._encoders = (WrenchEncoder('ft_sensor'), WrenchEncoder('worktable'),
-                          JointStateEncoder('', ('x', 'y', 'z'), 3, 3))
+                          JointStateEncoder('', ('x', 'y', 'z'), 3, 3, 3))
         self._command = np.zeros(3)
         self._command_t = None
         self._lock = threading.Lock()
@@ -239,7 +241,8 @@ class FakeFTSensorNode(_node_base()):
         v = s.reference
         self._pub_ref.publish(er.encode(st, float(v[0]), float(v[1]), float(v[2]),
                                         float(v[3]), float(v[4]), float(v[5])))
-        self._pub_state.publish(es.encode(st, s.position.tolist(), s.velocity.tolist()))
+        self._pub_state.publish(es.encode(st, s.position.tolist(), s.velocity.tolist(),
+                                          (float(u[0]), float(u[1]), float(u[2]))))
         if self._pub_spin is not None:
             self._pub_spin.publish(encode_float64(float(s.spindle_hz)))
         return s.stamp_ns

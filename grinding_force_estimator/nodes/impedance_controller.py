@@ -18,7 +18,9 @@ Topics (relative names):
 * sub ``ft_sensor/wrench_filtered`` (``force_source:=estimate``, the estimator's output) or
   ``ft_sensor/wrench`` (``force_source:=raw``, low-passed at ``raw_lowpass_hz`` in the node:
   conventional control), geometry_msgs/WrenchStamped, SensorDataQoS; ``force.z`` [N].
-* sub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s].
+* sub ``carrier/state`` sensor_msgs/JointState: joints x, y, z position [m], velocity [m/s];
+  effort [N], when the robot reports it, is the actuator force it applied (the DOB integrates
+  that instead of the last command: no wind-up against a drive that held on late commands).
 * sub ``~/force_command`` std_msgs/Float64 [N] (clamped to [0, force_limit_n]).
 * sub ``~/target`` geometry_msgs/PointStamped [m]: position command (x, y, z).
 * sub ``~/path`` nav_msgs/Path: followed point by point at ``feed_rate`` [m/s] from the
@@ -198,13 +200,16 @@ class ImpedanceControllerNode(_node_base()):
         self._state_rate.count += 1 + len(queued)
         drain(self._force_sub, self._on_force)
         try:
-            stamp_ns, _, names, position, velocity, _ = decode_joint_state(raw)
+            stamp_ns, _, names, position, velocity, effort = decode_joint_state(raw)
         except InputError:
             self.malformed += 1
             return
         pos, vel = self._xyz(names, position, velocity)
+        idx = self._state_idx           # effort: what the drive applied, when it says so
+        applied = [effort[i] for i in idx if i is not None and i < len(effort)] \
+            if effort else None
         try:
-            cmd = self.safety.step(stamp_ns, pos, vel, time.monotonic_ns())
+            cmd = self.safety.step(stamp_ns, pos, vel, time.monotonic_ns(), applied)
         except InputError:
             return                  # non-finite or missing joints: refused and counted
         if cmd is None:
