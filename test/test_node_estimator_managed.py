@@ -97,8 +97,17 @@ def test_transitions_load_publish_stop_and_free(tmp_path):
         assert lc.state() == 'active'
         assert s.spin_until(lambda: pub.get_subscription_count() == 1, timeout=10)
         # matched here is not yet matched there: samples sent before the node's new reader
-        # knows this writer are not delivered to it (seen: 143 of 600); let discovery settle
-        s.spin_until(lambda: False, timeout=1.0)
+        # knows this writer are not delivered to it (seen: 143 of 600 after no wait, 75 of
+        # 600 after a fixed 1 s in a loaded CI run); probe one sample at a time until the
+        # node answers one, then count from a clean slate
+        probe_end = time.monotonic() + 30.0
+        while not len(out) and time.monotonic() < probe_end:
+            k = _publish(s, pub, k, 1)
+            s.spin_until(lambda: len(out) > 0, timeout=0.1)
+        assert len(out), node_log(proc)
+        s.spin_until(lambda: False, timeout=0.5)
+        out.take_raw()
+        validity.take_raw()
         k0 = k
         k = _publish(s, pub, k, 600)
         assert s.spin_until(lambda: len(out) >= 600 and len(validity) >= 600, timeout=60), \
