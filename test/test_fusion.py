@@ -11,7 +11,8 @@ from grinding_force_estimator.estimator.forward import Normalisation
 from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.estimator.fusion import BiasObserver, FusionConfig
+from grinding_force_estimator.estimator.fusion import BiasObserver
+from grinding_force_estimator.estimator.fusion_config import FusionConfig
 
 RNG = np.random.default_rng(11)
 
@@ -271,7 +272,7 @@ def test_new_settings_are_validated(kw, match):
 
 
 def test_config_from_training_reads_the_ms_models_facts():
-    from grinding_force_estimator.estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion_config as F
     c = F.config_from_training({'val_rmse': 0.135, 'label_min_n': 0.2, 'label_max_n': 6.9})
     assert c.offset_deadband_n == pytest.approx(F.DEADBAND_PER_VAL_RMSE * 0.135)
     assert (c.force_min_n, c.force_max_n) == (0.2, 6.9)
@@ -322,7 +323,7 @@ def test_in_air_learning_only_when_enabled():
     c = FusionConfig(air_learning_max_n=0.2)
     assert FusionConfig.from_dict(c.to_dict()) == c
     assert FusionConfig().to_dict()['air_learning_max_n'] is None
-    from grinding_force_estimator.estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion_config as F
     air = F.config_from_training({'air_windows': True})     # reads ~0 N in the air
     assert air.air_zero and air.offset_deadband_n == 0.0
     assert not F.config_from_training({'air_windows': False}).air_zero

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.estimator.fusion import BiasObserver, FusionConfig
+from grinding_force_estimator.estimator.fusion import BiasObserver
+from grinding_force_estimator.estimator.fusion_config import FusionConfig
 
 FS = 1000.0
 

@@ -196,7 +196,7 @@ def test_the_fused_bias_does_not_learn_an_implausible_disagreement(shipped_ms, a
     """A -3 N reading with a contact spectrum: the MS estimate and the low-pass disagree by
     more than any sensor error explains: implausible, and the bias learns nothing, in the
     contact-only mode and in the air-zero mode (no air seen here: no zero either)."""
-    from grinding_force_estimator.estimator.fusion import config_from_training
+    from grinding_force_estimator.estimator.fusion_config import config_from_training
     training = dict(shipped_ms.meta['training'], air_windows=air_zero)
     fused = make_fused(shipped_ms, config_from_training(training))
     assert fused.fusion.air_zero is air_zero

@@ -102,7 +102,7 @@ def test_unknown_labels_are_refused(syn_data):
 
 
 def test_fused_model_of_an_air_trained_network_learns_in_the_air(syn_data, tmp_path):
-    from grinding_force_estimator.estimator import fusion as F
+    from grinding_force_estimator.estimator import fusion_config as F
     est, tr = T.train_on_dataset(syn_data, 'fused', air_windows=True, epochs=1, cache=False,
                                  progress=lambda m: None)
     assert tr['air_windows'] is True

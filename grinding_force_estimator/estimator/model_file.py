@@ -31,7 +31,7 @@ from grinding_force_estimator.errors import ConfigError, ModelFileError
 from grinding_force_estimator.estimator.features import FeatureConfig
 from grinding_force_estimator.estimator.forward import Normalisation, arch_input, default_arch
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ
-from grinding_force_estimator.estimator.fusion import FusionConfig
+from grinding_force_estimator.estimator.fusion_config import FusionConfig
 from grinding_force_estimator.io import atomic
 from grinding_force_estimator.estimator.runtime import Estimator, check_kind, feature_config_for
 

@@ -31,8 +31,8 @@ from grinding_force_estimator.estimator.features import (FeatureConfig, Streamin
                                                          as_windows, features, features_of_signal)
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.forward import Forward, default_arch
-from grinding_force_estimator.estimator.fusion import (BiasObserver, FusionConfig,
-                                                       config_from_training)
+from grinding_force_estimator.estimator.fusion import BiasObserver
+from grinding_force_estimator.estimator.fusion_config import FusionConfig, config_from_training
 
 KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all',
          'fused')
@@ -363,7 +363,7 @@ class EstimatorStream:
 def make_fused(ms_estimator, fusion=None):
     """A fused estimator around a trained CNN+MS model (same weights and features).
 
-    ``fusion`` defaults to :func:`estimator.fusion.config_from_training` of the
+    ``fusion`` defaults to :func:`estimator.fusion_config.config_from_training` of the
     MS model's training metadata: the force range of its training labels, the offset
     deadband from its validation RMSE and the tuned settling and steadiness settings.
     """

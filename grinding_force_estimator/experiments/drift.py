@@ -37,7 +37,7 @@ from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.filters import LowPassFilter
 from grinding_force_estimator.estimator.model_file import (SHIPPED_DEFAULT, SHIPPED_MS,
                                                          load_model, shipped_model_path)
-from grinding_force_estimator.estimator.fusion import FusionConfig
+from grinding_force_estimator.estimator.fusion_config import FusionConfig
 from grinding_force_estimator.estimator.pipeline import PipelineConfig, plausibility_of
 from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.io import atomic

@@ -3,7 +3,7 @@
 :func:`training_extras` measures on the training data what the node's self-diagnosis and the
 fused estimator's gate need (label range, spindle frequency range, lateral force, the network's
 in-air level); :func:`fuse` wraps a trained CNN+MS model in the fused estimator with the
-:class:`~grinding_force_estimator.estimator.fusion.FusionConfig` of :func:`fused_config`.
+:class:`~grinding_force_estimator.estimator.fusion_config.FusionConfig` of :func:`fused_config`.
 """
 
 import time
@@ -15,7 +15,7 @@ from grinding_force_estimator.training.dataset import (load_trials, manifest_has
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
-from grinding_force_estimator.estimator.fusion import CONTACT_GATE_N
+from grinding_force_estimator.estimator.fusion_config import CONTACT_GATE_N, config_from_training
 from grinding_force_estimator.estimator.runtime import make_fused
 from grinding_force_estimator.progress import to_stderr
 from grinding_force_estimator.training.windows import (DEFAULT_TRAIN_STRIDE, cached_window_set,
@@ -81,14 +81,13 @@ def fused_config(extras, sample_rate_hz=SAMPLE_RATE_HZ):
     """The :class:`FusionConfig` of a fused model from its training facts ``extras``
     (:func:`training_extras` plus the MS model's ``val_rmse`` and ``label_p1_n``).
 
-    :func:`estimator.fusion.config_from_training` (force range of the training
+    :func:`estimator.fusion_config.config_from_training` (force range of the training
     labels, offset deadband from the validation RMSE, tuned steadiness and settling), with the
     contact gate ``max(0.5, air_level_n + 0.3)``, but at most the 1st percentile of the
     training labels (and at least :data:`MIN_CONTACT_GATE_N`), so that every trained force
     level can teach the bias (a contact-only network reads about 1.1 N in the air on Data1,
     above the lowest trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
     """
-    from grinding_force_estimator.estimator.fusion import config_from_training
     return config_from_training(extras, sample_rate_hz, contact_threshold_n=contact_gate_n(
         extras.get('air_level_n'), extras.get('label_p1_n')))
 
