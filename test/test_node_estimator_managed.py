@@ -147,20 +147,34 @@ def test_transitions_load_publish_stop_and_free(tmp_path):
     assert 'cleaned up' in node_log(proc)
 
 
-def test_configure_fails_with_the_reason_on_a_bad_model_file(tmp_path):
-    from lifecycle_msgs.msg import Transition
+def _bad_model_node(tmp_path, session_name):
+    """A managed node whose ``model_path`` is not a model file, its session and lifecycle
+    client (already answering): ``(proc, session, lifecycle, path)``."""
     bad = tmp_path / 'bad.npz'
     bad.write_bytes(b'not a model')
     proc = start_node(MODULE, ['-p', f'model_path:={bad}'], log_path=tmp_path / 'log')
-    s = RosSession('managed_bad')
+    s = RosSession(session_name)
+    lc = Lifecycle(s)
+    if not lc.wait():
+        s.close()
+        stop_process(proc)
+        pytest.fail(f'no lifecycle services: {node_log(proc)}')
+    return proc, s, lc, bad
+
+
+def _wait_for_log(proc, text, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while text not in node_log(proc) and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
+def test_configure_fails_with_the_reason_on_a_bad_model_file(tmp_path):
+    from lifecycle_msgs.msg import Transition
+    proc, s, lc, bad = _bad_model_node(tmp_path, 'managed_bad')
     try:
-        lc = Lifecycle(s)
-        assert lc.wait(), node_log(proc)
         assert not lc.transition(Transition.TRANSITION_CONFIGURE)
         assert lc.state() == 'unconfigured'
-        deadline = time.monotonic() + 10
-        while 'configure failed' not in node_log(proc) and time.monotonic() < deadline:
-            time.sleep(0.1)
+        _wait_for_log(proc, 'configure failed')
         assert 'configure failed: ModelFileError' in node_log(proc), node_log(proc)
         assert str(bad) in node_log(proc)
         assert proc.poll() is None
@@ -230,20 +244,13 @@ def test_an_invalid_transition_is_refused_and_the_node_lives(tmp_path):
     node keeps running and can still be configured. (Before: rclpy's state machine raised
     RCLError in the service callback and the process ended.)"""
     from lifecycle_msgs.msg import Transition
-    bad = tmp_path / 'bad.npz'
-    bad.write_bytes(b'not a model')
-    proc = start_node(MODULE, ['-p', f'model_path:={bad}'], log_path=tmp_path / 'log')
-    s = RosSession('managed_invalid')
+    proc, s, lc, _ = _bad_model_node(tmp_path, 'managed_invalid')
     try:
-        lc = Lifecycle(s)
-        assert lc.wait(), node_log(proc)
         assert not lc.transition(Transition.TRANSITION_CONFIGURE)
         assert not lc.transition(Transition.TRANSITION_ACTIVATE)
         assert not lc.transition(Transition.TRANSITION_DEACTIVATE)
         assert lc.state() == 'unconfigured' and proc.poll() is None, node_log(proc)
-        deadline = time.monotonic() + 10
-        while 'refused' not in node_log(proc) and time.monotonic() < deadline:
-            time.sleep(0.1)
+        _wait_for_log(proc, 'refused')
         assert "transition id 3 refused: not available in state 'unconfigured'" in \
             node_log(proc), node_log(proc)
         assert not lc.transition(Transition.TRANSITION_CONFIGURE)     # still answers
