@@ -38,15 +38,20 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
         assert s.spin_until(lambda: len(wrist) > 0, timeout=90), node_log(proc)
         assert s.spin_until(lambda: cmd.get_subscription_count() > 0, timeout=30)
         # lift the carrier: +z actuator force a little above the weight of z slide + tool
-        # (7.8 N), briefly (the simulator refuses to leave its 0.5 m workspace)
-        up = WrenchStamped()
-        up.wrench.force.z = 9.5
-
-        def push_up(seconds):
+        # (0.8 kg: 7.85 N), briefly, then as much below it as long, then just below the weight
+        # (any velocity left decays): the simulator refuses to leave its 0.5 m workspace, and
+        # the last command stays applied (9.5 N held reached the top in 1.5 s of a loaded run
+        # while the test waited for the diagnostics)
+        def push(fz, seconds):
+            m = WrenchStamped()
+            m.wrench.force.z = fz
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
-                cmd.publish(up)
+                cmd.publish(m)
                 time.sleep(0.01)
+
+        def push_up(seconds):
+            push(8.15, seconds)
 
         def bad_commands():
             counts = [int(kv.value) for a in diag.messages for st in a.status
@@ -61,6 +66,8 @@ def test_fake_sensor_publishes_1khz_and_follows_commands(tmp_path):
                         + encode_wrench(0, 'carrier', [0, 0, 500, 0, 0, 0])[4:])
             time.sleep(0.02)
         push_up(0.1)
+        push(7.55, 0.5)             # brake (the up pushes took about 0.5 s)
+        push(7.8, 0.05)             # and sink slowly
         assert s.spin_until(lambda: bad_commands() >= 1, timeout=10), node_log(proc)
         assert s.spin_until(lambda: any(st.message.startswith(('simulating', 'behind'))
                                         for a in diag.messages for st in a.status), 30)
