@@ -1,21 +1,52 @@
 """The demo's analysis (demo/analysis.py) on constructed recordings with known errors: the
 contact phase, the force and feedback errors, the acceptance targets and the table."""
 
+import numpy as np
 import pytest
 
-from grinding_force_estimator.demo.analysis import analyse, check_targets, summary_table
-from grinding_force_estimator.demo.config import DemoConfig
+from grinding_force_estimator.demo.analysis import (LIFT_OFF_S, analyse, check_targets,
+                                                   contact_mask, summary_table)
+from grinding_force_estimator.demo.config import DemoConfig, RunData
 
 from demo_shared import SHORT, recording
 
 
-def test_contact_mask_is_the_strokes_less_the_settling_time():
+def test_contact_mask_is_the_strokes_less_touch_down_and_lift_off():
     cfg = DemoConfig(**SHORT)
     data, mask = recording(cfg, 3.0, 0.0)
     (t0, t1), = cfg.path().stroke_windows_s(cfg.feed_m_per_s)
     t = (data.stamps_ns - data.path_start_ns) * 1e-9
-    assert mask.sum() == pytest.approx((t1 - t0 - cfg.settle_s) * 1000, abs=2)
-    assert t[mask].min() >= t0 + cfg.settle_s and t[mask].max() <= t1
+    # the follower on schedule: the stroke's time window less settle_s and LIFT_OFF_S
+    assert mask.sum() == pytest.approx((t1 - t0 - cfg.settle_s - LIFT_OFF_S) * 1000, abs=2)
+    assert t[mask].min() >= t0 + cfg.settle_s - 0.002
+    assert t[mask].max() <= t1 - LIFT_OFF_S + 0.002
+
+
+def test_contact_mask_follows_a_carrier_that_pauses_and_loses_time():
+    """A follower that holds 0.4 s mid-stroke (held steps) and then 0.3 s more before the
+    stroke (a state gap it does not catch up) grinds 0.7 s behind the schedule: it is judged
+    where it grinds, so the contact phase moves with it and grows by the pause."""
+    cfg = DemoConfig(**SHORT)
+    data, mask = recording(cfg, 3.0, 0.0)
+    pos = data.position
+    (t0, t1), = cfg.path().stroke_windows_s(cfg.feed_m_per_s)
+    i0, i_mid = int(0.5 * t0 * 1000), int((t0 + t1) * 500)
+    late = np.vstack([pos[:i0], np.repeat(pos[i0:i0 + 1], 300, axis=0), pos[i0:i_mid],
+                      np.repeat(pos[i_mid:i_mid + 1], 400, axis=0), pos[i_mid:]])
+    n = late.shape[0]
+    stamps = data.stamps_ns[0] + np.arange(n, dtype=np.int64) * 1_000_000
+    moved = RunData(stamps_ns=stamps, wrist=np.zeros((n, 6)), reference=np.zeros((n, 6)),
+                    estimate=np.full(n, np.nan), feedback=np.zeros(n), position=late,
+                    spindle_hz=np.full(n, 250.0), path_start_ns=int(stamps[0]), stats={})
+    m2 = contact_mask(moved, cfg)
+    assert m2.sum() == mask.sum() + 400
+    t = (stamps - stamps[0]) * 1e-9
+    t_on_time = (data.stamps_ns[mask] - data.path_start_ns) * 1e-9
+    assert t[m2].min() == pytest.approx(t_on_time.min() + 0.3, abs=0.002)
+    assert t[m2].max() == pytest.approx(t_on_time.max() + 0.7, abs=0.002)
+    # the same carrier scored by the clock: 0.3 s of the stroke's window in the air
+    before = (t >= t0 + cfg.settle_s) & (t < t0 + cfg.settle_s + 0.3) & ~m2
+    assert before.sum() >= 290
 
 
 def test_analyse_measures_the_known_errors():

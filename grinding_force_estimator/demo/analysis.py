@@ -9,14 +9,28 @@ from grinding_force_estimator.demo import preston
 from grinding_force_estimator.demo.config import FEEDBACKS, sensor_error
 
 
+#: The end of each stroke left out of the contact phase, as time at the feed rate [s]: the
+#: carrier lags its command by about 0.5-1.3 mm at 5 mm/s, and lifts off over that distance.
+LIFT_OFF_S = 0.2
+
+
 def contact_mask(data, config, path=None):
-    """Boolean (n,) mask of the contact phase: the strokes' time windows from the path's
-    start, less ``settle_s`` after each stroke's start."""
+    """Boolean (n,) mask of the contact phase, from where the carrier is (not from the
+    clock): over a stroke (:meth:`~letter.ToolPath.stroke_progress` of the measured x, y from
+    the path's start), less the first ``settle_s`` and the last :data:`LIFT_OFF_S` of feed
+    travel of each stroke (touch-down and lift-off). A follower that pauses on held steps or
+    loses time on state gaps grinds later than the schedule; it is judged where it grinds."""
     path = path or config.path()
-    t = (data.stamps_ns - data.path_start_ns) * 1e-9
-    mask = np.zeros(t.shape, dtype=bool)
-    for t0, t1 in path.stroke_windows_s(config.feed_m_per_s):
-        mask |= (t >= t0 + config.settle_s) & (t <= t1)
+    sel = data.stamps_ns >= data.path_start_ns
+    stroke, along = path.stroke_progress(data.position[sel, 0:2])
+    lengths = np.array(path.stroke_lengths_m() + [0.0])     # [-1] -> 0: travel
+    start_m = config.settle_s * config.feed_m_per_s
+    end_m = lengths[stroke] - LIFT_OFF_S * config.feed_m_per_s
+    on = np.zeros(stroke.shape, dtype=bool)
+    ok = stroke >= 0
+    on[ok] = (along[ok] >= start_m) & (along[ok] <= end_m[ok])
+    mask = np.zeros(data.stamps_ns.shape, dtype=bool)
+    mask[sel] = on
     return mask
 
 

@@ -5,7 +5,7 @@ along the strokes. Each is written under a temporary name and renamed when compl
 import numpy as np
 
 from grinding_force_estimator.demo import preston
-from grinding_force_estimator.demo.analysis import fmt
+from grinding_force_estimator.demo.analysis import contact_mask, fmt
 from grinding_force_estimator.demo.config import sensor_error
 from grinding_force_estimator.io import atomic
 
@@ -43,8 +43,10 @@ def force_figure(path, config, datas, specs):
     pth = config.path()
     for ax, d, sp in zip(axes[:, 0], datas, specs):
         t = (d.stamps_ns - d.path_start_ns) * 1e-9
-        for i, (t0, t1) in enumerate(pth.stroke_windows_s(config.feed_m_per_s)):
-            ax.axvspan(t0 + config.settle_s, t1, color='0.92', zorder=0,
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], contact_mask(d, config, pth),
+                                                       [0]]).astype(np.int8)))
+        for i, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+            ax.axvspan(t[a], t[b - 1], color='0.92', zorder=0,
                        label='contact phase' if i == 0 else None)
         ax.plot(t, d.wrist[:, 2], color='#c6dbef', lw=0.4, label='wrist sensor (raw)')
         ax.plot(t, d.reference[:, 2], color='black', lw=0.8, label='reference sensor')

@@ -95,6 +95,74 @@ class ToolPath:
                 k += 1
         return out
 
+    def stroke_lengths_m(self):
+        """Length of each stroke (run of grinding segments) [m], in path order."""
+        lengths, run = [], None
+        for g, ln in zip(self.grind, self.segment_lengths()):
+            if g:
+                run = ln if run is None else run + ln
+            elif run is not None:
+                lengths.append(float(run))
+                run = None
+        if run is not None:
+            lengths.append(float(run))
+        return lengths
+
+    def stroke_progress(self, xy):
+        """Where measured carrier positions are along the strokes, by the carrier itself, not
+        by the clock: a follower that pauses (held steps) or loses time (state gaps) is
+        tracked where it is.
+
+        ``xy`` ``[shape=(n, 2)]`` [m]: the carrier's table-plane positions in time order, from
+        the start of the path. The path's segments in the table plane (descents and lifts are
+        vertical, so they drop out) are followed in order: a sample belongs to the current
+        segment until it is at least as close to the next one. Returns ``(stroke, along_m)``,
+        both ``[shape=(n,)]``: the index of the stroke being ground (-1 on a travel segment)
+        and the distance along it [m] (NaN on travel).
+        """
+        p = np.asarray(xy, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ConfigError(f'xy has shape {p.shape}: expected (n, 2) [m]')
+        # per segment: its stroke (-1: not a stroke) and the stroke length before it [m]
+        seg_stroke = np.full(self.grind.size, -1)
+        seg_before = np.zeros(self.grind.size)
+        k, acc, prev = -1, 0.0, False
+        for i, (g, ln) in enumerate(zip(self.grind, self.segment_lengths())):
+            if g and not prev:
+                k, acc = k + 1, 0.0
+            if g:
+                seg_stroke[i], seg_before[i] = k, acc
+                acc += ln
+            prev = g
+        a, b = self.points[:-1, :2], self.points[1:, :2]
+        d = b - a
+        ln2 = np.einsum('ij,ij->i', d, d)
+        keep = ln2 > 1e-18                   # drop the vertical moves
+        a, d, ln2 = a[keep], d[keep], ln2[keep]
+        seg_stroke, seg_before = seg_stroke[keep], seg_before[keep]
+        stroke = np.full(p.shape[0], -1)
+        along = np.full(p.shape[0], np.nan)
+        if ln2.size == 0:
+            return stroke, along
+
+        def project(i, q):
+            u = min(1.0, max(0.0, float((q - a[i]) @ d[i]) / ln2[i]))
+            e = q - (a[i] + u * d[i])
+            return float(e @ e), u
+
+        j = 0
+        for n, q in enumerate(p):
+            dist, u = project(j, q)
+            while j + 1 < ln2.size:
+                dist_next, u_next = project(j + 1, q)
+                if dist_next > dist:
+                    break
+                j, dist, u = j + 1, dist_next, u_next
+            if seg_stroke[j] >= 0:
+                stroke[n] = seg_stroke[j]
+                along[n] = seg_before[j] + u * math.sqrt(ln2[j])
+        return stroke, along
+
 
 def tool_path(strokes, lift_m=0.005, surface_z_m=0.0):
     """Join ``strokes`` (list of ``[shape=(k, 2)]`` [m]) into a :class:`ToolPath`.
