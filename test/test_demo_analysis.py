@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.demo.analysis import (LIFT_OFF_S, analyse, check_targets,
-                                                   contact_mask, summary_table)
+                                                   contact_mask, contact_phase, summary_table)
 from grinding_force_estimator.demo.config import DemoConfig, RunData
 
 from demo_shared import SHORT, recording
@@ -116,8 +116,10 @@ def test_offset_and_drift_against_the_clean_run():
 def test_summary_table_one_line_per_run():
     runs = [_run('conventional', 0.0, 0.12, 54.0), _run('estimated', 2.0, 0.5, 48.0)]
     runs[1]['real_time_factor'] = None
+    runs[1]['lifted_samples'] = 1250
     lines = summary_table(runs).splitlines()
-    assert len(lines) == 4 and all(ln.count('|') == 19 for ln in lines)
+    assert len(lines) == 4 and all(ln.count('|') == 20 for ln in lines)
+    assert lines[3].endswith('| 1.25 |') and lines[2].endswith('| 0.00 |')
     assert lines[2].startswith('| conventional_0.0 | conventional | 0 | 0 | 0.120 | -0.120 |')
     assert '| 48.0 |' in lines[3] and '| - |' in lines[3]
 
@@ -138,3 +140,31 @@ def test_max_force_over_the_path_and_its_target():
         {'value': 1.2, 'limit': '<= 1.5', 'ok': True}
     runs.append(dict(_run('estimated', 0.0, 0.1, 50.0), max_force_ratio=m['max_force_ratio']))
     assert check_targets(runs, cfg)['max_force_ratio_max']['ok'] is False
+
+
+def test_contact_phase_starts_at_the_touch_down_and_leaves_a_retract_out_but_counts_it():
+    """The z axis under force control lags its command: the carrier comes down 1.5 mm along
+    the stroke. The settling time runs from that touch-down. A retract mid-stroke lifts it
+    5 mm: over the stroke but in the air, left out of the phase and counted as lifted."""
+    cfg = DemoConfig(**SHORT)
+    data, mask = recording(cfg, 3.0, 0.0)
+    path = cfg.path()
+    stroke, along = path.stroke_progress(data.position[:, :2])
+    pos = data.position.copy()
+    on0 = (stroke == 0) & (along < 1.5e-3)
+    pos[on0, 2] = 1.5e-3 - along[on0]                  # still coming down until 1.5 mm along
+    td = np.flatnonzero(on0)[-1] + 1
+    up = (stroke == 0) & (along > 0.7 * path.stroke_lengths_m()[0])
+    pos[up, 2] = 5e-3                                  # retracted above the stroke
+    lagged = RunData(**{**data.__dict__, 'position': pos})
+    m2, lifted = contact_phase(lagged, cfg)
+    t = (data.stamps_ns - data.path_start_ns) * 1e-9
+    assert t[m2].min() == pytest.approx(t[td] + cfg.settle_s, abs=0.002)
+    assert not (m2 & up).any() and lifted.sum() == (up & mask).sum() > 100
+    m, _ = analyse(lagged, cfg)
+    assert m['lifted_samples'] == lifted.sum() and m['contact_samples'] == m2.sum()
+    # a tool that never comes down is scored from twice the settling travel along the stroke
+    pos[:, 2] = np.maximum(pos[:, 2], 1e-3)
+    never, _ = contact_phase(RunData(**{**data.__dict__, 'position': pos}), cfg)
+    first = along[never].min()
+    assert first == pytest.approx(2 * cfg.settle_s * cfg.feed_m_per_s, abs=1e-5)

@@ -5,8 +5,9 @@ Four runs (see docs/demo.md): force feedback from the conventional signal (wrist
 low-passed at 5 Hz in the controller, ``force_source:=raw``) and from the estimator
 (``force_source:=estimate``), each without and with a wrist offset error present from the
 start (the fake sensor's ``offset_n``). Per run: the contact force (reference sensor under the
-workpiece) against the command over the contact phase (where the carrier is over a stroke,
-less ``settle_s`` of feed after each touch-down and 0.2 s before each lift-off), the feedback signal against the reference, the ground depth by Preston's law
+workpiece) against the command over the contact phase (where the carrier is over a stroke
+and on the surface, from ``settle_s`` after its touch-down to 0.2 s of feed before the stroke's
+end: :func:`.analysis.contact_phase`), the feedback signal against the reference, the ground depth by Preston's law
 (:mod:`grinding_force_estimator.demo.preston`), the real-time factor and the late steps.
 
 The estimator in the loop is by default the *fused* estimator built from the shipped CNN+MS

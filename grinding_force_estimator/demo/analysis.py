@@ -14,24 +14,52 @@ from grinding_force_estimator.demo.config import FEEDBACKS, sensor_error
 LIFT_OFF_S = 0.2
 
 
-def contact_mask(data, config, path=None):
-    """Boolean (n,) mask of the contact phase, from where the carrier is (not from the
-    clock): over a stroke (:meth:`~letter.ToolPath.stroke_progress` of the measured x, y from
-    the path's start), less the first ``settle_s`` and the last :data:`LIFT_OFF_S` of feed
-    travel of each stroke (touch-down and lift-off). A follower that pauses on held steps or
-    loses time on state gaps grinds later than the schedule; it is judged where it grinds."""
+def contact_phase(data, config, path=None):
+    """The contact phase from where the carrier is (not from the clock): ``(mask, lifted)``,
+    boolean ``[shape=(n,)]`` each.
+
+    ``mask``: the carrier is over a stroke (:meth:`~letter.ToolPath.stroke_progress` of the
+    measured x, y from the path's start) and not in the air (below half the path's lift
+    height above the surface), from ``settle_s`` after it first came down to the surface on
+    that stroke (the touch-down; at the latest from twice the ``settle_s`` feed travel along
+    it, so a tool that never presses is scored) to :data:`LIFT_OFF_S` of feed travel before
+    the stroke's end (lift-off). A follower that pauses on held steps or loses time on state
+    gaps grinds later than the schedule, and the z axis under force control lags its command
+    by up to 2 mm along the stroke on a busy PC: each is judged where it grinds.
+
+    ``lifted``: over a stroke, past its touch-down window, but in the air (a retract, or a
+    tool that lost the surface by more than half the lift height): left out of ``mask`` and
+    counted, so that it cannot hide.
+    """
     path = path or config.path()
-    sel = data.stamps_ns >= data.path_start_ns
+    sel = np.flatnonzero(data.stamps_ns >= data.path_start_ns)
     stroke, along = path.stroke_progress(data.position[sel, 0:2])
-    lengths = np.array(path.stroke_lengths_m() + [0.0])     # [-1] -> 0: travel
+    z = data.position[sel, 2]
+    t = (data.stamps_ns[sel] - data.path_start_ns) * 1e-9
+    surface = float(path.points[:-1, 2][path.grind].min())
+    air = z > surface + 0.5 * float(path.points[:, 2].max() - surface)
     start_m = config.settle_s * config.feed_m_per_s
-    end_m = lengths[stroke] - LIFT_OFF_S * config.feed_m_per_s
-    on = np.zeros(stroke.shape, dtype=bool)
-    ok = stroke >= 0
-    on[ok] = (along[ok] >= start_m) & (along[ok] <= end_m[ok])
+    on = np.zeros(sel.shape, dtype=bool)
+    for k, length in enumerate(path.stroke_lengths_m()):
+        idx = np.flatnonzero(stroke == k)
+        if idx.size == 0:
+            continue
+        a, zk = along[idx], z[idx]
+        down = np.flatnonzero((zk[1:] <= surface) & (zk[:-1] > surface))
+        late = a >= 2.0 * start_m
+        if down.size:
+            late |= t[idx] >= t[idx[down[0] + 1]] + config.settle_s
+        on[idx] = late & (a <= length - LIFT_OFF_S * config.feed_m_per_s)
     mask = np.zeros(data.stamps_ns.shape, dtype=bool)
-    mask[sel] = on
-    return mask
+    lifted = np.zeros(data.stamps_ns.shape, dtype=bool)
+    mask[sel] = on & ~air
+    lifted[sel] = on & air
+    return mask, lifted
+
+
+def contact_mask(data, config, path=None):
+    """The ``mask`` of :func:`contact_phase`."""
+    return contact_phase(data, config, path)[0]
 
 
 def _err_stats(e, prefix=''):
@@ -52,9 +80,9 @@ def analyse(data, config, extent_m=None):
     reference force from the path's start to the end of the recording.
     """
     path = config.path()
-    mask = contact_mask(data, config, path)
+    mask, lifted = contact_phase(data, config, path)
     ref = data.reference[:, 2]
-    m = {'contact_samples': int(mask.sum())}
+    m = {'contact_samples': int(mask.sum()), 'lifted_samples': int(lifted.sum())}
     m.update(_err_stats(ref[mask] - config.force_command_n))
     fb = data.feedback[mask]
     ok = np.isfinite(fb)
@@ -142,8 +170,8 @@ def summary_table(runs):
             'max err [N] | '
             'feedback RMSE [N] | mean depth [um] | depth std [um] | max depth [um] | RTF | '
             'late steps | watchdog trips | host steal [s] | max force [N] | held steps | '
-            'retract |')
-    lines = [head, '|' + '---|' * 18]
+            'retract | lifted [s] |')
+    lines = [head, '|' + '---|' * 19]
     for r in runs:
         lines.append(
             f"| {r['name']} | {r['feedback']} | {r['offset_n']:g} | "
@@ -155,5 +183,6 @@ def summary_table(runs):
             f"{fmt(r.get('late_steps_fraction'), '.2%')} | "
             f"{fmt(r.get('watchdog_trips'), 'd')} | {fmt(r.get('host_steal_s'), '.2f')} | "
             f"{fmt(r.get('max_force_n'), '.2f')} | {fmt(r.get('controller_held_steps'), 'd')} "
-            f"| {r.get('controller_retract') or '-'} |")
+            f"| {r.get('controller_retract') or '-'} | "
+            f"{fmt(r.get('lifted_samples', 0) / 1000.0, '.2f')} |")
     return '\n'.join(lines)

@@ -53,8 +53,9 @@ def write_summary(out_dir, config, runs, targets, figures, extra):
              f"{config.strokes} stroke(s), feed {config.feed_m_per_s * 1000:g} mm/s, force "
              f"command {config.force_command_n:g} N, offset error {config.offset_n:g} N, "
              f"estimator '{config.estimator}', mode {extra.get('mode', '?')}. Errors over the "
-             f"contact phase (where the carrier is over a stroke, less {config.settle_s:g} s "
-             f"of feed after each touch-down and {LIFT_OFF_S:g} s before each lift-off): "
+             f"contact phase (where the carrier is over a stroke and on the surface, from "
+             f"{config.settle_s:g} s after its touch-down to {LIFT_OFF_S:g} s of feed before "
+             "the stroke's end; lifted [s]: over a stroke but in the air, left out): "
              'reference force minus command; feedback RMSE: fed-back force minus reference. '
              'Depth along the stroke centre lines (2 mm at each end left out). See '
              'docs/demo.md.', '', summary_table(runs), '', '## Targets', '']
