@@ -168,3 +168,26 @@ def test_contact_phase_starts_at_the_touch_down_and_leaves_a_retract_out_but_cou
     never, _ = contact_phase(RunData(**{**data.__dict__, 'position': pos}), cfg)
     first = along[never].min()
     assert first == pytest.approx(2 * cfg.settle_s * cfg.feed_m_per_s, abs=1e-5)
+
+
+def test_busy_runs_are_judged_against_their_idle_reference():
+    """Each busy run: max force <= 1.5x and RMSE <= 2x the idle run of the same session, or a
+    clean stop (a retract, with its reason) without an overshoot before it."""
+    def run(name, busy, rmse, peak=1.05, retract=''):
+        r = _run('estimated', 0.0, rmse, 54.0)
+        r.update(name=name, busy_loops=busy, max_force_ratio=peak,
+                 controller_retract=retract)
+        return r
+    runs = [run('e_idle', 0, 0.12), run('e_1', 2, 0.23), run('e_2', 2, 0.67, retract='late steps'),
+            run('e_3', 2, 0.30), run('e_4', 2, 0.13, peak=1.6, retract='watchdog'),
+            run('c_idle', 0, 0.10)]
+    runs[-1]['feedback'] = 'conventional'
+    t = check_targets(runs, DemoConfig())['busy_runs']
+    assert t['runs'] == {'e_1': 'ok: RMSE 1.92x idle',
+                         'e_2': 'stopped: late steps (RMSE 5.58x idle)',
+                         'e_3': 'MISSED: RMSE 2.50x idle, no stop',
+                         'e_4': 'MISSED: max force 1.60x the command'}
+    assert t['value'] == 0.5 and t['ok'] is False
+    # no idle reference (or no busy run): no verdict
+    assert 'busy_runs' not in check_targets(runs[1:5], DemoConfig())
+    assert 'busy_runs' not in check_targets([runs[0]], DemoConfig())

@@ -63,3 +63,11 @@ def test_select_runs_picks_and_repeats_by_name():
         select_runs(cfg, ['estimated'])
     with pytest.raises(ConfigError, match='repeat=0: must be an integer >= 1'):
         select_runs(cfg, None, 0)
+    # busy loops: an idle reference of each run first, without them
+    got = select_runs(cfg, ['estimated_no_offset'], 2, busy=2)
+    assert [(r['name'], r['busy']) for r in got] == [
+        ('estimated_no_offset_idle', 0), ('estimated_no_offset_1', 2),
+        ('estimated_no_offset_2', 2)]
+    assert [r['busy'] for r in select_runs(cfg, ['estimated_offset_2N'], 1, 1)] == [0, 1]
+    with pytest.raises(ConfigError, match='busy=-1: must be an integer >= 0'):
+        select_runs(cfg, None, 1, -1)

@@ -57,7 +57,8 @@ def test_stroke_progress_follows_the_carrier_through_the_whole_letter():
     assert np.all(pos[inside, 2] == 0.0) and inside.sum() > 0.99 * path.grind_length_m() / 5e-6
     for k, ln in enumerate(lengths):
         a = along[stroke == k]
-        assert np.all(np.diff(a) >= -1e-12) and a[0] < 1e-5 and a[-1] == pytest.approx(ln, abs=5e-6)
+        assert np.all(np.diff(a) >= -1e-12) and a[0] < 1e-5
+        assert a[-1] == pytest.approx(ln, abs=5e-6)
     # the carrier 1 mm beside the stroke, lagging: still on it, with its own progress
     lag = np.vstack([np.repeat(pos[:1], 200, axis=0), pos[:-200]]) + [0.0, 0.001, 0.0]
     s2, a2 = path.stroke_progress(lag[:, :2])

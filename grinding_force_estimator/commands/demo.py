@@ -19,8 +19,11 @@ Writes to --out (default results/demo):
 Model: --model FILE (default: the shipped models/fused.npz, the node's default; with
 --estimator ms the shipped models/cnn_ms.npz; a CNN+MS file is wrapped in the fused
 estimator). --offline runs the same scenario in-process without ROS (a reference for the
-physics). --busy N starts N busy loops beside every run (the loop on a busy PC); --only and
---repeat pick and repeat runs (e.g. --busy 2 --only estimated_no_offset --repeat 5). Progress
+physics). --busy N starts N busy loops beside every run (the loop on a busy PC), after an
+idle reference run of each (<run>_idle), and judges each busy run against it (busy_runs:
+max force <= 1.5x the command and RMSE <= 2x the idle run's, or a clean stop of the safety
+layer with its reason); --only and --repeat pick and repeat runs (e.g. --busy 2 --only
+estimated_no_offset --repeat 5). Progress
 on stderr; the table and the paths of the pictures on stdout. See docs/demo.md."""
 
 
@@ -81,10 +84,10 @@ def run(args):
                      offset_n=args.offset, drift_n_per_s=args.drift, strokes=args.strokes,
                      estimator=args.estimator, seed=args.seed, lockstep=args.lockstep)
     only = args.only.split(',') if args.only is not None else None
-    runs = select_runs(cfg, only, args.repeat)
+    if args.offline and args.busy:
+        raise ConfigError('--busy needs the loop over DDS, not --offline')
+    runs = select_runs(cfg, only, args.repeat, args.busy)
     if args.offline:
-        if args.busy:
-            raise ConfigError('--busy needs the loop over DDS, not --offline')
         runner = OfflineRunner()
     else:
         from grinding_force_estimator.nodes.demo_run import RosRunner
@@ -97,6 +100,8 @@ def run(args):
         ok = {True: 'ok', False: 'MISSED', None: 'info'}[t['ok']]
         v = '-' if t['value'] is None else f"{t['value']:.3f}"
         print(f"{k}: {v} (target {t['limit']}) {ok}")
+        for name, verdict in t.get('runs', {}).items():
+            print(f'  {name}: {verdict}')
     print()
     print(f"summary: {doc['paths']['summary_json']}, {doc['paths']['summary_md']}")
     for f in doc['paths']['figures']:

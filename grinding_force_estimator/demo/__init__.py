@@ -7,8 +7,9 @@ low-passed at 5 Hz in the controller, ``force_source:=raw``) and from the estima
 start (the fake sensor's ``offset_n``). Per run: the contact force (reference sensor under the
 workpiece) against the command over the contact phase (where the carrier is over a stroke
 and on the surface, from ``settle_s`` after its touch-down to 0.2 s of feed before the stroke's
-end: :func:`.analysis.contact_phase`), the feedback signal against the reference, the ground depth by Preston's law
-(:mod:`grinding_force_estimator.demo.preston`), the real-time factor and the late steps.
+end: :func:`.analysis.contact_phase`), the feedback signal against the reference, the ground
+depth by Preston's law (:mod:`grinding_force_estimator.demo.preston`), the real-time factor
+and the late steps.
 
 The estimator in the loop is by default the *fused* estimator built from the shipped CNN+MS
 network (5 Hz low-pass of the wrist force minus a bias learned from the drift-free MS estimate,

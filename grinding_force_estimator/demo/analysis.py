@@ -156,6 +156,49 @@ def check_targets(runs, config):
     if runs and all(v is not None for v in peak):
         out['max_force_ratio_max'] = {'value': max(peak), 'limit': '<= 1.5',
                                       'ok': max(peak) <= 1.5}
+    verdicts = busy_verdicts(runs)
+    if verdicts:
+        good = sum(v.startswith('ok') or v.startswith('stopped') for v in verdicts.values())
+        out['busy_runs'] = {'value': good / len(verdicts), 'limit': (
+            f'each busy run: max force <= {BUSY_MAX_FORCE_RATIO:g}x the command and RMSE <= '
+            f'{BUSY_RMSE_RATIO:g}x its idle run, or a clean stop with its reason'),
+            'ok': good == len(verdicts), 'runs': verdicts}
+    return out
+
+
+#: Busy-PC runs (issue 21): the largest contact force against the command, and the RMSE
+#: against the idle reference run of the same session.
+BUSY_MAX_FORCE_RATIO, BUSY_RMSE_RATIO = 1.5, 2.0
+
+
+def busy_verdicts(runs):
+    """``{name: verdict}`` of each run with busy loops beside it (``busy_loops`` > 0) that has
+    an idle reference (same feedback, offset and drift, ``busy_loops`` 0): 'ok' (max force
+    <= 1.5x the command, RMSE <= 2x the idle run's), 'stopped: <reason>' (the safety layer
+    retracted, with no overshoot before) or 'MISSED: <what>'."""
+    def key(r):
+        return r['feedback'], r['offset_n'], r.get('drift_n_per_s', 0.0)
+    idle = {key(r): r for r in runs if r.get('busy_loops') == 0}
+    out = {}
+    for r in runs:
+        ref = idle.get(key(r))
+        if not r.get('busy_loops') or ref is None:
+            continue
+        peak, rmse, ref_rmse = r.get('max_force_ratio'), r.get('rmse_n'), ref.get('rmse_n')
+        why = []
+        if peak is None or peak > BUSY_MAX_FORCE_RATIO:
+            why.append(f'max force {fmt(peak, ".2f")}x the command')
+        ratio = None if rmse is None or not ref_rmse else rmse / ref_rmse
+        stop = r.get('controller_retract') or ''
+        if why:
+            out[r['name']] = 'MISSED: ' + ', '.join(why)
+        elif ratio is not None and ratio <= BUSY_RMSE_RATIO:
+            out[r['name']] = f'ok: RMSE {ratio:.2f}x idle' + (f' (then stopped: {stop})'
+                                                               if stop else '')
+        elif stop:
+            out[r['name']] = f'stopped: {stop} (RMSE {fmt(ratio, ".2f")}x idle)'
+        else:
+            out[r['name']] = f'MISSED: RMSE {fmt(ratio, ".2f")}x idle, no stop'
     return out
 
 

@@ -127,10 +127,14 @@ def runs_for(config):
             for off, drift, tag in errors for fb in FEEDBACKS]
 
 
-def select_runs(config, only=None, repeat=1):
+def select_runs(config, only=None, repeat=1, busy=0):
     """The run specs of :func:`runs_for`, only those named in ``only`` (a sequence of names,
     None: all four), each ``repeat`` times (>= 1; names get ``_1``, ``_2``, ... when
-    repeated). Unknown names raise :class:`ConfigError` listing the known ones."""
+    repeated). Unknown names raise :class:`ConfigError` listing the known ones.
+
+    ``busy`` > 0 (busy-loop processes beside the runs): each selected run is preceded by its
+    idle reference, ``<name>_idle`` with ``busy=0`` (no busy loops), so that the busy runs are
+    judged against an idle run of the same session (:func:`analysis.check_targets`)."""
     specs = runs_for(config)
     names = [sp['name'] for sp in specs]
     if only is not None:
@@ -140,9 +144,18 @@ def select_runs(config, only=None, repeat=1):
         specs = [sp for sp in specs if sp['name'] in only]
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
         raise ConfigError(f'repeat={repeat!r}: must be an integer >= 1')
-    if repeat == 1:
-        return specs
-    return [dict(sp, name=f'{sp["name"]}_{i + 1}') for sp in specs for i in range(repeat)]
+    if isinstance(busy, bool) or not isinstance(busy, int) or busy < 0:
+        raise ConfigError(f'busy={busy!r}: must be an integer >= 0')
+    out = []
+    for sp in specs:
+        if busy:
+            out.append(dict(sp, name=f'{sp["name"]}_idle', busy=0))
+        if repeat == 1:
+            out.append(dict(sp, busy=busy) if busy else sp)
+        else:
+            out += [dict(sp, name=f'{sp["name"]}_{i + 1}', **({'busy': busy} if busy else {}))
+                    for i in range(repeat)]
+    return out
 
 
 @dataclass

@@ -62,6 +62,7 @@ def write_summary(out_dir, config, runs, targets, figures, extra):
     for k, t in targets.items():
         ok = {True: 'yes', False: 'NO', None: '-'}[t['ok']]
         lines.append(f"- {k}: {fmt(t['value'])} (target {t['limit']}): {ok}")
+        lines += [f'  - {name}: {v}' for name, v in t.get('runs', {}).items()]
     lines += ['', '## Figures', ''] + [f'![{f}]({f})' for f in figures]
     if extra.get('notes'):
         lines += ['', '## Notes', ''] + [f'- {n}' for n in extra['notes']]

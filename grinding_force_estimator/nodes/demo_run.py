@@ -410,12 +410,13 @@ class RosRunner:
 
     def run(self, config, spec, model_file, out_dir, progress):
         """One run of ``spec`` (``demo.config.runs_for``): :class:`RunData`."""
-        with BusyLoops(self.busy):
+        busy = spec.get('busy', self.busy)
+        with BusyLoops(busy):
             data = run_ros(config, spec['feedback'], spec['offset_n'], model_file, out_dir,
                            spec['name'], progress=progress, domain_id=self.domain_id,
                            timeout_s=self.timeout_s, on_operator=self._keep,
                            drift_n_per_s=spec.get('drift_n_per_s', 0.0))
-        data.stats['busy_loops'] = self.busy
+        data.stats['busy_loops'] = busy
         return data
 
     def label(self, config):
@@ -427,7 +428,7 @@ class RosRunner:
         out = []
         if self.busy:
             out.append(f'BUSY: {self.busy} busy-loop process(es) (yes > /dev/null, normal '
-                       'priority) ran beside every run')
+                       'priority) ran beside every run but the idle references (*_idle)')
         if not config.lockstep:
             return out
         return out + ['LOCKSTEP: the simulator waited for the command of each state, so the loop '
