@@ -256,7 +256,7 @@ def run(out_dir, quick=False, jobs=2, ship=None, progress=to_stderr, simulate=No
     atomic.write_json(r.out_dir / 'report.json', report)
     atomic.write_text(r.out_dir / 'tables.md', tables.tables_markdown(report))
     progress(f'[reproduce] wrote {r.out_dir / "report.json"} and {r.out_dir / "tables.md"} '
-             f'({report["run_time_s"]:.0f} s)')
+             f'({time.perf_counter() - t_run:.0f} s)')
     return report
 
 
