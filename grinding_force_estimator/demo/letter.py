@@ -75,38 +75,33 @@ class ToolPath:
         """Length ground in contact (the strokes) [m]."""
         return float(self.segment_lengths()[self.grind].sum())
 
+    def stroke_runs(self):
+        """The strokes as runs of grinding segments: ``[(first, last), ...]`` segment indices
+        (inclusive), in path order."""
+        runs, k, n = [], 0, self.grind.size
+        while k < n:
+            if self.grind[k]:
+                j = k
+                while j + 1 < n and self.grind[j + 1]:
+                    j += 1
+                runs.append((k, j))
+                k = j + 1
+            else:
+                k += 1
+        return runs
+
     def stroke_windows_s(self, speed_m_per_s, start_offset_m=0.0):
         """Time windows ``[(t0, t1), ...]`` [s] of the strokes (runs of grinding segments),
         measured from the moment the follower leaves its start point, when it first has to
         travel ``start_offset_m`` [m] from its start to ``points[0]``."""
         v = _positive('speed_m_per_s', speed_m_per_s, 1.0)
         s = np.concatenate([[0.0], np.cumsum(self.segment_lengths())]) + start_offset_m
-        out = []
-        k = 0
-        n = self.grind.size
-        while k < n:
-            if self.grind[k]:
-                j = k
-                while j + 1 < n and self.grind[j + 1]:
-                    j += 1
-                out.append((s[k] / v, s[j + 1] / v))
-                k = j + 1
-            else:
-                k += 1
-        return out
+        return [(s[k] / v, s[j + 1] / v) for k, j in self.stroke_runs()]
 
     def stroke_lengths_m(self):
         """Length of each stroke (run of grinding segments) [m], in path order."""
-        lengths, run = [], None
-        for g, ln in zip(self.grind, self.segment_lengths()):
-            if g:
-                run = ln if run is None else run + ln
-            elif run is not None:
-                lengths.append(float(run))
-                run = None
-        if run is not None:
-            lengths.append(float(run))
-        return lengths
+        ln = self.segment_lengths()
+        return [float(ln[k:j + 1].sum()) for k, j in self.stroke_runs()]
 
     def stroke_progress(self, xy):
         """Where measured carrier positions are along the strokes, by the carrier itself, not
@@ -126,14 +121,10 @@ class ToolPath:
         # per segment: its stroke (-1: not a stroke) and the stroke length before it [m]
         seg_stroke = np.full(self.grind.size, -1)
         seg_before = np.zeros(self.grind.size)
-        k, acc, prev = -1, 0.0, False
-        for i, (g, ln) in enumerate(zip(self.grind, self.segment_lengths())):
-            if g and not prev:
-                k, acc = k + 1, 0.0
-            if g:
-                seg_stroke[i], seg_before[i] = k, acc
-                acc += ln
-            prev = g
+        ln = self.segment_lengths()
+        for i, (first, last) in enumerate(self.stroke_runs()):
+            seg_stroke[first:last + 1] = i
+            seg_before[first:last + 1] = np.concatenate([[0.0], np.cumsum(ln[first:last])])
         a, b = self.points[:-1, :2], self.points[1:, :2]
         d = b - a
         ln2 = np.einsum('ij,ij->i', d, d)
