@@ -46,10 +46,10 @@ def contact_phase(data, config, path=None):
             continue
         a, zk = along[idx], z[idx]
         down = np.flatnonzero((zk[1:] <= surface) & (zk[:-1] > surface))
-        late = a >= 2.0 * start_m
+        settled = a >= 2.0 * start_m          # past the touch-down window
         if down.size:
-            late |= t[idx] >= t[idx[down[0] + 1]] + config.settle_s
-        on[idx] = late & (a <= length - LIFT_OFF_S * config.feed_m_per_s)
+            settled |= t[idx] >= t[idx[down[0] + 1]] + config.settle_s
+        on[idx] = settled & (a <= length - LIFT_OFF_S * config.feed_m_per_s)
     mask = np.zeros(data.stamps_ns.shape, dtype=bool)
     lifted = np.zeros(data.stamps_ns.shape, dtype=bool)
     mask[sel] = on & ~air
