@@ -69,6 +69,44 @@ def test_streaming_equals_batch():
     np.testing.assert_array_equal(out, batch)
 
 
+@pytest.mark.parametrize('stride', [32, 16, 24])
+def test_streaming_every_stride_samples_equals_batch(stride):
+    """The fused estimator's schedule: features every ``stride`` samples, bit for bit the
+    batch's. 32 (the hop) and 16 reuse the interior frames after a run of windows; 24 does
+    not divide the hop and computes every window whole, which is as exact."""
+    signal = RNG.normal(size=2200) + np.linspace(0, 5, 2200)
+    stream = F.StreamingWindow(stride=stride)
+    batch = F.features_of_signal(signal, stride=stride, dtype=np.float64)
+    out = []
+    for i, v in enumerate(signal):
+        stream.push(v)
+        if stream.full and (i - 511) % stride == 0:
+            out.append(stream.features())
+    assert len(out) == batch.shape[0] > 12
+    np.testing.assert_array_equal(np.array(out), batch)
+    assert (stream._run > stream._stream[3]) is (32 % stride == 0)    # the reuse ran
+
+
+def test_feature_calls_run_later_give_the_window_they_were_asked_for():
+    """feature_calls copies the window at once: run after more pushes (the schedule spreads
+    them over the next samples), the result is still that window's."""
+    signal = RNG.normal(size=1800)
+    stream = F.StreamingWindow(stride=32)
+    got, want = [], []
+    for i, v in enumerate(signal):
+        stream.push(v)
+        if stream.full and (i - 511) % 32 == 0:
+            calls = stream.feature_calls()
+            want.append(F.features(signal[i - 511:i + 1]))
+        elif stream.full and (i - 511) % 32 == 7:
+            for call in calls:
+                call()
+            got.append(stream.buffer.copy())
+    np.testing.assert_array_equal(np.array(got), np.array(want[:len(got)]))
+    with pytest.raises(InputError, match='stride=0: must be an integer >= 1'):
+        F.StreamingWindow(stride=0)
+
+
 def test_streaming_refuses_non_finite_and_recovers():
     stream = F.StreamingWindow()
     signal = RNG.normal(size=600)

@@ -452,10 +452,19 @@ class StreamingWindow:
     ``out``: a buffer ``[shape=config.shape]`` the features are written into (log mel and
     STFT; e.g. the network's input, so that they are not copied there); ignored for MFCC and
     raw windows, whose features are computed from the window afterwards.
+
+    ``stride``: the features are asked for every ``stride`` samples (1: every sample; the
+    hop: one new frame per call, the fused estimator's schedule). The reuse above follows
+    windows ``stride`` samples apart; it needs ``stride`` to divide the hop (otherwise every
+    call computes the whole window, which is still exact). A call after another interval
+    computes the whole window too.
     """
 
-    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64, out=None):
+    def __init__(self, config=DEFAULT_CONFIG, dtype=np.float64, out=None, stride=1):
+        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+            raise InputError(f'StreamingWindow stride={stride!r}: must be an integer >= 1')
         self.config = config
+        self.stride = stride
         self.dtype = np.dtype(dtype)
         self._n = config.window
         self._given = out       # the features' buffer (:meth:`features` writes into it)
@@ -553,6 +562,12 @@ class StreamingWindow:
         self._stream = (calls, slots, ring_len, (n_in - 1) * h)
 
     @property
+    def buffer(self):
+        """The buffer :meth:`features` writes the log-mel or STFT features into
+        ``[shape=config.shape]`` (``out`` when given)."""
+        return self._out
+
+    @property
     def full(self):
         """True once ``window`` samples have been pushed since the last reset."""
         return self._count >= self._n
@@ -588,45 +603,48 @@ class StreamingWindow:
             raise InputError(f'window not full yet: {self._count} of {self._n} samples')
         return self._buf[self._head:self._head + self._n]
 
-    def _full_window(self):
-        """Every frame of the current window into ``self._out``."""
-        np.copyto(self._body, self.window())
-        if self._full_calls is not None:
-            for call in self._full_calls:
-                call()
-        else:
+    def feature_calls(self):
+        """The work of :meth:`features` for the current window, as a list of functions of no
+        argument to run in order, now or spread over the next samples (log mel and STFT):
+        the window is copied now, so later pushes do not change the result; after the last
+        call the features are in the buffer :meth:`features` returns. One job at a time: the
+        next call of this or :meth:`features` may reuse its buffers."""
+        cfg = self.config
+        st = self._stream
+        if st is None:
+            np.copyto(self._body, self.window())
+            if self._full_calls is not None:
+                return list(self._full_calls)
             self._padder.pad(self.window()[None])
-            np.multiply(self._padder.frames[0], hann_window(self.config.frame, self.dtype),
+            np.multiply(self._padder.frames[0], hann_window(cfg.frame, self.dtype),
                         out=self._windowed)
             self._core.run(self._windowed, self._out)
+            return []
+        calls, slots, ring_len, need = st
+        index = self._pushed
+        last = self._last_index
+        if last is None or index != last:   # a repeated call keeps the run (same rows)
+            # the run counts the samples back to its first window: windows `stride` apart
+            # fill the ring slots of their phase, which is all a window reads
+            s = self.stride
+            self._run = self._run + s if last is not None and index == last + s \
+                and cfg.hop % s == 0 else 1
+        self._last_index = index
+        store, load, store_full = slots[index % ring_len]
+        np.copyto(self._body, self.window())
+        if self._run > need:
+            return list(calls) + [store, load]
+        return list(self._full_calls) + [store_full]
 
     def features(self, copy=True):
-        """:func:`features` of :meth:`window`. Called at every sample, it reuses the interior
-        frames of earlier windows (class docstring). With ``copy=False`` the returned array
-        is reused by the next call."""
+        """:func:`features` of :meth:`window`. Called every ``stride`` samples, it reuses the
+        interior frames of earlier windows (class docstring). With ``copy=False`` the returned
+        array is reused by the next call."""
         cfg = self.config
         if not self._spectral:
             d = cfg.raw_decimation
             return self.window().reshape(-1, d).mean(axis=-1)
-        st = self._stream
-        if st is None:
-            self._full_window()
-        else:
-            calls, slots, ring_len, need = st
-            index = self._pushed
-            last = self._last_index
-            if last is None or index != last:   # a repeated call keeps the run (same rows)
-                self._run = self._run + 1 if last is not None and index == last + 1 else 1
-            self._last_index = index
-            store, load, store_full = slots[index % ring_len]
-            if self._run > need:
-                np.copyto(self._body, self.window())
-                for call in calls:
-                    call()
-                store()
-                load()
-            else:
-                self._full_window()
-                store_full()
+        for call in self.feature_calls():
+            call()
         out = _finish(self._out, cfg) if cfg.representation == 'mfcc' else self._out
         return out.copy() if copy else out
