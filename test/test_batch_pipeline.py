@@ -54,7 +54,7 @@ def _signal():
     arrival[3000:] = stamps[3000:] + 250_000 + 400 * MS
     values[4150:4165, 0] = 2500.0           # saturated fx
     values[4250:4550, 2] += 8.0 * np.sin(2 * np.pi * 90.0 * np.arange(300) / 1000.0)
-    for i in range(4700, 5300):             # another sensor frame: reset, and back
+    for i in range(4760, 5300):             # another sensor frame: reset, and back
         frames[i] = 'other_sensor'
     stamps[5000] = stamps[4999]             # a repeat inside it (the guard's own loop)
     return stamps, values, frames, arrival

@@ -33,6 +33,18 @@ def _monitor(**kw):
     return ValidityMonitor(cfg, DEFAULT_CONFIG)
 
 
+def test_held_features_are_not_read_again():
+    """fresh=False (the fused estimator's held estimate): the frequency of the last fresh
+    features is kept, whatever the buffer holds now; after a reset it is computed."""
+    mon = _monitor()
+    assert mon.update(3.0, features(_tone(230.0))) == 'ok'
+    out = features(_tone(60.0))
+    assert mon.update(3.0, out, fresh=False) == 'ok'
+    assert mon.update(3.0, out, fresh=True) == 'spindle_out_of_range'
+    mon.reset()
+    assert mon.update(3.0, out, fresh=False) == 'spindle_out_of_range'
+
+
 def test_each_reason():
     mon = _monitor()
     assert mon.update(None) == 'warming_up' and not mon.valid

@@ -87,7 +87,9 @@ def test_fused_estimator_removes_offset_that_lowpass_keeps():
     assert abs(est[-1] - 3.0) < 0.05
     trace = fused.fused_trace(wrist)
     assert trace['bias'][-1] == pytest.approx(2.0, abs=0.05)
-    assert np.isnan(trace['ms'][:511]).all() and np.isfinite(trace['ms'][511:]).all()
+    # the first MS estimate: the first full window's, ms_delay samples after its end
+    first = 511 + fused.fusion.ms_delay
+    assert np.isnan(trace['ms'][:first]).all() and np.isfinite(trace['ms'][first:]).all()
     assert np.isfinite(est).all()
 
 

@@ -97,3 +97,63 @@ def test_the_stream_writes_features_into_the_network_input_without_a_copy():
     with pytest.raises(InputError, match=r'out= must be a contiguous float64 array of shape '
                                          r'\(17, 45\), got \(17, 44\)'):
         StreamingWindow(est.feature_config, out=np.empty((17, 44)))
+
+
+def _fused_with(**changes):
+    import dataclasses
+    from grinding_force_estimator.estimator.runtime import make_fused
+    est = _any('fused')
+    return make_fused(est, dataclasses.replace(est.fusion, **changes))
+
+
+def test_the_fused_stream_gets_an_ms_estimate_every_hop_ms_delay_samples_late():
+    """ms_every=32, ms_delay=15: the estimate of the window ending at the q-th sample after
+    the window is full (q % 32 == 0) is held from sample q + 15 to the next; it is that
+    window's estimate, and fused_trace (the batch path) holds the same."""
+    est = _fused_with(ms_every=32, ms_delay=15)
+    rng = np.random.default_rng(3)
+    signal = 2.0 + np.sin(np.arange(2000) * 1.3) + 0.1 * rng.normal(size=2000)
+    stream = est.stream()
+    held = []
+    for v in signal:
+        stream.push(v)
+        held.append(np.nan if stream.last_ms is None else stream.last_ms)
+    held = np.array(held)
+    per_window = est.ms_signal(signal)                 # every window [shape=(n - 511,)]
+    q = np.arange(signal.size) - 511
+    assert np.isnan(held[q < 15]).all() and np.isfinite(held[q >= 15]).all()
+    for k in range(15, q[-1] + 1):
+        src = (k - 15) // 32 * 32
+        assert abs(held[511 + k] - per_window[src]) <= 1e-12, k
+    changes = np.flatnonzero(np.diff(held[511 + 15:]) != 0) + 1
+    assert (changes % 32 == 0).all() and changes.size >= 40
+    np.testing.assert_allclose(est.fused_trace(signal)['ms'], held, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('slice_ns', [0, 10**9])
+def test_where_the_scheduled_work_runs_does_not_change_the_estimate(monkeypatch, slice_ns):
+    """The work of one estimate is spread over ms_delay + 1 samples by a time budget per
+    sample (runtime.SLICE_NS): one call per sample or all at once, the same bits."""
+    import grinding_force_estimator.estimator.runtime as runtime
+    est = _fused_with(ms_every=32, ms_delay=15)
+    signal = 2.0 + np.sin(np.arange(1500) * 0.7)
+    ref = est.stream()
+    want = [ref.push(v) for v in signal]
+    monkeypatch.setattr(runtime, 'SLICE_NS', slice_ns)
+    s = est.stream()
+    assert [s.push(v) for v in signal] == want
+
+
+def test_ms_schedule_settings_are_checked():
+    with pytest.raises(ConfigError, match=r'ms_delay=32: must be below ms_every \(32\)'):
+        _fused_with(ms_every=32, ms_delay=32)
+    with pytest.raises(ConfigError, match=r"ms_every=12 must divide the features' hop "
+                                          r'\(32\)'):
+        _fused_with(ms_every=12, ms_delay=0)
+    # every sample, at once: the estimate of each window in its own sample
+    est = _fused_with(ms_every=1, ms_delay=0)
+    signal = 1.0 + np.sin(np.arange(700) * 0.9)
+    s = est.stream()
+    for v in signal:
+        s.push(v)
+    assert abs(s.last_ms - est.ms_signal(signal)[-1]) <= 1e-12

@@ -41,6 +41,7 @@ from grinding_force_estimator.errors import InputError
 from grinding_force_estimator.estimator.diagnosis import dominant_bands
 from grinding_force_estimator.estimator.features import features_of_signal
 from grinding_force_estimator.estimator.filters import LowPassFilter
+from grinding_force_estimator.estimator.fusion_config import ms_source
 from grinding_force_estimator.estimator.input_rules import SaturationCheck
 from grinding_force_estimator.estimator.pipeline import REASONS, EstimatorPipeline, \
     PipelineConfig
@@ -77,6 +78,7 @@ class _Segment:
         self.fz = np.empty(0)      # clean force.z of the state samples k >= j_done
         self.count = 0             # outputs since the reset (decimation)
         self.pend = None           # stage-2 arrays of the samples not yet finalised
+        self.source = None         # the last scheduled window finalised: (q, ms, band)
 
 
 class BatchPipeline:
@@ -118,6 +120,9 @@ class BatchPipeline:
         self._dominant = estimator.kind != 'lpf' and \
             estimator.feature_config.representation == 'ms'
         self._window = None if estimator.kind == 'lpf' else ref.window
+        #: the fused estimator's MS schedule (FusionConfig.ms_every; 1: every sample)
+        self._every = estimator.fusion.ms_every if self._observer is not None else 1
+        self._delay = estimator.fusion.ms_delay if self._observer is not None else 0
         self._others_last = np.zeros(len(_OTHERS))     # EstimatorPipeline.others (held)
         self.outputs = self.invalid = 0
         self.reason_counts = dict.fromkeys(REASONS, 0)
@@ -367,6 +372,9 @@ class BatchPipeline:
         k, lp, clean = cur['k'], cur['lp'], cur['clean']
         full = clean if w is None else clean & (k >= w - 1)     # the stream's window_full
         ms = np.where(cur['held'], np.nan, cur['ms'])          # no MS over a splice
+        band = np.where(np.isnan(ms), -1, cur['dom'])
+        if self._every > 1 or self._delay:
+            ms, band = self._held(seg, cur, ms, band)
         dev = None
         if self._observer is not None:
             est, bias, raw = self._fused(cur, full, ms)
@@ -380,7 +388,6 @@ class BatchPipeline:
             fb = lp - 0.0
             dev = np.abs(ms - (lp - 0.0))
         reason = np.full(n, _R['saturated'], np.int64)
-        band = np.where(np.isnan(ms), -1, cur['dom'])
         reason[clean] = self._monitor.reasons_many(
             np.where(full, est, np.nan)[clean], band[clean], cur['lat'][clean],
             np.full(n, np.nan)[clean] if dev is None else dev[clean], self.plausibility_n)
@@ -428,6 +435,33 @@ class BatchPipeline:
         held = np.ones(sel.size, bool) if cfg.passthrough == 'lowpass' else ~clean[sel]
         vals[np.ix_(np.flatnonzero(held), _OTHERS)] = cur['others'][sel[held]]
         out.append((cur['idx'][sel], vals, ok[sel]))
+
+    def _held(self, seg, cur, ms, band):
+        """The MS estimate and dominant band each sample holds on the ``ms_every`` schedule
+        (:meth:`EstimatorStream._scheduled`): those of window ``ms_source(q)`` (``q``: clean
+        samples since the window was full), none where that window or this sample's own
+        holds a splice. ``ms``, ``band``: per window, at its last sample's row (NaN / -1 over
+        a splice)."""
+        q = cur['k'] - (self._window - 1)
+        rows = np.flatnonzero(cur['clean'] & (q >= 0))
+        qr = q[rows]
+        is_src = qr % self._every == 0
+        src_q, src_ms, src_band = qr[is_src], ms[rows][is_src], band[rows][is_src]
+        if seg.source is not None:          # the last one of the earlier pieces
+            sq, sm, sb = seg.source
+            src_q, src_ms = np.append(sq, src_q), np.append(sm, src_ms)
+            src_band = np.append(sb, src_band)
+        if src_q.size:
+            seg.source = (src_q[-1], src_ms[-1], src_band[-1])
+        src = ms_source(qr, self._every, self._delay)
+        out_ms, out_band = np.full(ms.size, np.nan), np.full(ms.size, -1, np.int64)
+        has = src >= 0
+        pos = np.searchsorted(src_q, src[has])
+        out_ms[rows[has]] = src_ms[pos]
+        out_band[rows[has]] = src_band[pos]
+        out_ms[cur['held']] = np.nan        # this sample's window holds a splice
+        out_band[cur['held']] = -1
+        return out_ms, out_band
 
     def _fused(self, cur, full, ms):
         """The bias observer over the clean samples (a plain loop): estimate (NaN for a

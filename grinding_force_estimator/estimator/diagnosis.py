@@ -153,11 +153,13 @@ class ValidityMonitor:
         return self.reason == 'ok'
 
     def update(self, estimate_n, feats=None, fx=0.0, fy=0.0, deviation_n=None,
-               plausibility_n=math.inf):
+               plausibility_n=math.inf, fresh=True):
         """Check one sample. ``estimate_n`` [N] (None while warming up); ``feats`` the window's
         log-mel features (None: frequency check skipped); ``fx``, ``fy`` wrist force [N];
         ``deviation_n`` the disagreement of the MS estimate and the tared low-pass [N] (None:
-        not checked) against ``plausibility_n`` [N].
+        not checked) against ``plausibility_n`` [N]. ``fresh=False``: ``feats`` are those of
+        the last call that had features, unchanged (a held estimate's): their frequency is
+        not computed again.
 
         Returns the reason string (``'ok'`` when valid).
         """
@@ -166,9 +168,10 @@ class ValidityMonitor:
             self.reason = 'warming_up'
             return 'warming_up'
         if feats is not None and self._centres is not None:
-            np.add.reduce(feats, axis=0, out=self._sum)
-            f = self._centre_list[self._sum.argmax()]
-            self.frequency_hz = f
+            if fresh or self.frequency_hz != self.frequency_hz:
+                np.add.reduce(feats, axis=0, out=self._sum)
+                self.frequency_hz = self._centre_list[self._sum.argmax()]
+            f = self.frequency_hz
             if not self._f_lo <= f <= self._f_hi:
                 self.reason = 'spindle_out_of_range'
                 return self.reason

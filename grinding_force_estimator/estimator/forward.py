@@ -342,12 +342,19 @@ class Forward:
             call()
         return out
 
+    def bound_calls(self):
+        """A private one-window workspace ``(input, calls, out)``: write a window's features
+        into ``input`` ``[shape=(1,) + feature_shape]``, run the ``calls`` (a tuple of
+        functions of no argument) in order, and ``out[0]`` is its estimate [N]. The calls may
+        be spread over several samples (the fused estimator's schedule)."""
+        return self._build(1)
+
     def bound(self):
         """A private one-window workspace ``(input, run)`` for one caller (the 1 kHz stream):
         write a window's features into ``input`` ``[shape=(1,) + feature_shape]``, then
         ``run()`` returns its estimate [N] (a float): no copy of the features and no lookup
         per call. The same calls as :meth:`__call__` (tested equal)."""
-        inp, calls, out = self._build(1)
+        inp, calls, out = self.bound_calls()
 
         def run():
             for call in calls:

@@ -6,6 +6,8 @@ deadbands from its validation RMSE, the tuned steadiness and settling, in-air le
 import dataclasses
 import math
 
+import numpy as np
+
 from grinding_force_estimator import settings
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.feature_config import SAMPLE_RATE_HZ
@@ -22,6 +24,25 @@ DEADBAND_PER_VAL_RMSE = 4.0
 #: The same for an MS model trained with the spectral shift (its validation RMSE is mostly
 #: per-trial friction bias); how 4 and 2 were measured: docs/drift.md.
 DEADBAND_PER_VAL_RMSE_SHIFTED = 2.0
+
+#: Samples between two MS estimates of the fused estimator (``FusionConfig.ms_every``): the
+#: paper's hop.
+MS_EVERY = 32
+#: Samples from a scheduled window's end to its MS estimate (``FusionConfig.ms_delay``): the
+#: features and the network of one window are spread over this many samples plus one.
+MS_DELAY = 15
+
+
+def ms_source(q, every, delay):
+    """The window the MS estimate held at sample ``q`` comes from (both counted from the first
+    full window after a reset; ``int`` or integer array), or -1 where none is out yet: the
+    latest window ``j <= q - delay`` with ``j % every == 0`` (``FusionConfig.ms_every``,
+    ``ms_delay``)."""
+    src = (np.asarray(q) - delay) // every * every
+    if np.ndim(q):
+        return np.where(np.asarray(q) >= delay, src, -1)
+    return int(src) if q >= delay else -1
+
 
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
@@ -121,6 +142,16 @@ class FusionConfig:
         '[s]', low=0.0, high=1e3)
     max_rate_n_per_s: float = setting(
         0.3, 'Largest drift rate the tracker believes [N/s]', low=0.0, high=100.0)
+    ms_every: int = setting(
+        MS_EVERY, 'A new MS estimate every this many samples, held in between; it must divide '
+        'the features\' hop. The hop (32): the spectrogram moves on by one frame per estimate, '
+        'so one frame is new; the bias and the output still move every sample. 1: every '
+        'sample [samples]', low=1, high=4096)
+    ms_delay: int = setting(
+        MS_DELAY, 'Samples from a scheduled window\'s end to its MS estimate: the features '
+        'and the network of one window are spread over these samples plus one, so that no '
+        'sample carries all of it (0: in the window\'s own sample); below ms_every '
+        '[samples]', low=0, high=4095)
 
     def __post_init__(self):
         settings.validate(self)
@@ -137,6 +168,10 @@ class FusionConfig:
         if self.scale_min > self.scale_max:
             raise ConfigError(f'FusionConfig scale range [{self.scale_min}, '
                               f'{self.scale_max}] is empty')
+        if self.ms_delay >= self.ms_every:
+            raise ConfigError(f'FusionConfig.ms_delay={self.ms_delay!r}: must be below '
+                              f'ms_every ({self.ms_every}), one window\'s work done before '
+                              'the next one starts')
         if self.air_zero and self.offset_deadband_n > 0:
             raise ConfigError(f'FusionConfig.offset_deadband_n={self.offset_deadband_n!r}: '
                               'the re-calibrating observer (air_zero) applies every bias')

@@ -391,7 +391,8 @@ class EstimatorPipeline:
             if full:
                 self.ready = True
             reason = self.monitor.update(estimate if full else None, stream.last_features, fx,
-                                         fy, stream.deviation_n, self.plausibility_n)
+                                         fy, stream.deviation_n, self.plausibility_n,
+                                         stream.features_fresh)
             if sat:
                 reason = 'saturated'
             if cfg.passthrough == 'lowpass':

@@ -22,7 +22,9 @@ signals; :class:`EstimatorStream` does the same one sample at a time through the
 feature and network code (tested equal).
 """
 
+import functools
 import math
+import time
 
 import numpy as np
 
@@ -32,7 +34,8 @@ from grinding_force_estimator.estimator.features import (FeatureConfig, Streamin
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.forward import Forward, default_arch
 from grinding_force_estimator.estimator.fusion import BiasObserver
-from grinding_force_estimator.estimator.fusion_config import FusionConfig, config_from_training
+from grinding_force_estimator.estimator.fusion_config import FusionConfig, \
+    config_from_training, ms_source
 
 KINDS = ('lpf', 'fnn', 'cnn', 'fnn_ms', 'cnn_ms', 'cnn_stft', 'cnn_mfcc', 'cnn_ms_all',
          'fused')
@@ -91,6 +94,9 @@ class Estimator:
             self.fusion = fusion if fusion is not None else FusionConfig(
                 sample_rate_hz=feature_config.sample_rate_hz)
             lpf_cutoff_hz = self.fusion.lpf_cutoff_hz
+            if feature_config.hop % self.fusion.ms_every:
+                raise ConfigError(f'FusionConfig.ms_every={self.fusion.ms_every!r} must '
+                                  f'divide the features\' hop ({feature_config.hop})')
         self.lpf_cutoff_hz = float(lpf_cutoff_hz)
         LowPassFilter(lpf_cutoff_hz, feature_config.sample_rate_hz)   # validates
         self.weights = self.arch = self.normalisation = self.forward = None
@@ -175,13 +181,37 @@ class Estimator:
             return self.fused_trace(signal)['estimate']
         return self.ms_signal(signal, chunk, workers)
 
-    def ms_signal(self, signal, chunk=512, workers=1):
-        """The network's per-sample estimates [N] ``[shape=(n - window + 1,)]`` (for the fused
-        kind: its CNN+MS estimate)."""
+    def ms_signal(self, signal, chunk=512, workers=1, stride=1):
+        """The network's estimates [N] of the windows ending at samples ``window - 1 + i *
+        stride``, ``[shape=((n - window) // stride + 1,)]``; per sample with ``stride=1`` (for
+        the fused kind: its CNN+MS estimate, which it uses every ``ms_every`` samples, see
+        :meth:`fused_trace`)."""
         if self.forward is None:
             raise ConfigError('the low-pass baseline has no network')
-        return features_of_signal(signal, self.feature_config, dtype=np.float64, chunk=chunk,
-                                  workers=workers, apply=self.predict_features)
+        return features_of_signal(signal, self.feature_config, stride=stride,
+                                  dtype=np.float64, chunk=chunk, workers=workers,
+                                  apply=self.predict_features)
+
+    def held_ms(self, n, ms=None, signal=None):
+        """The MS estimate the fused estimator holds at each of ``n`` samples [N]
+        ``[shape=(n,)]`` (NaN before the first): window ``ms_source(q, ms_every, ms_delay)``
+        of :func:`~.fusion_config.ms_source` at sample ``q + window - 1``, as the stream's
+        schedule. ``ms``: the per-sample :meth:`ms_signal` (``[shape=(n - window + 1,)]``,
+        or NaN-led ``[shape=(n,)]``) when already computed; else the scheduled windows of
+        ``signal`` only are computed."""
+        w, every = self.feature_config.window, self.fusion.ms_every
+        out = np.full(n, np.nan)
+        if n < w:
+            return out
+        src = ms_source(np.arange(n - w + 1), every, self.fusion.ms_delay)
+        if ms is not None:
+            per = np.asarray(ms, dtype=np.float64)[-(n - w + 1):]
+            win, idx = per, src
+        else:
+            win, idx = self.ms_signal(signal, stride=every), src // every
+        has = src >= 0
+        out[w - 1:][has] = win[idx[has]]
+        return out
 
     def fused_trace(self, signal, initial_bias_n=0.0, max_deviation_n=math.inf, ms=None):
         """Run the fused estimator over a signal; every intermediate, per sample.
@@ -189,8 +219,9 @@ class Estimator:
         Returns a dict of arrays ``[shape=(n,)]``: ``estimate``, ``bias`` (applied),
         ``raw_bias`` (the Kalman state before the offset decision), ``bias_sigma``,
         ``lowpass``, ``ms`` (NaN during the MS warm-up) and ``state`` (index into
-        :attr:`BiasObserver.STATES`). ``ms``: this model's :meth:`ms_signal` of ``signal``
-        when already computed (``[shape=(n - window + 1,)]`` or NaN-led ``[shape=(n,)]``).
+        :attr:`BiasObserver.STATES`). ``ms``: this model's per-sample :meth:`ms_signal` of
+        ``signal`` when already computed (``[shape=(n - window + 1,)]`` or NaN-led
+        ``[shape=(n,)]``); the observer sees it as the stream does (:meth:`held_ms`).
         """
         if self.kind != 'fused':
             raise ConfigError(f'fused_trace needs a fused model, this one is {self.kind!r}')
@@ -200,11 +231,7 @@ class Estimator:
         c = self.fusion
         lp = LowPassFilter(c.lpf_cutoff_hz, c.sample_rate_hz).filter(signal)
         slow = LowPassFilter(c.slow_cutoff_hz, c.sample_rate_hz).filter(signal)
-        w = self.feature_config.window
-        given, ms = ms, np.full(signal.size, np.nan)
-        if signal.size >= w:
-            ms[w - 1:] = self.ms_signal(signal) if given is None else \
-                np.asarray(given, dtype=np.float64)[-(signal.size - w + 1):]
+        ms = self.held_ms(signal.size, ms, signal)
         obs = BiasObserver(c, initial_bias_n, max_deviation_n)
         n = signal.size
         est, bias, raw, sigma = (np.empty(n) for _ in range(4))
@@ -212,7 +239,8 @@ class Estimator:
         codes = {name: i for i, name in enumerate(BiasObserver.STATES)}
         lp_l, slow_l, ms_l = lp.tolist(), slow.tolist(), ms.tolist()
         for i in range(n):
-            est[i] = obs.update(lp_l[i], slow_l[i], None if i < w - 1 else ms_l[i])
+            m = ms_l[i]
+            est[i] = obs.update(lp_l[i], slow_l[i], None if m != m else m)
             bias[i] = obs.bias
             raw[i] = obs.raw_bias
             sigma[i] = obs.p
@@ -249,12 +277,28 @@ class EstimatorStream:
         cutoff = estimator.lpf_cutoff_hz if kind in STATEFUL_KINDS else \
             (FT_LOWPASS_HZ if lowpass_cutoff_hz is None else lowpass_cutoff_hz)
         self._lpf = LowPassFilter(cutoff, fs)
-        self._ring = None
+        self._ring = self._job = None
         if kind != 'lpf':
-            # the features are written straight into the network's input buffer
-            inp, self._run = estimator.forward.bound()
-            self._input = inp[0]
-            self._ring = StreamingWindow(estimator.feature_config, out=self._input)
+            fusion = estimator.fusion
+            if kind == 'fused' and (fusion.ms_every > 1 or fusion.ms_delay > 0):
+                # on a schedule (_scheduled): the features into the ring's own buffer, then
+                # copied into the network's input, and the held ones into a third
+                inp, calls, self._output = estimator.forward.bound_calls()
+                self._input = inp[0]
+                self._every, self._delay = fusion.ms_every, fusion.ms_delay
+                self._ring = StreamingWindow(estimator.feature_config, stride=self._every)
+                self._net_calls = [functools.partial(np.copyto, self._input,
+                                                     self._ring.buffer)] + list(calls)
+                self._held = np.empty_like(self._input)
+                self._job = [None, 0, 0]        # calls, next call, sample the estimate is due
+            else:
+                # every sample: the features straight into the network's input buffer
+                inp, self._run = estimator.forward.bound()
+                self._input = inp[0]
+                self._ring = StreamingWindow(estimator.feature_config, out=self._input)
+        self._q = 0                 # samples since the window was full (the schedule)
+        #: True when :attr:`last_features` changed in the last push
+        self.features_fresh = False
         self._slow = self.observer = None
         if kind == 'fused':
             c = estimator.fusion
@@ -322,6 +366,10 @@ class EstimatorStream:
             self.observer.restart()
         self.last_ms = None
         self.last_features = None
+        self.features_fresh = False
+        self._q = 0
+        if self._job is not None:
+            self._job[0] = None
 
     def tare(self):
         """Zero force now (see the class docstring); returns the new zero [N]
@@ -346,18 +394,72 @@ class EstimatorStream:
         y_lp = self._lpf.update(sample)
         if self._ring is None:
             return y_lp - self.tare_offset_n
-        self._ring.push(sample)
-        ms = feats = None
-        if use_ms and self._ring.full:
-            feats = self._ring.features(copy=False)
-            if feats is not self._input:        # MFCC, raw: computed after the window
-                np.copyto(self._input, feats)
-            ms = self._run()
-        self.last_ms = ms
-        self.last_features = feats
+        ring = self._ring
+        ring.push(sample)
+        if self._job is None:
+            ms = feats = None
+            if use_ms and ring.full:
+                feats = ring.features(copy=False)
+                if feats is not self._input:        # MFCC, raw: computed after the window
+                    np.copyto(self._input, feats)
+                ms = self._run()
+            self.last_ms = ms
+            self.last_features = feats
+            self.features_fresh = feats is not None
+        elif ring.full:
+            self._scheduled(use_ms)
         if self.observer is None:
-            return ms
-        return self.observer.update(y_lp, self._slow.update(sample), ms)
+            return self.last_ms
+        return self.observer.update(y_lp, self._slow.update(sample), self.last_ms)
+
+    def _scheduled(self, use_ms):
+        """The MS estimate on the fused estimator's schedule
+        (:func:`~.fusion_config.ms_source`): the window ``0, every, 2 every, ...`` samples
+        after the window is full is copied at its last sample, its features and network run
+        over that sample and the ``delay`` after it, a slice of about
+        :data:`SLICE_NS` of work per sample (the last one does what is left), and the
+        estimate is out at the last: :attr:`last_ms` and :attr:`last_features` hold it
+        until the next. Where the work runs does not change the result. A sample with
+        ``use_ms=False`` (a splice in its window) has no estimate and drops the held one and
+        the job under way: the next comes from a window after the splice."""
+        q = self._q
+        self._q = q + 1
+        self.features_fresh = False
+        job = self._job
+        if not use_ms:
+            job[0] = None
+            self.last_ms = self.last_features = None
+            return
+        if q % self._every == 0:
+            job[0] = self._ring.feature_calls() + self._net_calls
+            job[1] = 0                          # next call
+            job[2] = q + self._delay            # the estimate's sample
+        calls = job[0]
+        if calls is None:
+            return
+        i, n = job[1], len(calls)
+        if q >= job[2]:                         # the estimate is due: all that is left
+            for k in range(i, n):
+                calls[k]()
+            job[0] = None
+            np.copyto(self._held, self._input)
+            self.last_ms = float(self._output[0])
+            self.last_features = self._held
+            self.features_fresh = True
+            return
+        clock = time.perf_counter_ns
+        end = clock() + SLICE_NS
+        while i < n:
+            calls[i]()
+            i += 1
+            if clock() >= end:
+                break
+        job[1] = i
+
+
+#: Work per sample of the fused estimator's scheduled MS estimate [ns], but for the sample
+#: it is due in, which does what is left (EstimatorStream._scheduled).
+SLICE_NS = 10_000
 
 
 def make_fused(ms_estimator, fusion=None):
