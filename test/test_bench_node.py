@@ -27,4 +27,5 @@ def test_bench_reports_compute_beside_the_pipeline_step(tmp_path):
     # the step is part of the callback, so it cannot take longer than the whole callback
     assert e['step_p50_us'] < e['compute_p50_us']
     assert e['compute_over_step'] == pytest.approx(e['compute_p50_us'] / e['step_p50_us'])
-    assert 'relay' not in r and isinstance(r['compute_target_ok'], bool)
+    assert e['around_step_p50_us'] == pytest.approx(e['compute_p50_us'] - e['step_p50_us'])
+    assert 'relay' not in r

@@ -1,14 +1,23 @@
-"""``gfe bench features``: per-window latency and batch speed of features + TDNN.
+"""``gfe bench features``: per-window latency and batch speed of features + TDNN, and the
+node's per-sample step.
 
-Per window (what the node does for every sample): ``EstimatorStream.push`` = ring buffer +
-log-mel features + TDNN in numpy, and the node's whole ``EstimatorPipeline.step`` (input
-guard, rate and saturation checks, the stream, self-diagnosis, output policy), on one thread,
-p50/p99 over ``--calls`` calls; side by side
-in the same run, the reference a straightforward implementation would use:
-``librosa.feature.melspectrogram`` + log + eager PyTorch TDNN on the same window.
-Batch: per-sample estimates (a window ending at every sample) over ``--seconds`` of 1 kHz signal
-with ``Estimator.estimate_signal`` on one thread, as times real time. The load average is
-printed with the numbers: the machine is shared and both figures depend on it.
+* ``ours``: one window's log-mel features + TDNN in numpy (``EstimatorStream.push`` of a window
+  model: ring buffer, features, network, every sample), p50/p99 over ``--calls`` calls on one
+  thread; side by side in the same run, the reference a straightforward implementation would
+  use: ``librosa.feature.melspectrogram`` + log + eager PyTorch TDNN on the same window.
+* ``pipeline_step``: the node's whole ``EstimatorPipeline.step`` (input guard, rate and
+  saturation checks, the stream, self-diagnosis, output policy) with ``--model`` (default:
+  the shipped default, the fused model the node loads). The fused estimator computes one MS
+  estimate per hop, its work spread over ``ms_delay + 1`` samples
+  (``EstimatorStream._scheduled``), so this is what the node pays per sample;
+  ``pipeline_step_window_model`` is the same step with a window model (the same network, an
+  estimate of every window: what a ``cnn_ms`` model costs the node).
+* Batch: per-sample estimates of a window model (a window ending at every sample, as training
+  and evaluation compute them) over ``--seconds`` of 1 kHz signal with
+  ``Estimator.estimate_signal``, as times real time.
+
+The load average is printed with the numbers: the machine is shared and every figure depends
+on it.
 """
 
 import os
@@ -23,7 +32,8 @@ def add_arguments(parser):
     parser.add_argument('--calls', type=int, default=10000, help='calls per latency run')
     parser.add_argument('--seconds', type=float, default=60.0,
                         help='signal length of the batch run [s]')
-    parser.add_argument('--model', help='model file (default: an untrained TDNN; same cost)')
+    parser.add_argument('--model', help='model file (default: the shipped default model, '
+                        'the fused one the node loads)')
 
 
 def _percentiles(samples_ns):
@@ -64,19 +74,28 @@ def run(args):
     torch.set_num_threads(1)
     from grinding_force_estimator.estimator import model_file
     from grinding_force_estimator.errors import ConfigError
+    from grinding_force_estimator.estimator.runtime import Estimator
     from grinding_force_estimator.training.network import build_estimator, network_of
 
     if args.calls < 100 or args.seconds < 1:
         raise ConfigError(f'--calls={args.calls} (>= 100) / --seconds={args.seconds} (>= 1)')
-    est = model_file.load_model(args.model) if args.model else build_estimator('cnn_ms')
+    est = model_file.load_model(args.model or model_file.shipped_model_path())
+    # the window model of the same network: per window, every sample
+    if est.kind == 'fused':
+        window_model = Estimator('cnn_ms', est.feature_config, est.weights, est.normalisation,
+                                 arch=est.arch, meta={'name': f'{est.name} (cnn_ms)'})
+    elif est.kind == 'lpf':         # no network: an untrained TDNN (the same cost)
+        window_model = build_estimator('cnn_ms')
+    else:
+        window_model = est
     cfg = est.feature_config
     rng = np.random.default_rng(0)
     n = args.calls + cfg.window
     t = np.arange(n) / cfg.sample_rate_hz
     signal = 2.0 + 0.8 * np.sin(2 * np.pi * 230 * t) + 0.05 * rng.normal(size=n)
 
-    # ours: the node's per-sample path
-    stream = est.stream()
+    # ours: one window's features + network, the per-sample path of a window model
+    stream = window_model.stream()
     for v in signal[:cfg.window - 1]:
         stream.push(v)
     ours = np.empty(args.calls, dtype=np.int64)
@@ -91,11 +110,12 @@ def run(args):
     # (re)start, which compute all 17 frames (the transient, timed on its own)
     steps = step_latencies(est, signal, args.calls, skip=STEADY_AFTER)
     transient = step_latencies(est, signal, STEADY_AFTER)
+    window_steps = step_latencies(window_model, signal, args.calls, skip=STEADY_AFTER)
 
     # reference: librosa + eager torch on the same windows
     import librosa
-    net = network_of(est)
-    norm = getattr(est, 'normalisation', None)
+    net = network_of(window_model)
+    norm = getattr(window_model, 'normalisation', None)
     mean = torch.tensor(np.asarray(norm.input_mean), dtype=torch.float32) if norm else 0.0
     std = torch.tensor(np.asarray(norm.input_std), dtype=torch.float32) if norm else 1.0
     keep = cfg.kept_bands
@@ -122,7 +142,7 @@ def run(args):
     batch = {}
     for workers in (1, 2):      # one thread (the default) and both cores, side by side
         t0 = time.perf_counter()
-        estimates = est.estimate_signal(long_signal, workers=workers)
+        estimates = window_model.estimate_signal(long_signal, workers=workers)
         wall = time.perf_counter() - t0
         batch[workers] = {'seconds_of_signal': args.seconds, 'estimates': int(estimates.size),
                           'wall_s': wall, 'x_real_time': args.seconds / wall,
@@ -130,9 +150,11 @@ def run(args):
 
     per = {'ours': _percentiles(ours), 'pipeline_step': _percentiles(steps),
            'pipeline_step_after_reset': _percentiles(transient),
+           'pipeline_step_window_model': _percentiles(window_steps),
            'reference_librosa_torch': _percentiles(ref)}
     result = {
-        'model': est.name, 'calls': args.calls, 'threads': 1,
+        'model': est.name, 'kind': est.kind, 'window_model': window_model.name,
+        'calls': args.calls, 'threads': 1,
         'per_window': per,
         'speedup_p50': per['reference_librosa_torch']['p50_us'] / per['ours']['p50_us'],
         'speedup_p99': per['reference_librosa_torch']['p99_us'] / per['ours']['p99_us'],
@@ -149,6 +171,8 @@ def run(args):
         'batch_at_least_50x_real_time': max(batch[1]['x_real_time'],
                                             batch[2]['x_real_time']) >= 50,
     }
+    print(f'model {est.name!r} ({est.kind}); per window and per step: '
+          f'{window_model.name!r}')
     print(f'{"per window (one thread)":34s} {"p50 [us]":>10s} {"p99 [us]":>10s}')
     for name, p in per.items():
         print(f'{name:34s} {p["p50_us"]:10.1f} {p["p99_us"]:10.1f}')
