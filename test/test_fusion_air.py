@@ -256,3 +256,18 @@ def test_the_deadband_is_wide_after_a_zero_and_relaxes_with_time_since_it():
     constant = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
     est_c = run(constant, f, np.zeros(f.size), ms)
     assert np.abs(est_c - f)[early].max() > 0.01    # the constant deadband moves early
+
+
+@pytest.mark.parametrize('held, ends', [(32, False), (33, True)])
+def test_one_held_ms_estimate_above_the_air_level_does_not_end_the_air_phase(held, ends):
+    """On the hop schedule (ms_every 32) one MS estimate lasts 32 samples: an air phase ends
+    only on two estimates above its exit level (33 samples), as one per-sample excursion
+    under 20 samples does not end it every sample."""
+    cfg = FusionConfig(air_zero=True, ms_every=32, ms_delay=15)
+    obs = BiasObserver(cfg)
+    n = 1000
+    ms = np.full(n, 0.03)
+    ms[600:600 + held] = 0.8                # above air_ms_max_n + hysteresis (0.4 N)
+    run(obs, np.zeros(n), np.full(n, 1.5), ms)
+    assert obs.zeros == (1 if ends else 0)  # the phase ended (its zero out), or runs on
+    assert BiasObserver(FusionConfig(air_zero=True))._ms_confirm == 20

@@ -119,6 +119,7 @@ def test_refused_rewraps_a_fused_model_with_todays_fusion_from_its_own_facts():
     from grinding_force_estimator.errors import ConfigError
     from grinding_force_estimator.estimator.model_file import load_model, shipped_model_path
     from grinding_force_estimator.estimator.runtime import make_fused
+    from grinding_force_estimator.estimator.fusion_config import HOP_SCHEDULE
     from grinding_force_estimator.training.facts import FUSED_FACTS, fused_config, refused
     ms = load_model(shipped_model_path('cnn_ms.npz'))
     old = make_fused(ms, dataclasses.replace(fused_config(ms.meta['training']),
@@ -130,6 +131,11 @@ def test_refused_rewraps_a_fused_model_with_todays_fusion_from_its_own_facts():
     assert new.fusion.track_tau_s != 99.0 and 'fusion' not in new.meta['training']
     assert new.meta['training']['label_p1_n'] == 0.4 and 'label_p1_n' in FUSED_FACTS
     assert new.fusion.contact_threshold_n == pytest.approx(0.4)
+    # the MS schedule is the model's own (checked per model), kept unless overridden
+    assert (new.fusion.ms_every, new.fusion.ms_delay) == (1, 0)
+    hop = refused(new, ms, **HOP_SCHEDULE)
+    assert (hop.fusion.ms_every, hop.fusion.ms_delay) == (32, 15)
+    assert refused(hop, ms).fusion == hop.fusion
     with pytest.raises(ConfigError, match="needs a fused and a cnn_ms model, not 'cnn_ms'"):
         refused(ms, ms)
     other = make_fused(ms)

@@ -9,11 +9,11 @@ with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
   air just after a touch-down, is no retract; or the MS low for :data:`AIR_BLOCK_S`). It
   starts with the samples the MS window just vouched for (:data:`AIR_LOOKBACK_S`) and lasts
   until the MS estimate exceeds ``air_ms_max_n + air_ms_hysteresis_n`` for
-  :data:`AIR_MS_CONFIRM_SAMPLES` samples (some trials' MS reads the free-running spindle at
-  0.2-0.25 N, single samples jump by 0.3-0.5 N). In it the contact force is zero and
-  ``y_lp`` is the sensor's error itself: ``b`` becomes the mean of the air samples (all but
-  the last ``air_guard_s``: a touch-down starts before it is seen), carried to now with the
-  drift rate.
+  :data:`AIR_MS_CONFIRM_SAMPLES` samples and two estimates (some trials' MS reads the
+  free-running spindle at 0.2-0.25 N, single estimates jump by 0.3-0.5 N). In it the
+  contact force is zero and ``y_lp`` is the sensor's error itself: ``b`` becomes the mean of
+  the air samples (all but the last ``air_guard_s``: a touch-down starts before it is seen),
+  carried to now with the drift rate.
 * *Steps in the air*: ``y_lp`` leaving the air mean by more than ``air_jump_n`` ends the phase
   (a touch-down the 512 ms MS window does not show yet, or a weight taken off). The samples
   after it form a pending phase at once; it becomes the zero if the MS estimate has not risen
@@ -123,7 +123,9 @@ AIR_MS_NOISE_N = 0.1
 #: or a retract at its end can hide in.
 AIR_LOOKBACK_S = 0.4
 #: The MS estimate ends an air phase (or confirms a touch-down) only after this many samples
-#: in a row above its level: single MS samples jump by 0.3-0.5 N in the air.
+#: in a row above its level, and two MS estimates (``FusionConfig.ms_every + 1`` samples
+#: when longer): single MS estimates jump by 0.3-0.5 N in the air, and one held estimate
+#: lasts ``ms_every`` samples.
 AIR_MS_CONFIRM_SAMPLES = 20
 #: The touch-down check starts after this many air samples (their mean is the reference).
 AIR_JUMP_MIN_SAMPLES = 20
@@ -156,6 +158,7 @@ class BiasObserver:
         self._recent = collections.deque(maxlen=max(1, int(round(AIR_LOOKBACK_S * fs))))
         self._lp_max = collections.deque()
         self._air_exit_n = config.air_ms_max_n + config.air_ms_hysteresis_n
+        self._ms_confirm = max(AIR_MS_CONFIRM_SAMPLES, config.ms_every + 1)
         self._ms_low = 0
         self._ms_high = 0
         self._refit_n = max(1, int(round(config.refit_s * fs)))
@@ -499,7 +502,7 @@ class BiasObserver:
                 self._air_exit_n if self._pending_k is None else self._pending_ms + max(
                     AIR_MS_NOISE_N, 0.5 * c.scale_min * abs(y_lp - self._step_from))):
             self._ms_high += 1
-            if self._ms_high >= AIR_MS_CONFIRM_SAMPLES:
+            if self._ms_high >= self._ms_confirm:
                 self._end_air()                 # contact (a pending step: a touch-down)
         else:
             self._ms_high = 0

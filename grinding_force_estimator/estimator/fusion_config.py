@@ -25,12 +25,13 @@ DEADBAND_PER_VAL_RMSE = 4.0
 #: per-trial friction bias); how 4 and 2 were measured: docs/drift.md.
 DEADBAND_PER_VAL_RMSE_SHIFTED = 2.0
 
-#: Samples between two MS estimates of the fused estimator (``FusionConfig.ms_every``): the
-#: paper's hop.
-MS_EVERY = 32
-#: Samples from a scheduled window's end to its MS estimate (``FusionConfig.ms_delay``): the
-#: features and the network of one window are spread over this many samples plus one.
-MS_DELAY = 15
+#: The MS schedule of the shipped fused model (``FusionConfig.ms_every``, ``ms_delay``): one
+#: estimate per hop (the spectrogram moves on by one frame), its work spread over 16
+#: samples. Chosen on the development seed of experiments.drift (docs/drift.md): for the
+#: shipped model within 0.001 N of every-sample estimates; a model whose in-air MS reading
+#: sits at the air threshold (the reproduction's Data1 model) loses air phases with it, so
+#: the dataclass default stays every sample and a model opts in after that check.
+HOP_SCHEDULE = {'ms_every': 32, 'ms_delay': 15}
 
 
 def ms_source(q, every, delay):
@@ -143,15 +144,16 @@ class FusionConfig:
     max_rate_n_per_s: float = setting(
         0.3, 'Largest drift rate the tracker believes [N/s]', low=0.0, high=100.0)
     ms_every: int = setting(
-        MS_EVERY, 'A new MS estimate every this many samples, held in between; it must divide '
-        'the features\' hop. The hop (32): the spectrogram moves on by one frame per estimate, '
-        'so one frame is new; the bias and the output still move every sample. 1: every '
-        'sample [samples]', low=1, high=4096)
+        1, 'A new MS estimate every this many samples, held in between; it must divide the '
+        'features\' hop. 1: every sample (each window\'s estimate in its own sample); the hop '
+        '(32, HOP_SCHEDULE): the spectrogram moves on by one frame per estimate, so one frame '
+        'is new; the bias and the output still move every sample [samples]', low=1,
+        high=4096)
     ms_delay: int = setting(
-        MS_DELAY, 'Samples from a scheduled window\'s end to its MS estimate: the features '
-        'and the network of one window are spread over these samples plus one, so that no '
-        'sample carries all of it (0: in the window\'s own sample); below ms_every '
-        '[samples]', low=0, high=4095)
+        0, 'Samples from a scheduled window\'s end to its MS estimate: the features and the '
+        'network of one window are spread over these samples plus one, so that no sample '
+        'carries all of it (0: in the window\'s own sample); below ms_every [samples]',
+        low=0, high=4095)
 
     def __post_init__(self):
         settings.validate(self)

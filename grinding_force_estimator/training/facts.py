@@ -77,7 +77,7 @@ def training_extras(est, trials, ws, config, stride):
     return out
 
 
-def fused_config(extras, sample_rate_hz=SAMPLE_RATE_HZ):
+def fused_config(extras, sample_rate_hz=SAMPLE_RATE_HZ, **overrides):
     """The :class:`FusionConfig` of a fused model from its training facts ``extras``
     (:func:`training_extras` plus the MS model's ``val_rmse`` and ``label_p1_n``).
 
@@ -88,8 +88,9 @@ def fused_config(extras, sample_rate_hz=SAMPLE_RATE_HZ):
     level can teach the bias (a contact-only network reads about 1.1 N in the air on Data1,
     above the lowest trained force, 0.5 N: a gate above it never opens in the 0.5 N trials).
     """
-    return config_from_training(extras, sample_rate_hz, contact_threshold_n=contact_gate_n(
-        extras.get('air_level_n'), extras.get('label_p1_n')))
+    overrides.setdefault('contact_threshold_n', contact_gate_n(extras.get('air_level_n'),
+                                                              extras.get('label_p1_n')))
+    return config_from_training(extras, sample_rate_hz, **overrides)
 
 
 #: What :func:`fuse` measures or records beyond the CNN+MS model's own training facts.
@@ -97,12 +98,19 @@ FUSED_FACTS = ('label_min_n', 'label_max_n', 'spindle_hz_range', 'lateral_max_n'
                'air_level_n', 'label_p1_n', 'kind', 'ms_kind', 'labels', 'fuse_wall_time_s')
 
 
-def refused(fused_est, ms_est):
+#: FusionConfig fields a fused model keeps when re-shipped (:func:`refused`): its MS
+#: schedule is checked per model (fusion_config.HOP_SCHEDULE), not derived from its facts.
+KEPT_FUSION = ('ms_every', 'ms_delay')
+
+
+def refused(fused_est, ms_est, **overrides):
     """The fused model ``fused_est`` with the :class:`FusionConfig` that :func:`fused_config`
     gives today for its recorded training facts: how a fused model is re-shipped after a change
     of the fusion rules or settings, with no training and no data. ``ms_est``: the CNN+MS
     model it wraps (the same weights; ConfigError otherwise); its training meta is the base,
-    plus the fused model's own :data:`FUSED_FACTS`, as :func:`fuse` writes them."""
+    plus the fused model's own :data:`FUSED_FACTS`, as :func:`fuse` writes them. The fields
+    of :data:`KEPT_FUSION` are the fused model's; ``overrides`` sets any field (e.g.
+    ``**fusion_config.HOP_SCHEDULE``)."""
     if fused_est.kind != 'fused' or ms_est.kind != 'cnn_ms':
         raise ConfigError(f'refused needs a fused and a cnn_ms model, not {fused_est.kind!r} '
                           f'and {ms_est.kind!r}')
@@ -113,7 +121,9 @@ def refused(fused_est, ms_est):
     old = fused_est.meta.get('training') or {}
     training = dict(ms_est.meta.get('training') or {},
                     **{k: old[k] for k in FUSED_FACTS if k in old})
-    out = make_fused(ms_est, fused_config(training, ms_est.sample_rate_hz))
+    kept = {k: getattr(fused_est.fusion, k) for k in KEPT_FUSION}
+    out = make_fused(ms_est, fused_config(training, ms_est.sample_rate_hz,
+                                          **dict(kept, **overrides)))
     out.meta['training'] = training
     return out
 
