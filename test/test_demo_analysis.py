@@ -170,6 +170,27 @@ def test_contact_phase_starts_at_the_touch_down_and_leaves_a_retract_out_but_cou
     assert first == pytest.approx(2 * cfg.settle_s * cfg.feed_m_per_s, abs=1e-5)
 
 
+def test_a_wiggle_at_the_surface_before_a_short_lift_is_no_touch_down():
+    """A carrier that enters the stroke at the surface, crosses it by 0.01 mm (noise), rises
+    0.5 mm (below half the lift height: not "in the air") and only then comes down: the
+    touch-down is the descent from above, not the wiggle, so the tool above the surface is
+    not scored against the force command (it was: 0.7 s at 0 N in the 5 N drift run)."""
+    cfg = DemoConfig(**SHORT)
+    data, _ = recording(cfg, 3.0, 0.0)
+    path = cfg.path()
+    stroke, along = path.stroke_progress(data.position[:, :2])
+    pos = data.position.copy()
+    on0 = np.flatnonzero(stroke == 0)
+    a = along[on0]
+    z = np.where(a < 2.5e-3, 0.5e-3 * np.sin(np.pi * a / 2.5e-3), 0.0)   # the short lift
+    z[:40] = np.where(np.arange(40) % 2, -1e-5, 1e-5)                   # the wiggle
+    pos[on0, 2] = z
+    m2, lifted = contact_phase(RunData(**{**data.__dict__, 'position': pos}), cfg)
+    assert not (m2 & (pos[:, 2] > 1e-5)).any() and not lifted.any()
+    # here the touch-down (2.5 mm along) plus settle_s comes after twice the settling travel
+    assert along[m2].min() == pytest.approx(2 * cfg.settle_s * cfg.feed_m_per_s, abs=1e-5)
+
+
 def test_busy_runs_are_judged_against_their_idle_reference():
     """Each busy run: max force <= 1.5x and RMSE <= 2x the idle run of the same session, or a
     clean stop (a retract, with its reason) without an overshoot before it."""

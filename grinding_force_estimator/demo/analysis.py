@@ -12,6 +12,9 @@ from grinding_force_estimator.demo.config import FEEDBACKS, sensor_error
 #: The end of each stroke left out of the contact phase, as time at the feed rate [s]: the
 #: carrier lags its command by about 0.5-1.3 mm at 5 mm/s, and lifts off over that distance.
 LIFT_OFF_S = 0.2
+#: A touch-down comes from at least this fraction of the lift height above the surface (0.1 mm
+#: of the default 5 mm lift; a carrier grinds 0.05-0.1 mm deep and wiggles by 0.01 mm).
+TOUCH_DOWN_FROM = 0.02
 
 
 def contact_phase(data, config, path=None):
@@ -21,8 +24,9 @@ def contact_phase(data, config, path=None):
     ``mask``: the carrier is over a stroke (:meth:`~letter.ToolPath.stroke_progress` of the
     measured x, y from the path's start) and not in the air (below half the path's lift
     height above the surface), from ``settle_s`` after it first came down to the surface on
-    that stroke (the touch-down; at the latest from twice the ``settle_s`` feed travel along
-    it, so a tool that never presses is scored) to :data:`LIFT_OFF_S` of feed travel before
+    that stroke from :data:`TOUCH_DOWN_FROM` of the lift height above it (the touch-down; at
+    the latest from twice the ``settle_s`` feed travel along it, so a tool that never
+    presses is scored) to :data:`LIFT_OFF_S` of feed travel before
     the stroke's end (lift-off). A follower that pauses on held steps or loses time on state
     gaps grinds later than the schedule, and the z axis under force control lags its command
     by up to 2 mm along the stroke on a busy PC: each is judged where it grinds.
@@ -37,7 +41,8 @@ def contact_phase(data, config, path=None):
     z = data.position[sel, 2]
     t = (data.stamps_ns[sel] - data.path_start_ns) * 1e-9
     surface = float(path.points[:-1, 2][path.grind].min())
-    air = z > surface + 0.5 * float(path.points[:, 2].max() - surface)
+    lift = float(path.points[:, 2].max() - surface)
+    air = z > surface + 0.5 * lift
     start_m = config.settle_s * config.feed_m_per_s
     on = np.zeros(sel.shape, dtype=bool)
     for k, length in enumerate(path.stroke_lengths_m()):
@@ -45,10 +50,15 @@ def contact_phase(data, config, path=None):
         if idx.size == 0:
             continue
         a, zk = along[idx], z[idx]
-        down = np.flatnonzero((zk[1:] <= surface) & (zk[:-1] > surface))
         settled = a >= 2.0 * start_m          # past the touch-down window
-        if down.size:
-            settled |= t[idx] >= t[idx[down[0] + 1]] + config.settle_s
+        # the touch-down: the first time at the surface after being clearly above it (a
+        # carrier that enters the stroke at the surface and wiggles across it before a
+        # short lift has not touched down yet)
+        high = np.flatnonzero(zk > surface + TOUCH_DOWN_FROM * lift)
+        if high.size:
+            down = np.flatnonzero(zk[high[0]:] <= surface)
+            if down.size:
+                settled |= t[idx] >= t[idx[high[0] + down[0]]] + config.settle_s
         on[idx] = settled & (a <= length - LIFT_OFF_S * config.feed_m_per_s)
     mask = np.zeros(data.stamps_ns.shape, dtype=bool)
     lifted = np.zeros(data.stamps_ns.shape, dtype=bool)
