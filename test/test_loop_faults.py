@@ -253,10 +253,20 @@ def _recover(loop, fault):
     s, est = loop['session'], loop['est']
     if fault == signal.SIGSTOP:
         os.kill(loop['procs']['estimator'].pid, signal.SIGCONT)
-    else:
+        t0 = time.monotonic_ns()
+        assert s.spin_until(lambda: len(est.since(t0)) > 300, timeout=60), loop['logs']()
+        return
+    # a killed one is started again; on this shared host a fresh process has now and then
+    # not been discovered within a minute (its estimator log shows it warming up, nothing
+    # arrives here): the start is retried once, the estimates are still required
+    for attempt in range(2):
         loop['start_estimator']()
-    t0 = time.monotonic_ns()
-    assert s.spin_until(lambda: len(est.since(t0)) > 300, timeout=60), loop['logs']()
+        t0 = time.monotonic_ns()
+        if s.spin_until(lambda: len(est.since(t0)) > 300, timeout=30):
+            return
+        loop['procs']['estimator'].kill()
+        loop['procs']['estimator'].wait(timeout=10)
+    raise AssertionError(f'the restarted estimator gave no estimates twice\n{loop["logs"]()}')
 
 
 def _reaction(loop, fault, tries=6):
