@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.estimator import features as F
+from grinding_force_estimator.estimator.streaming import StreamingWindow
 from grinding_force_estimator.errors import ConfigError, InputError
 
 RNG = np.random.default_rng(1234)
@@ -57,7 +58,7 @@ def test_pure_tone_lands_in_its_band(freq):
 
 def test_streaming_equals_batch():
     signal = RNG.normal(size=1500) + np.linspace(0, 5, 1500)
-    stream = F.StreamingWindow()
+    stream = StreamingWindow()
     batch = F.features_of_signal(signal, dtype=np.float64)
     out = []
     for v in signal:
@@ -75,7 +76,7 @@ def test_streaming_every_stride_samples_equals_batch(stride):
     batch's. 32 (the hop) and 16 reuse the interior frames after a run of windows; 24 does
     not divide the hop and computes every window whole, which is as exact."""
     signal = RNG.normal(size=2200) + np.linspace(0, 5, 2200)
-    stream = F.StreamingWindow(stride=stride)
+    stream = StreamingWindow(stride=stride)
     batch = F.features_of_signal(signal, stride=stride, dtype=np.float64)
     out = []
     for i, v in enumerate(signal):
@@ -84,14 +85,14 @@ def test_streaming_every_stride_samples_equals_batch(stride):
             out.append(stream.features())
     assert len(out) == batch.shape[0] > 12
     np.testing.assert_array_equal(np.array(out), batch)
-    assert (stream._run > stream._stream[3]) is (32 % stride == 0)    # the reuse ran
+    assert (stream._run > stream._stream[2]) is (32 % stride == 0)    # the reuse ran
 
 
 def test_feature_calls_run_later_give_the_window_they_were_asked_for():
     """feature_calls copies the window at once: run after more pushes (the schedule spreads
     them over the next samples), the result is still that window's."""
     signal = RNG.normal(size=1800)
-    stream = F.StreamingWindow(stride=32)
+    stream = StreamingWindow(stride=32)
     got, want = [], []
     for i, v in enumerate(signal):
         stream.push(v)
@@ -104,11 +105,11 @@ def test_feature_calls_run_later_give_the_window_they_were_asked_for():
             got.append(stream.buffer.copy())
     np.testing.assert_array_equal(np.array(got), np.array(want[:len(got)]))
     with pytest.raises(InputError, match='stride=0: must be an integer >= 1'):
-        F.StreamingWindow(stride=0)
+        StreamingWindow(stride=0)
 
 
 def test_streaming_refuses_non_finite_and_recovers():
-    stream = F.StreamingWindow()
+    stream = StreamingWindow()
     signal = RNG.normal(size=600)
     for v in signal[:550]:
         stream.push(v)
@@ -123,7 +124,7 @@ def test_streaming_refuses_non_finite_and_recovers():
 
 
 def test_streaming_window_not_full_raises():
-    stream = F.StreamingWindow()
+    stream = StreamingWindow()
     stream.push(1.0)
     with pytest.raises(InputError, match='not full yet: 1 of 512'):
         stream.window()
@@ -212,7 +213,7 @@ def test_streaming_reuses_interior_frames_only_when_consecutive(kwargs):
     # computed; skipped samples, repeated calls and resets must fall back to the whole window
     config = F.FeatureConfig(**kwargs)
     signal = RNG.normal(size=2300) + np.linspace(0.0, 3.0, 2300)
-    stream = F.StreamingWindow(config)
+    stream = StreamingWindow(config)
     checked = 0
     for i, v in enumerate(signal):
         stream.push(v)
@@ -227,7 +228,7 @@ def test_streaming_reuses_interior_frames_only_when_consecutive(kwargs):
         checked += 1
     assert checked > 1200
     if stream._stream is not None:   # the fast path ran again after the reset (checked above)
-        assert stream._run > stream._stream[3]
+        assert stream._run > stream._stream[2]
 
 
 @pytest.mark.parametrize('pad_mode', ['constant', 'reflect'])

@@ -1,12 +1,15 @@
 """The estimator at run time: every kind's stream equals its batch path, warm-up, non-finite
 samples, errors, the rate check."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+import grinding_force_estimator.estimator.runtime as runtime
 from bad_models import any_estimator
 from grinding_force_estimator.errors import ConfigError, InputError
-from grinding_force_estimator.estimator.features import StreamingWindow
+from grinding_force_estimator.estimator.streaming import StreamingWindow
 from grinding_force_estimator.training.network import build_estimator
 from grinding_force_estimator.estimator.runtime import (KINDS, STATEFUL_KINDS, check_rate,
                                               feature_config_for, make_fused)
@@ -100,8 +103,6 @@ def test_the_stream_writes_features_into_the_network_input_without_a_copy():
 
 
 def _fused_with(**changes):
-    import dataclasses
-    from grinding_force_estimator.estimator.runtime import make_fused
     est = _any('fused')
     return make_fused(est, dataclasses.replace(est.fusion, **changes))
 
@@ -134,7 +135,6 @@ def test_the_fused_stream_gets_an_ms_estimate_every_hop_ms_delay_samples_late():
 def test_where_the_scheduled_work_runs_does_not_change_the_estimate(monkeypatch, slice_ns):
     """The work of one estimate is spread over ms_delay + 1 samples by a time budget per
     sample (runtime.SLICE_NS): one call per sample or all at once, the same bits."""
-    import grinding_force_estimator.estimator.runtime as runtime
     est = _fused_with(ms_every=32, ms_delay=15)
     signal = 2.0 + np.sin(np.arange(1500) * 0.7)
     ref = est.stream()

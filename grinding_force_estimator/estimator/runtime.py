@@ -29,10 +29,11 @@ import time
 import numpy as np
 
 from grinding_force_estimator.errors import ConfigError, InputError, ModelFileError
-from grinding_force_estimator.estimator.features import (FeatureConfig, StreamingWindow,
-                                                         as_windows, features, features_of_signal)
+from grinding_force_estimator.estimator.features import (FeatureConfig, as_windows, features,
+                                                         features_of_signal)
 from grinding_force_estimator.estimator.filters import FT_LOWPASS_HZ, LowPassFilter
 from grinding_force_estimator.estimator.forward import Forward, default_arch
+from grinding_force_estimator.estimator.streaming import StreamingWindow
 from grinding_force_estimator.estimator.fusion import BiasObserver
 from grinding_force_estimator.estimator.fusion_config import FusionConfig, \
     config_from_training, ms_source
@@ -287,8 +288,8 @@ class EstimatorStream:
                 self._input = inp[0]
                 self._every, self._delay = fusion.ms_every, fusion.ms_delay
                 self._ring = StreamingWindow(estimator.feature_config, stride=self._every)
-                self._net_calls = [functools.partial(np.copyto, self._input,
-                                                     self._ring.buffer)] + list(calls)
+                self._net_calls = (functools.partial(np.copyto, self._input,
+                                                     self._ring.buffer),) + tuple(calls)
                 self._held = np.empty_like(self._input)
                 self._job = [None, 0, 0]        # calls, next call, sample the estimate is due
             else:
