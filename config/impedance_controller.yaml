@@ -57,6 +57,11 @@
     # A carrier farther than this (any axis) from its position command in force control -> retract
     # [m] (range [0.0001, 10.0]; read-only)
     max_position_error: 0.02
+    # In force control with a force command > 0, the path waits while the carrier is more than this
+    # above its position command (z) and presses with less than half the command: a tool slowed on
+    # its way down (held steps on a busy PC) touches down where its stroke starts, not along it; 0
+    # = the path never waits [m] (range [0.0, 0.5]; read-only)
+    approach_gap: 0.0005
     # Position commands are clipped to workspace_low..workspace_high, x, y, z [m] (3 values;
     # read-only)
     workspace_low: [-0.5, -0.5, -0.05]

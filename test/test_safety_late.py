@@ -237,3 +237,62 @@ def test_a_brief_velocity_spike_is_no_runaway():
         k += 1
     assert m.mode == CONTROL and m.velocity_trips == 0
     assert m.config.velocity_limit_time == 0.02
+
+
+def _descent(gap, carrier_z, force=0.0, force_command=3.0, periods=1500):
+    """Force control in the air at z = 5 mm, then a path down to the surface (z = 0) and 10 mm
+    along x, followed for ``periods`` with the carrier held at ``carrier_z`` [m] (a descent that
+    held steps or the drive's hold slowed down) and ``force`` [N] fresh at every period."""
+    m = SafetyController(ControllerConfig(force_command=force_command, approach_gap=gap))
+    top = np.array([0.0, 0.0, 0.005])
+    for k in range(10):
+        m.on_force(0.0, T0 + k * MS)
+        m.step(T0 + k * MS, top)
+    m.on_path([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
+    for k in range(10, 10 + periods):
+        m.on_force(force, T0 + k * MS)
+        m.step(T0 + k * MS, [0.0, 0.0, carrier_z])
+    assert m.mode == CONTROL
+    return m
+
+
+def test_the_path_waits_for_a_tool_that_is_still_on_its_way_down():
+    """1.5 s at 5 mm/s: the descent (5 mm, 1 s) and 2.5 mm along the stroke. A carrier still
+    3 mm above the surface with no contact force keeps the path at the setpoint it could not
+    follow (0.5 mm below it); approach_gap 0 goes on along the stroke (the busy-PC run whose
+    tool touched down 2.6 mm along its first stroke)."""
+    waits = _descent(0.0005, 0.003)
+    assert waits.position_command[0] == 0.0
+    assert waits.setpoint[2] == pytest.approx(0.0025, abs=1e-5)
+    assert waits.approach_steps == pytest.approx(1500 - 500, abs=2)
+    assert waits.health() == ('OK', 'force control')
+    goes_on = _descent(0.0, 0.003)
+    assert goes_on.position_command[0] == pytest.approx(0.0025, abs=1e-5)
+    assert goes_on.approach_steps == 0
+
+
+@pytest.mark.parametrize('carrier_z, force, force_command', [
+    (0.0, 0.0, 3.0),            # the carrier follows its setpoint down: nothing to wait for
+    (0.003, 2.0, 3.0),          # pressing (above the expected surface): grinding, not approaching
+    (0.003, 0.0, 0.0),          # no force command: a position move in the air
+])
+def test_the_path_does_not_wait_when_the_tool_arrived_presses_or_is_not_pressing(
+        carrier_z, force, force_command):
+    m = _descent(0.0005, carrier_z, force, force_command)
+    assert m.approach_steps == 0
+    assert m.position_command[0] == pytest.approx(0.0025, abs=1e-5)
+
+
+def test_the_path_resumes_when_the_tool_comes_down():
+    """The carrier reaches the surface: the path goes on from where it waited (the last
+    2.5 mm down in 0.5 s, then along the stroke), no step lost or skipped."""
+    m = _descent(0.0005, 0.003)
+    waited = m.approach_steps
+    k = 1510
+    for _ in range(700):
+        m.on_force(0.0, T0 + k * MS)
+        m.step(T0 + k * MS, [0.0, 0.0, 0.0])
+        k += 1
+    assert m.approach_steps == waited
+    assert m.setpoint[2] == pytest.approx(0.0, abs=1e-9)
+    assert m.position_command[0] == pytest.approx(0.001, abs=1e-5)

@@ -98,6 +98,11 @@ class ControllerConfig:
     max_position_error: float = _param(
         0.02, 'A carrier farther than this (any axis) from its position command in force '
         'control -> retract [m]', low=1e-4, high=10.0)
+    approach_gap: float = _param(
+        0.0005, 'In force control with a force command > 0, the path waits while the carrier '
+        'is more than this above its position command (z) and presses with less than half the '
+        'command: a tool slowed on its way down (held steps on a busy PC) touches down where '
+        'its stroke starts, not along it; 0 = the path never waits [m]', low=0.0, high=0.5)
     workspace_low: tuple = _param((-0.5, -0.5, -0.05), 'Position commands are clipped to '
                                   'workspace_low..workspace_high, x, y, z [m]', length=3)
     workspace_high: tuple = _param((0.5, 0.5, 0.5), 'Upper corner of the workspace, x, y, z '

@@ -42,6 +42,11 @@ order: path advance, force freshness, the row of the current mode, then the forc
   a force above the limit).
 * In every mode a target or path moves the position command; only in ``hold`` does it also
   change the mode.
+* The path waits for an approaching tool: in ``control`` with a force command, while the
+  carrier is more than ``approach_gap`` above the law's setpoint (z) and presses with less
+  than half the command, the path does not advance (``approach_steps``). Held steps stop the
+  carrier on its way down; without the wait the path went on along the stroke, and the tool
+  touched down millimetres past the stroke's start (issue 21's busy PC).
 
 Inputs refused (:class:`InputError`, counted in :attr:`~SafetyController.nonfinite`, state
 unchanged): a non-finite force, force command, target, path point, state position or
@@ -128,7 +133,8 @@ class SafetyController:
     the first), ``force_stamp_ns``, ``force_command`` [N], ``position_command`` [m] (3,) (None
     before the first state), ``follower`` (the path being followed or None), ``stamp_ns`` (of
     the last robot state), ``law``. Counters: ``nonfinite``, ``clamped``, ``watchdog_trips``,
-    ``limit_trips``, ``missed_states``, ``state_gaps``, ``out_of_order_states``.
+    ``limit_trips``, ``missed_states``, ``state_gaps``, ``out_of_order_states``, ``held_steps``,
+    ``approach_steps`` (periods the path waited for an approaching tool).
     """
 
     def __init__(self, config: ControllerConfig = ControllerConfig()):
@@ -173,7 +179,7 @@ class SafetyController:
         self._transitions = []
         self.nonfinite = self.clamped = self.watchdog_trips = self.limit_trips = 0
         self.missed_states = self.state_gaps = self.out_of_order_states = 0
-        self.held_steps = self.late_periods = self.late_trips = 0
+        self.held_steps = self.late_periods = self.late_trips = self.approach_steps = 0
         self.velocity_trips = self.position_error_trips = 0
         self._fast_since_ns = None         # the stamp the speed first exceeded the limit
 
@@ -343,8 +349,11 @@ class SafetyController:
         else:
             self.hold_position = None
             if self.follower is not None:
-                self.position_command = self._clip(self.follower.advance(
-                    self._period_s * periods))
+                if self._approaching(pos):
+                    self.approach_steps += 1
+                else:
+                    self.position_command = self._clip(self.follower.advance(
+                        self._period_s * periods))
             self._slew(periods)
         if self.mode == CONTROL:
             self._check_motion(stamp_ns, pos)
@@ -367,6 +376,15 @@ class SafetyController:
             return None
         self._last_u = u
         return u
+
+    def _approaching(self, pos):
+        """The path waits for the tool: force control with a force command, the carrier at
+        ``pos`` more than ``approach_gap`` above the setpoint (z) and pressing with less than
+        half the command. A descent that held steps slowed down (each one stops the carrier)
+        would otherwise touch down millimetres along the stroke."""
+        gap = self.config.approach_gap
+        return (gap > 0 and self.mode == CONTROL and self.force_command > 0
+                and pos[2] - self.setpoint[2] > gap and self.force < 0.5 * self.force_command)
 
     def _slew(self, periods):
         """Move the law's setpoint toward the position command, at most ``max_speed``."""

@@ -299,6 +299,7 @@ def run_ros(config, feedback, offset_n, model_file, out_dir, name, progress=to_s
     stats['commands_per_step'] = float(np.isfinite(res['command'][:, 2]).mean())
     for key, stat in (('held steps (stale force)', 'controller_held_steps'),
                       ('late periods', 'controller_late_periods'),
+                      ('path waits (tool approaching)', 'controller_approach_steps'),
                       ('skipped queued states', 'controller_skipped_states')):
         v = _diag_values(op, 'impedance_controller', key, t_diag)
         stats[stat] = int(v[-1][1] - v[0][1]) if len(v) >= 2 else None

@@ -261,6 +261,7 @@ class ImpedanceControllerNode(_node_base()):
                 'out-of-order states': s.out_of_order_states,
                 'skipped queued states': self.skipped_states,
                 'held steps (stale force)': s.held_steps,
+                'path waits (tool approaching)': s.approach_steps,
                 'late periods': s.late_periods,
                 'late fraction (window)': s.late_fraction,
                 'late-step trips': s.late_trips, 'velocity trips': s.velocity_trips,
