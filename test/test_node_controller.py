@@ -261,7 +261,8 @@ def test_refused_inputs_are_counted_and_reported(make_node):
                        'malformed inputs', 'clamped force commands',
                        'missed states (caught up)', 'state gaps (filters restarted)',
                        'out-of-order states', 'skipped queued states',
-                       'held steps (stale force)', 'late periods', 'late fraction (window)',
+                       'held steps (stale force)', 'path waits (tool approaching)',
+                       'late periods', 'late fraction (window)',
                        'late-step trips', 'velocity trips', 'position error trips',
                        'last retract reason']
     assert v['mode'] == 'waiting' and math.isnan(v['force [N]'])
