@@ -156,6 +156,7 @@ NODE_PARAMETERS = [
     ('velocity_limit', 0.1, (1e-4, 100.0), True, None),
     ('velocity_limit_time', 0.02, (0.0, 1.0), True, None),
     ('max_position_error', 0.02, (1e-4, 10.0), True, None),
+    ('approach_gap', 0.0005, (0.0, 0.5), True, None),
     ('workspace_low', [-0.5, -0.5, -0.05], None, True, None),
     ('workspace_high', [0.5, 0.5, 0.5], None, True, None),
     ('hold_bandwidth', 6.0, (0.5, 100.0), True, None),
