@@ -260,7 +260,7 @@ def test_the_path_waits_for_a_tool_that_is_still_on_its_way_down():
     """1.5 s at 5 mm/s: the descent (5 mm, 1 s) and 2.5 mm along the stroke. A carrier still
     3 mm above the surface with no contact force keeps the path at the setpoint it could not
     follow (0.5 mm below it); approach_gap 0 goes on along the stroke (the busy-PC run whose
-    tool touched down 2.6 mm along its first stroke)."""
+    tool touched down 7.8 mm along its first stroke)."""
     waits = _descent(0.0005, 0.003)
     assert waits.position_command[0] == 0.0
     assert waits.setpoint[2] == pytest.approx(0.0025, abs=1e-5)
