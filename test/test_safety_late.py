@@ -265,7 +265,7 @@ def test_the_path_waits_for_a_tool_that_is_still_on_its_way_down():
     assert waits.position_command[0] == 0.0
     assert waits.setpoint[2] == pytest.approx(0.0025, abs=1e-5)
     assert waits.approach_steps == pytest.approx(1500 - 500, abs=2)
-    assert waits.health() == ('OK', 'force control')
+    assert waits.health() == ('OK', 'force control')         # waiting 1 s: a slow descent
     goes_on = _descent(0.0, 0.003)
     assert goes_on.position_command[0] == pytest.approx(0.0025, abs=1e-5)
     assert goes_on.approach_steps == 0
@@ -296,3 +296,18 @@ def test_the_path_resumes_when_the_tool_comes_down():
     assert m.approach_steps == waited
     assert m.setpoint[2] == pytest.approx(0.0, abs=1e-9)
     assert m.position_command[0] == pytest.approx(0.001, abs=1e-5)
+
+
+def test_a_tool_that_does_not_come_down_is_a_warning_after_two_seconds():
+    """A carrier that cannot come down (kept 3 mm up for 3.5 s) holds the path for ever: the
+    diagnostics say so after 2 s of waiting, with how far up and how hard it presses; a
+    carrier that arrives clears it."""
+    m = _descent(0.0005, 0.003, periods=2490)
+    assert m.health() == ('OK', 'force control')                # 1.99 s of waiting
+    m = _descent(0.0005, 0.003, periods=3500)
+    assert m.health() == ('WARN', 'force control, the path has waited 3.0 s for the tool: the '
+                          'carrier is 0.5 mm above its setpoint, pressing 0.00 N '
+                          '(approach_gap 0.5 mm)')
+    m.on_force(0.0, T0 + 3510 * MS)
+    m.step(T0 + 3510 * MS, [0.0, 0.0, 0.0])
+    assert m.health() == ('OK', 'force control')

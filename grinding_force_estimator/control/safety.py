@@ -46,7 +46,9 @@ order: path advance, force freshness, the row of the current mode, then the forc
   carrier is more than ``approach_gap`` above the law's setpoint (z) and presses with less
   than half the command, the path does not advance (``approach_steps``). Held steps stop the
   carrier on its way down; without the wait the path went on along the stroke, and the tool
-  touched down millimetres past the stroke's start (issue 21's busy PC).
+  touched down millimetres past the stroke's start (issue 21's busy PC). A wait longer than
+  :data:`APPROACH_WARN_NS` is a WARN of :meth:`~SafetyController.health` (a carrier that
+  cannot come down waits for ever; nothing else would say so).
 
 Inputs refused (:class:`InputError`, counted in :attr:`~SafetyController.nonfinite`, state
 unchanged): a non-finite force, force command, target, path point, state position or
@@ -91,6 +93,9 @@ LIMIT_CLEAR_FRACTION = 0.8
 NEVER_NS = 1 << 62
 #: A force stamped more than this [ns] ahead of the robot's state counts as none.
 AHEAD_NS = 1_000_000_000
+#: The path waiting this long [ns] for an approaching tool is a WARN in the diagnostics (a
+#: descent at the feed rate takes about 1 s; a carrier that cannot come down waits forever).
+APPROACH_WARN_NS = 2_000_000_000
 
 
 def _check_stamp(name, value):
@@ -182,6 +187,8 @@ class SafetyController:
         self.held_steps = self.late_periods = self.late_trips = self.approach_steps = 0
         self.velocity_trips = self.position_error_trips = 0
         self._fast_since_ns = None         # the stamp the speed first exceeded the limit
+        self._approach_since_ns = None     # the stamp the path began to wait for the tool
+        self._approach_gap_m = 0.0         # how far above its setpoint the carrier was [m]
 
     # ----- inputs between robot states
     def on_force(self, force_n, stamp_ns, arrival_ns=None):
@@ -339,6 +346,9 @@ class SafetyController:
             self._start_retract(stamp_ns, pos, FORCE_LIMIT)
             self.limit_trips += 1
         held = self.mode == CONTROL and age > self._max_age_ns
+        approaching = not held and self.follower is not None and self._approaching(pos)
+        if not approaching:
+            self._approach_since_ns = None
         if held:
             # a stale force: keep the carrier where it is, pause the path, no force feedback
             # (nothing integrates the old force error, the contact force stays as it is)
@@ -348,12 +358,14 @@ class SafetyController:
             self._count_late(stamp_ns, periods)
         else:
             self.hold_position = None
-            if self.follower is not None:
-                if self._approaching(pos):
-                    self.approach_steps += 1
-                else:
-                    self.position_command = self._clip(self.follower.advance(
-                        self._period_s * periods))
+            if approaching:
+                self.approach_steps += 1
+                if self._approach_since_ns is None:
+                    self._approach_since_ns = stamp_ns
+                self._approach_gap_m = float(pos[2] - self.setpoint[2])
+            elif self.follower is not None:
+                self.position_command = self._clip(self.follower.advance(
+                    self._period_s * periods))
             self._slew(periods)
         if self.mode == CONTROL:
             self._check_motion(stamp_ns, pos)
@@ -493,6 +505,13 @@ class SafetyController:
         if self.hold_position is not None:
             return 'WARN', (f'force control, step held: the force is older than '
                             f'max_input_age {self.config.max_input_age:g} s')
+        since = self._approach_since_ns
+        if since is not None and self.stamp_ns - since >= APPROACH_WARN_NS:
+            return 'WARN', (f'force control, the path has waited '
+                            f'{(self.stamp_ns - since) / 1e9:.1f} s for the tool: the carrier '
+                            f'is {self._approach_gap_m * 1000:.1f} mm above its setpoint, '
+                            f'pressing {self.force:.2f} N (approach_gap '
+                            f'{self.config.approach_gap * 1000:g} mm)')
         return 'OK', 'force control'
 
     def _waiting_for(self, now_ns):
