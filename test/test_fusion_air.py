@@ -208,6 +208,27 @@ def test_the_slope_within_one_air_phase_is_believed_only_beyond_its_noise_floor(
     assert ramp.rate == pytest.approx(0.1, abs=0.012)
 
 
+def test_the_slope_floor_is_the_measured_slope_noise_at_the_phase_s_length():
+    from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S,
+                                                           air_slope_floor)
+    assert air_slope_floor(0.5) == air_slope_floor(0.9) == AIR_SLOPE_NOISE_N_PER_S
+    # scripts/air_slope_noise.py: rms 0.0093 / 0.0052 / 0.0036 / 0.0026 N/s at 1 / 2 / 4 / 8 s
+    for t, rms in ((1.0, 0.0093), (2.0, 0.0052), (4.0, 0.0036), (8.0, 0.0026)):
+        assert air_slope_floor(t) == pytest.approx(rms, rel=0.08)
+    # a 0.05 N/s drift before the first contact: the rate of a 3 s air phase is within its
+    # floor of the ramp (the 0.01 N/s of a 1 s phase would cut it to 0.04)
+    for air_s in (3.0, 1.0):
+        n = int(air_s * FS) + 10
+        f, ms = session([3.0], air_s=air_s)
+        obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
+        run(obs, f[:n], 0.05 * np.arange(n) / FS, ms[:n])
+        assert obs.zeros == 1
+        if air_s == 3.0:        # about 2.5 s of live samples: floor 0.0045 N/s
+            assert 0.05 - air_slope_floor(2.0) < obs.rate < 0.05 - air_slope_floor(3.0)
+        else:
+            assert obs.rate == pytest.approx(0.05 - AIR_SLOPE_NOISE_N_PER_S, abs=1e-9)
+
+
 def test_a_slow_light_touch_down_is_not_absorbed_into_the_zero():
     # 0.5 N reached over 0.4 s, the MS reading only 0.3 N of it (below the air phase's exit
     # level): a running mean would chase the rise and never see a jump

@@ -20,9 +20,9 @@ with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
   by what the law's lowest scale gives for the step within :data:`AIR_BLOCK_S` (a weight came
   off: the first contact after it is zeroed), and is dropped if it has (a touch-down).
 * *Drift rate*: the change between two air zeros over their time apart; without an earlier
-  zero, the least-squares slope within one air phase less its noise floor
-  :data:`AIR_SLOPE_NOISE_N_PER_S` (a 1 s slope is uncertain by about 0.01 N/s, which a long
-  contact integrates), not after a step (its settling is no drift).
+  zero, the least-squares slope within one air phase less its noise floor at the phase's
+  length (:func:`air_slope_floor`: a 1 s slope is uncertain by about 0.01 N/s, which a long
+  contact integrates; a 2 s one by 0.006 N/s), not after a step (its settling is no drift).
 * *Law re-fit*: the first ``refit_s`` of steady contact after a zero label the MS law's
   current scale (stone, material, wear): ``scale = sum(y_ms - ms_air) / sum(y_lp - b)``,
   within ``[scale_min, scale_max]``; the bias does not learn meanwhile.
@@ -111,13 +111,34 @@ AIR_BLOCK_S = 1.0
 #: Without an earlier zero, the rate is the slope within one air phase of at least this [s]
 #: (5 Hz low-passed noise of about 0.01 N: a slope error of a few mN/s over 0.5 s).
 AIR_SLOPE_MIN_S = 0.5
-#: The slope within one air phase is believed only beyond this [N/s]: the 5 Hz low-passed
-#: reading wanders by about 0.01 N over a second, so a 1 s slope is uncertain by ~0.01 N/s,
-#: which a 60 s contact would integrate to 0.6 N.
+#: The slope within one air phase is believed only beyond its noise floor
+#: (:func:`air_slope_floor`), at most this [N/s]: the 5 Hz low-passed reading wanders by about
+#: 0.01 N over a second, so a 1 s slope is uncertain by ~0.01 N/s, which a 60 s contact would
+#: integrate to 0.6 N.
 AIR_SLOPE_NOISE_N_PER_S = 0.01
+#: The measured noise of that slope (scripts/air_slope_noise.py: the clean simulated sensor's
+#: low-passed air reading, 12 sensors of the development seed, 120 s each): its rms over a
+#: phase of T seconds is 0.0179 / 0.0093 / 0.0052 / 0.0036 / 0.0026 N/s at T = 0.5 / 1 / 2 / 4
+#: / 8 s, which ``AIR_SLOPE_SIGMA_1S_N_PER_S * sqrt((1 - f) / T^3 + f / T)`` with ``f =``
+#: :data:`AIR_SLOPE_WALK_FRACTION` fits within 7 % (white noise, low-passed, falls as T^-1.5;
+#: the sensor's slow random walk as T^-0.5).
+AIR_SLOPE_SIGMA_1S_N_PER_S = 0.0093
+AIR_SLOPE_WALK_FRACTION = 0.63
 #: A pending air phase after a step is a touch-down once the MS estimate rises above the air
 #: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
 AIR_MS_NOISE_N = 0.1
+
+
+def air_slope_floor(length_s):
+    """The noise floor [N/s] of the least-squares drift rate of one air phase of
+    ``length_s`` [s] (> 0): the slope's measured rms at that length
+    (:data:`AIR_SLOPE_SIGMA_1S_N_PER_S`), at most :data:`AIR_SLOPE_NOISE_N_PER_S`: 0.01 N/s up
+    to about 1 s (the first phase of the drift matrix's trials), 0.006 N/s at 1.9 s (the
+    closed-loop demo's, whose drift of 0.05 N/s the 0.01 floor cut to 0.044), 0.0038 N/s at 4 s.
+    Chosen on the development seeds 2011-2013 and eight long contacts (docs/drift.md)."""
+    f = AIR_SLOPE_WALK_FRACTION
+    sigma = AIR_SLOPE_SIGMA_1S_N_PER_S * math.sqrt((1.0 - f) / length_s ** 3 + f / length_s)
+    return min(AIR_SLOPE_NOISE_N_PER_S, sigma)
 #: An air phase starts with the samples of up to this long before the MS estimate said air
 #: [s] (:meth:`BiasObserver._air_lookback`): the 512 ms window, less the part a touch-down
 #: or a retract at its end can hide in.
@@ -423,12 +444,14 @@ class BiasObserver:
         return s_lp / n, s_ms / n, s_k / n
 
     def _air_slope(self):
-        """The least-squares drift rate of the committed air samples [N/s] (None: too few)."""
+        """The least-squares drift rate of the committed air samples and their time span:
+        ``(rate [N/s], span [s])``, or None (too few)."""
         s_lp, s_k, n, s_kk, s_lk = self._air_ss
         if n < self._air_slope_min:
             return None
         var = s_kk - s_k * s_k / n
-        return (s_lk - s_lp * s_k / n) / var * self.config.sample_rate_hz
+        fs = self.config.sample_rate_hz
+        return (s_lk - s_lp * s_k / n) / var * fs, n / fs
 
     def _end_air(self):
         """Close an air phase: its zero becomes the trusted one, the drift rate is the change
@@ -447,7 +470,8 @@ class BiasObserver:
             r = (zero - self._last_zero[0]) / dt
             self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
         elif slope is not None:         # no earlier zero: the slope within this air phase,
-            n = AIR_SLOPE_NOISE_N_PER_S     # less its noise floor
+            slope, length_s = slope         # less its noise floor at the phase's length
+            n = air_slope_floor(length_s)
             slope = slope - n if slope > n else (slope + n if slope < -n else 0.0)
             self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, slope))
         self._last_zero = (zero, k_mean)
