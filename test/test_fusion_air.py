@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.errors import ConfigError
-from grinding_force_estimator.estimator.fusion import BiasObserver
+from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S, BiasObserver,
+                                                       air_slope_floor)
 from grinding_force_estimator.estimator.fusion_config import FusionConfig
 
 FS = 1000.0
@@ -209,8 +210,6 @@ def test_the_slope_within_one_air_phase_is_believed_only_beyond_its_noise_floor(
 
 
 def test_the_slope_floor_is_the_measured_slope_noise_at_the_phase_s_length():
-    from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S,
-                                                           air_slope_floor)
     assert air_slope_floor(0.5) == air_slope_floor(0.9) == AIR_SLOPE_NOISE_N_PER_S
     # scripts/air_slope_noise.py: rms 0.0093 / 0.0052 / 0.0036 / 0.0026 N/s at 1 / 2 / 4 / 8 s
     for t, rms in ((1.0, 0.0093), (2.0, 0.0052), (4.0, 0.0036), (8.0, 0.0026)):

@@ -127,18 +127,6 @@ AIR_SLOPE_WALK_FRACTION = 0.63
 #: A pending air phase after a step is a touch-down once the MS estimate rises above the air
 #: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
 AIR_MS_NOISE_N = 0.1
-
-
-def air_slope_floor(length_s):
-    """The noise floor [N/s] of the least-squares drift rate of one air phase of
-    ``length_s`` [s] (> 0): the slope's measured rms at that length
-    (:data:`AIR_SLOPE_SIGMA_1S_N_PER_S`), at most :data:`AIR_SLOPE_NOISE_N_PER_S`: 0.01 N/s up
-    to about 1 s (the first phase of the drift matrix's trials), 0.006 N/s at 1.9 s (the
-    closed-loop demo's, whose drift of 0.05 N/s the 0.01 floor cut to 0.044), 0.0038 N/s at 4 s.
-    Chosen on the development seeds 2011-2013 and eight long contacts (docs/drift.md)."""
-    f = AIR_SLOPE_WALK_FRACTION
-    sigma = AIR_SLOPE_SIGMA_1S_N_PER_S * math.sqrt((1.0 - f) / length_s ** 3 + f / length_s)
-    return min(AIR_SLOPE_NOISE_N_PER_S, sigma)
 #: An air phase starts with the samples of up to this long before the MS estimate said air
 #: [s] (:meth:`BiasObserver._air_lookback`): the 512 ms window, less the part a touch-down
 #: or a retract at its end can hide in.
@@ -150,6 +138,19 @@ AIR_LOOKBACK_S = 0.4
 AIR_MS_CONFIRM_SAMPLES = 20
 #: The touch-down check starts after this many air samples (their mean is the reference).
 AIR_JUMP_MIN_SAMPLES = 20
+
+
+def air_slope_floor(length_s):
+    """The noise floor [N/s] of the least-squares drift rate of one air phase of
+    ``length_s`` [s] (> 0): the slope's measured rms at that length
+    (:data:`AIR_SLOPE_SIGMA_1S_N_PER_S`), at most :data:`AIR_SLOPE_NOISE_N_PER_S`: 0.01 N/s
+    below about 0.92 s, 0.0093 N/s at 1 s (about the first phase of the drift matrix's
+    trials), 0.006 N/s at 1.9 s (the closed-loop demo's, whose drift of 0.05 N/s the constant
+    0.01 N/s floor cut to 0.044), 0.0038 N/s at 4 s. Chosen on the development seeds
+    2011-2013 and eight long contacts (docs/drift.md)."""
+    f = AIR_SLOPE_WALK_FRACTION
+    sigma = AIR_SLOPE_SIGMA_1S_N_PER_S * math.sqrt((1.0 - f) / length_s ** 3 + f / length_s)
+    return min(AIR_SLOPE_NOISE_N_PER_S, sigma)
 
 
 class BiasObserver:
