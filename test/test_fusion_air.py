@@ -7,7 +7,7 @@ import pytest
 
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S, BiasObserver,
-                                                       air_slope_floor)
+                                                       air_slope_floor, two_zero_rate_sigma)
 from grinding_force_estimator.estimator.fusion_config import FusionConfig
 
 FS = 1000.0
@@ -276,6 +276,38 @@ def test_the_deadband_is_wide_after_a_zero_and_relaxes_with_time_since_it():
     constant = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1))
     est_c = run(constant, f, np.zeros(f.size), ms)
     assert np.abs(est_c - f)[early].max() > 0.01    # the constant deadband moves early
+
+
+def test_a_rate_from_two_zeros_keeps_the_fresh_deadband_for_longer():
+    """The same 0.2 N MS-law disagreement (from 3 s into each 25 s contact) on a clean sensor:
+    after one air phase the deadband relaxes with track_fresh_s (scaled by the 1.35 s
+    phase's slope floor) and the tracker moves late in the contact; after two zeros the rate
+    is known to 0.0013 N/s and the deadband stays above 0.2 N: the output is the low-pass
+    minus the zero, exactly."""
+    f, ms = session([3.0, 3.0], air_s=1.5, contact_s=25.0)
+    t = np.arange(f.size) / FS
+    contact = f > 0
+    first = contact & (t < 27.0)
+    since = t - np.where(first, 1.5, 28.0)
+    ms = ms - np.where(contact & (since > 3.0), 0.2, 0.0)
+    obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1,
+                                    track_fresh_deadband_n=0.4, track_fresh_s=10.0))
+    est = run(obs, f, np.zeros(f.size), ms)
+    assert np.abs(est - f)[first].max() > 0.01
+    assert np.abs(est - f)[contact & ~first].max() < 1e-9
+    assert obs.zeros == 2 and obs.rate == 0.0       # the last air phase is still open
+    # the two zeros: the means of the first and the second air phase, about 27 s apart
+    assert obs.rate_sigma == pytest.approx(two_zero_rate_sigma(27.0), rel=0.03)
+
+
+def test_the_two_zero_rate_uncertainty_is_the_measured_zero_walk_and_the_rate_s_change():
+    # scripts/air_slope_noise.py: a 1 s zero moves by 0.0146 / 0.0291 N rms over 5 / 20 s
+    for dt, walk in ((5.0, 0.0146), (20.0, 0.0291)):
+        assert two_zero_rate_sigma(dt) * dt == pytest.approx(walk, rel=0.05)
+    assert two_zero_rate_sigma(20.0) < air_slope_floor(1.0) / 5
+    # a rate that changed between zeros (a drift that is no straight line) is as uncertain
+    assert two_zero_rate_sigma(20.0, 0.02) == pytest.approx(0.02, rel=0.01)
+    assert two_zero_rate_sigma(20.0, -0.02) == two_zero_rate_sigma(20.0, 0.02)
 
 
 @pytest.mark.parametrize('held, ends', [(32, False), (33, True)])

@@ -51,5 +51,7 @@ def test_the_node_says_what_it_learned_and_when(ros_session):
     assert float(kv['learned bias [N]']) == pytest.approx(want['bias_n'], abs=1e-5)
     assert float(kv['law scale']) == pytest.approx(want['scale'], rel=1e-5)
     assert float(kv['drift rate [N/s]']) == pytest.approx(want['rate_n_per_s'], abs=1e-6)
+    assert float(kv['drift rate uncertainty [N/s]']) == pytest.approx(
+        want['rate_sigma_n_per_s'], rel=1e-5)
     assert ros_session.spin_until(lambda: any(kv.get('air zeros') == str(want['zeros'])
                                           for kv, _ in rig.statuses()), timeout=10)

@@ -34,7 +34,13 @@ with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
   plausible (``max_deviation_n``). Right after a zero the deadband is wider
   (``track_fresh_deadband_n``, relaxing to ``track_deadband_n`` with ``track_fresh_s`` of
   time since the zero): a fresh zero leaves the sensor accurate, and drift grows with time,
-  so early in a contact a disagreement is more likely the MS law's wander.
+  so early in a contact a disagreement is more likely the MS law's wander. The relaxation
+  runs at the pace of what the drift rate cannot predict: ``track_fresh_s`` holds for a rate
+  uncertain by :data:`AIR_SLOPE_SIGMA_1S_N_PER_S` (one 1 s air phase's slope), and a rate
+  known better (:attr:`BiasObserver.rate_sigma`: a longer phase, or two zeros, whose rate a
+  straight-line drift leaves nothing to add to) slows it by the ratio: after two zeros 20 s
+  apart about six times (the deadband stays near ``track_fresh_deadband_n`` over a 20 s
+  contact), unless the rate changed between zeros (a drift that is no straight line).
 
 Below, the contact-only Kalman filter used without ``air_zero`` (the models shipped before).
 
@@ -124,6 +130,12 @@ AIR_SLOPE_NOISE_N_PER_S = 0.01
 #: the sensor's slow random walk as T^-0.5).
 AIR_SLOPE_SIGMA_1S_N_PER_S = 0.0093
 AIR_SLOPE_WALK_FRACTION = 0.63
+#: The clean sensor's air zero (the mean of a 1 s air phase) changes between two phases ``dt``
+#: seconds apart by this times ``sqrt(dt)`` rms [N / sqrt(s)] (scripts/air_slope_noise.py:
+#: 0.0098 / 0.0146 / 0.0206 / 0.0291 / 0.0425 N at dt = 2.5 / 5 / 10 / 20 / 40 s, the slow
+#: random walk), so a drift rate from two zeros ``dt`` apart is uncertain by this over
+#: ``sqrt(dt)`` [N/s] (0.0015 N/s at 20 s, a sixth of one 1 s phase's slope).
+AIR_ZERO_WALK_N_PER_SQRT_S = 0.0065
 #: A pending air phase after a step is a touch-down once the MS estimate rises above the air
 #: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
 AIR_MS_NOISE_N = 0.1
@@ -151,6 +163,15 @@ def air_slope_floor(length_s):
     f = AIR_SLOPE_WALK_FRACTION
     sigma = AIR_SLOPE_SIGMA_1S_N_PER_S * math.sqrt((1.0 - f) / length_s ** 3 + f / length_s)
     return min(AIR_SLOPE_NOISE_N_PER_S, sigma)
+
+
+def two_zero_rate_sigma(dt_s, change_n_per_s=None):
+    """The uncertainty [N/s] of a drift rate from two air zeros ``dt_s`` [s] (> 0) apart: the
+    air zero's random walk (:data:`AIR_ZERO_WALK_N_PER_SQRT_S` over ``sqrt(dt_s)``) and, when
+    the rate before it also came from two zeros, its change ``change_n_per_s`` [N/s] since
+    then (a drift that is no straight line: warm-up, heating under load)."""
+    s = AIR_ZERO_WALK_N_PER_SQRT_S / math.sqrt(dt_s)
+    return s if change_n_per_s is None else math.hypot(s, change_n_per_s)
 
 
 class BiasObserver:
@@ -220,6 +241,10 @@ class BiasObserver:
         self._last_zero = None
         self._fit = [0.0, 0.0, 0]
         self._e_s = 0.0         # the tracker's smoothed disagreement [N]
+        #: the drift rate's uncertainty [N/s] (:func:`air_slope_floor` for one phase's slope,
+        #: :func:`two_zero_rate_sigma` for two zeros); no rate measured yet: the floor's cap
+        self.rate_sigma = AIR_SLOPE_NOISE_N_PER_S
+        self._rate2 = None      # the last rate from two zeros [N/s] (None: none yet)
         self._air_reset()
 
     def restart(self):
@@ -240,7 +265,9 @@ class BiasObserver:
         """
         if self.config.air_zero:
             self.raw_bias = self.reference_bias = float(y_lp)
-            self.rate = 0.0
+            self.rate = 0.0             # a tare measures no rate
+            self.rate_sigma = AIR_SLOPE_NOISE_N_PER_S
+            self._rate2 = None
             self._air_reset()
             self._last_zero = (float(y_lp), self._k)
             self.zeros += 1
@@ -468,13 +495,17 @@ class BiasObserver:
         dt = None if self._last_zero is None else \
             (k_mean - self._last_zero[1]) / c.sample_rate_hz
         if dt is not None and dt >= AIR_RATE_MIN_S:     # the drift since the last zero
-            r = (zero - self._last_zero[0]) / dt
-            self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, r))
+            r = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s,
+                                             (zero - self._last_zero[0]) / dt))
+            self.rate_sigma = two_zero_rate_sigma(
+                dt, None if self._rate2 is None else r - self._rate2)
+            self.rate = self._rate2 = r
         elif slope is not None:         # no earlier zero: the slope within this air phase,
             slope, length_s = slope         # less its noise floor at the phase's length
             n = air_slope_floor(length_s)
             slope = slope - n if slope > n else (slope + n if slope < -n else 0.0)
             self.rate = max(-c.max_rate_n_per_s, min(c.max_rate_n_per_s, slope))
+            self.rate_sigma = n
         self._last_zero = (zero, k_mean)
         self.raw_bias = zero + self.rate * (self._k - k_mean) / c.sample_rate_hz
         self.reference_bias = zero
@@ -587,7 +618,8 @@ class BiasObserver:
         self._e_s += self._smooth_a * (e - self._e_s)
         d = c.track_deadband_n
         if c.track_fresh_deadband_n > d:
-            t = (self._k - self.last_zero_sample) * self._fresh_rate
+            t = (self._k - self.last_zero_sample) * self._fresh_rate * (
+                self.rate_sigma / AIR_SLOPE_SIGMA_1S_N_PER_S)
             d += (c.track_fresh_deadband_n - d) * math.exp(-t)
         e = self._e_s - d if self._e_s > d else (self._e_s + d if self._e_s < -d else 0.0)
         self.raw_bias += self._alpha * e

@@ -137,7 +137,9 @@ class FusionConfig:
         'early in a contact the MS wander is the likelier cause of a disagreement (0: the '
         'constant track_deadband_n) [N]', low=0.0, high=1e3)
     track_fresh_s: float = setting(
-        8.0, 'Time constant of that relaxation, from the last zero [s]', low=0.01, high=1e5)
+        8.0, 'Time constant of that relaxation, from the last zero, with a drift rate '
+        'uncertain by one 1 s air phase\'s slope (0.0093 N/s); a better-known rate slows it by '
+        'the ratio (fusion.BiasObserver.rate_sigma) [s]', low=0.01, high=1e5)
     track_smooth_s: float = setting(
         2.0, 'Time constant of the disagreement average the deadband is applied to (0: none) '
         '[s]', low=0.0, high=1e3)

@@ -255,10 +255,12 @@ class EstimatorPipeline:
 
     def calibration(self):
         """What the fused estimator has learned and when, or None for other kinds: ``bias_n``
-        [N], ``rate_n_per_s`` (the drift rate it carries the bias with) [N/s], ``scale`` (the
-        MS law's re-fitted scale), ``zeros`` (air zeros so far), ``since_zero_s`` [s] and
-        ``last_zero_stamp_ns`` (the input stamp the trusted zero was measured at: the middle
-        of its air phase, or the tare; None before one) and the observer's ``state``."""
+        [N], ``rate_n_per_s`` (the drift rate it carries the bias with) [N/s],
+        ``rate_sigma_n_per_s`` (that rate's uncertainty: one air phase's slope, or two zeros)
+        [N/s], ``scale`` (the MS law's re-fitted scale), ``zeros`` (air zeros so far),
+        ``since_zero_s`` [s] and ``last_zero_stamp_ns`` (the input stamp the trusted zero was
+        measured at: the middle of its air phase, or the tare; None before one) and the
+        observer's ``state``."""
         obs = self.stream.observer
         if obs is None:
             return None
@@ -267,7 +269,8 @@ class EstimatorPipeline:
             since = (obs.samples - obs.zero_measured_at) / self.config.sample_rate_hz
             last = self.guard.last_stamp_ns
             stamp = None if last is None else last - int(round(since * NS_PER_S))
-        return {'bias_n': self.bias_n, 'rate_n_per_s': obs.rate, 'scale': obs.scale,
+        return {'bias_n': self.bias_n, 'rate_n_per_s': obs.rate,
+                'rate_sigma_n_per_s': obs.rate_sigma, 'scale': obs.scale,
                 'zeros': obs.zeros, 'since_zero_s': since, 'last_zero_stamp_ns': stamp,
                 'state': obs.state}
 

@@ -100,6 +100,7 @@ def calibration_values(cal):
     if cal is None:
         return {}
     return {'learned bias [N]': cal['bias_n'], 'drift rate [N/s]': cal['rate_n_per_s'],
+            'drift rate uncertainty [N/s]': cal['rate_sigma_n_per_s'],
             'law scale': cal['scale'], 'air zeros': cal['zeros'],
             'since last zero [s]': cal['since_zero_s'],
             'last zero stamp [ns]': cal['last_zero_stamp_ns'], 'calibration state': cal['state']}
