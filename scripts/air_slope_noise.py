@@ -10,7 +10,11 @@ from the development seed (``experiments.drift.DEV_SEED``), 120 s each, cut into
 seconds; prints the rms, 68th and 95th percentile of |slope| per T [N/s], and the fit
 ``rms(1 s) * sqrt((1 - f) / T^3 + f / T)`` (white noise low-passed, and a random walk).
 
-Usage: ``.venv/bin/python scripts/air_slope_noise.py`` (about 5 s).
+It also measures what a rate from two air zeros rests on (fusion.AIR_ZERO_WALK_N_PER_SQRT_S):
+the change between the means of two 1 s phases ``dt`` seconds apart, rms [N] and over
+``sqrt(dt)`` [N / sqrt(s)].
+
+Usage: ``.venv/bin/python scripts/air_slope_noise.py`` (about 10 s).
 """
 
 import numpy as np
@@ -22,19 +26,36 @@ from grinding_force_estimator.sim import sensor as S
 SAMPLES = 120_000
 SENSORS = 12
 LENGTHS_S = (0.5, 1.0, 2.0, 4.0, 8.0)
+GAPS_S = (2.5, 5.0, 10.0, 20.0, 40.0)
 #: The fit's random-walk fraction of the 1 s variance (fitted by hand to the printed rms).
 WALK_FRACTION = 0.63
 
 
-def slopes():
-    """``{T [s]: |slope| [N/s] array}`` over every window of every sensor."""
+def readings():
+    """The 5 Hz low-passed air reading [N] of each clean sensor, ``[shape=(SAMPLES,)]``."""
     stamps = np.arange(SAMPLES, dtype=np.int64) * 1_000_000
-    out = {t: [] for t in LENGTHS_S}
     for s in range(SENSORS):
         sensor = S.FTSensorModel(S.SensorParams(), seed=DEV_SEED * 100 + s)
         true = np.zeros((SAMPLES, 6))
         sensor.tare(true[:200].mean(axis=0))
-        lp = LowPassFilter(5.0, 1000.0).filter(sensor.measure_series(true, stamps)[:, 2])
+        yield LowPassFilter(5.0, 1000.0).filter(sensor.measure_series(true, stamps)[:, 2])
+
+
+def zero_changes():
+    """``{dt [s]: change [N] array}``: the mean of a 1 s phase ``dt`` later less this one's."""
+    out = {dt: [] for dt in GAPS_S}
+    for lp in readings():
+        for dt in GAPS_S:
+            m = int(dt * 1000)
+            for a in range(2000, SAMPLES - m - 1000, 3000):
+                out[dt].append(lp[a + m:a + m + 1000].mean() - lp[a:a + 1000].mean())
+    return {dt: np.array(v) for dt, v in out.items()}
+
+
+def slopes():
+    """``{T [s]: |slope| [N/s] array}`` over every window of every sensor."""
+    out = {t: [] for t in LENGTHS_S}
+    for lp in readings():
         for t in LENGTHS_S:
             m = int(t * 1000)
             x = np.arange(m) / 1000.0
@@ -52,6 +73,10 @@ def main():
         print(f'T {t:4.1f} s: |slope| rms {rms[t]:.4f} N/s, 68 % {np.percentile(v, 68):.4f}, '
               f'95 % {np.percentile(v, 95):.4f} (n={v.size}); fit {fit:.4f} '
               f'({fit / rms[t] - 1:+.0%})')
+    for dt, v in zero_changes().items():
+        r = float(np.sqrt(np.mean(v ** 2)))
+        print(f'zeros {dt:4.1f} s apart: change rms {r:.4f} N, over sqrt(dt) '
+              f'{r / np.sqrt(dt):.4f} N/sqrt(s), rate {r / dt:.5f} N/s (n={v.size})')
 
 
 if __name__ == '__main__':
