@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from grinding_force_estimator.errors import ConfigError
+from grinding_force_estimator.estimator import fusion
 from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S, BiasObserver,
                                                        air_slope_floor, two_zero_rate_sigma)
 from grinding_force_estimator.estimator.fusion_config import FusionConfig
@@ -279,25 +280,26 @@ def test_the_deadband_is_wide_after_a_zero_and_relaxes_with_time_since_it():
 
 
 def test_a_rate_from_two_zeros_keeps_the_fresh_deadband_for_longer():
-    """The same 0.2 N MS-law disagreement (from 3 s into each 25 s contact) on a clean sensor:
-    after one air phase the deadband relaxes with track_fresh_s (scaled by the 1.35 s
-    phase's slope floor) and the tracker moves late in the contact; after two zeros the rate
-    is known to 0.0013 N/s and the deadband stays above 0.2 N: the output is the low-pass
-    minus the zero, exactly."""
-    f, ms = session([3.0, 3.0], air_s=1.5, contact_s=25.0)
+    """The same 0.2 N MS-law disagreement (from 3 s into each 20 s contact) on a clean sensor:
+    after one air phase the deadband (0.5 N relaxing to 0.1 N) relaxes with track_fresh_s
+    (scaled by the 1.35 s phase's slope floor, 0.79) and is 0.18 N at the contact's end: the
+    tracker moves; after two zeros the rate is known to 0.0013 N/s and the relaxation runs at
+    TRACK_PACE_MIN (half): 0.25 N at the end, the output is the low-pass minus the zero,
+    exactly."""
+    f, ms = session([3.0, 3.0], air_s=1.5, contact_s=20.0)
     t = np.arange(f.size) / FS
     contact = f > 0
-    first = contact & (t < 27.0)
-    since = t - np.where(first, 1.5, 28.0)
+    first = contact & (t < 22.0)
+    since = t - np.where(first, 1.5, 23.0)
     ms = ms - np.where(contact & (since > 3.0), 0.2, 0.0)
     obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1,
-                                    track_fresh_deadband_n=0.4, track_fresh_s=10.0))
+                                    track_fresh_deadband_n=0.5, track_fresh_s=10.0))
     est = run(obs, f, np.zeros(f.size), ms)
-    assert np.abs(est - f)[first].max() > 0.01
+    assert np.abs(est - f)[first].max() > 1e-3     # moving at the end of the first
     assert np.abs(est - f)[contact & ~first].max() < 1e-9
     assert obs.zeros == 2 and obs.rate == 0.0       # the last air phase is still open
-    # the two zeros: the means of the first and the second air phase, about 27 s apart
-    assert obs.rate_sigma == pytest.approx(two_zero_rate_sigma(27.0), rel=0.03)
+    # the two zeros: the means of the first and the second air phase, about 22 s apart
+    assert obs.rate_sigma == pytest.approx(two_zero_rate_sigma(22.0), rel=0.03)
 
 
 def test_the_two_zero_rate_uncertainty_is_the_measured_zero_walk_and_the_rate_s_change():
@@ -323,3 +325,37 @@ def test_one_held_ms_estimate_above_the_air_level_does_not_end_the_air_phase(hel
     run(obs, np.zeros(n), np.full(n, 1.5), ms)
     assert obs.zeros == (1 if ends else 0)  # the phase ended (its zero out), or runs on
     assert BiasObserver(FusionConfig(air_zero=True))._ms_confirm == 20
+
+
+def test_heating_that_starts_in_a_heavy_pass_after_light_ones_is_still_followed():
+    """Two light contacts (0.6 N: no heating, two zeros agree on no drift, rate_sigma 0.002
+    N/s), then 60 s at 5 N with the bridge heating (0.15 N/N through a 60 s lag: 0.5 N by the
+    end): the MS law is exact, so every disagreement is the drift. The relaxation at no less
+    than TRACK_PACE_MIN of its pace follows it; at the rate's own pace (a sixth) the deadband
+    stays wide and lets a third more error through."""
+    parts_f = []
+    for level, dur in ((0.6, 10.0), (0.6, 10.0), (5.0, 60.0)):
+        parts_f += [np.zeros(1500), np.full(int(dur * FS), level)]
+    f = np.concatenate(parts_f + [np.zeros(1500)])
+    ms = 0.03 + f
+    heat = np.zeros(f.size)
+    x, a = 0.0, 1.0 / (60.0 * FS)
+    for i, v in enumerate(f):
+        x += a * (0.15 * v - x)
+        heat[i] = x
+    last = (np.arange(f.size) > 3 * 1500 + 20_000) & (f > 0)
+
+    def last_rmse(pace_min):
+        fusion.TRACK_PACE_MIN = pace_min
+        obs = BiasObserver(FusionConfig(air_zero=True, track_deadband_n=0.1,
+                                        track_fresh_deadband_n=0.35, track_fresh_s=8.0))
+        e = run(obs, f, heat, ms)[last] - f[last]
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    shipped = fusion.TRACK_PACE_MIN
+    try:
+        floored, free = last_rmse(shipped), last_rmse(0.0)
+    finally:
+        fusion.TRACK_PACE_MIN = shipped
+    plain = float(np.sqrt(np.mean(heat[last] ** 2)))     # the low-pass minus the zero
+    assert floored < 0.5 * plain and floored < 0.8 * free     # 0.136, 0.182, 0.320 N

@@ -38,9 +38,9 @@ with in-air windows; issue 20, docs/drift.md). The output is ``y_lp - b`` with:
   runs at the pace of what the drift rate cannot predict: ``track_fresh_s`` holds for a rate
   uncertain by :data:`AIR_SLOPE_SIGMA_1S_N_PER_S` (one 1 s air phase's slope), and a rate
   known better (:attr:`BiasObserver.rate_sigma`: a longer phase, or two zeros, whose rate a
-  straight-line drift leaves nothing to add to) slows it by the ratio: after two zeros 20 s
-  apart about six times (the deadband stays near ``track_fresh_deadband_n`` over a 20 s
-  contact), unless the rate changed between zeros (a drift that is no straight line).
+  straight-line drift leaves nothing to add to) slows it by the ratio, at most to
+  :data:`TRACK_PACE_MIN` (half: after two zeros 20 s apart the ratio is a sixth), faster
+  again if the rate changed between zeros (a drift that is no straight line).
 
 Below, the contact-only Kalman filter used without ``air_zero`` (the models shipped before).
 
@@ -136,6 +136,13 @@ AIR_SLOPE_WALK_FRACTION = 0.63
 #: random walk), so a drift rate from two zeros ``dt`` apart is uncertain by this over
 #: ``sqrt(dt)`` [N/s] (0.0015 N/s at 20 s, a sixth of one 1 s phase's slope).
 AIR_ZERO_WALK_N_PER_SQRT_S = 0.0065
+#: The fresh deadband's relaxation never runs slower than this fraction of its pace for a 1 s
+#: slope's rate (``FusionConfig.track_fresh_s``): a drift that starts under a heavier load
+#: than the contacts before it (the bridge heating in a long pass after light ones) is in no
+#: two zeros. Chosen on the development seeds and that case (docs/drift.md): 0.25 kept all of
+#: the seeds' gain and followed such heating 0.17 N rms, 0.5 keeps most of it and 0.13 N,
+#: the pace of a 1 s slope throughout 0.11 N.
+TRACK_PACE_MIN = 0.5
 #: A pending air phase after a step is a touch-down once the MS estimate rises above the air
 #: level by at least this [N] (the MS estimate wanders by about 0.05 N rms in the air)...
 AIR_MS_NOISE_N = 0.1
@@ -618,8 +625,8 @@ class BiasObserver:
         self._e_s += self._smooth_a * (e - self._e_s)
         d = c.track_deadband_n
         if c.track_fresh_deadband_n > d:
-            t = (self._k - self.last_zero_sample) * self._fresh_rate * (
-                self.rate_sigma / AIR_SLOPE_SIGMA_1S_N_PER_S)
+            t = (self._k - self.last_zero_sample) * self._fresh_rate * max(
+                TRACK_PACE_MIN, self.rate_sigma / AIR_SLOPE_SIGMA_1S_N_PER_S)
             d += (c.track_fresh_deadband_n - d) * math.exp(-t)
         e = self._e_s - d if self._e_s > d else (self._e_s + d if self._e_s < -d else 0.0)
         self.raw_bias += self._alpha * e

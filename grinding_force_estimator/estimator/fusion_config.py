@@ -139,7 +139,8 @@ class FusionConfig:
     track_fresh_s: float = setting(
         8.0, 'Time constant of that relaxation, from the last zero, with a drift rate '
         'uncertain by one 1 s air phase\'s slope (0.0093 N/s); a better-known rate slows it by '
-        'the ratio (fusion.BiasObserver.rate_sigma) [s]', low=0.01, high=1e5)
+        'the ratio, to no less than half (fusion.BiasObserver.rate_sigma, '
+        'fusion.TRACK_PACE_MIN) [s]', low=0.01, high=1e5)
     track_smooth_s: float = setting(
         2.0, 'Time constant of the disagreement average the deadband is applied to (0: none) '
         '[s]', low=0.0, high=1e3)
