@@ -7,8 +7,9 @@ import pytest
 
 from grinding_force_estimator.errors import ConfigError
 from grinding_force_estimator.estimator import fusion
-from grinding_force_estimator.estimator.fusion import (AIR_SLOPE_NOISE_N_PER_S, BiasObserver,
-                                                       air_slope_floor, two_zero_rate_sigma)
+from grinding_force_estimator.estimator.air_noise import (AIR_SLOPE_NOISE_N_PER_S,
+                                                          air_slope_floor, two_zero_rate_sigma)
+from grinding_force_estimator.estimator.fusion import BiasObserver
 from grinding_force_estimator.estimator.fusion_config import FusionConfig
 
 FS = 1000.0
